@@ -1,0 +1,54 @@
+# forcefield: every target creates the virtual environment first if it is missing.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+SCENARIO ?= desk-approach
+DRIVER ?= proficient
+ASSIST ?= dlaff3d
+PROFILE ?= sim
+DURATION ?=
+RECORD ?=
+VIEW ?=
+FILE ?=
+
+.PHONY: setup up test bench evaluate fuzz lint format clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt
+	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found (forcefield needs Python >= 3.11; set PY=...)" >&2; exit 1; }
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'
+	@touch $(STAMP)
+
+up: $(STAMP)
+	$(BIN)/forcefield up --profile $(PROFILE) --scenario $(SCENARIO) --driver $(DRIVER) \
+	  --assist $(ASSIST) $(if $(DURATION),--duration $(DURATION)) $(if $(RECORD),--record $(RECORD)) \
+	  $(if $(VIEW),--view $(VIEW)) $(if $(FILE),--file $(FILE))
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/pytest -q
+
+bench: $(STAMP)
+	$(BIN)/forcefield bench
+
+evaluate: $(STAMP)
+	$(BIN)/forcefield evaluate --report reports/evaluate
+
+fuzz: $(STAMP)
+	FORCEFIELD_FUZZ_EXAMPLES=100000 $(BIN)/pytest -q tests -k fuzz
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(STAMP)
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

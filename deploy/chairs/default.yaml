@@ -1,0 +1,70 @@
+# Default chair profile: a typical rear-wheel-drive powered wheelchair.
+# Body frame: origin f1 at the centre of the drive axle, x forward, y left, z up (metres).
+name: rwd-standard
+drive:
+  track: 0.54            # W, distance between the drive wheels (eqs 3-4)
+  max_speed: 1.2         # v_max at full joystick, m/s
+  max_turn: 1.6          # w_max at full joystick, rad/s
+  accel: 1.0             # m/s^2, per wheel
+  decel: 2.0             # m/s^2, per wheel, also the watchdog's stop ramp
+  motor_lag: 0.08        # s, first-order lag of each drive motor
+  mass: 150.0            # kg, chair and user
+# One entry per DLAFF layer, lowest first. z bands must not overlap.
+# a: half length of the inner ellipse; l: its forward reach r(0) (a <= l < 2a, eq 9);
+# friction: speed_coeff = 1/friction (eq 11); x: turn_coeff = speed_coeff/x (eq 18),
+# at least 10*speed_coeff/((a-b)+speed_coeff) (eq 19); k_f: steepness of eq 5.
+# footprint: the chair's outline in this band (body frame polygons), for the sim and
+# for clearance; the inner ellipse is tuned to it (b < 0.40 passes a 0.80 m door).
+layers:
+  - name: legs
+    z: [0.0, 0.45]
+    a: 0.515
+    l: 0.85
+    friction: 10.0
+    x: 5.0
+    k_f: 0.12
+    footprint:
+      - [[-0.20, -0.31], [0.60, -0.31], [0.60, 0.31], [-0.20, 0.31]]   # base and drive wheels
+      - [[0.60, -0.20], [0.88, -0.20], [0.88, 0.20], [0.60, 0.20]]     # footrests and feet
+  - name: body
+    z: [0.45, 1.0]
+    a: 0.40
+    l: 0.62
+    friction: 10.0
+    x: 7.0
+    k_f: 0.12
+    footprint:
+      - [[-0.20, -0.31], [0.52, -0.31], [0.52, 0.31], [-0.20, 0.31]]   # seat, armrests, thighs and knees
+  - name: head
+    z: [1.0, 1.5]
+    a: 0.25
+    l: 0.30
+    friction: 10.0
+    x: 10.0
+    k_f: 0.10
+    footprint:
+      - [[-0.16, -0.21], [0.16, -0.21], [0.16, 0.21], [-0.16, 0.21]]   # head and upper torso
+sensors:
+  depth:
+    width: 640
+    height: 480
+    hfov_deg: 57.0
+    vfov_deg: 43.0
+    range: [0.8, 4.0]
+    rate_hz: 30.0
+    mount: {xyz: [-0.25, 0.0, 1.65], rpy_deg: [0.0, 30.0, 0.0]}   # behind and above the head, pitched down
+    noise: {sigma_at_1m: 0.0015, dropout: 0.01}                   # sigma grows with range squared
+  lidar:
+    fov_deg: 270.0
+    step_deg: 0.5
+    range: [0.08, 10.0]
+    rate_hz: 20.0
+    mount: {xyz: [0.62, 0.0, 0.25], rpy_deg: [0.0, 0.0, 0.0]}
+    noise: {sigma: 0.01, dropout: 0.0}
+perception:
+  bins: 180              # polar bins over 360 degrees around f1
+  floor_clearance: 0.05  # points lower than this above the floor plane are floor
+  max_range: 6.0         # points further than this from f1 are ignored
+  drop_threshold: 0.04   # floor more than this below z=0 counts as a drop
+  despeckle: 3           # median filter aperture on the depth image (0 = off)
+  downsample: 2          # keep every n-th pixel in each direction after filtering

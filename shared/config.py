@@ -1,0 +1,492 @@
+"""Configuration as data: chair profiles and service parameters, validated once at load.
+
+Every error names the file, the entry and the field, and for a bound the bound itself,
+so that a set-up person can fix a profile without reading the code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEPLOY_DIR = REPO_ROOT / "deploy"
+DEFAULT_CHAIR = DEPLOY_DIR / "chairs" / "default.yaml"
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, malformed or out of bounds."""
+
+
+def _where(source: str, *path: object) -> str:
+    parts = ".".join(str(p) for p in path if p != "")
+    return f"{source}: {parts}" if parts else source
+
+
+def _num(d: Mapping[str, Any], key: str, source: str, *path: object, positive: bool = False,
+         non_negative: bool = False, default: float | None = None) -> float:
+    if key not in d:
+        if default is not None:
+            return float(default)
+        raise ConfigError(f"{_where(source, *path, key)}: missing")
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ConfigError(f"{_where(source, *path, key)}: expected a finite number, got {v!r}")
+    if positive and v <= 0:
+        raise ConfigError(f"{_where(source, *path, key)}: must be > 0, got {v}")
+    if non_negative and v < 0:
+        raise ConfigError(f"{_where(source, *path, key)}: must be >= 0, got {v}")
+    return float(v)
+
+
+def _pair(d: Mapping[str, Any], key: str, source: str, *path: object) -> tuple[float, float]:
+    v = d.get(key)
+    if not isinstance(v, list | tuple) or len(v) != 2:
+        raise ConfigError(f"{_where(source, *path, key)}: expected [low, high], got {v!r}")
+    lo, hi = (_num({"v": x}, "v", source, *path, key) for x in v)
+    if not lo < hi:
+        raise ConfigError(f"{_where(source, *path, key)}: low {lo} must be below high {hi}")
+    return lo, hi
+
+
+def _mapping(v: Any, source: str, *path: object) -> Mapping[str, Any]:
+    if not isinstance(v, Mapping):
+        raise ConfigError(f"{_where(source, *path)}: expected a mapping, got {type(v).__name__}")
+    return v
+
+
+def _polygon(v: Any, source: str, *path: object) -> tuple[tuple[float, float], ...]:
+    if not isinstance(v, list | tuple) or len(v) < 3:
+        raise ConfigError(f"{_where(source, *path)}: a polygon needs at least 3 [x, y] points")
+    pts = []
+    for i, p in enumerate(v):
+        if not isinstance(p, list | tuple) or len(p) != 2:
+            raise ConfigError(f"{_where(source, *path, i)}: expected [x, y], got {p!r}")
+        pts.append(tuple(_num({"v": c}, "v", source, *path, i) for c in p))
+    return tuple(pts)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class LayerProfile:
+    """One DLAFF height layer: its z band, inner-ellipse tuning and footprint."""
+
+    name: str
+    z_min: float
+    z_max: float
+    a: float  # half length of the inner ellipse
+    l: float  # noqa: E741  forward reach r(0) of the inner ellipse (eq 9)
+    friction: float
+    x: float  # turn_coeff = speed_coeff / x (eq 18)
+    k_f: float  # steepness of the force, eq 5
+    footprint: tuple[tuple[tuple[float, float], ...], ...] = ()
+
+    @property
+    def e(self) -> float:
+        return self.l / self.a - 1.0  # eq 9
+
+    @property
+    def b(self) -> float:
+        return math.sqrt(2.0 * self.a * self.l - self.l**2)  # eq 10
+
+    @property
+    def speed_coeff(self) -> float:
+        return 1.0 / self.friction  # eq 11: speed_coeff = 1/friction
+
+    @property
+    def turn_coeff(self) -> float:
+        return self.speed_coeff / self.x  # eq 18
+
+    @property
+    def x_min(self) -> float:
+        """The eq 19 bound on x: 10*speed_coeff / ((a - b) + speed_coeff)."""
+        return 10.0 * self.speed_coeff / ((self.a - self.b) + self.speed_coeff)
+
+
+@dataclass(frozen=True)
+class DriveProfile:
+    track: float  # W, eqs 3-4
+    max_speed: float
+    max_turn: float
+    accel: float
+    decel: float
+    motor_lag: float
+    mass: float
+
+
+@dataclass(frozen=True)
+class Mount:
+    xyz: tuple[float, float, float]
+    rpy_deg: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class DepthCameraProfile:
+    width: int
+    height: int
+    hfov_deg: float
+    vfov_deg: float
+    range_min: float
+    range_max: float
+    rate_hz: float
+    mount: Mount
+    noise_sigma_at_1m: float
+    dropout: float
+
+    @property
+    def fx(self) -> float:
+        return (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+
+    @property
+    def fy(self) -> float:
+        return (self.height / 2.0) / math.tan(math.radians(self.vfov_deg) / 2.0)
+
+    @property
+    def cx(self) -> float:
+        return (self.width - 1) / 2.0
+
+    @property
+    def cy(self) -> float:
+        return (self.height - 1) / 2.0
+
+
+@dataclass(frozen=True)
+class LidarProfile:
+    fov_deg: float
+    step_deg: float
+    range_min: float
+    range_max: float
+    rate_hz: float
+    mount: Mount
+    noise_sigma: float
+    dropout: float
+
+    @property
+    def beams(self) -> int:
+        return int(round(self.fov_deg / self.step_deg)) + 1
+
+
+@dataclass(frozen=True)
+class PerceptionProfile:
+    bins: int
+    floor_clearance: float
+    max_range: float
+    drop_threshold: float
+    despeckle: int
+    downsample: int
+
+
+@dataclass(frozen=True)
+class ChairProfile:
+    name: str
+    drive: DriveProfile
+    layers: tuple[LayerProfile, ...]
+    depth: DepthCameraProfile
+    lidar: LidarProfile
+    perception: PerceptionProfile
+    source: str = ""
+
+    def layer(self, name: str) -> LayerProfile:
+        for lp in self.layers:
+            if lp.name == name:
+                return lp
+        raise KeyError(name)
+
+    def single_layer(self) -> LayerProfile:
+        """The whole chair as one layer, for the original 2D method (`dlaff2d`).
+
+        Its ellipse is the legs layer's (the LIDAR slice sees the base), its band spans
+        every layer, and its footprint is the union of theirs.
+        """
+        base = self.layers[0]
+        return dataclasses.replace(
+            base,
+            name="chair",
+            z_min=self.layers[0].z_min,
+            z_max=self.layers[-1].z_max,
+            footprint=tuple(p for lp in self.layers for p in lp.footprint),
+        )
+
+
+def _mount(d: Any, source: str, *path: object) -> Mount:
+    d = _mapping(d, source, *path)
+    xyz = d.get("xyz")
+    rpy = d.get("rpy_deg", [0.0, 0.0, 0.0])
+    for key, v in (("xyz", xyz), ("rpy_deg", rpy)):
+        if not isinstance(v, list | tuple) or len(v) != 3:
+            raise ConfigError(f"{_where(source, *path, key)}: expected three numbers, got {v!r}")
+    xyz_t = tuple(_num({"v": c}, "v", source, *path, "xyz") for c in xyz)
+    rpy_t = tuple(_num({"v": c}, "v", source, *path, "rpy_deg") for c in rpy)
+    return Mount(xyz_t, rpy_t)  # type: ignore[arg-type]
+
+
+def validate_layer(lp: LayerProfile, source: str, index: int) -> None:
+    """Check one layer against the paper's bounds (eq 9 and eq 19)."""
+    where = f"{source}: layers[{index}] ({lp.name})"
+    for fname in ("a", "l", "friction", "x", "k_f"):
+        v = getattr(lp, fname)
+        if not v > 0:
+            raise ConfigError(f"{where}.{fname}: must be > 0, got {v}")
+    if not (lp.a <= lp.l < 2 * lp.a):
+        raise ConfigError(
+            f"{where}.l: {lp.l} is outside [a, 2a) = [{lp.a}, {2 * lp.a}) (eq 9 needs 0 <= e < 1)"
+        )
+    if lp.x < lp.x_min:
+        raise ConfigError(
+            f"{where}.x: {lp.x} is below the eq 19 bound 10*speed_coeff/((a-b)+speed_coeff)"
+            f" = {lp.x_min:.4f}"
+        )
+
+
+def parse_chair(data: Any, source: str = "<chair profile>") -> ChairProfile:
+    """Build and validate a chair profile from parsed YAML."""
+    d = _mapping(data, source)
+    name = d.get("name", Path(source).stem)
+    dr = _mapping(d.get("drive"), source, "drive")
+    drive = DriveProfile(
+        track=_num(dr, "track", source, "drive", positive=True),
+        max_speed=_num(dr, "max_speed", source, "drive", positive=True),
+        max_turn=_num(dr, "max_turn", source, "drive", positive=True),
+        accel=_num(dr, "accel", source, "drive", positive=True),
+        decel=_num(dr, "decel", source, "drive", positive=True),
+        motor_lag=_num(dr, "motor_lag", source, "drive", non_negative=True),
+        mass=_num(dr, "mass", source, "drive", positive=True, default=150.0),
+    )
+    raw_layers = d.get("layers")
+    if not isinstance(raw_layers, list) or not raw_layers:
+        raise ConfigError(f"{_where(source, 'layers')}: expected a non-empty list of layers")
+    layers = []
+    for i, raw in enumerate(raw_layers):
+        ld = _mapping(raw, source, f"layers[{i}]")
+        lname = ld.get("name")
+        if not isinstance(lname, str) or not lname:
+            raise ConfigError(f"{source}: layers[{i}].name: expected a non-empty string")
+        path = f"layers[{i}] ({lname})"
+        z_min, z_max = _pair(ld, "z", source, path)
+        fp_raw = ld.get("footprint", [])
+        if not isinstance(fp_raw, list):
+            raise ConfigError(f"{_where(source, path, 'footprint')}: expected a list of polygons")
+        footprint = tuple(_polygon(p, source, path, "footprint", j) for j, p in enumerate(fp_raw))
+        lp = LayerProfile(
+            name=lname,
+            z_min=z_min,
+            z_max=z_max,
+            a=_num(ld, "a", source, path),
+            l=_num(ld, "l", source, path),
+            friction=_num(ld, "friction", source, path),
+            x=_num(ld, "x", source, path),
+            k_f=_num(ld, "k_f", source, path),
+            footprint=footprint,
+        )
+        validate_layer(lp, source, i)
+        layers.append(lp)
+    names = [lp.name for lp in layers]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{source}: layers: duplicate layer names {names}")
+    for i in range(1, len(layers)):
+        prev, cur = layers[i - 1], layers[i]
+        if cur.z_min < prev.z_max:
+            raise ConfigError(
+                f"{source}: layers[{i}] ({cur.name}).z: band [{cur.z_min}, {cur.z_max}] overlaps"
+                f" or is below layers[{i - 1}] ({prev.name}) [{prev.z_min}, {prev.z_max}];"
+                " bands must be ordered bottom to top without overlap"
+            )
+    sensors = _mapping(d.get("sensors"), source, "sensors")
+    dc = _mapping(sensors.get("depth"), source, "sensors", "depth")
+    dnoise = _mapping(dc.get("noise", {}), source, "sensors", "depth", "noise")
+    dmin, dmax = _pair(dc, "range", source, "sensors", "depth")
+    depth = DepthCameraProfile(
+        width=int(_num(dc, "width", source, "sensors", "depth", positive=True)),
+        height=int(_num(dc, "height", source, "sensors", "depth", positive=True)),
+        hfov_deg=_num(dc, "hfov_deg", source, "sensors", "depth", positive=True),
+        vfov_deg=_num(dc, "vfov_deg", source, "sensors", "depth", positive=True),
+        range_min=dmin,
+        range_max=dmax,
+        rate_hz=_num(dc, "rate_hz", source, "sensors", "depth", positive=True),
+        mount=_mount(dc.get("mount"), source, "sensors", "depth", "mount"),
+        noise_sigma_at_1m=_num(dnoise, "sigma_at_1m", source, "sensors.depth.noise",
+                               non_negative=True, default=0.0),
+        dropout=_num(dnoise, "dropout", source, "sensors.depth.noise", non_negative=True,
+                     default=0.0),
+    )
+    lc = _mapping(sensors.get("lidar"), source, "sensors", "lidar")
+    lnoise = _mapping(lc.get("noise", {}), source, "sensors", "lidar", "noise")
+    lmin, lmax = _pair(lc, "range", source, "sensors", "lidar")
+    lidar = LidarProfile(
+        fov_deg=_num(lc, "fov_deg", source, "sensors", "lidar", positive=True),
+        step_deg=_num(lc, "step_deg", source, "sensors", "lidar", positive=True),
+        range_min=lmin,
+        range_max=lmax,
+        rate_hz=_num(lc, "rate_hz", source, "sensors", "lidar", positive=True),
+        mount=_mount(lc.get("mount"), source, "sensors", "lidar", "mount"),
+        noise_sigma=_num(lnoise, "sigma", source, "sensors.lidar.noise", non_negative=True,
+                         default=0.0),
+        dropout=_num(lnoise, "dropout", source, "sensors.lidar.noise", non_negative=True,
+                     default=0.0),
+    )
+    pc = _mapping(d.get("perception", {}), source, "perception")
+    perception = PerceptionProfile(
+        bins=int(_num(pc, "bins", source, "perception", positive=True, default=180)),
+        floor_clearance=_num(pc, "floor_clearance", source, "perception", non_negative=True,
+                             default=0.05),
+        max_range=_num(pc, "max_range", source, "perception", positive=True, default=6.0),
+        drop_threshold=_num(pc, "drop_threshold", source, "perception", positive=True,
+                            default=0.04),
+        despeckle=int(_num(pc, "despeckle", source, "perception", non_negative=True, default=3)),
+        downsample=int(_num(pc, "downsample", source, "perception", positive=True, default=1)),
+    )
+    if perception.despeckle not in (0, 1, 3, 5):
+        raise ConfigError(f"{source}: perception.despeckle: must be 0, 1, 3 or 5, got"
+                          f" {perception.despeckle}")
+    return ChairProfile(str(name), drive, tuple(layers), depth, lidar, perception, source)
+
+
+def load_yaml(path: str | Path) -> Any:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
+
+
+def load_chair(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
+               ) -> ChairProfile:
+    """Load a chair profile file (default: deploy/chairs/default.yaml) and validate it."""
+    p = Path(path) if path else DEFAULT_CHAIR
+    data = load_yaml(p)
+    if overrides:
+        data = apply_overrides(data, overrides, str(p))
+    return parse_chair(data, str(p))
+
+
+def parse_value(text: str) -> Any:
+    """A `--set` value: JSON when it parses (numbers, lists, true), else the bare string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_sets(items: list[str] | None) -> dict[str, Any]:
+    """Turn ['a.b=1', 'mode=dlaff3d'] into {'a.b': 1, 'mode': 'dlaff3d'}."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        out[key.strip()] = parse_value(value)
+    return out
+
+
+def apply_overrides(data: Any, overrides: Mapping[str, Any], source: str) -> Any:
+    """Set dotted keys (`drive.max_speed`, `layers.0.a`) in a parsed document."""
+    import copy
+
+    data = copy.deepcopy(data)
+    for dotted, value in overrides.items():
+        node = data
+        parts = dotted.split(".")
+        for i, part in enumerate(parts):
+            last = i == len(parts) - 1
+            if isinstance(node, list):
+                try:
+                    idx = int(part)
+                    node[idx]  # noqa: B018
+                except (ValueError, IndexError):
+                    raise ConfigError(f"{source}: override {dotted}: no item {part!r}") from None
+                if last:
+                    node[idx] = value
+                else:
+                    node = node[idx]
+            elif isinstance(node, dict):
+                if last:
+                    node[part] = value
+                else:
+                    if part not in node:
+                        raise ConfigError(f"{source}: override {dotted}: no key {part!r}")
+                    node = node[part]
+            else:
+                raise ConfigError(f"{source}: override {dotted}: {part!r} is not a container")
+    return data
+
+
+@dataclass
+class Params:
+    """Run-time parameters of a service: typed fields, set by name with validation.
+
+    Subclasses declare dataclass fields with defaults; `validate` may add cross-field
+    checks. `update` applies a dict atomically: either every key is accepted or none.
+    """
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def validate(self) -> None:  # pragma: no cover - overridden where needed
+        return None
+
+    def update(self, changes: Mapping[str, Any]) -> None:
+        fields = {f.name: f for f in dataclasses.fields(self)}
+        trial = dataclasses.replace(self)
+        for key, value in changes.items():
+            if key not in fields:
+                raise ConfigError(f"{key}: unknown parameter (known: {', '.join(sorted(fields))})")
+            current = getattr(self, key)
+            setattr(trial, key, _coerce(key, value, current))
+        trial.validate()
+        for key in changes:
+            setattr(self, key, getattr(trial, key))
+
+
+def _coerce(key: str, value: Any, current: Any) -> Any:
+    if isinstance(current, bool):
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{key}: expected true or false, got {value!r}")
+    if isinstance(current, int | float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+        if isinstance(current, int) and not float(value).is_integer():
+            raise ConfigError(f"{key}: expected a whole number, got {value!r}")
+        return type(current)(value)
+    if isinstance(current, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def require(cond: bool, key: str, message: str) -> None:
+    """Raise a ConfigError naming `key` unless `cond` holds."""
+    if not cond:
+        raise ConfigError(f"{key}: {message}")
+
+
+__all__ = [
+    "ChairProfile",
+    "ConfigError",
+    "DepthCameraProfile",
+    "DriveProfile",
+    "LayerProfile",
+    "LidarProfile",
+    "Mount",
+    "Params",
+    "PerceptionProfile",
+    "apply_overrides",
+    "load_chair",
+    "load_yaml",
+    "parse_chair",
+    "parse_sets",
+    "require",
+]
