@@ -1,8 +1,73 @@
-"""The `forcefield` command."""
+"""`forcefield <command>`: one entry point for every service and tool of the brief's CLI."""
 
+from __future__ import annotations
+
+import importlib
 import sys
+
+# command -> (module with main(argv) -> int, one line of help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "router": ("services.router.__main__", "the Zenoh router every service connects to"),
+    "sim": ("services.sim.__main__", "the 2.5D sim world: physics, depth camera, LIDAR, events"),
+    "joystick": (
+        "services.joystick.__main__",
+        "joystick gateway: serial bridge, js device, keyboard, virtual driver, replay",
+    ),
+    "perception": ("services.perception.__main__", "depth + LIDAR -> layered polar ranges"),
+    "arbiter": (
+        "services.arbiter.__main__",
+        "the DLAFF arbiter: joystick + layers -> damped wheel demands",
+    ),
+    "motor": (
+        "services.motor.__main__",
+        "motor driver: ramps, watchdog, to the sim or serial bridge",
+    ),
+    "record": ("services.record.__main__", "record the whole bus to MCAP"),
+    "replay": ("services.replay.__main__", "publish a recording back onto the bus"),
+    "view": ("services.view.__main__", "Rerun view of the stack (live or to an .rrd file)"),
+    "sensors": (
+        "services.sensors.__main__",
+        "real sensors (LIDAR, depth camera) instead of the sim",
+    ),
+    "trial": ("shared.tools.trial", "runs of one scenario, driver and assistance mode"),
+    "evaluate": ("shared.tools.evaluate", "the paper's protocol (Table I), all modes"),
+    "bench": ("shared.tools.bench", "benchmarks as JSON"),
+    "status": ("shared.tools.status", "live services, topic rates and ages, error counters"),
+    "params": ("shared.tools.params", "read or set a running service's parameters"),
+    "up": ("shared.tools.up", "launch the whole stack (what `make up` runs)"),
+}
+
+
+def usage() -> str:
+    width = max(len(c) for c in COMMANDS)
+    lines = [
+        "usage: forcefield <command> [options]   (forcefield <command> --help)",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {c:<{width}}  {h}" for c, (_, h) in COMMANDS.items()]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    print("forcefield: not yet", file=sys.stderr)
-    return 2
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0 if argv else 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in COMMANDS:
+        print(f"forcefield: unknown command {cmd!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module_name = COMMANDS[cmd][0]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and module_name.startswith(exc.name):
+            print(f"forcefield {cmd}: not implemented yet", file=sys.stderr)
+            return 3
+        raise
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

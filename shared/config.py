@@ -30,8 +30,15 @@ def _where(source: str, *path: object) -> str:
     return f"{source}: {parts}" if parts else source
 
 
-def _num(d: Mapping[str, Any], key: str, source: str, *path: object, positive: bool = False,
-         non_negative: bool = False, default: float | None = None) -> float:
+def _num(
+    d: Mapping[str, Any],
+    key: str,
+    source: str,
+    *path: object,
+    positive: bool = False,
+    non_negative: bool = False,
+    default: float | None = None,
+) -> float:
     if key not in d:
         if default is not None:
             return float(default)
@@ -310,10 +317,12 @@ def parse_chair(data: Any, source: str = "<chair profile>") -> ChairProfile:
         range_max=dmax,
         rate_hz=_num(dc, "rate_hz", source, "sensors", "depth", positive=True),
         mount=_mount(dc.get("mount"), source, "sensors", "depth", "mount"),
-        noise_sigma_at_1m=_num(dnoise, "sigma_at_1m", source, "sensors.depth.noise",
-                               non_negative=True, default=0.0),
-        dropout=_num(dnoise, "dropout", source, "sensors.depth.noise", non_negative=True,
-                     default=0.0),
+        noise_sigma_at_1m=_num(
+            dnoise, "sigma_at_1m", source, "sensors.depth.noise", non_negative=True, default=0.0
+        ),
+        dropout=_num(
+            dnoise, "dropout", source, "sensors.depth.noise", non_negative=True, default=0.0
+        ),
     )
     lc = _mapping(sensors.get("lidar"), source, "sensors", "lidar")
     lnoise = _mapping(lc.get("noise", {}), source, "sensors", "lidar", "noise")
@@ -325,25 +334,30 @@ def parse_chair(data: Any, source: str = "<chair profile>") -> ChairProfile:
         range_max=lmax,
         rate_hz=_num(lc, "rate_hz", source, "sensors", "lidar", positive=True),
         mount=_mount(lc.get("mount"), source, "sensors", "lidar", "mount"),
-        noise_sigma=_num(lnoise, "sigma", source, "sensors.lidar.noise", non_negative=True,
-                         default=0.0),
-        dropout=_num(lnoise, "dropout", source, "sensors.lidar.noise", non_negative=True,
-                     default=0.0),
+        noise_sigma=_num(
+            lnoise, "sigma", source, "sensors.lidar.noise", non_negative=True, default=0.0
+        ),
+        dropout=_num(
+            lnoise, "dropout", source, "sensors.lidar.noise", non_negative=True, default=0.0
+        ),
     )
     pc = _mapping(d.get("perception", {}), source, "perception")
     perception = PerceptionProfile(
         bins=int(_num(pc, "bins", source, "perception", positive=True, default=180)),
-        floor_clearance=_num(pc, "floor_clearance", source, "perception", non_negative=True,
-                             default=0.05),
+        floor_clearance=_num(
+            pc, "floor_clearance", source, "perception", non_negative=True, default=0.05
+        ),
         max_range=_num(pc, "max_range", source, "perception", positive=True, default=6.0),
-        drop_threshold=_num(pc, "drop_threshold", source, "perception", positive=True,
-                            default=0.04),
+        drop_threshold=_num(
+            pc, "drop_threshold", source, "perception", positive=True, default=0.04
+        ),
         despeckle=int(_num(pc, "despeckle", source, "perception", non_negative=True, default=3)),
         downsample=int(_num(pc, "downsample", source, "perception", positive=True, default=1)),
     )
     if perception.despeckle not in (0, 1, 3, 5):
-        raise ConfigError(f"{source}: perception.despeckle: must be 0, 1, 3 or 5, got"
-                          f" {perception.despeckle}")
+        raise ConfigError(
+            f"{source}: perception.despeckle: must be 0, 1, 3 or 5, got {perception.despeckle}"
+        )
     return ChairProfile(str(name), drive, tuple(layers), depth, lidar, perception, source)
 
 
@@ -359,8 +373,9 @@ def load_yaml(path: str | Path) -> Any:
         raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
 
 
-def load_chair(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
-               ) -> ChairProfile:
+def load_chair(
+    path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
+) -> ChairProfile:
     """Load a chair profile file (default: deploy/chairs/default.yaml) and validate it."""
     p = Path(path) if path else DEFAULT_CHAIR
     data = load_yaml(p)

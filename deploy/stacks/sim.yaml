@@ -1,0 +1,14 @@
+# The default stack: the sim world, a virtual driver, the local router.
+# Services start in this order and stop in the reverse. `{name}` fields are filled from
+# `make up` variables (SCENARIO, DRIVER, ASSIST, RECORD); `when` skips an entry unless
+# that variable is set.
+name: sim
+services:
+  - {name: router}
+  - {name: record, args: ["--out", "{record}"], when: record}
+  - {name: sim, args: ["--set", "scenario={scenario}"]}
+  - {name: perception}
+  - {name: arbiter, args: ["--set", "mode={assist}"]}
+  - {name: motor, args: ["--set", "output=sim"]}
+  - {name: joystick, args: ["--set", "source={driver}", "--set", "scenario={scenario}"]}
+  - {name: view, args: ["--out", "{view}"], when: view}

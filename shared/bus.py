@@ -1,0 +1,369 @@
+"""The bus: Zenoh sessions, key names, liveliness, parameters, and the hand-off of samples.
+
+Services never build key strings or JSON5 by hand: `Bus` opens a session from a config in
+`deploy/zenoh/`, names every key `forcefield/<chair>/<topic>`, declares the liveliness
+token `forcefield/<chair>/alive/<service>` and serves `forcefield/<chair>/params/<service>`
+and `forcefield/<chair>/stats/<service>`. Zenoh's callbacks only copy bytes into an inbox;
+decoding, parameter changes and query replies happen on the service's own thread in
+`Bus.poll()`, so no Zenoh call is ever made inside a Zenoh callback.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import json
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from shared import messages
+from shared.config import DEPLOY_DIR, ConfigError, Params
+from shared.messages import DecodeError, Envelope
+
+ROOT = "forcefield"
+DEFAULT_CHAIR_ID = "chair0"
+DEFAULT_ZENOH_CONFIG = DEPLOY_DIR / "zenoh" / "client.json5"
+ROUTER_ZENOH_CONFIG = DEPLOY_DIR / "zenoh" / "router.json5"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+INBOX_LIMIT = 2000
+LOG_EVERY_S = 5.0
+
+
+def key(chair_id: str, topic: str) -> str:
+    return f"{ROOT}/{chair_id}/{topic}"
+
+
+def topic_of(chair_id: str, key_expr: str) -> str:
+    prefix = f"{ROOT}/{chair_id}/"
+    return key_expr[len(prefix) :] if key_expr.startswith(prefix) else key_expr
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where and how a service joins the bus."""
+
+    chair_id: str = DEFAULT_CHAIR_ID
+    zenoh_config: Path = DEFAULT_ZENOH_CONFIG
+    connect: tuple[str, ...] = ()  # overrides the config file's endpoints when given
+    listen: tuple[str, ...] = ()
+    mode: str = ""  # overrides the config file's mode when given
+
+    def zenoh(self) -> zenoh.Config:
+        try:
+            conf = zenoh.Config.from_file(str(self.zenoh_config))
+        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type
+            raise ConfigError(f"{self.zenoh_config}: not a valid Zenoh config: {exc}") from None
+        if self.mode:
+            conf.insert_json5("mode", json.dumps(self.mode))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        return conf
+
+    def endpoints(self) -> str:
+        conf = json.loads(self.zenoh().get_json("connect/endpoints") or "[]")
+        listen = json.loads(self.zenoh().get_json("listen/endpoints") or "[]")
+        mode = json.loads(self.zenoh().get_json("mode") or '"peer"')
+        parts = [f"mode {mode}"]
+        if conf:
+            parts.append("connect " + ",".join(conf))
+        if listen:
+            parts.append("listen " + ",".join(listen))
+        return "; ".join(parts)
+
+
+@dataclass
+class Received:
+    topic: str
+    msg: Any
+    envelope: Envelope
+    recv_ns: int
+    payload: bytes
+
+
+@dataclass
+class TopicStats:
+    received: int = 0
+    decode_errors: int = 0
+    dropped_overflow: int = 0
+    superseded: int = 0  # keep-latest topics: older samples replaced before they were read
+    published: int = 0
+    last_error: str = ""
+    _logged_at: float = field(default=0.0, repr=False)
+    _unlogged: int = field(default=0, repr=False)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
+
+class Publisher:
+    """Encodes, numbers and stamps every sample of one topic."""
+
+    def __init__(self, bus: Bus, topic: str, express: bool) -> None:
+        self._bus = bus
+        self.topic = topic
+        self._seq = 0
+        self._pub = bus.session.declare_publisher(
+            key(bus.config.chair_id, topic),
+            express=express,
+            congestion_control=zenoh.CongestionControl.DROP,
+        )
+
+    def put(self, msg: Any) -> int:
+        """Publish `msg`; returns its sequence number."""
+        return self.put_raw(messages.encode(self.topic, msg))
+
+    def put_raw(self, payload: bytes, seq: int | None = None, sent_ns: int | None = None) -> int:
+        self._seq = self._seq + 1 if seq is None else seq
+        env = Envelope(
+            self._seq, time.time_ns() if sent_ns is None else sent_ns, self._bus.source_id
+        )
+        self._pub.put(payload, attachment=env.pack())
+        self._bus.stats(self.topic).published += 1
+        return self._seq
+
+
+class Bus:
+    """One service's Zenoh session and everything it declares on it."""
+
+    def __init__(
+        self,
+        service: str,
+        config: BusConfig | None = None,
+        params: Params | None = None,
+        log: logging.Logger | None = None,
+        on_params: Callable[[Params], None] | None = None,
+    ) -> None:
+        self.service = service
+        self.config = config or BusConfig()
+        self.params = params
+        self.on_params = on_params
+        self.log = log or logging.getLogger(f"forcefield.{service}")
+        self.source_id = os.urandom(16)
+        self.session: zenoh.Session | None = None
+        self._cond = threading.Condition()
+        self._queue: collections.deque[tuple[str, bytes, bytes | None, int]] = collections.deque()
+        self._latest: dict[str, tuple[str, bytes, bytes | None, int]] = {}
+        self._queries: collections.deque[tuple[str, Any]] = collections.deque()
+        self._stats: dict[str, TopicStats] = {}
+        self._declared: list[Any] = []
+        self.extra_stats: Callable[[], dict[str, Any]] | None = None
+
+    # --- life cycle ---------------------------------------------------------------
+    def __enter__(self) -> Bus:
+        self.session = zenoh.open(self.config.zenoh())
+        try:
+            chair = self.config.chair_id
+            self._declared.append(
+                self.session.liveliness().declare_token(key(chair, f"alive/{self.service}"))
+            )
+            self._declared.append(
+                self.session.declare_queryable(
+                    key(chair, f"params/{self.service}"), lambda q: self._enqueue_query("params", q)
+                )
+            )
+            self._declared.append(
+                self.session.declare_queryable(
+                    key(chair, f"stats/{self.service}"), lambda q: self._enqueue_query("stats", q)
+                )
+            )
+        except BaseException:
+            self.session.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.session is None:
+            return
+        with self._cond:
+            pending = list(self._queries)
+            self._queries.clear()
+        for _, q in pending:
+            q.drop()
+        for d in reversed(self._declared):
+            with contextlib.suppress(Exception):  # closing goes on whatever one entity says
+                d.undeclare()
+        self._declared.clear()
+        self.session.close()
+        self.session = None
+
+    # --- publishing and subscribing -----------------------------------------------
+    def key(self, topic: str) -> str:
+        return key(self.config.chair_id, topic)
+
+    def publisher(self, topic: str, express: bool = True) -> Publisher:
+        messages.msg_type(topic)
+        assert self.session is not None, "Bus used outside its with-block"
+        return Publisher(self, topic, express)
+
+    def subscribe(self, topics: Iterable[str], latest: Iterable[str] = ()) -> None:
+        """Subscribe to `topics` (every sample queued) and `latest` (only the newest kept)."""
+        assert self.session is not None, "Bus used outside its with-block"
+        for topic in topics:
+            messages.msg_type(topic)
+            self._declared.append(
+                self.session.declare_subscriber(
+                    self.key(topic), self._make_callback(topic, keep_latest=False)
+                )
+            )
+        for topic in latest:
+            messages.msg_type(topic)
+            self._declared.append(
+                self.session.declare_subscriber(
+                    self.key(topic), self._make_callback(topic, keep_latest=True)
+                )
+            )
+
+    def subscribe_raw(
+        self, key_expr: str, callback: Callable[[str, bytes, bytes | None, int], None]
+    ) -> None:
+        """For the recorder and tools: raw bytes of every key under `key_expr`.
+
+        `callback` runs on Zenoh's thread and must only copy and hand over.
+        """
+        assert self.session is not None
+        self._declared.append(
+            self.session.declare_subscriber(
+                key_expr,
+                lambda s: callback(
+                    str(s.key_expr),
+                    s.payload.to_bytes(),
+                    s.attachment.to_bytes() if s.attachment else None,
+                    time.time_ns(),
+                ),
+            )
+        )
+
+    def _make_callback(self, topic: str, keep_latest: bool) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            att = sample.attachment
+            item = (
+                topic,
+                sample.payload.to_bytes(),
+                att.to_bytes() if att is not None else None,
+                time.time_ns(),
+            )
+            with self._cond:
+                if keep_latest:
+                    if topic in self._latest:
+                        self.stats(topic).superseded += 1
+                    self._latest[topic] = item
+                else:
+                    if len(self._queue) >= INBOX_LIMIT:
+                        self._queue.popleft()
+                        self.stats(topic).dropped_overflow += 1
+                    self._queue.append(item)
+                self._cond.notify()
+
+        return on_sample
+
+    def _enqueue_query(self, kind: str, query: Any) -> None:
+        with self._cond:
+            self._queries.append((kind, query))
+            self._cond.notify()
+
+    def stats(self, topic: str) -> TopicStats:
+        st = self._stats.get(topic)
+        if st is None:
+            st = self._stats[topic] = TopicStats()
+        return st
+
+    # --- the service thread's side ------------------------------------------------
+    def poll(self, timeout: float = 0.05) -> list[Received]:
+        """Wait up to `timeout` s for samples; answer queries; return decoded samples.
+
+        Undecodable samples are dropped, counted and logged at most every 5 s per topic.
+        """
+        with self._cond:
+            if not (self._queue or self._latest or self._queries):
+                self._cond.wait(timeout)
+            raw = list(self._queue)
+            self._queue.clear()
+            raw.extend(self._latest.values())
+            self._latest.clear()
+            queries = list(self._queries)
+            self._queries.clear()
+        for kind, q in queries:
+            self._answer(kind, q)
+        out = []
+        for topic, payload, att, recv_ns in raw:
+            st = self.stats(topic)
+            try:
+                env = Envelope.unpack(topic, att)
+                msg = messages.decode(topic, payload)
+            except DecodeError as exc:
+                st.decode_errors += 1
+                st.last_error = exc.reason
+                self._log_decode_error(topic, st, exc)
+                continue
+            st.received += 1
+            out.append(Received(topic, msg, env, recv_ns, payload))
+        return out
+
+    def _log_decode_error(self, topic: str, st: TopicStats, exc: DecodeError) -> None:
+        now = time.monotonic()
+        st._unlogged += 1
+        if now - st._logged_at >= LOG_EVERY_S:
+            self.log.warning(
+                "dropped %d undecodable sample(s) on %s (%d in all): %s",
+                st._unlogged,
+                topic,
+                st.decode_errors,
+                exc.reason,
+            )
+            st._logged_at = now
+            st._unlogged = 0
+
+    def _answer(self, kind: str, query: Any) -> None:
+        try:
+            if kind == "stats":
+                body: dict[str, Any] = {
+                    "service": self.service,
+                    "topics": {t: s.as_dict() for t, s in sorted(self._stats.items())},
+                }
+                if self.extra_stats is not None:
+                    body.update(self.extra_stats())
+                query.reply(query.key_expr, json.dumps(body))
+                return
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            if self.params is None:
+                if payload:
+                    query.reply_err(json.dumps({"error": f"{self.service} has no parameters"}))
+                else:
+                    query.reply(query.key_expr, "{}")
+                return
+            if payload:
+                try:
+                    changes = json.loads(payload)
+                    if not isinstance(changes, dict):
+                        raise ConfigError("expected a JSON object of {name: value}")
+                    self.params.update(changes)
+                except (json.JSONDecodeError, ConfigError) as exc:
+                    query.reply_err(json.dumps({"error": str(exc)}))
+                    self.log.warning(
+                        "refused parameters %s: %s", payload.decode(errors="replace"), exc
+                    )
+                    return
+                self.log.info("parameters set: %s", json.dumps(changes))
+                if self.on_params is not None:
+                    self.on_params(self.params)
+            query.reply(query.key_expr, json.dumps(self.params.as_dict()))
+        finally:
+            query.drop()
+
+
+def liveliness_key(chair_id: str, service: str = "*") -> str:
+    return key(chair_id, f"alive/{service}")

@@ -1,0 +1,435 @@
+"""The one module that owns message types, encoding and decoding.
+
+Messages are ROS 2 interface types encoded as CDR by rosbags' type store: standard types
+where they exist (Joy, Image, CameraInfo, LaserScan, Odometry) and project types from
+the `.msg` files beside this module (package `forcefield_msgs`). The bytes on the bus
+are what a ROS 2 node would publish, so the recorder writes them unchanged with
+`ros2msg` schemas and a bridge over rmw_zenoh needs no re-encoding.
+
+Every sample also carries a small attachment, modelled on rmw_zenoh's: a sequence
+number, the publisher's send time and a 16-byte source id. A payload or attachment that
+does not decode, or decodes to values no consumer may act on, raises DecodeError.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from shared.types import (
+    QUADRANTS,
+    JoystickDemand,
+    LayeredRanges,
+    LayerRanges,
+    Motion,
+    Pose2D,
+)
+
+MSG_DIR = Path(__file__).parent / "msg"
+PROJECT_PACKAGE = "forcefield_msgs"
+
+TOPICS: dict[str, str] = {
+    "joystick": "sensor_msgs/msg/Joy",
+    "sensors/depth": "sensor_msgs/msg/Image",
+    "sensors/camera_info": "sensor_msgs/msg/CameraInfo",
+    "sensors/scan": "sensor_msgs/msg/LaserScan",
+    "motor/state": "nav_msgs/msg/Odometry",
+    "motor/command": f"{PROJECT_PACKAGE}/msg/WheelDemand",
+    "sim/truth": "nav_msgs/msg/Odometry",
+    "sim/events": f"{PROJECT_PACKAGE}/msg/SimEvent",
+    "perception/layers": f"{PROJECT_PACKAGE}/msg/Layers",
+    "arbiter/command": f"{PROJECT_PACKAGE}/msg/WheelCommand",
+    "arbiter/field": f"{PROJECT_PACKAGE}/msg/Field",
+    "clock": "rosgraph_msgs/msg/Clock",
+}
+
+ATTACHMENT = struct.Struct("<Qq16s")
+MAX_IMAGE_BYTES = 4096 * 4096 * 4
+
+
+class DecodeError(ValueError):
+    """A payload on `topic` could not be decoded or failed validation."""
+
+    def __init__(self, topic: str, reason: str) -> None:
+        super().__init__(f"{topic}: {reason}")
+        self.topic = topic
+        self.reason = reason
+
+
+class UnknownTopic(KeyError):
+    pass
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """The attachment of every sample: who sent it, in what order, when."""
+
+    seq: int
+    sent_ns: int
+    source: bytes = b"\0" * 16
+
+    def pack(self) -> bytes:
+        return ATTACHMENT.pack(self.seq, self.sent_ns, self.source.ljust(16, b"\0")[:16])
+
+    @classmethod
+    def unpack(cls, topic: str, raw: bytes | None) -> Envelope:
+        if raw is None:
+            raise DecodeError(topic, "no attachment (sequence number and stamp)")
+        if len(raw) != ATTACHMENT.size:
+            raise DecodeError(topic, f"attachment is {len(raw)} bytes, expected {ATTACHMENT.size}")
+        seq, sent, src = ATTACHMENT.unpack(raw)
+        return cls(seq, sent, src)
+
+
+@cache
+def typestore():
+    """The ROS 2 (Jazzy) type store with the project's types registered."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types: dict[str, Any] = {}
+    for path in sorted(MSG_DIR.glob("*.msg")):
+        types.update(get_types_from_msg(path.read_text(), f"{PROJECT_PACKAGE}/msg/{path.stem}"))
+    store.register(types)
+    return store
+
+
+def msg_type(topic: str) -> str:
+    try:
+        return TOPICS[topic]
+    except KeyError:
+        raise UnknownTopic(
+            f"{topic}: not a forcefield topic (known: {', '.join(TOPICS)})"
+        ) from None
+
+
+def new(typename: str, **fields: Any) -> Any:
+    """Build a message of `typename` (e.g. 'sensor_msgs/msg/Joy') from its fields."""
+    return typestore().types[typename](**fields)
+
+
+def encode(topic: str, msg: Any) -> bytes:
+    typename = msg_type(topic)
+    if msg.__msgtype__ != typename:
+        raise TypeError(f"{topic}: expected {typename}, got {msg.__msgtype__}")
+    return bytes(typestore().serialize_cdr(msg, typename))
+
+
+def decode(topic: str, payload: bytes | memoryview) -> Any:
+    """Decode and validate; any failure is a DecodeError naming the topic."""
+    typename = msg_type(topic)
+    try:
+        msg = typestore().deserialize_cdr(payload, typename)
+    except Exception as exc:  # noqa: BLE001 - a decoder of foreign bytes must not crash
+        raise DecodeError(topic, f"not a valid {typename}: {type(exc).__name__}: {exc}") from None
+    _validate(topic, typename, msg)
+    return msg
+
+
+def schema(typename: str) -> tuple[str, str]:
+    """(`ros2msg` schema text with its dependencies, RIHS01 type hash)."""
+    store = typestore()
+    text, _ = store.generate_msgdef(typename, ros_version=2)
+    return text, store.hash_rihs01(typename)
+
+
+# --- validation: values that no consumer may act on are rejected at the bus ------------
+
+
+def _finite(topic: str, name: str, *values: float) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise DecodeError(topic, f"{name} is not finite ({v})")
+
+
+def _validate(topic: str, typename: str, msg: Any) -> None:
+    if typename == "sensor_msgs/msg/Joy":
+        if len(msg.axes) < 2:
+            raise DecodeError(topic, f"Joy needs 2 axes (turn, speed), got {len(msg.axes)}")
+        _finite(topic, "axes", *msg.axes[:2])
+        if np.any(np.abs(msg.axes[:2]) > 1.0 + 1e-6):
+            raise DecodeError(topic, f"axes outside [-1, 1]: {list(msg.axes[:2])}")
+    elif typename == "sensor_msgs/msg/Image":
+        bpp = {"16UC1": 2, "mono16": 2, "32FC1": 4}.get(msg.encoding)
+        if bpp is None:
+            raise DecodeError(topic, f"depth encoding {msg.encoding!r} (expected 16UC1 or 32FC1)")
+        if msg.step < msg.width * bpp or msg.height * msg.step > MAX_IMAGE_BYTES:
+            raise DecodeError(topic, f"step {msg.step} does not fit width {msg.width}")
+        if len(msg.data) != msg.height * msg.step:
+            raise DecodeError(
+                topic,
+                f"data is {len(msg.data)} bytes, expected height*step = {msg.height * msg.step}",
+            )
+    elif typename == "sensor_msgs/msg/LaserScan":
+        _finite(
+            topic, "scan angles", msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max
+        )
+        if msg.angle_increment == 0 or len(msg.ranges) == 0:
+            raise DecodeError(topic, "scan has no beams or zero angle_increment")
+    elif typename == "nav_msgs/msg/Odometry":
+        t = msg.twist.twist
+        p = msg.pose.pose
+        _finite(
+            topic,
+            "odometry",
+            t.linear.x,
+            t.angular.z,
+            p.position.x,
+            p.position.y,
+            p.orientation.z,
+            p.orientation.w,
+        )
+    elif typename.endswith("/WheelCommand") or typename.endswith("/WheelDemand"):
+        _finite(topic, "wheel demand", msg.left, msg.right)
+    elif typename.endswith("/Layers"):
+        _finite(topic, "bins", msg.angle_min, msg.angle_increment)
+        if not msg.layers:
+            raise DecodeError(topic, "no layers")
+        n = len(msg.layers[0].ranges)
+        if n == 0 or abs(n * msg.angle_increment - 2 * math.pi) > 1e-3:
+            raise DecodeError(topic, f"{n} bins of {msg.angle_increment} rad do not cover 360 deg")
+        for lr in msg.layers:
+            if len(lr.ranges) != n or len(lr.floor_drop) not in (0, n):
+                raise DecodeError(topic, f"layer {lr.name!r}: bin count differs from {n}")
+            if np.any(lr.ranges < 0):
+                raise DecodeError(topic, f"layer {lr.name!r}: negative range")
+
+
+# --- stamps and conversions between messages and the cores' value types ---------------
+
+
+def header(stamp_ns: int, frame_id: str = "") -> Any:
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    store = typestore().types
+    return store["std_msgs/msg/Header"](
+        stamp=store["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame_id
+    )
+
+
+def stamp_ns(msg: Any) -> int:
+    """The stamp of any message with a header, in nanoseconds."""
+    s = msg.header.stamp
+    return int(s.sec) * 1_000_000_000 + int(s.nanosec)
+
+
+def joy(d: JoystickDemand, stamp: int) -> Any:
+    return new(
+        "sensor_msgs/msg/Joy",
+        header=header(stamp, d.source),
+        axes=np.array([d.turn, d.speed], dtype=np.float32),
+        buttons=np.array(d.buttons, dtype=np.int32),
+    )
+
+
+def joystick_demand(msg: Any) -> JoystickDemand:
+    return JoystickDemand(
+        speed=float(msg.axes[1]),
+        turn=float(msg.axes[0]),
+        buttons=tuple(int(b) for b in msg.buttons),
+        source=msg.header.frame_id,
+    )
+
+
+def layers_msg(lr: LayeredRanges) -> Any:
+    types = typestore().types
+    return new(
+        f"{PROJECT_PACKAGE}/msg/Layers",
+        header=header(lr.stamp_ns, "base_link"),
+        angle_min=float(lr.angle_min),
+        angle_increment=float(lr.angle_increment),
+        layers=[
+            types[f"{PROJECT_PACKAGE}/msg/LayerRanges"](
+                name=layer.name,
+                z_min=float(layer.z_min),
+                z_max=float(layer.z_max),
+                ranges=np.asarray(layer.ranges, dtype=np.float32),
+                floor_drop=(
+                    np.asarray(layer.floor_drop, dtype=np.float32)
+                    if layer.floor_drop is not None
+                    else np.zeros(0, np.float32)
+                ),
+            )
+            for layer in lr.layers
+        ],
+    )
+
+
+def layered_ranges(msg: Any) -> LayeredRanges:
+    return LayeredRanges(
+        stamp_ns=stamp_ns(msg),
+        angle_min=float(msg.angle_min),
+        angle_increment=float(msg.angle_increment),
+        layers=tuple(
+            LayerRanges(
+                lr.name,
+                float(lr.z_min),
+                float(lr.z_max),
+                lr.ranges,
+                lr.floor_drop if len(lr.floor_drop) else None,
+            )
+            for lr in msg.layers
+        ),
+    )
+
+
+def odometry(stamp: int, pose: Pose2D, motion: Motion, frame_id: str = "odom") -> Any:
+    t = typestore().types
+    vec = t["geometry_msgs/msg/Vector3"]
+    cov = np.zeros(36, dtype=np.float64)
+    return new(
+        "nav_msgs/msg/Odometry",
+        header=header(stamp, frame_id),
+        child_frame_id="base_link",
+        pose=t["geometry_msgs/msg/PoseWithCovariance"](
+            pose=t["geometry_msgs/msg/Pose"](
+                position=t["geometry_msgs/msg/Point"](x=pose.x, y=pose.y, z=0.0),
+                orientation=t["geometry_msgs/msg/Quaternion"](
+                    x=0.0, y=0.0, z=math.sin(pose.yaw / 2), w=math.cos(pose.yaw / 2)
+                ),
+            ),
+            covariance=cov,
+        ),
+        twist=t["geometry_msgs/msg/TwistWithCovariance"](
+            twist=t["geometry_msgs/msg/Twist"](
+                linear=vec(x=motion.v, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=motion.w)
+            ),
+            covariance=cov.copy(),
+        ),
+    )
+
+
+def odometry_pose(msg: Any) -> Pose2D:
+    p = msg.pose.pose
+    return Pose2D(p.position.x, p.position.y, 2.0 * math.atan2(p.orientation.z, p.orientation.w))
+
+
+def odometry_motion(msg: Any) -> Motion:
+    return Motion(msg.twist.twist.linear.x, msg.twist.twist.angular.z)
+
+
+def wheel_demand_msg(stamp: int, left: float, right: float, state: str) -> Any:
+    return new(
+        f"{PROJECT_PACKAGE}/msg/WheelDemand",
+        header=header(stamp, "base_link"),
+        left=float(left),
+        right=float(right),
+        state=state,
+    )
+
+
+def wheel_command_msg(
+    stamp: int,
+    mode: str,
+    demand: JoystickDemand,
+    demand_left: float,
+    demand_right: float,
+    left: float,
+    right: float,
+    force: tuple[float, float, float, float],
+    reason: str,
+) -> Any:
+    return new(
+        f"{PROJECT_PACKAGE}/msg/WheelCommand",
+        header=header(stamp, "base_link"),
+        mode=mode,
+        speed=float(demand.speed),
+        turn=float(demand.turn),
+        demand_left=float(demand_left),
+        demand_right=float(demand_right),
+        left=float(left),
+        right=float(right),
+        force=np.asarray(force, dtype=np.float32),
+        reason=reason,
+    )
+
+
+def field_msg(
+    stamp: int,
+    mode: str,
+    speed_actual: float,
+    turn_actual: float,
+    force: tuple[float, float, float, float],
+    layers: list[Any],
+) -> Any:
+    """arbiter/field from the arbiter's LayerField values (duck-typed: name, a, b, ...)."""
+    t = typestore().types
+    qo = t[f"{PROJECT_PACKAGE}/msg/QuadrantObstacle"]
+    lf = t[f"{PROJECT_PACKAGE}/msg/LayerField"]
+    return new(
+        f"{PROJECT_PACKAGE}/msg/Field",
+        header=header(stamp, "base_link"),
+        mode=mode,
+        speed_actual=float(speed_actual),
+        turn_actual=float(turn_actual),
+        force=np.asarray(force, dtype=np.float32),
+        layers=[
+            lf(
+                name=f.name,
+                z_min=float(f.z_min),
+                z_max=float(f.z_max),
+                a=float(f.a),
+                b=float(f.b),
+                e=float(f.e),
+                a_out=float(f.a_out),
+                b_out=float(f.b_out),
+                e_out=float(f.e_out),
+                quadrants=[
+                    qo(
+                        force=float(q.F),
+                        range=float(q.range),
+                        bearing=float(q.bearing),
+                        r_inner=float(q.r_in),
+                        r_outer=float(q.r_out),
+                    )
+                    for q in f.quadrants
+                ],
+            )
+            for f in layers
+        ],
+    )
+
+
+def sim_event_msg(
+    stamp: int,
+    kind: str,
+    t: float,
+    layer: str = "",
+    obstacle: str = "",
+    where: str = "",
+    in_view: bool = False,
+    x: float = 0.0,
+    y: float = 0.0,
+) -> Any:
+    return new(
+        f"{PROJECT_PACKAGE}/msg/SimEvent",
+        header=header(stamp, "world"),
+        kind=kind,
+        layer=layer,
+        obstacle=obstacle,
+        where=where,
+        in_view=bool(in_view),
+        x=float(x),
+        y=float(y),
+        t=float(t),
+    )
+
+
+__all__ = [
+    "ATTACHMENT",
+    "QUADRANTS",
+    "TOPICS",
+    "DecodeError",
+    "Envelope",
+    "decode",
+    "encode",
+    "header",
+    "new",
+    "schema",
+    "stamp_ns",
+    "typestore",
+]

@@ -1,0 +1,235 @@
+"""The thin shell every service shares: arguments, config, logging, signals, the bus.
+
+`forcefield <service> [--config FILE] [--set key=value ...]` and
+`python -m services.<service>` both end in `run_service`. A service is a function
+`main(ctx)` that loops on `ctx.bus.poll()` until `ctx.stopping`; its parameters are a
+`Params` dataclass that the bus serves at `forcefield/<chair>/params/<service>`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from shared.bus import DEFAULT_CHAIR_ID, DEFAULT_ZENOH_CONFIG, Bus, BusConfig
+from shared.config import (
+    DEFAULT_CHAIR,
+    REPO_ROOT,
+    ChairProfile,
+    ConfigError,
+    Params,
+    load_chair,
+    load_yaml,
+    parse_sets,
+)
+
+LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s"
+LOG_DATEFMT = "%Y-%m-%dT%H:%M:%S"
+
+
+def setup_logging(name: str, chair_id: str, level: str = "INFO") -> logging.Logger:
+    """One format for every process: time, level, service[chair], message."""
+    root = logging.getLogger()
+    if not any(getattr(h, "_forcefield", False) for h in root.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter(LOG_FORMAT, LOG_DATEFMT))
+        handler._forcefield = True  # type: ignore[attr-defined]
+        root.addHandler(handler)
+    root.setLevel(level)
+    return logging.getLogger(f"{name}[{chair_id}]")
+
+
+@dataclass
+class ServiceContext:
+    name: str
+    chair_id: str
+    chair: ChairProfile
+    params: Params
+    bus: Bus
+    log: logging.Logger
+    options: dict[str, Any]
+    args: argparse.Namespace
+    stop: threading.Event = field(default_factory=threading.Event)
+
+    @property
+    def stopping(self) -> bool:
+        return self.stop.is_set()
+
+    def sleep(self, seconds: float) -> None:
+        self.stop.wait(seconds)
+
+
+def common_parser(name: str, description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"forcefield {name}", description=description)
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="service config YAML (chair_id, chair, zenoh, connect, params, and service options)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter or option (repeatable); chair.* keys override"
+        " the chair profile, e.g. --set chair.drive.max_speed=0.8",
+    )
+    p.add_argument("--chair-id", help=f"chair id in every key (default {DEFAULT_CHAIR_ID})")
+    p.add_argument(
+        "--chair", type=Path, help=f"chair profile (default {DEFAULT_CHAIR.relative_to(REPO_ROOT)})"
+    )
+    p.add_argument(
+        "--zenoh",
+        type=Path,
+        help=f"Zenoh config file (default {DEFAULT_ZENOH_CONFIG.relative_to(REPO_ROOT)})",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (the router: default tcp/127.0.0.1:7447)",
+    )
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+@dataclass
+class Settings:
+    chair_id: str
+    chair: ChairProfile
+    bus: BusConfig
+    options: dict[str, Any]
+    param_sets: dict[str, Any]
+
+
+def resolve(
+    args: argparse.Namespace, params: Params, defaults: dict[str, Any] | None = None
+) -> Settings:
+    """Merge config file, --set and flags (later wins) and validate everything once."""
+    file_cfg: dict[str, Any] = {}
+    if args.config:
+        loaded = load_yaml(args.config)
+        if loaded is not None and not isinstance(loaded, dict):
+            raise ConfigError(f"{args.config}: expected a mapping at the top level")
+        file_cfg = loaded or {}
+    sets = parse_sets(args.set)
+    chair_sets = {k[len("chair.") :]: v for k, v in sets.items() if k.startswith("chair.")}
+    options: dict[str, Any] = dict(defaults or {})
+    param_sets: dict[str, Any] = dict(file_cfg.get("params") or {})
+    fields = set(params.as_dict())
+    for k, v in file_cfg.items():
+        if k not in ("params", "chair_id", "chair", "zenoh", "connect", "listen"):
+            options[k] = v
+    for k, v in sets.items():
+        if k.startswith("chair."):
+            continue
+        if k in fields:
+            param_sets[k] = v
+        elif k in options or k in ("chair_id",):
+            options[k] = v
+        else:
+            known = sorted(fields | set(options))
+            raise ConfigError(
+                f"--set {k}: unknown key (parameters and options: "
+                f"{', '.join(known) or 'none'}; chair.* for the chair profile)"
+            )
+    params.update(param_sets)
+    chair_id = (
+        args.chair_id
+        or options.pop("chair_id", None)
+        or file_cfg.get("chair_id")
+        or DEFAULT_CHAIR_ID
+    )
+    chair = load_chair(args.chair or file_cfg.get("chair"), chair_sets)
+    bus = BusConfig(
+        chair_id=str(chair_id),
+        zenoh_config=Path(args.zenoh or file_cfg.get("zenoh") or DEFAULT_ZENOH_CONFIG),
+        connect=tuple(args.connect or file_cfg.get("connect") or ()),
+        listen=tuple(args.listen or file_cfg.get("listen") or ()),
+    )
+    return Settings(str(chair_id), chair, bus, options, param_sets)
+
+
+def install_signal_handlers(stop: threading.Event) -> None:
+    def handler(signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def run_service(
+    name: str,
+    main: Callable[[ServiceContext], None],
+    params: Params,
+    argv: list[str] | None = None,
+    description: str = "",
+    add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
+    options: dict[str, Any] | None = None,
+) -> int:
+    """Parse, validate, join the bus, run `main(ctx)`, close cleanly. Returns the exit code."""
+    parser = common_parser(name, description)
+    if add_arguments:
+        add_arguments(parser)
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    install_signal_handlers(stop)
+    log = setup_logging(name, args.chair_id or DEFAULT_CHAIR_ID, args.log_level)
+    try:
+        settings = resolve(args, params, options)
+    except ConfigError as exc:
+        log.error("bad configuration: %s", exc)
+        return 2
+    log = logging.getLogger(f"{name}[{settings.chair_id}]")
+    bus = Bus(name, settings.bus, params, log)
+    log.info(
+        "%s starting: chair %s, profile %s (%s), zenoh %s",
+        name,
+        settings.chair_id,
+        settings.chair.name,
+        settings.chair.source,
+        settings.bus.endpoints(),
+    )
+    t0 = time.monotonic()
+    try:
+        with bus:
+            ctx = ServiceContext(
+                name,
+                settings.chair_id,
+                settings.chair,
+                params,
+                bus,
+                log,
+                settings.options,
+                args,
+                stop,
+            )
+            main(ctx)
+    except ConfigError as exc:
+        log.error("bad configuration: %s", exc)
+        return 2
+    except KeyboardInterrupt:
+        pass
+    log.info("%s stopped after %.1f s", name, time.monotonic() - t0)
+    return 0
+
+
+@dataclass
+class NoParams(Params):
+    """For services without run-time parameters."""

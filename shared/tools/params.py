@@ -1,0 +1,61 @@
+"""`forcefield params <service> [key=value ...]`: read or set a running service's parameters.
+
+Prints the service's parameters as JSON on stdout. A refused value prints the service's
+error on stderr and exits 1; no reply (service not running) exits 1 too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+
+import zenoh
+
+from shared.bus import key
+from shared.config import ConfigError, parse_sets
+from shared.tools.common import add_bus_arguments, tool_zenoh_config
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="forcefield params", description=__doc__)
+    p.add_argument("service")
+    p.add_argument("sets", nargs="*", metavar="key=value")
+    p.add_argument("--timeout", type=float, default=2.0)
+    add_bus_arguments(p)
+    args = p.parse_intermixed_args(argv)
+    try:
+        changes = parse_sets(args.sets)
+    except ConfigError as exc:
+        print(f"forcefield params: {exc}", file=sys.stderr)
+        return 2
+    payload = json.dumps(changes) if changes else None
+    k = key(args.chair_id, f"params/{args.service}")
+    try:
+        session = zenoh.open(tool_zenoh_config(args))
+    except zenoh.ZError as exc:
+        print(f"forcefield params: cannot reach the router: {exc}", file=sys.stderr)
+        return 1
+    with session:
+        replies = list(session.get(k, payload=payload, timeout=args.timeout))
+    if not replies:
+        print(
+            f"forcefield params: no reply from {args.service!r} on chair {args.chair_id}"
+            f" within {args.timeout} s (is it running? see `forcefield status`)",
+            file=sys.stderr,
+        )
+        return 1
+    rep = replies[0]
+    if rep.ok is not None:
+        print(json.dumps(json.loads(rep.ok.payload.to_bytes()), indent=2, sort_keys=True))
+        return 0
+    body = rep.err.payload.to_bytes().decode(errors="replace")
+    with contextlib.suppress(json.JSONDecodeError, AttributeError):
+        body = json.loads(body).get("error", body)
+    print(f"forcefield params: {args.service} refused: {body}", file=sys.stderr)
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

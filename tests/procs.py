@@ -1,0 +1,114 @@
+"""Fixtures for tests that start real processes with real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import zenoh
+
+from shared.bus import BusConfig, key
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Stack:
+    """Processes of one test, all on one router port and one chair id; all killed at the end."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.chair_id = f"t{os.getpid()}x{self.port}"
+        self.tmp = tmp
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.session: zenoh.Session | None = None
+
+    def start(self, name: str, *args: str, alias: str | None = None) -> subprocess.Popen:
+        alias = alias or name
+        common = ["--chair-id", self.chair_id]
+        if name == "router":
+            common += ["--listen", self.endpoint]
+        else:
+            common += ["--connect", self.endpoint]
+        log = open(self.tmp / f"{alias}.log", "ab")  # noqa: SIM115 - closed with the process
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "shared.cli", name, *common, *args],
+            cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+        )
+        self.procs[alias] = proc
+        return proc
+
+    def log(self, alias: str) -> str:
+        return (self.tmp / f"{alias}.log").read_text(errors="replace")
+
+    def client(self) -> zenoh.Session:
+        if self.session is None:
+            self.session = zenoh.open(BusConfig(chair_id=self.chair_id,
+                                                connect=(self.endpoint,)).zenoh())
+        return self.session
+
+    def key(self, topic: str) -> str:
+        return key(self.chair_id, topic)
+
+    def alive(self) -> set[str]:
+        return {
+            str(r.ok.key_expr).rsplit("/", 1)[-1]
+            for r in self.client().liveliness().get(self.key("alive/*"), timeout=1.0)
+            if r.ok is not None
+        }
+
+    def wait_alive(self, *names: str, timeout: float = 15.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if set(names) <= self.alive():
+                return
+            for n, p in self.procs.items():
+                if p.poll() is not None:
+                    raise AssertionError(f"{n} exited with {p.returncode}:\n{self.log(n)}")
+            time.sleep(0.05)
+        raise AssertionError(f"not alive after {timeout} s: {set(names) - self.alive()}")
+
+    def params(self, service: str, changes: dict | None = None) -> tuple[bool, dict]:
+        payload = json.dumps(changes) if changes else None
+        replies = list(self.client().get(self.key(f"params/{service}"), payload=payload,
+                                         timeout=2.0))
+        assert replies, f"no reply from {service}"
+        r = replies[0]
+        if r.ok is not None:
+            return True, json.loads(r.ok.payload.to_bytes())
+        return False, json.loads(r.err.payload.to_bytes())
+
+    def stop(self, alias: str, sig: int = signal.SIGTERM, timeout: float = 5.0) -> int:
+        p = self.procs[alias]
+        if p.poll() is None:
+            p.send_signal(sig)
+        return p.wait(timeout)
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.wait(3)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+

@@ -1,0 +1,147 @@
+"""The foundation across process boundaries: router + services as real processes."""
+
+from __future__ import annotations
+
+import queue
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from shared import messages
+from shared.messages import Envelope
+from shared.types import JoystickDemand
+from tests.procs import REPO, Stack
+
+
+def _publish_joystick(stack: Stack, demand: JoystickDemand, seq: int) -> None:
+    payload = messages.encode("joystick", messages.joy(demand, time.time_ns()))
+    env = Envelope(seq, time.time_ns(), b"test-joystick-00")
+    stack.client().put(stack.key("joystick"), payload, attachment=env.pack())
+
+
+def test_a_joystick_message_crosses_router_and_arbiter(stack: Stack) -> None:
+    stack.start("router")
+    stack.start("arbiter", "--set", "mode=none")
+    stack.wait_alive("router", "arbiter")
+    got: queue.Queue = queue.Queue()
+    sub = stack.client().declare_subscriber(
+        stack.key("arbiter/command"), lambda s: got.put(s.payload.to_bytes()))
+    time.sleep(0.3)
+    for seq in range(1, 11):
+        _publish_joystick(stack, JoystickDemand(speed=0.5, turn=0.0, source="test"), seq)
+        time.sleep(0.02)
+    deadline = time.monotonic() + 3
+    moving = None
+    while time.monotonic() < deadline:
+        cmd = messages.decode("arbiter/command", got.get(timeout=3))
+        if cmd.left > 0:
+            moving = cmd
+            break
+    sub.undeclare()
+    assert moving is not None, "no command with the joystick's demand came back"
+    # mode none: v = 0.5 * max_speed 1.2 = 0.6 m/s on both wheels (eqs 3-4 with w = 0)
+    assert abs(moving.left - 0.6) < 1e-5 and abs(moving.right - 0.6) < 1e-5
+    assert moving.mode == "none"
+
+
+def test_liveliness_token_vanishes_when_a_service_is_killed(stack: Stack) -> None:
+    stack.start("router")
+    stack.start("arbiter")
+    stack.wait_alive("arbiter")
+    events: queue.Queue = queue.Queue()
+    stack.client().liveliness().declare_subscriber(
+        stack.key("alive/arbiter"), lambda s: events.put((s.kind, time.monotonic())))
+    time.sleep(0.2)
+    t_kill = time.monotonic()
+    stack.procs["arbiter"].send_signal(signal.SIGKILL)
+    kind, t_gone = events.get(timeout=5)
+    while kind != messages_kind_delete():
+        kind, t_gone = events.get(timeout=5)
+    latency_ms = (t_gone - t_kill) * 1e3
+    print(f"liveliness token gone {latency_ms:.1f} ms after SIGKILL")
+    assert "arbiter" not in stack.alive()
+
+
+def messages_kind_delete():  # noqa: ANN201
+    import zenoh
+
+    return zenoh.SampleKind.DELETE
+
+
+def test_parameters_set_over_the_queryable_take_effect_and_bad_ones_are_refused(
+    stack: Stack,
+) -> None:
+    stack.start("router")
+    stack.start("arbiter")
+    stack.wait_alive("arbiter")
+    ok, current = stack.params("arbiter")
+    assert ok and current["mode"] == "dlaff3d"
+    ok, body = stack.params("arbiter", {"mode": "none"})
+    assert ok and body["mode"] == "none"
+    ok, body = stack.params("arbiter", {"mode": "warp-drive"})
+    assert not ok and "mode" in body["error"]
+    ok, body = stack.params("arbiter", {"no_such_key": 1})
+    assert not ok and "no_such_key" in body["error"]
+    ok, body = stack.params("arbiter", {"joystick_timeout": -1})
+    assert not ok and "joystick_timeout" in body["error"]
+    ok, current = stack.params("arbiter")
+    assert current["mode"] == "none", "a refused set must not change anything"
+    # the new mode acts: a command now carries mode none
+    got: queue.Queue = queue.Queue()
+    sub = stack.client().declare_subscriber(stack.key("arbiter/command"),
+                                            lambda s: got.put(s.payload.to_bytes()))
+    cmd = messages.decode("arbiter/command", got.get(timeout=3))
+    sub.undeclare()
+    assert cmd.mode == "none"
+
+
+def test_params_cli_reads_sets_and_refuses(stack: Stack) -> None:
+    stack.start("router")
+    stack.start("arbiter")
+    stack.wait_alive("arbiter")
+    base = [sys.executable, "-m", "shared.cli", "params", "arbiter", "--chair-id",
+            stack.chair_id, "--connect", stack.endpoint]
+    r = subprocess.run(base + ["mode=dlaff2d"], cwd=REPO, capture_output=True, text=True,
+                       timeout=20)
+    assert r.returncode == 0, r.stderr
+    assert '"mode": "dlaff2d"' in r.stdout
+    r = subprocess.run(base + ["mode=bogus"], cwd=REPO, capture_output=True, text=True,
+                       timeout=20)
+    assert r.returncode == 1 and "mode" in r.stderr and "bogus" in r.stderr
+
+
+def test_undecodable_payloads_are_counted_not_fatal(stack: Stack) -> None:
+    stack.start("router")
+    stack.start("arbiter")
+    stack.wait_alive("arbiter")
+    rng = np.random.default_rng(1)
+    for i in range(200):
+        stack.client().put(stack.key("joystick"), rng.bytes(int(rng.integers(0, 64))),
+                           attachment=Envelope(i + 1, 0, b"x" * 16).pack())
+    stack.client().put(stack.key("joystick"), b"\x00\x01", attachment=b"short")
+    time.sleep(0.5)
+    replies = list(stack.client().get(stack.key("stats/arbiter"), timeout=2.0))
+    import json
+
+    body = json.loads(replies[0].ok.payload.to_bytes())
+    assert body["topics"]["joystick"]["decode_errors"] == 201
+    assert stack.procs["arbiter"].poll() is None
+
+
+def test_sigterm_and_sigint_exit_zero_within_two_seconds(stack: Stack) -> None:
+    stack.start("router")
+    stack.start("arbiter", alias="a1")
+    stack.start("arbiter", alias="a2")
+    stack.wait_alive("router", "arbiter")
+    time.sleep(0.5)
+    for alias, sig in (("a1", signal.SIGTERM), ("a2", signal.SIGINT)):
+        t0 = time.monotonic()
+        rc = stack.stop(alias, sig, timeout=5)
+        assert rc == 0, stack.log(alias)
+        assert time.monotonic() - t0 < 2.0
+    t0 = time.monotonic()
+    assert stack.stop("router") == 0
+    assert time.monotonic() - t0 < 2.0
