@@ -1,0 +1,73 @@
+"""Benchmark of the arbiter core: one `arbitrate` on realistic layered ranges.
+
+The figure to reach (design brief) is under 0.2 ms per step, median.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from services.arbiter.dlaff import arbitrate
+from shared.config import ChairProfile, load_chair
+from shared.types import JoystickDemand, LayeredRanges, LayerRanges, Motion
+
+
+def corridor_layers(chair: ChairProfile, bins: int = 180, seed: int = 0) -> LayeredRanges:
+    """A 1.2 m corridor with a desk 1.1 m ahead at body height, as perception would give:
+    the LIDAR sees 270 degrees at the legs, the depth camera only its forward cone."""
+    rng = np.random.default_rng(seed)
+    inc = 2.0 * np.pi / bins
+    t = -np.pi + (np.arange(bins) + 0.5) * inc
+    with np.errstate(divide="ignore"):
+        walls = np.abs(0.6 / np.sin(t))
+    walls = np.where(walls > chair.perception.max_range, np.inf, walls)
+    lidar_seen = np.abs(t) <= np.radians(chair.lidar.fov_deg / 2.0)
+    camera_seen = np.abs(t) <= np.radians(chair.depth.hfov_deg / 2.0 + 5.0)
+    scan = np.where(lidar_seen, walls + rng.normal(0.0, 0.01, bins), np.nan)
+    with np.errstate(divide="ignore"):
+        desk = np.where(np.cos(t) > 0, 1.1 / np.cos(t), np.inf)
+    body = np.where(camera_seen, np.minimum(walls, desk), np.nan)
+    head = np.where(camera_seen, walls, np.nan)
+    legs = np.where(camera_seen, np.fmin(scan, walls), scan)
+    names = [lp.name for lp in chair.layers]
+    data = dict(zip(names, (legs, body, head), strict=False))
+    layers = tuple(
+        LayerRanges(lp.name, lp.z_min, lp.z_max, data[lp.name].astype(np.float32))
+        for lp in chair.layers[:3]
+    ) + (LayerRanges("scan", 0.2, 0.3, scan.astype(np.float32)),)
+    return LayeredRanges(0, -np.pi, inc, layers)
+
+
+def _time(fn, repeats: int) -> np.ndarray:
+    for _ in range(50):
+        fn()
+    out = np.empty(repeats)
+    clock = time.perf_counter_ns
+    for i in range(repeats):
+        t0 = clock()
+        fn()
+        out[i] = clock() - t0
+    return out / 1e6
+
+
+def bench_arbiter(repeats: int = 2000) -> dict:
+    """Median and p99 of `arbitrate` (dlaff3d, 4 perception layers x 180 bins), ms."""
+    chair = load_chair()
+    layers = corridor_layers(chair)
+    demand = JoystickDemand(speed=0.6, turn=0.2)
+    motion = Motion(v=0.55, w=0.25)
+    ms3 = _time(lambda: arbitrate(demand, layers, motion, chair, "dlaff3d"), repeats)
+    ms2 = _time(lambda: arbitrate(demand, layers, motion, chair, "dlaff2d"), repeats)
+    return {
+        "arbiter_ms": float(np.median(ms3)),
+        "arbiter_p99_ms": float(np.percentile(ms3, 99)),
+        "arbiter_2d_ms": float(np.median(ms2)),
+        "arbiter_bins": layers.bins,
+        "arbiter_layers": len(layers.layers),
+    }
+
+
+if __name__ == "__main__":
+    print(bench_arbiter())
