@@ -196,7 +196,11 @@ def _frame_type(frame: Frame) -> int:
 def _fields(frame: Frame) -> tuple[int, ...]:
     """The frame's payload as the integers on the wire (without seq)."""
     if isinstance(frame, JoystickFrame):
-        return (_axis_raw(frame.x, "x"), _axis_raw(frame.y, "y"), _uint(frame.buttons, 16, "buttons"))
+        return (
+            _axis_raw(frame.x, "x"),
+            _axis_raw(frame.y, "y"),
+            _uint(frame.buttons, 16, "buttons"),
+        )
     if isinstance(frame, MotorDemandFrame):
         return (
             _speed_raw(frame.left, "motor demand left"),
@@ -256,12 +260,16 @@ def decode_frame(data: bytes | bytearray | memoryview) -> Frame:
     """Decode exactly one binary frame; raise a `BridgeError` subclass saying what is wrong."""
     data = bytes(data)
     if data[:2] != SYNC:
-        raise BadSyncError(f"bridge frame: expected sync AA 55, got {data[:2].hex(' ') or 'nothing'}")
+        raise BadSyncError(
+            f"bridge frame: expected sync AA 55, got {data[:2].hex(' ') or 'nothing'}"
+        )
     if len(data) < HEADER_LEN:
         raise TruncatedError(f"bridge frame: {len(data)} bytes, a header needs {HEADER_LEN}")
     ftype, length, seq = _HEADER.unpack_from(data, 2)
     if length > MAX_PAYLOAD:
-        raise BadLengthError(f"bridge frame type 0x{ftype:02x} seq {seq}: length {length} > {MAX_PAYLOAD}")
+        raise BadLengthError(
+            f"bridge frame type 0x{ftype:02x} seq {seq}: length {length} > {MAX_PAYLOAD}"
+        )
     total = HEADER_LEN + length + CRC_LEN
     if len(data) < total:
         raise TruncatedError(
@@ -297,7 +305,7 @@ def _decode_checked(buf: bytes | bytearray, j: int, ftype: int, length: int, seq
 
 
 def encode_text(frame: Frame) -> bytes:
-    """The text line for `frame`, e.g. b'J,7,0,16384,1*4C2A\\n'."""
+    """The text line for `frame`, e.g. b'J,7,0,16384,1*69C3\\n'."""
     ftype = _frame_type(frame)
     seq = _uint(frame.seq, 16, "seq")
     body = ",".join([_TEXT_LETTER[ftype], str(seq), *map(str, _fields(frame))]).encode("ascii")
@@ -308,7 +316,9 @@ def decode_text(line: bytes | bytearray | str) -> Frame:
     """Decode one text line (with or without its '\\n'); raise a `BridgeError` subclass."""
     if isinstance(line, bytes | bytearray):
         if _NOT_TEXT.search(line.rstrip(b"\n")):
-            raise BadTextError(f"bridge text line: non-printable bytes in {bytes(line)[:MAX_LINE]!r}")
+            raise BadTextError(
+                f"bridge text line: non-printable bytes in {bytes(line)[:MAX_LINE]!r}"
+            )
         text = line.decode("ascii")
     else:
         text = line
@@ -317,7 +327,9 @@ def decode_text(line: bytes | bytearray | str) -> Frame:
         raise BadLengthError(f"bridge text line: {len(text) + 1} characters > {MAX_LINE}")
     m = _TEXT_LINE.fullmatch(text)
     if m is None:
-        raise BadTextError(f"bridge text line: expected <J|M|S|H>,<seq>,...*<crc hex>, got {text!r}")
+        raise BadTextError(
+            f"bridge text line: expected <J|M|S|H>,<seq>,...*<crc hex>, got {text!r}"
+        )
     letter, seq_s, rest, crc_s = m.groups()
     body = text[: text.index("*")].encode("ascii")
     got = crc16(body)
@@ -364,9 +376,8 @@ class FrameParser:
 
     def reset(self) -> None:
         """Forget pending bytes (e.g. after a reconnect); a partial frame counts as truncated."""
-        if self._buf:
-            if _START.match(self._buf) or self._buf in (b"\xaa", b"J", b"M", b"S", b"H"):
-                self.counters["truncated"] += 1
+        if self._buf:  # it only ever holds the start of a message
+            self.counters["truncated"] += 1
             self.counters["resync_bytes"] += len(self._buf)
             self._buf.clear()
 
@@ -388,10 +399,8 @@ class FrameParser:
             j = m.start()
             c["resync_bytes"] += j - i
             i = j
-            if buf[j] == 0xAA:
-                step = self._binary(buf, j, n, out)
-            else:
-                step = self._text(buf, j, n, out)
+            binary = buf[j] == 0xAA
+            step = self._binary(buf, j, n, out) if binary else self._text(buf, j, n, out)
             if step == 0:
                 break  # wait for more bytes
             i = j + step
@@ -415,7 +424,7 @@ class FrameParser:
         try:
             out.append(_decode_checked(buf, j, ftype, length, seq))
         except BadCrcError:
-            cut = _START.search(buf, j + 2, j + total) is not None
+            cut = _START.search(buf, j + 2, min(n, j + total + 1)) is not None
             c["truncated" if cut else "bad_crc"] += 1
             c["resync_bytes"] += 1
             return 1

@@ -51,13 +51,13 @@ def wrap_angle(a: float) -> float:
 
 def compose(a: Pose2D, b: Pose2D) -> Pose2D:
     """The pose `b` (given in the frame of `a`) in the frame `a` is given in."""
-    (x, y), = transform_points(a, [(b.x, b.y)])
+    ((x, y),) = transform_points(a, [(b.x, b.y)])
     return Pose2D(float(x), float(y), wrap_angle(a.yaw + b.yaw))
 
 
 def inverse(p: Pose2D) -> Pose2D:
     """The pose whose composition with `p` is the identity."""
-    (x, y), = rotate_points([(-p.x, -p.y)], -p.yaw)
+    ((x, y),) = rotate_points([(-p.x, -p.y)], -p.yaw)
     return Pose2D(float(x), float(y), wrap_angle(-p.yaw))
 
 
@@ -102,16 +102,19 @@ def points_in_polygon(pts: ArrayLike2, poly: ArrayLike2) -> np.ndarray:
 
 def point_segment_distance(pts: ArrayLike2, a: ArrayLike2, b: ArrayLike2) -> np.ndarray:
     """Distances from every point (N, 2) to every segment a[j]-b[j] (M, 2): shape (N, M)."""
-    p = as_points(pts).reshape(-1, 2)
-    a = as_points(a).reshape(-1, 2)
-    b = as_points(b).reshape(-1, 2)
-    ab = b - a  # (M, 2)
-    ap = p[:, None, :] - a[None, :, :]  # (N, M, 2)
-    len2 = np.sum(ab * ab, axis=-1)
-    t = np.sum(ap * ab[None], axis=-1) / np.where(len2 > _EPS, len2, 1.0)
-    t = np.clip(t, 0.0, 1.0)
-    closest = a[None] + t[..., None] * ab[None]
-    return np.linalg.norm(p[:, None, :] - closest, axis=-1)
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 2)
+    abx = b[:, 0] - a[:, 0]
+    aby = b[:, 1] - a[:, 1]
+    apx = p[:, 0, None] - a[:, 0]
+    apy = p[:, 1, None] - a[:, 1]
+    len2 = abx * abx + aby * aby
+    t = (apx * abx + aby * apy) / np.where(len2 > _EPS, len2, 1.0)
+    np.clip(t, 0.0, 1.0, out=t)
+    dx = apx - t * abx
+    dy = apy - t * aby
+    return np.sqrt(dx * dx + dy * dy)
 
 
 def points_to_polygon_edges(pts: ArrayLike2, poly: ArrayLike2) -> np.ndarray:
@@ -127,8 +130,9 @@ def _orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     )
 
 
-def segments_intersect(p1: ArrayLike2, p2: ArrayLike2, q1: ArrayLike2, q2: ArrayLike2
-                       ) -> np.ndarray:
+def segments_intersect(
+    p1: ArrayLike2, p2: ArrayLike2, q1: ArrayLike2, q2: ArrayLike2
+) -> np.ndarray:
     """Whether segment p1[i]-p2[i] (N) meets segment q1[j]-q2[j] (M), touching included: (N, M)."""
     p1 = as_points(p1).reshape(-1, 1, 2)
     p2 = as_points(p2).reshape(-1, 1, 2)
@@ -151,14 +155,17 @@ def segments_intersect(p1: ArrayLike2, p2: ArrayLike2, q1: ArrayLike2, q2: Array
         )
 
     touch = (
-        on_seg(q1, q2, p1, d1) | on_seg(q1, q2, p2, d2) | on_seg(p1, p2, q1, d3)
+        on_seg(q1, q2, p1, d1)
+        | on_seg(q1, q2, p2, d2)
+        | on_seg(p1, p2, q1, d3)
         | on_seg(p1, p2, q2, d4)
     )
     return proper | touch
 
 
-def segment_intersection(p1: ArrayLike2, p2: ArrayLike2, q1: ArrayLike2, q2: ArrayLike2
-                         ) -> tuple[np.ndarray, np.ndarray]:
+def segment_intersection(
+    p1: ArrayLike2, p2: ArrayLike2, q1: ArrayLike2, q2: ArrayLike2
+) -> tuple[np.ndarray, np.ndarray]:
     """Parameters (t, u), each (N, M), with p1 + t (p2 - p1) = q1 + u (q2 - q1).
 
     NaN where the segments are parallel. The segments meet at a point when both t

@@ -118,9 +118,14 @@ class Settings:
     param_sets: dict[str, Any]
 
 
+ParamsSource = Params | Callable[[ChairProfile], Params]
+
+
 def resolve(
-    args: argparse.Namespace, params: Params, defaults: dict[str, Any] | None = None
-) -> Settings:
+    args: argparse.Namespace,
+    params_source: ParamsSource,
+    defaults: dict[str, Any] | None = None,
+) -> tuple[Settings, Params]:
     """Merge config file, --set and flags (later wins) and validate everything once."""
     file_cfg: dict[str, Any] = {}
     if args.config:
@@ -132,6 +137,8 @@ def resolve(
     chair_sets = {k[len("chair.") :]: v for k, v in sets.items() if k.startswith("chair.")}
     options: dict[str, Any] = dict(defaults or {})
     param_sets: dict[str, Any] = dict(file_cfg.get("params") or {})
+    chair = load_chair(args.chair or file_cfg.get("chair"), chair_sets)
+    params = params_source if isinstance(params_source, Params) else params_source(chair)
     fields = set(params.as_dict())
     for k, v in file_cfg.items():
         if k not in ("params", "chair_id", "chair", "zenoh", "connect", "listen"):
@@ -156,14 +163,13 @@ def resolve(
         or file_cfg.get("chair_id")
         or DEFAULT_CHAIR_ID
     )
-    chair = load_chair(args.chair or file_cfg.get("chair"), chair_sets)
     bus = BusConfig(
         chair_id=str(chair_id),
         zenoh_config=Path(args.zenoh or file_cfg.get("zenoh") or DEFAULT_ZENOH_CONFIG),
         connect=tuple(args.connect or file_cfg.get("connect") or ()),
         listen=tuple(args.listen or file_cfg.get("listen") or ()),
     )
-    return Settings(str(chair_id), chair, bus, options, param_sets)
+    return Settings(str(chair_id), chair, bus, options, param_sets), params
 
 
 def install_signal_handlers(stop: threading.Event) -> None:
@@ -177,7 +183,7 @@ def install_signal_handlers(stop: threading.Event) -> None:
 def run_service(
     name: str,
     main: Callable[[ServiceContext], None],
-    params: Params,
+    params: ParamsSource,
     argv: list[str] | None = None,
     description: str = "",
     add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
@@ -192,7 +198,7 @@ def run_service(
     install_signal_handlers(stop)
     log = setup_logging(name, args.chair_id or DEFAULT_CHAIR_ID, args.log_level)
     try:
-        settings = resolve(args, params, options)
+        settings, params = resolve(args, params, options)
     except ConfigError as exc:
         log.error("bad configuration: %s", exc)
         return 2

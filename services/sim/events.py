@@ -1,0 +1,469 @@
+"""Run bookkeeping as the brief defines it: collisions, clearance, goal, drop, no progress.
+
+Pure: the physics feeds contact starts and ends and the chair's pose with the sim time;
+nothing here reads a clock or touches pymunk.
+
+Definitions (the brief's "What a run measures", with the readings adopted here):
+- A collision is the start of contact between a chair layer's footprint and an obstacle
+  whose z band overlaps the layer's band. A contact with an obstacle that starts while
+  another layer still touches it, or less than `merge_s` (1 s) after the last contact
+  with it ended, belongs to the same collision (one wall scraped twice is one collision;
+  the key is the obstacle, the layer recorded is the one that touched first).
+- Where on the chair: the contact point in the body frame is `front` when x is within
+  0.1 m of the layer footprint's largest x, `rear` within 0.1 m of its smallest x, else
+  `side`.
+- In view: the contact point, at any height in the overlap of the layer's and the
+  obstacle's bands, lies in the depth camera's frustum (horizontal and vertical fov, depth
+  within its range), or in the LIDAR's fov and range at its mount when the obstacle's band
+  contains the LIDAR height.
+- Completed: f1 inside the goal circle within the time limit, at rest there (|v| below
+  `REST_V`, |w| below `REST_W`) for `SETTLE_S` (0.5 s): a driver "reaches" a desk or a
+  door by stopping at it, and the contacts on the way in count. The run's time is when
+  the chair came to rest. Without a motion (the monitor used alone) entering the goal is
+  enough. Not completed: the time
+  limit passes, a drive wheel is over a floor region more than `drop_depth` (0.04 m) below
+  the floor, or no progress: over the last `no_progress_s` (10 s) f1 never got
+  `progress_m` (0.1 m) or further from where it was at the start of that window
+  (sampled every 0.1 s; turning on the spot or rocking in place is no progress).
+- Minimum clearance per layer: the smallest distance between the layer's footprint and any
+  obstacle whose band overlaps it, over the run; 0 on contact.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from services.sim.scenario import Obstacle, Scenario
+from shared.config import ChairProfile, LayerProfile, Mount
+from shared.geometry import (
+    point_segment_distance,
+    points_in_polygon,
+    polygon_edges,
+    segments_intersect,
+    transform_points,
+)
+from shared.types import CollisionEvent, Motion, Pose2D
+
+MERGE_S = 1.0
+NO_PROGRESS_S = 10.0
+PROGRESS_M = 0.1
+PROGRESS_SAMPLE_S = 0.1
+DROP_DEPTH = 0.04
+WHERE_MARGIN = 0.1
+VIEW_HEIGHT_SAMPLES = 5
+
+
+@dataclass(frozen=True)
+class RunEvent:
+    """A run-level event: `goal`, `drop`, `time_limit` or `no_progress`."""
+
+    t: float
+    kind: str
+    detail: str = ""
+    point: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """What a run measured so far (final once `ended`)."""
+
+    completed: bool
+    reason: str  # running, goal, time_limit, drop, no_progress
+    time_s: float
+    collisions: list[CollisionEvent] = field(default_factory=list)
+    min_clearance: dict[str, float] = field(default_factory=dict)
+    ended: bool = False
+    distance_m: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready (the `trial` run fields; an unmeasured clearance is null)."""
+        return {
+            "completed": self.completed,
+            "reason": self.reason,
+            "time_s": round(self.time_s, 4),
+            "collisions": [
+                {
+                    "t": round(c.t, 4),
+                    "layer": c.layer,
+                    "obstacle": c.obstacle,
+                    "where": c.where,
+                    "in_view": c.in_view,
+                    "point": [round(c.point[0], 4), round(c.point[1], 4)],
+                }
+                for c in self.collisions
+            ],
+            "min_clearance": {
+                k: (round(v, 4) if math.isfinite(v) else None)
+                for k, v in self.min_clearance.items()
+            },
+            "distance_m": round(self.distance_m, 4),
+        }
+
+
+def bands_overlap(a_min: float, a_max: float, b_min: float, b_max: float) -> bool:
+    """Open-interval overlap: bands that only touch (desk top at 0.70 on legs to 0.45) do not."""
+    return a_min < b_max and b_min < a_max
+
+
+def classify_where(layer: LayerProfile, x_body: float, margin: float = WHERE_MARGIN) -> str:
+    """front / rear / side of the contact point along the layer footprint's x extent."""
+    if not layer.footprint:
+        return "side"
+    xs = [x for poly in layer.footprint for x, _ in poly]
+    if x_body > max(xs) - margin:
+        return "front"
+    if x_body < min(xs) + margin:
+        return "rear"
+    return "side"
+
+
+def _rpy_matrix(mount: Mount) -> np.ndarray:
+    """Sensor -> body rotation, ROS roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll)).
+
+    Positive pitch tilts the sensor's x axis down (Ry maps x to (cos, 0, -sin)).
+    """
+    r, p, y = (math.radians(v) for v in mount.rpy_deg)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return rz @ ry @ rx
+
+
+def camera_sees(chair: ChairProfile, pts_body: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
+    """Per body-frame point (N, 2): is it in the depth camera's frustum at some z in [z_lo, z_hi]?"""
+    cam = chair.depth
+    pts = np.asarray(pts_body, dtype=np.float64).reshape(-1, 2)
+    zs = np.linspace(z_lo, z_hi, VIEW_HEIGHT_SAMPLES)
+    p3 = np.empty((len(pts), len(zs), 3))
+    p3[..., 0] = pts[:, None, 0]
+    p3[..., 1] = pts[:, None, 1]
+    p3[..., 2] = zs[None, :]
+    rel = p3 - np.asarray(cam.mount.xyz)
+    pc = rel @ _rpy_matrix(cam.mount)  # body -> camera: R^T applied to each row
+    depth = pc[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h_ok = np.abs(pc[..., 1]) <= depth * math.tan(math.radians(cam.hfov_deg) / 2.0)
+        v_ok = np.abs(pc[..., 2]) <= depth * math.tan(math.radians(cam.vfov_deg) / 2.0)
+    r_ok = (depth >= cam.range_min) & (depth <= cam.range_max)
+    return np.any(h_ok & v_ok & r_ok, axis=1)
+
+
+def lidar_sees(chair: ChairProfile, pts_body: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
+    """Per body-frame point: in the LIDAR's fov and range, with its height inside [z_lo, z_hi]."""
+    lid = chair.lidar
+    pts = np.asarray(pts_body, dtype=np.float64).reshape(-1, 2)
+    h = lid.mount.xyz[2]
+    if not (z_lo <= h <= z_hi):
+        return np.zeros(len(pts), dtype=bool)
+    rel = pts - np.asarray(lid.mount.xyz[:2])
+    rng = np.hypot(rel[:, 0], rel[:, 1])
+    bearing = np.arctan2(rel[:, 1], rel[:, 0]) - math.radians(lid.mount.rpy_deg[2])
+    bearing = (bearing + math.pi) % (2.0 * math.pi) - math.pi
+    in_fov = np.abs(bearing) <= math.radians(lid.fov_deg) / 2.0
+    return in_fov & (rng >= lid.range_min) & (rng <= lid.range_max)
+
+
+class ClearanceGauge:
+    """Distance from each layer's footprint to the nearest obstacle in its band, vectorised.
+
+    For disjoint shapes the nearest pair is a vertex of one against an edge of the other,
+    so two distance matrices per layer are enough: footprint vertices to obstacle edges,
+    and obstacle vertices (circles: centres, less the radius) to footprint edges. Overlap
+    is tested only when asked (`overlap_test`); the physics already knows its contacts.
+    """
+
+    def __init__(self, chair: ChairProfile, obstacles: Sequence[Obstacle]) -> None:
+        self._layers: list[tuple[str, dict[str, Any]]] = []
+        for lp in chair.layers:
+            polys = [np.asarray(p, dtype=np.float64) for p in lp.footprint]
+            if not polys:
+                continue
+            band = [o for o in obstacles if bands_overlap(lp.z_min, lp.z_max, o.z_min, o.z_max)]
+            pol = [np.asarray(o.polygon, dtype=np.float64) for o in band if o.kind != "circle"]
+            circ = [o for o in band if o.kind == "circle"]
+            d: dict[str, Any] = {
+                "polys": polys,
+                "verts": np.concatenate(polys),
+                "starts": np.concatenate([polygon_edges(p)[0] for p in polys]),
+                "ends": np.concatenate([polygon_edges(p)[1] for p in polys]),
+                "o_polys": pol,
+            }
+            pts = [np.zeros((0, 2))]
+            radii = [np.zeros(0)]
+            if pol:
+                d["o_starts"] = np.concatenate([polygon_edges(p)[0] for p in pol])
+                d["o_ends"] = np.concatenate([polygon_edges(p)[1] for p in pol])
+                pts.append(d["o_starts"])
+                radii.append(np.zeros(len(d["o_starts"])))
+            if circ:
+                pts.append(np.array([o.center for o in circ], dtype=np.float64))
+                radii.append(np.array([o.radius for o in circ], dtype=np.float64))
+            d["o_points"] = np.concatenate(pts)
+            d["o_radii"] = np.concatenate(radii)
+            d["n_poly_points"] = len(d["o_points"]) - len(circ)
+            self._layers.append((lp.name, d))
+
+    @property
+    def layers(self) -> list[str]:
+        return [name for name, _ in self._layers]
+
+    def measure(
+        self, pose: Pose2D, *, overlap_test: bool = True, skip: Iterable[str] = ()
+    ) -> dict[str, float]:
+        """Clearance per layer at `pose` (inf when the layer's band holds no obstacle).
+
+        Layers in `skip` are left out (the caller knows they touch something).
+        """
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        rot = np.array([[c, s], [-s, c]])  # row vectors: p @ rot = R p
+        off = np.array([pose.x, pose.y])
+        skip = set(skip)
+        out = {}
+        for name, d in self._layers:
+            if name not in skip:
+                out[name] = self._layer(d, rot, off, overlap_test)
+        return out
+
+    @staticmethod
+    def _layer(d: dict[str, Any], rot: np.ndarray, off: np.ndarray, overlap_test: bool) -> float:
+        if len(d["o_points"]) == 0:
+            return math.inf
+        verts = d["verts"] @ rot + off
+        starts = d["starts"] @ rot + off
+        ends = d["ends"] @ rot + off
+        best = float(
+            (point_segment_distance(d["o_points"], starts, ends).min(axis=1) - d["o_radii"]).min()
+        )
+        if "o_starts" in d:
+            best = min(best, float(point_segment_distance(verts, d["o_starts"], d["o_ends"]).min()))
+        if best <= 0.0:
+            return 0.0
+        if overlap_test:
+            if (
+                "o_starts" in d
+                and segments_intersect(starts, ends, d["o_starts"], d["o_ends"]).any()
+            ):
+                return 0.0
+            for p in d["o_polys"]:
+                if points_in_polygon(verts, p).any():
+                    return 0.0
+            k = 0
+            for p in d["polys"]:
+                m = len(p)
+                if points_in_polygon(d["o_points"], verts[k : k + m]).any():
+                    return 0.0
+                k += m
+        return best
+
+
+REST_V = 0.05  # m/s
+REST_W = 0.2  # rad/s
+SETTLE_S = 0.5  # s
+
+
+class RunMonitor:
+    """Turns contact starts/ends and poses into the brief's run measures."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        chair: ChairProfile,
+        *,
+        merge_s: float = MERGE_S,
+        no_progress_s: float = NO_PROGRESS_S,
+        progress_m: float = PROGRESS_M,
+        drop_depth: float = DROP_DEPTH,
+    ) -> None:
+        self.scenario = scenario
+        self.chair = chair
+        self.merge_s = merge_s
+        self.no_progress_s = no_progress_s
+        self.progress_m = progress_m
+        self.gauge = ClearanceGauge(chair, scenario.obstacles)
+        self._layers = {lp.name: lp for lp in chair.layers}
+        self._obstacles = {o.name: o for o in scenario.obstacles}
+        half = chair.drive.track / 2.0
+        self._wheels = np.array([[0.0, half], [0.0, -half]])  # left, right drive wheel
+        self._drops = [np.asarray(f.polygon) for f in scenario.floor if f.height < -drop_depth]
+        self._touching: dict[str, set[str]] = {}  # obstacle -> layers in contact now
+        self._last_end: dict[str, float] = {}  # obstacle -> when its last contact ended
+        self._collisions: list[CollisionEvent] = []
+        self._min_clearance = {lp.name: math.inf for lp in chair.layers}
+        self._samples: deque[tuple[float, float, float]] = deque()
+        self._last_xy: tuple[float, float] | None = None
+        self._distance = 0.0
+        self._t = 0.0
+        self._ended: RunEvent | None = None
+        self._rest_since: float | None = None
+
+    @property
+    def ended(self) -> bool:
+        return self._ended is not None
+
+    @property
+    def collisions(self) -> list[CollisionEvent]:
+        return list(self._collisions)
+
+    def in_contact(self, layer: str) -> bool:
+        return any(layer in layers for layers in self._touching.values())
+
+    def contact_begin(
+        self, t: float, layer: str, obstacle: str, point: tuple[float, float], pose: Pose2D
+    ) -> CollisionEvent | None:
+        """A layer started touching an obstacle at world `point`: a new collision, or merged."""
+        touching = self._touching.setdefault(obstacle, set())
+        merged = bool(touching) or t - self._last_end.get(obstacle, -math.inf) < self.merge_s
+        touching.add(layer)
+        if self.ended:
+            return None
+        self._min_clearance[layer] = 0.0
+        if merged:
+            return None
+        lp = self._layers[layer]
+        ob = self._obstacles.get(obstacle)
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        dx, dy = point[0] - pose.x, point[1] - pose.y
+        pb = np.array([[c * dx + s * dy, -s * dx + c * dy]])
+        z_lo = max(lp.z_min, ob.z_min) if ob else lp.z_min
+        z_hi = min(lp.z_max, ob.z_max) if ob else lp.z_max
+        in_view = bool(
+            camera_sees(self.chair, pb, z_lo, z_hi)[0]
+            or lidar_sees(self.chair, pb, ob.z_min if ob else z_lo, ob.z_max if ob else z_hi)[0]
+        )
+        ev = CollisionEvent(
+            t=t,
+            layer=layer,
+            obstacle=obstacle,
+            where=classify_where(lp, float(pb[0, 0])),
+            in_view=in_view,
+            point=(float(point[0]), float(point[1])),
+        )
+        self._collisions.append(ev)
+        return ev
+
+    def contact_end(self, t: float, layer: str, obstacle: str) -> None:
+        touching = self._touching.get(obstacle)
+        if touching is None:
+            return
+        touching.discard(layer)
+        if not touching:
+            self._last_end[obstacle] = t
+
+    def update(
+        self,
+        t: float,
+        pose: Pose2D,
+        *,
+        measure_clearance: bool = True,
+        motion: Motion | None = None,
+    ) -> list[RunEvent]:
+        """Advance to time `t` with f1 at `pose`; returns the run event that ended it, if any."""
+        if self.ended:
+            return []
+        self._t = t
+        xy = (pose.x, pose.y)
+        if self._last_xy is not None:
+            self._distance += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
+        self._last_xy = xy
+        if measure_clearance:
+            touching = {name for layers in self._touching.values() for name in layers}
+            for name, d in self.gauge.measure(pose, overlap_test=False, skip=touching).items():
+                if d < self._min_clearance[name]:
+                    self._min_clearance[name] = d
+        ev = self._check_end(t, pose, motion)
+        if ev is not None:
+            self._ended = ev
+            return [ev]
+        return []
+
+    def _check_end(self, t: float, pose: Pose2D, motion: Motion | None) -> RunEvent | None:
+        if self._drops:
+            wheels = transform_points(pose, self._wheels)
+            for poly in self._drops:
+                over = points_in_polygon(wheels, poly)
+                if over.any():
+                    i = int(np.argmax(over))
+                    return RunEvent(
+                        t,
+                        "drop",
+                        ("left", "right")[i] + " drive wheel",
+                        (float(wheels[i, 0]), float(wheels[i, 1])),
+                    )
+        g = self.scenario.goal
+        in_goal = math.hypot(pose.x - g.center[0], pose.y - g.center[1]) <= g.radius
+        at_rest = motion is None or (abs(motion.v) < REST_V and abs(motion.w) < REST_W)
+        if in_goal and at_rest and t <= self.scenario.time_limit:
+            if self._rest_since is None:
+                self._rest_since = t
+            if motion is None or t - self._rest_since >= SETTLE_S - 1e-9:
+                return RunEvent(self._rest_since, "goal", "", (pose.x, pose.y))
+        else:
+            self._rest_since = None
+        if t > self.scenario.time_limit:
+            return RunEvent(t, "time_limit", f"{self.scenario.time_limit:g} s", (pose.x, pose.y))
+        return self._check_progress(t, pose)
+
+    def _check_progress(self, t: float, pose: Pose2D) -> RunEvent | None:
+        s = self._samples
+        if s and t < s[-1][0] + PROGRESS_SAMPLE_S - 1e-9:
+            return None
+        s.append((t, pose.x, pose.y))
+        start = t - self.no_progress_s
+        while len(s) > 1 and s[1][0] <= start + 1e-9:
+            s.popleft()
+        if s[0][0] > start + 1e-9:
+            return None  # the window is not yet full
+        arr = np.asarray(s)
+        moved = float(np.hypot(arr[:, 1] - arr[0, 1], arr[:, 2] - arr[0, 2]).max())
+        if moved < self.progress_m:
+            return RunEvent(
+                t,
+                "no_progress",
+                f"f1 moved {moved:.3f} m in {self.no_progress_s:g} s",
+                (pose.x, pose.y),
+            )
+        return None
+
+    def outcome(self) -> RunOutcome:
+        ev = self._ended
+        return RunOutcome(
+            completed=ev is not None and ev.kind == "goal",
+            reason=ev.kind if ev is not None else "running",
+            time_s=ev.t if ev is not None else self._t,
+            collisions=list(self._collisions),
+            min_clearance=dict(self._min_clearance),
+            ended=ev is not None,
+            distance_m=self._distance,
+        )
+
+
+def obstacles_in_band(obstacles: Iterable[Obstacle], z_min: float, z_max: float) -> list[Obstacle]:
+    """The obstacles whose z band overlaps [z_min, z_max]."""
+    return [o for o in obstacles if bands_overlap(z_min, z_max, o.z_min, o.z_max)]
+
+
+__all__ = [
+    "ClearanceGauge",
+    "RunEvent",
+    "RunMonitor",
+    "RunOutcome",
+    "bands_overlap",
+    "camera_sees",
+    "classify_where",
+    "lidar_sees",
+    "obstacles_in_band",
+]
