@@ -71,14 +71,15 @@ class BusConfig:
         return conf
 
     def endpoints(self) -> str:
-        conf = json.loads(self.zenoh().get_json("connect/endpoints") or "[]")
-        listen = json.loads(self.zenoh().get_json("listen/endpoints") or "[]")
-        mode = json.loads(self.zenoh().get_json("mode") or '"peer"')
+        conf = self.zenoh()
+        mode = json.loads(conf.get_json("mode") or '"peer"')
         parts = [f"mode {mode}"]
-        if conf:
-            parts.append("connect " + ",".join(conf))
-        if listen:
-            parts.append("listen " + ",".join(listen))
+        for what in ("connect", "listen"):
+            eps = json.loads(conf.get_json(f"{what}/endpoints") or "[]")
+            if isinstance(eps, dict):
+                eps = eps.get(mode, [])
+            if eps and (what == "connect" or mode != "client"):
+                parts.append(f"{what} " + ",".join(eps))
         return "; ".join(parts)
 
 

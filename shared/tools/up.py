@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     record = args.record or f"recordings/{stamp}.mcap"
-    view = args.view or f"recordings/{stamp}.rrd"
+    view = args.view or ""
     values = {
         "scenario": args.scenario,
         "driver": args.driver,

@@ -1,0 +1,139 @@
+"""`forcefield joystick`: the joystick gateway, publishing `joystick` at 50 Hz.
+
+Sources (`--set source=...`): a virtual driver profile (`proficient`, `novice`,
+`cautious`: follows the scenario's route from `sim/truth`, never sees obstacles),
+`serial:<port>` (the chair controller's bridge), `js:<path>` or `joystick`
+(/dev/input/js0), `keyboard`. A source silent for `silence_s` (100 ms) gives neutral,
+and the reason is logged; a virtual driver without a fresh pose gives neutral too.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+from services.joystick.sources import neutral, neutral_on_silence, open_source
+from services.joystick.virtual import PROFILES, VirtualDriver, profile_for
+from services.sim.scenario import load_scenario
+from shared import messages
+from shared.config import Params, require
+from shared.freshness import SequenceGuard
+from shared.service import ServiceContext, run_service
+from shared.types import JoystickDemand, Pose2D
+
+POSE_TIMEOUT_S = 0.2
+REASON_LOG_S = 5.0
+
+
+@dataclass
+class JoystickParams(Params):
+    source: str = "proficient"
+    scenario: str = "desk-approach"  # the route a virtual driver follows
+    seed: int = 0
+    rate_hz: float = 50.0
+    silence_s: float = 0.1
+
+    def validate(self) -> None:
+        require(self.rate_hz > 0, "rate_hz", f"must be > 0, got {self.rate_hz}")
+        require(self.silence_s > 0, "silence_s", f"must be > 0, got {self.silence_s}")
+        kinds = ("serial:", "js:", "joystick", "keyboard", "virtual:")
+        require(
+            self.source in PROFILES or self.source.startswith(kinds),
+            "source",
+            f"unknown source {self.source!r} (virtual: {', '.join(PROFILES)}; or"
+            " serial:<port>, js:<path>, joystick, keyboard)",
+        )
+
+
+class VirtualSource:
+    """A virtual driver fed with the sim's ground-truth pose (what a person sees)."""
+
+    def __init__(self, ctx: ServiceContext, params: JoystickParams) -> None:
+        scn = load_scenario(params.scenario)
+        d = ctx.chair.drive
+        self.driver = VirtualDriver(
+            scn.route,
+            profile_for(params.source),
+            params.seed,
+            max_speed=d.max_speed,
+            max_turn=d.max_turn,
+        )
+        self.name = self.driver.name
+        self.pose: Pose2D | None = None
+        self.motion = None
+        self.pose_ns = 0
+        self.t0_ns: int | None = None
+        ctx.bus.subscribe(["sim/truth"])
+
+    def take(self, msg) -> None:  # noqa: ANN001
+        self.pose = messages.odometry_pose(msg)
+        self.motion = messages.odometry_motion(msg)
+        self.pose_ns = messages.stamp_ns(msg)
+        if self.t0_ns is None:
+            self.t0_ns = self.pose_ns
+
+    def demand(self, now_ns: int) -> tuple[JoystickDemand, str | None]:
+        if self.pose is None or self.t0_ns is None:
+            return neutral(self.name), "virtual: no pose from sim/truth yet"
+        if now_ns - self.pose_ns > POSE_TIMEOUT_S * 1e9:
+            return neutral(self.name), "virtual: sim/truth is stale"
+        return self.driver.step((self.pose_ns - self.t0_ns) / 1e9, self.pose, self.motion), None
+
+
+def serve(ctx: ServiceContext) -> None:
+    params: JoystickParams = ctx.params  # type: ignore[assignment]
+    bus = ctx.bus
+    pub = bus.publisher("joystick")
+    guard = SequenceGuard()
+    virtual = None
+    device = None
+    if params.source in PROFILES or params.source.startswith("virtual:"):
+        virtual = VirtualSource(ctx, params)
+        name = virtual.name
+    else:
+        device = open_source(params.source)
+        name = params.source
+    ctx.log.info("joystick source %s at %.0f Hz", name, params.rate_hz)
+    last: JoystickDemand | None = None
+    last_ns: int | None = None
+    reason_logged: dict[str, float] = {}
+    period = 1.0 / params.rate_hz
+    next_tick = time.monotonic()
+    try:
+        while not ctx.stopping:
+            wait = max(0.0, next_tick - time.monotonic())
+            if device is not None:
+                sample = device.poll(min(wait, 0.01))
+                if sample is not None:
+                    last, last_ns = sample, time.time_ns()
+                bus.poll(0)  # parameter and stats queries
+            else:
+                for r in bus.poll(wait):
+                    if r.topic == "sim/truth" and guard.accept(r.topic, r.envelope):
+                        virtual.take(r.msg)
+            if time.monotonic() < next_tick:
+                continue
+            next_tick += period
+            if next_tick < time.monotonic():
+                next_tick = time.monotonic() + period
+            now_ns = time.time_ns()
+            if virtual is not None:
+                out, reason = virtual.demand(now_ns)
+            else:
+                out, reason = neutral_on_silence(last, last_ns, now_ns, name, params.silence_s)
+            if reason and time.monotonic() - reason_logged.get(reason, -1e9) > REASON_LOG_S:
+                ctx.log.warning("neutral: %s", reason)
+                reason_logged[reason] = time.monotonic()
+            pub.put(messages.joy(out, now_ns))
+    finally:
+        if device is not None:
+            device.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("joystick", serve, JoystickParams(), argv, __doc__)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""`forcefield sim`: the 2.5D sim world on the bus.
+
+Physics (`SimWorld`) driven by `motor/command`, the depth camera and the LIDAR
+(`Raycaster`), ground truth and events. Publishes `sensors/depth` + `sensors/camera_info`
+(30 Hz), `sensors/scan` (20 Hz), `motor/state` and `sim/truth` (50 Hz) and `sim/events`.
+Like a real chair controller, the sim stops driving the wheels when `motor/command` is
+older than `command_timeout`, so a dead motor driver cannot leave the chair running.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.sim.events import RunEvent
+from services.sim.physics import SimWorld
+from services.sim.raycast import Raycaster
+from services.sim.scenario import load_scenario
+from shared import messages
+from shared.config import Params, require
+from shared.freshness import SequenceGuard
+from shared.service import ServiceContext, run_service
+from shared.types import CollisionEvent, WheelDemand
+
+STEP_S = 0.01
+
+
+@dataclass
+class SimParams(Params):
+    scenario: str = "desk-approach"
+    seed: int = 0
+    depth_scale: float = 1.0  # 0.25 renders 160x120 at the same field of view
+    noise: bool = True
+    command_timeout: float = 0.15
+    state_hz: float = 50.0
+
+    def validate(self) -> None:
+        require(0.05 <= self.depth_scale <= 1.0, "depth_scale",
+                f"must be in [0.05, 1], got {self.depth_scale}")
+        require(self.command_timeout > 0, "command_timeout", "must be > 0")
+        require(self.state_hz > 0, "state_hz", "must be > 0")
+
+
+class Schedule:
+    """When each periodic output is next due, in sim seconds."""
+
+    def __init__(self, rates: dict[str, float]) -> None:
+        self.period = {k: 1.0 / v for k, v in rates.items()}
+        self.next = dict.fromkeys(rates, 0.0)
+
+    def due(self, t: float) -> list[str]:
+        out = [k for k, n in self.next.items() if t + 1e-9 >= n]
+        for k in out:
+            self.next[k] = max(self.next[k] + self.period[k], t)
+        return out
+
+
+def event_msg(stamp: int, ev: CollisionEvent | RunEvent):  # type: ignore[no-untyped-def]
+    if isinstance(ev, CollisionEvent):
+        return messages.sim_event_msg(stamp, "collision", ev.t, ev.layer, ev.obstacle, ev.where,
+                                      ev.in_view, ev.point[0], ev.point[1])
+    return messages.sim_event_msg(stamp, ev.kind, ev.t, obstacle=ev.detail, x=ev.point[0],
+                                  y=ev.point[1])
+
+
+def serve(ctx: ServiceContext) -> None:
+    params: SimParams = ctx.params  # type: ignore[assignment]
+    chair = ctx.chair
+    scn = load_scenario(params.scenario)
+    world = SimWorld(scn, chair, seed=params.seed)
+    ray = Raycaster(scn, chair, scale=params.depth_scale)
+    rng = np.random.default_rng(params.seed) if params.noise else None
+    cam = ray.camera
+    a_min, a_inc, _ = ray.scan_angles()
+    bus = ctx.bus
+    bus.subscribe(["motor/command"])
+    pubs = {t: bus.publisher(t) for t in ("sensors/depth", "sensors/camera_info",
+                                          "sensors/scan", "motor/state", "sim/truth",
+                                          "sim/events")}
+    guard = SequenceGuard()
+    ctx.log.info("scenario %s (%s): %d obstacles, depth %dx%d", scn.name, scn.source,
+                 len(scn.obstacles), cam.width, cam.height)
+    sched = Schedule({"depth": cam.rate_hz, "scan": chair.lidar.rate_hz,
+                      "state": params.state_hz})
+    demand = WheelDemand(0.0, 0.0)
+    demand_ns = 0
+    t0 = time.monotonic()
+    announced = False
+    while not ctx.stopping:
+        wait = max(0.0, t0 + world.t + STEP_S - time.monotonic())
+        for r in bus.poll(wait):
+            if guard.accept(r.topic, r.envelope):
+                demand = WheelDemand(float(r.msg.left), float(r.msg.right))
+                demand_ns = messages.stamp_ns(r.msg)
+        if time.monotonic() < t0 + world.t + STEP_S:
+            continue
+        now_ns = time.time_ns()
+        fresh = now_ns - demand_ns <= params.command_timeout * 1e9
+        events = world.step(STEP_S, demand if fresh else WheelDemand(0.0, 0.0))
+        for ev in events:
+            pubs["sim/events"].put(event_msg(now_ns, ev))
+            if isinstance(ev, RunEvent) and not announced:
+                out = world.outcome()
+                ctx.log.info("run ended: %s at %.1f s, %d collisions", out.reason, out.time_s,
+                             len(out.collisions))
+                announced = True
+            elif isinstance(ev, CollisionEvent):
+                ctx.log.info("collision: %s layer with %s (%s, %s)", ev.layer, ev.obstacle,
+                             ev.where, "in view" if ev.in_view else "out of view")
+        for what in sched.due(world.t):
+            stamp = time.time_ns()
+            if what == "state":
+                pubs["sim/truth"].put(messages.odometry(stamp, world.pose, world.motion,
+                                                        "world"))
+                odo = world.odometry
+                pubs["motor/state"].put(messages.odometry(stamp, odo, world.motion, "odom"))
+            elif what == "scan":
+                pubs["sensors/scan"].put(messages.scan_msg(
+                    stamp, ray.scan(world.pose, rng), a_min, a_inc, chair.lidar.range_min,
+                    chair.lidar.range_max, 1.0 / chair.lidar.rate_hz))
+            elif what == "depth":
+                img = ray.depth_mm(world.pose, rng)
+                pubs["sensors/depth"].put(messages.depth_image_msg(stamp, img))
+                pubs["sensors/camera_info"].put(messages.camera_info_msg(
+                    stamp, cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy))
+        lag = time.monotonic() - (t0 + world.t)
+        if lag > 1.0:
+            ctx.log.warning("sim is %.1f s behind real time; skipping ahead", lag)
+            t0 += lag
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("sim", serve, SimParams(), argv, __doc__)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
