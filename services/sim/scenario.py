@@ -100,8 +100,9 @@ def _polygon(v: Any, source: str, where: str) -> tuple[tuple[float, float], ...]
     return _ccw(pts)
 
 
-def box_polygon(center: tuple[float, float], size: tuple[float, float], yaw: float
-                ) -> tuple[tuple[float, float], ...]:
+def box_polygon(
+    center: tuple[float, float], size: tuple[float, float], yaw: float
+) -> tuple[tuple[float, float], ...]:
     cx, cy = center
     hx, hy = size[0] / 2.0, size[1] / 2.0
     c, s = math.cos(yaw), math.sin(yaw)
@@ -109,11 +110,14 @@ def box_polygon(center: tuple[float, float], size: tuple[float, float], yaw: flo
     return tuple((cx + c * x - s * y, cy + s * x + c * y) for x, y in corners)
 
 
-def circle_polygon(center: tuple[float, float], radius: float, n: int = CIRCLE_SEGMENTS
-                   ) -> tuple[tuple[float, float], ...]:
+def circle_polygon(
+    center: tuple[float, float], radius: float, n: int = CIRCLE_SEGMENTS
+) -> tuple[tuple[float, float], ...]:
     return tuple(
-        (center[0] + radius * math.cos(2 * math.pi * i / n),
-         center[1] + radius * math.sin(2 * math.pi * i / n))
+        (
+            center[0] + radius * math.cos(2 * math.pi * i / n),
+            center[1] + radius * math.sin(2 * math.pi * i / n),
+        )
         for i in range(n)
     )
 
@@ -144,8 +148,16 @@ def _obstacle(raw: Any, index: int, source: str) -> Obstacle:
         if size[0] <= 0 or size[1] <= 0:
             raise _err(source, f"{where}.box.size", f"sizes must be > 0, got {list(size)}")
         yaw = _number(spec.get("yaw", 0.0), source, f"{where}.box.yaw")
-        return Obstacle(name, kind, z_min, z_max, box_polygon(center, size, yaw),
-                        center=center, size=size, yaw=yaw)
+        return Obstacle(
+            name,
+            kind,
+            z_min,
+            z_max,
+            box_polygon(center, size, yaw),
+            center=center,
+            size=size,
+            yaw=yaw,
+        )
     if kind == "circle":
         if not isinstance(spec, dict):
             raise _err(source, f"{where}.circle", "expected {center, radius}")
@@ -153,8 +165,9 @@ def _obstacle(raw: Any, index: int, source: str) -> Obstacle:
         radius = _number(spec.get("radius"), source, f"{where}.circle.radius")
         if radius <= 0:
             raise _err(source, f"{where}.circle.radius", f"must be > 0, got {radius}")
-        return Obstacle(name, kind, z_min, z_max, circle_polygon(center, radius),
-                        center=center, radius=radius)
+        return Obstacle(
+            name, kind, z_min, z_max, circle_polygon(center, radius), center=center, radius=radius
+        )
     return Obstacle(name, kind, z_min, z_max, _polygon(spec, source, f"{where}.polygon"))
 
 
@@ -220,8 +233,10 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
     g = data.get("goal")
     if not isinstance(g, dict):
         raise _err(source, "goal", "expected {center: [x, y], radius: r}")
-    goal = Goal(_point(g.get("center"), source, "goal.center"),
-                _number(g.get("radius"), source, "goal.radius"))
+    goal = Goal(
+        _point(g.get("center"), source, "goal.center"),
+        _number(g.get("radius"), source, "goal.radius"),
+    )
     if goal.radius <= 0:
         raise _err(source, "goal.radius", f"must be > 0, got {goal.radius}")
     time_limit = _number(data.get("time_limit", 120), source, "time_limit")
@@ -232,11 +247,25 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
         (f"route[{i}]", p) for i, p in enumerate(route)
     ]:
         if not (x0 <= px <= x1 and y0 <= py <= y1):
-            raise _err(source, label, f"point ({px}, {py}) is outside the world "
-                       f"[{x0}, {x1}] x [{y0}, {y1}]")
+            raise _err(
+                source,
+                label,
+                f"point ({px}, {py}) is outside the world [{x0}, {x1}] x [{y0}, {y1}]",
+            )
     desc = data.get("description", "")
-    return Scenario(name, str(desc), size, walls, tuple(obstacles), tuple(floor),
-                    start_t, route, goal, time_limit, source)  # type: ignore[arg-type]
+    return Scenario(
+        name,
+        str(desc),
+        size,
+        walls,
+        tuple(obstacles),
+        tuple(floor),
+        start_t,
+        route,
+        goal,
+        time_limit,
+        source,
+    )  # type: ignore[arg-type]
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
