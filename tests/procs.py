@@ -9,7 +9,6 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import zenoh
@@ -46,7 +45,10 @@ class Stack:
         log = open(self.tmp / f"{alias}.log", "ab")  # noqa: SIM115 - closed with the process
         proc = subprocess.Popen(
             [sys.executable, "-m", "shared.cli", name, *common, *args],
-            cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+            cwd=REPO,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
         self.procs[alias] = proc
         return proc
@@ -56,8 +58,9 @@ class Stack:
 
     def client(self) -> zenoh.Session:
         if self.session is None:
-            self.session = zenoh.open(BusConfig(chair_id=self.chair_id,
-                                                connect=(self.endpoint,)).zenoh())
+            self.session = zenoh.open(
+                BusConfig(chair_id=self.chair_id, connect=(self.endpoint,)).zenoh()
+            )
         return self.session
 
     def key(self, topic: str) -> str:
@@ -83,8 +86,9 @@ class Stack:
 
     def params(self, service: str, changes: dict | None = None) -> tuple[bool, dict]:
         payload = json.dumps(changes) if changes else None
-        replies = list(self.client().get(self.key(f"params/{service}"), payload=payload,
-                                         timeout=2.0))
+        replies = list(
+            self.client().get(self.key(f"params/{service}"), payload=payload, timeout=2.0)
+        )
         assert replies, f"no reply from {service}"
         r = replies[0]
         if r.ok is not None:
@@ -110,5 +114,3 @@ class Stack:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-
-

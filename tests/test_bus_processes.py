@@ -28,7 +28,8 @@ def test_a_joystick_message_crosses_router_and_arbiter(stack: Stack) -> None:
     stack.wait_alive("router", "arbiter")
     got: queue.Queue = queue.Queue()
     sub = stack.client().declare_subscriber(
-        stack.key("arbiter/command"), lambda s: got.put(s.payload.to_bytes()))
+        stack.key("arbiter/command"), lambda s: got.put(s.payload.to_bytes())
+    )
     time.sleep(0.3)
     for seq in range(1, 11):
         _publish_joystick(stack, JoystickDemand(speed=0.5, turn=0.0, source="test"), seq)
@@ -53,7 +54,8 @@ def test_liveliness_token_vanishes_when_a_service_is_killed(stack: Stack) -> Non
     stack.wait_alive("arbiter")
     events: queue.Queue = queue.Queue()
     stack.client().liveliness().declare_subscriber(
-        stack.key("alive/arbiter"), lambda s: events.put((s.kind, time.monotonic())))
+        stack.key("alive/arbiter"), lambda s: events.put((s.kind, time.monotonic()))
+    )
     time.sleep(0.2)
     t_kill = time.monotonic()
     stack.procs["arbiter"].send_signal(signal.SIGKILL)
@@ -91,8 +93,9 @@ def test_parameters_set_over_the_queryable_take_effect_and_bad_ones_are_refused(
     assert current["mode"] == "none", "a refused set must not change anything"
     # the new mode acts: a command now carries mode none
     got: queue.Queue = queue.Queue()
-    sub = stack.client().declare_subscriber(stack.key("arbiter/command"),
-                                            lambda s: got.put(s.payload.to_bytes()))
+    sub = stack.client().declare_subscriber(
+        stack.key("arbiter/command"), lambda s: got.put(s.payload.to_bytes())
+    )
     cmd = messages.decode("arbiter/command", got.get(timeout=3))
     sub.undeclare()
     assert cmd.mode == "none"
@@ -102,14 +105,23 @@ def test_params_cli_reads_sets_and_refuses(stack: Stack) -> None:
     stack.start("router")
     stack.start("arbiter")
     stack.wait_alive("arbiter")
-    base = [sys.executable, "-m", "shared.cli", "params", "arbiter", "--chair-id",
-            stack.chair_id, "--connect", stack.endpoint]
-    r = subprocess.run(base + ["mode=dlaff2d"], cwd=REPO, capture_output=True, text=True,
-                       timeout=20)
+    base = [
+        sys.executable,
+        "-m",
+        "shared.cli",
+        "params",
+        "arbiter",
+        "--chair-id",
+        stack.chair_id,
+        "--connect",
+        stack.endpoint,
+    ]
+    r = subprocess.run(
+        base + ["mode=dlaff2d"], cwd=REPO, capture_output=True, text=True, timeout=20
+    )
     assert r.returncode == 0, r.stderr
     assert '"mode": "dlaff2d"' in r.stdout
-    r = subprocess.run(base + ["mode=bogus"], cwd=REPO, capture_output=True, text=True,
-                       timeout=20)
+    r = subprocess.run(base + ["mode=bogus"], cwd=REPO, capture_output=True, text=True, timeout=20)
     assert r.returncode == 1 and "mode" in r.stderr and "bogus" in r.stderr
 
 
@@ -119,8 +131,11 @@ def test_undecodable_payloads_are_counted_not_fatal(stack: Stack) -> None:
     stack.wait_alive("arbiter")
     rng = np.random.default_rng(1)
     for i in range(200):
-        stack.client().put(stack.key("joystick"), rng.bytes(int(rng.integers(0, 64))),
-                           attachment=Envelope(i + 1, 0, b"x" * 16).pack())
+        stack.client().put(
+            stack.key("joystick"),
+            rng.bytes(int(rng.integers(0, 64))),
+            attachment=Envelope(i + 1, 0, b"x" * 16).pack(),
+        )
     stack.client().put(stack.key("joystick"), b"\x00\x01", attachment=b"short")
     time.sleep(0.5)
     replies = list(stack.client().get(stack.key("stats/arbiter"), timeout=2.0))

@@ -92,8 +92,11 @@ def test_overrides_reach_nested_keys_and_name_missing_ones() -> None:
     assert chair.drive.max_speed == 0.8 and chair.layers[0].k_f == 0.2
     with pytest.raises(ConfigError, match="no key 'nope'"):
         load_chair(overrides={"nope.x": 1})
-    assert parse_sets(["a.b=1", "mode=dlaff2d", "on=true"]) == {"a.b": 1, "mode": "dlaff2d",
-                                                                 "on": True}
+    assert parse_sets(["a.b=1", "mode=dlaff2d", "on=true"]) == {
+        "a.b": 1,
+        "mode": "dlaff2d",
+        "on": True,
+    }
     with pytest.raises(ConfigError, match="expected key=value"):
         parse_sets(["justakey"])
 

@@ -22,9 +22,12 @@ stamps = st.integers(0, 2**31 * 10**9 - 1)  # builtin_interfaces/Time.sec is int
 
 @st.composite
 def joy(draw):
-    d = JoystickDemand(draw(unit), draw(unit), tuple(draw(st.lists(st.integers(0, 1),
-                                                                   max_size=8))),
-                       draw(st.text(max_size=20)))
+    d = JoystickDemand(
+        draw(unit),
+        draw(unit),
+        tuple(draw(st.lists(st.integers(0, 1), max_size=8))),
+        draw(st.text(max_size=20)),
+    )
     return messages.joy(d, draw(stamps))
 
 
@@ -34,41 +37,66 @@ def image(draw):
     enc = draw(st.sampled_from(["16UC1", "32FC1"]))
     bpp = 2 if enc == "16UC1" else 4
     data = np.frombuffer(draw(st.binary(min_size=w * h * bpp, max_size=w * h * bpp)), np.uint8)
-    return messages.new("sensor_msgs/msg/Image", header=messages.header(draw(stamps), "depth"),
-                        height=h, width=w, encoding=enc, is_bigendian=0, step=w * bpp,
-                        data=data.copy())
+    return messages.new(
+        "sensor_msgs/msg/Image",
+        header=messages.header(draw(stamps), "depth"),
+        height=h,
+        width=w,
+        encoding=enc,
+        is_bigendian=0,
+        step=w * bpp,
+        data=data.copy(),
+    )
 
 
 @st.composite
 def camera_info(draw):
     t = messages.typestore().types
     return messages.new(
-        "sensor_msgs/msg/CameraInfo", header=messages.header(draw(stamps), "depth"),
-        height=480, width=640, distortion_model="plumb_bob",
+        "sensor_msgs/msg/CameraInfo",
+        header=messages.header(draw(stamps), "depth"),
+        height=480,
+        width=640,
+        distortion_model="plumb_bob",
         d=np.array(draw(st.lists(finite, min_size=5, max_size=5)), np.float64),
         k=np.array(draw(st.lists(finite, min_size=9, max_size=9)), np.float64),
-        r=np.eye(3).ravel(), p=np.zeros(12), binning_x=0, binning_y=0,
-        roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
-                                                  do_rectify=False))
+        r=np.eye(3).ravel(),
+        p=np.zeros(12),
+        binning_x=0,
+        binning_y=0,
+        roi=t["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
+    )
 
 
 @st.composite
 def scan(draw):
     n = draw(st.integers(1, 64))
     return messages.new(
-        "sensor_msgs/msg/LaserScan", header=messages.header(draw(stamps), "laser"),
-        angle_min=-2.35, angle_max=2.35, angle_increment=draw(st.floats(0.001, 0.1)),
-        time_increment=0.0, scan_time=0.05, range_min=0.08, range_max=10.0,
-        ranges=np.array(draw(st.lists(st.floats(0, 20, width=32), min_size=n, max_size=n)),
-                        np.float32),
-        intensities=np.zeros(0, np.float32))
+        "sensor_msgs/msg/LaserScan",
+        header=messages.header(draw(stamps), "laser"),
+        angle_min=-2.35,
+        angle_max=2.35,
+        angle_increment=draw(st.floats(0.001, 0.1)),
+        time_increment=0.0,
+        scan_time=0.05,
+        range_min=0.08,
+        range_max=10.0,
+        ranges=np.array(
+            draw(st.lists(st.floats(0, 20, width=32), min_size=n, max_size=n)), np.float32
+        ),
+        intensities=np.zeros(0, np.float32),
+    )
 
 
 @st.composite
 def odometry(draw):
-    return messages.odometry(draw(stamps), Pose2D(draw(finite), draw(finite),
-                                                  draw(st.floats(-3.1, 3.1))),
-                             Motion(draw(finite), draw(finite)))
+    return messages.odometry(
+        draw(stamps),
+        Pose2D(draw(finite), draw(finite), draw(st.floats(-3.1, 3.1))),
+        Motion(draw(finite), draw(finite)),
+    )
 
 
 @st.composite
@@ -76,36 +104,55 @@ def layers(draw):
     n = draw(st.sampled_from([8, 36, 180]))
     rng_vals = st.one_of(st.floats(0, 10, width=32), st.just(math.inf), st.just(math.nan))
     out = []
-    for name in draw(st.lists(st.sampled_from(["legs", "body", "head", "scan"]), min_size=1,
-                              max_size=4, unique=True)):
+    for name in draw(
+        st.lists(
+            st.sampled_from(["legs", "body", "head", "scan"]), min_size=1, max_size=4, unique=True
+        )
+    ):
         r = np.array(draw(st.lists(rng_vals, min_size=n, max_size=n)), np.float32)
         fd = draw(st.one_of(st.none(), st.just(np.zeros(n, np.float32))))
         out.append(LayerRanges(name, 0.0, 0.5, r, fd))
-    return messages.layers_msg(LayeredRanges(draw(stamps), -math.pi, 2 * math.pi / n,
-                                             tuple(out)))
+    return messages.layers_msg(LayeredRanges(draw(stamps), -math.pi, 2 * math.pi / n, tuple(out)))
 
 
 @st.composite
 def wheel_command(draw):
-    return messages.wheel_command_msg(draw(stamps), draw(st.sampled_from(["none", "dlaff3d"])),
-                                      JoystickDemand(draw(unit), draw(unit)), draw(finite),
-                                      draw(finite), draw(finite), draw(finite),
-                                      tuple(draw(st.lists(unit, min_size=4, max_size=4))),
-                                      draw(st.text(max_size=30)))
+    return messages.wheel_command_msg(
+        draw(stamps),
+        draw(st.sampled_from(["none", "dlaff3d"])),
+        JoystickDemand(draw(unit), draw(unit)),
+        draw(finite),
+        draw(finite),
+        draw(finite),
+        draw(finite),
+        tuple(draw(st.lists(unit, min_size=4, max_size=4))),
+        draw(st.text(max_size=30)),
+    )
 
 
 @st.composite
 def wheel_demand(draw):
-    return messages.wheel_demand_msg(draw(stamps), draw(finite), draw(finite),
-                                     draw(st.sampled_from(["drive", "watchdog", "stopped"])))
+    return messages.wheel_demand_msg(
+        draw(stamps),
+        draw(finite),
+        draw(finite),
+        draw(st.sampled_from(["drive", "watchdog", "stopped"])),
+    )
 
 
 @st.composite
 def sim_event(draw):
-    return messages.sim_event_msg(draw(stamps), draw(st.sampled_from(["collision", "drop"])),
-                                  draw(st.floats(0, 1e4)), layer=draw(st.text(max_size=10)),
-                                  obstacle=draw(st.text(max_size=10)), where="front",
-                                  in_view=draw(st.booleans()), x=draw(finite), y=draw(finite))
+    return messages.sim_event_msg(
+        draw(stamps),
+        draw(st.sampled_from(["collision", "drop"])),
+        draw(st.floats(0, 1e4)),
+        layer=draw(st.text(max_size=10)),
+        obstacle=draw(st.text(max_size=10)),
+        where="front",
+        in_view=draw(st.booleans()),
+        x=draw(finite),
+        y=draw(finite),
+    )
 
 
 @st.composite
@@ -113,8 +160,20 @@ def field(draw):
     from types import SimpleNamespace as NS
 
     q = [NS(F=draw(unit), range=1.0, bearing=0.1, r_in=0.8, r_out=1.4) for _ in range(4)]
-    lf = [NS(name="legs", z_min=0.0, z_max=0.45, a=0.5, b=0.4, e=0.6, a_out=1.0, b_out=0.5,
-             e_out=0.8, quadrants=q)]
+    lf = [
+        NS(
+            name="legs",
+            z_min=0.0,
+            z_max=0.45,
+            a=0.5,
+            b=0.4,
+            e=0.6,
+            a_out=1.0,
+            b_out=0.5,
+            e_out=0.8,
+            quadrants=q,
+        )
+    ]
     return messages.field_msg(draw(stamps), "dlaff3d", 1.0, 1.0, (0.0, 0.1, 0.2, 0.3), lf)
 
 
@@ -122,15 +181,23 @@ def field(draw):
 def clock(draw):
     t = messages.typestore().types
     sec, ns = divmod(draw(stamps), 10**9)
-    return messages.new("rosgraph_msgs/msg/Clock",
-                        clock=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=ns))
+    return messages.new(
+        "rosgraph_msgs/msg/Clock", clock=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=ns)
+    )
 
 
 STRATEGIES = {
-    "joystick": joy(), "sensors/depth": image(), "sensors/camera_info": camera_info(),
-    "sensors/scan": scan(), "motor/state": odometry(), "sim/truth": odometry(),
-    "perception/layers": layers(), "arbiter/command": wheel_command(),
-    "motor/command": wheel_demand(), "sim/events": sim_event(), "arbiter/field": field(),
+    "joystick": joy(),
+    "sensors/depth": image(),
+    "sensors/camera_info": camera_info(),
+    "sensors/scan": scan(),
+    "motor/state": odometry(),
+    "sim/truth": odometry(),
+    "perception/layers": layers(),
+    "arbiter/command": wheel_command(),
+    "motor/command": wheel_demand(),
+    "sim/events": sim_event(),
+    "arbiter/field": field(),
     "clock": clock(),
 }
 
@@ -166,8 +233,11 @@ def test_round_trip(topic: str) -> None:
 
 @pytest.mark.parametrize("topic", sorted(TOPICS))
 def test_random_bytes_never_crash_a_decoder(topic: str) -> None:
-    @settings(max_examples=max(200, FUZZ // len(TOPICS)), deadline=None,
-              suppress_health_check=list(HealthCheck))
+    @settings(
+        max_examples=max(200, FUZZ // len(TOPICS)),
+        deadline=None,
+        suppress_health_check=list(HealthCheck),
+    )
     @given(st.binary(max_size=256))
     def check(raw: bytes) -> None:
         try:

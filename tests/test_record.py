@@ -44,8 +44,9 @@ def test_recorder_writes_every_topic_with_ros2_schemas(stack: Stack, tmp_path: P
     # the arbiter publishes a command every 20 ms: about 50 in a second
     assert counts["/arbiter/command"] >= 30
     assert schemas["/arbiter/command"] == "ros2msg:forcefield_msgs/msg/WheelCommand:cdr"
-    info = subprocess.run([RERUN, "mcap", "info", str(out)], capture_output=True, text=True,
-                          timeout=60)
+    info = subprocess.run(
+        [RERUN, "mcap", "info", str(out)], capture_output=True, text=True, timeout=60
+    )
     assert info.returncode == 0, info.stderr
     assert "arbiter/command" in info.stdout + info.stderr
 
@@ -68,9 +69,22 @@ def test_sigkill_loses_at_most_the_open_chunk_and_recover_makes_it_whole(
     # 1.5 s at 50 Hz = ~75 commands; at most the last 0.2 s chunk (~10) may be lost
     counts, _ = _read(Path(res.output))
     assert counts["/arbiter/command"] >= 50
-    r = subprocess.run([sys.executable, "-m", "shared.cli", "record", "--recover", str(out),
-                        "--out", str(tmp_path / "again.mcap")], cwd=REPO, capture_output=True,
-                       text=True, timeout=60)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shared.cli",
+            "record",
+            "--recover",
+            str(out),
+            "--out",
+            str(tmp_path / "again.mcap"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0 and "recovered" in r.stderr
 
 

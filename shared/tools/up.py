@@ -27,7 +27,7 @@ from typing import Any
 import zenoh
 
 from shared import messages
-from shared.bus import BusConfig, key, topic_of
+from shared.bus import DEFAULT_ENDPOINT, BusConfig, key, topic_of
 from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError, load_yaml
 
 STACK_DIR = DEPLOY_DIR / "stacks"
@@ -153,6 +153,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--view", help="'live' for a Rerun viewer, a path for an .rrd file, 'off'")
     p.add_argument("--file", default="", help="the recording to replay (PROFILE=replay)")
     p.add_argument("--chair-id", default="chair0")
+    p.add_argument(
+        "--endpoint",
+        default=DEFAULT_ENDPOINT,
+        help="where the router listens and every service connects (loopback)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SERVICE.KEY=VALUE",
+        help="a parameter for one service, e.g. sim.depth_scale=0.5 (repeatable)",
+    )
     args = p.parse_args(argv)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     record = args.record or f"recordings/{stamp}.mcap"
@@ -188,7 +200,16 @@ def main(argv: list[str] | None = None) -> int:
     session = None
     t_start = time.monotonic()
 
+    sets: dict[str, list[str]] = defaultdict(list)
+    for item in args.set:
+        svc, dot, rest = item.partition(".")
+        if not dot or "=" not in rest:
+            print(f"forcefield up: --set {item!r}: expected SERVICE.KEY=VALUE", file=sys.stderr)
+            return 2
+        sets[svc] += ["--set", rest]
+
     def launch(spec: ServiceSpec) -> subprocess.Popen:
+        where = ["--listen" if spec.name == "router" else "--connect", args.endpoint]
         cmd = [
             sys.executable,
             "-m",
@@ -196,7 +217,9 @@ def main(argv: list[str] | None = None) -> int:
             spec.name,
             "--chair-id",
             args.chair_id,
+            *where,
             *spec.args,
+            *sets.get(spec.name, []),
         ]
         return subprocess.Popen(cmd, cwd=REPO_ROOT, preexec_fn=_pdeathsig, start_new_session=True)
 
@@ -212,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"forcefield up: starting {spec.name}", file=sys.stderr)
             procs.append((spec, launch(spec)))
             if spec.name == "router":
-                conf = BusConfig(chair_id=args.chair_id).zenoh()
+                conf = BusConfig(chair_id=args.chair_id, connect=(args.endpoint,)).zenoh()
                 session = zenoh.open(conf)
                 session.declare_subscriber(key(args.chair_id, "**"), mon.on_sample)
                 session.liveliness().declare_subscriber(

@@ -1,0 +1,128 @@
+"""`forcefield up` (what `make up` runs): the whole stack, stopped cleanly in every case."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.procs import REPO, free_port
+
+
+def _ours(tag: str) -> list[int]:
+    """Pids of live processes whose command line carries this test's chair id."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if tag in cmd and state != "Z" and int(d.name) != os.getpid():
+            pids.append(int(d.name))
+    return pids
+
+
+def _wait_gone(tag: str, timeout: float = 10.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        left = _ours(tag)
+        if not left:
+            return []
+        time.sleep(0.1)
+    return _ours(tag)
+
+
+def _up(tmp: Path, tag: str, *extra: str) -> subprocess.Popen:
+    cmd = [
+        sys.executable,
+        "-m",
+        "shared.cli",
+        "up",
+        "--chair-id",
+        tag,
+        "--endpoint",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--record",
+        str(tmp / "run.mcap"),
+        "--set",
+        "sim.depth_scale=0.5",
+        *extra,
+    ]
+    return subprocess.Popen(
+        cmd,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def _wait_all_up(proc: subprocess.Popen, tag: str, n: int = 7, timeout: float = 40.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if len(_ours(tag)) >= n + 1:  # up itself and its services
+            time.sleep(1.5)
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+    raise AssertionError("the stack did not come up")
+
+
+@pytest.fixture
+def tag(request) -> str:  # noqa: ANN001
+    t = f"up{os.getpid()}{request.node.name[-12:]}".replace("[", "").replace("]", "")
+    yield t
+    for pid in _ours(t):
+        os.kill(pid, signal.SIGKILL)
+
+
+def test_duration_runs_the_whole_stack_and_exits_zero_leaving_nothing(tmp_path, tag) -> None:  # noqa: ANN001
+    proc = _up(tmp_path, tag, "--duration", "8")
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 0, err
+    assert "alive 7/7" in err
+    assert "dlaff3d" in err
+    assert _wait_gone(tag) == []
+    assert (tmp_path / "run.mcap").stat().st_size > 0
+
+
+def test_a_service_that_dies_is_named_and_up_exits_nonzero(tmp_path, tag) -> None:  # noqa: ANN001
+    proc = _up(tmp_path, tag)
+    _wait_all_up(proc, tag)
+    victims = [
+        p
+        for p in _ours(tag)
+        if b" arbiter " in Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ")
+    ]
+    assert len(victims) == 1
+    os.kill(victims[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1
+    assert "arbiter exited with code -9" in err
+    assert _wait_gone(tag) == []
+
+
+def test_ctrl_c_stops_cleanly(tmp_path, tag) -> None:  # noqa: ANN001
+    proc = _up(tmp_path, tag)
+    _wait_all_up(proc, tag)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert _wait_gone(tag) == []
+
+
+def test_killing_up_itself_leaves_no_service_behind(tmp_path, tag) -> None:  # noqa: ANN001
+    proc = _up(tmp_path, tag)
+    _wait_all_up(proc, tag)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=10)
+    assert _wait_gone(tag) == []
