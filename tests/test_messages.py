@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 
@@ -258,10 +259,8 @@ def test_mutated_valid_payloads_never_crash_a_decoder(topic: str) -> None:
             i = data.draw(st.integers(0, len(raw) - 1))
             raw[i] = data.draw(st.integers(0, 255))
         cut = data.draw(st.integers(0, len(raw)))
-        try:
+        with contextlib.suppress(DecodeError):
             messages.decode(topic, bytes(raw[:cut]))
-        except DecodeError:
-            pass
 
     check()
 
