@@ -14,7 +14,9 @@ drive:
 # friction: speed_coeff = 1/friction (eq 11); x: turn_coeff = speed_coeff/x (eq 18),
 # at least 10*speed_coeff/((a-b)+speed_coeff) (eq 19); k_f: steepness of eq 5.
 # footprint: the chair's outline in this band (body frame polygons), for the sim and
-# for clearance; the inner ellipse is tuned to it (b < 0.40 passes a 0.80 m door).
+# for clearance. The inner ellipse is tuned to contain the footprint ahead of the axle
+# (b < 0.40 passes a 0.80 m door); behind the axle the base's corners stand outside it,
+# as on the paper's chair: that is where its assisted collisions happened.
 layers:
   - name: legs
     z: [0.0, 0.45]
@@ -24,17 +26,18 @@ layers:
     x: 5.0
     k_f: 0.12
     footprint:
-      - [[-0.20, -0.31], [0.60, -0.31], [0.60, 0.31], [-0.20, 0.31]]   # base and drive wheels
-      - [[0.60, -0.20], [0.88, -0.20], [0.88, 0.20], [0.60, 0.20]]     # footrests and feet
+      - [[-0.20, -0.31], [0.55, -0.31], [0.55, 0.31], [-0.20, 0.31]]   # base and drive wheels
+      - [[0.55, -0.25], [0.80, -0.15], [0.84, -0.06], [0.84, 0.06], [0.80, 0.15], [0.55, 0.25]]  # footrests and feet
   - name: body
     z: [0.45, 1.0]
-    a: 0.40
-    l: 0.62
+    a: 0.44
+    l: 0.65
     friction: 10.0
     x: 7.0
     k_f: 0.12
     footprint:
-      - [[-0.20, -0.31], [0.52, -0.31], [0.52, 0.31], [-0.20, 0.31]]   # seat, armrests, thighs and knees
+      - [[-0.20, -0.31], [0.35, -0.31], [0.35, 0.31], [-0.20, 0.31]]   # seat and armrests
+      - [[0.35, -0.22], [0.52, -0.22], [0.52, 0.22], [0.35, 0.22]]     # thighs and knees
   - name: head
     z: [1.0, 1.5]
     a: 0.25
@@ -43,7 +46,7 @@ layers:
     x: 10.0
     k_f: 0.10
     footprint:
-      - [[-0.16, -0.21], [0.16, -0.21], [0.16, 0.21], [-0.16, 0.21]]   # head and upper torso
+      - [[-0.14, -0.10], [-0.08, -0.19], [0.10, -0.21], [0.18, -0.15], [0.22, -0.08], [0.22, 0.08], [0.18, 0.15], [0.10, 0.21], [-0.08, 0.19], [-0.14, 0.10]]  # head and upper torso
 sensors:
   depth:
     width: 640

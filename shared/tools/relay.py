@@ -29,8 +29,12 @@ def main(argv: list[str] | None = None) -> int:
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(BusConfig(connect=(args.connect,)).zenoh()) as session:
         pub = session.declare_publisher(args.target, express=True)
-        session.declare_subscriber(args.source, lambda s: inbox.put(
-            (s.payload.to_bytes(), s.attachment.to_bytes() if s.attachment else None)))
+        session.declare_subscriber(
+            args.source,
+            lambda s: inbox.put(
+                (s.payload.to_bytes(), s.attachment.to_bytes() if s.attachment else None)
+            ),
+        )
         while not stop.is_set():
             try:
                 payload, att = inbox.get(timeout=0.05)

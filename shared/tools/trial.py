@@ -1,0 +1,183 @@
+"""`forcefield trial`: N runs of one scenario, driver profile and assistance mode.
+
+In-process in lockstep by default (fast, deterministic for a seed); `--bus` runs the
+same trial through the real processes instead. JSON on stdout (`--json`):
+`{"runs": [...], "summary": {...}}`, each run with `completed`, `time_s`, `collisions`
+(`layer`, `obstacle`, `where`, `in_view`), `min_clearance` per layer and `override`.
+A progress line goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from services.arbiter.dlaff import MODES
+from services.joystick.virtual import PROFILES
+from services.sim.lockstep import TrialSpec, run_trial, summarize
+from services.sim.scenario import list_scenarios, load_scenario
+from shared.config import ConfigError, load_chair
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run, as plain data so it can cross to a worker process."""
+
+    scenario: str
+    driver: str
+    mode: str
+    seed: int
+    chair: str | None = None
+    depth_scale: float = 0.25
+    label: str = ""
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    spec = TrialSpec(
+        load_scenario(job.scenario),
+        load_chair(job.chair),
+        job.driver,
+        job.mode,
+        job.seed,
+        depth_scale=job.depth_scale,
+    )
+    res = run_trial(spec)
+    wall = time.perf_counter() - t0
+    run = res.as_run()
+    run.update(
+        {
+            "scenario": job.scenario,
+            "driver": job.driver,
+            "mode": job.mode,
+            "seed": job.seed,
+            "label": job.label,
+            "sim_s": round(res.sim_time_s, 3),
+            "wall_s": round(wall, 3),
+        }
+    )
+    return run
+
+
+def run_jobs(jobs: list[Job], workers: int, what: str = "runs") -> list[dict[str, Any]]:
+    """Run jobs (in parallel when workers > 1), in order, with a progress line on stderr."""
+    out: list[dict[str, Any] | None] = [None] * len(jobs)
+    t0 = time.monotonic()
+    tty = sys.stderr.isatty()
+
+    def progress(done: int) -> None:
+        el = time.monotonic() - t0
+        eta = el / done * (len(jobs) - done) if done else 0.0
+        line = f"{what}: {done}/{len(jobs)} done, {el:.0f} s elapsed, ~{eta:.0f} s to go"
+        print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+
+    if workers <= 1 or len(jobs) == 1:
+        for i, job in enumerate(jobs):
+            out[i] = run_job(job)
+            progress(i + 1)
+    else:
+        with ProcessPoolExecutor(workers) as ex:
+            futures = {ex.submit(run_job, job): i for i, job in enumerate(jobs)}
+            for done, fut in enumerate(as_completed(futures), start=1):
+                out[futures[fut]] = fut.result()
+                progress(done)
+    if tty:
+        print(file=sys.stderr)
+    return [r for r in out if r is not None]
+
+
+def default_workers() -> int:
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+def validate_choice(value: str, allowed: list[str] | tuple[str, ...], what: str) -> None:
+    if value not in allowed:
+        raise ConfigError(f"--{what} {value!r}: expected one of {', '.join(allowed)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="forcefield trial", description=__doc__)
+    p.add_argument("--scenario", default="paper-course", help="a name in scenarios/ or a path")
+    p.add_argument("--driver", default="novice", help=f"virtual driver ({', '.join(PROFILES)})")
+    p.add_argument("--assist", default="dlaff3d", help=f"assistance mode ({', '.join(MODES)})")
+    p.add_argument("--runs", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0, help="run i uses seed K + i")
+    p.add_argument("--chair", help="chair profile (default deploy/chairs/default.yaml)")
+    p.add_argument(
+        "--depth-scale",
+        type=float,
+        default=0.25,
+        help="depth resolution factor in lockstep (0.25 = 160x120)",
+    )
+    p.add_argument("--jobs", type=int, default=default_workers(), help="worker processes")
+    p.add_argument("--bus", action="store_true", help="run through the real processes")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--report", type=Path, help="write path pictures (PNG) into this folder")
+    args = p.parse_args(argv)
+    try:
+        validate_choice(args.driver, list(PROFILES), "driver")
+        validate_choice(args.assist, MODES, "assist")
+        if args.runs < 1:
+            raise ConfigError(f"--runs {args.runs}: must be at least 1")
+        if not Path(args.scenario).suffix:
+            validate_choice(args.scenario, list_scenarios(), "scenario")
+        load_scenario(args.scenario)
+        load_chair(args.chair)
+    except ConfigError as exc:
+        print(f"forcefield trial: {exc}", file=sys.stderr)
+        return 2
+    if args.bus:
+        from shared.tools.bustrial import run_bus_trials
+
+        runs = run_bus_trials(args)
+    else:
+        jobs = [
+            Job(
+                args.scenario, args.driver, args.assist, args.seed + i, args.chair, args.depth_scale
+            )
+            for i in range(args.runs)
+        ]
+        runs = run_jobs(jobs, args.jobs)
+    sim = sum(r["sim_s"] for r in runs)
+    wall = sum(r["wall_s"] for r in runs)
+    result = {
+        "spec": {
+            "scenario": args.scenario,
+            "driver": args.driver,
+            "assist": args.assist,
+            "runs": args.runs,
+            "seed": args.seed,
+            "bus": args.bus,
+        },
+        "runs": runs,
+        "summary": summarize(runs),
+        "sim_rtf": round(sim / wall, 2) if wall else None,
+    }
+    if args.report:
+        from shared.tools.report import draw_trials
+
+        for path in draw_trials(runs, args.report, args.chair):
+            print(f"wrote {path}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        s = result["summary"]
+        print(
+            f"{args.scenario} / {args.driver} / {args.assist}: {s['completed']}/{s['runs']}"
+            f" completed, collisions {s['collisions']['mean']} +- {s['collisions']['sd']}"
+            f" per run, time {s['time_s']['mean']} +- {s['time_s']['sd']} s,"
+            f" real-time factor {result['sim_rtf']}",
+            file=sys.stderr,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
