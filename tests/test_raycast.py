@@ -309,11 +309,11 @@ def test_lidar_yawed_pose() -> None:
 
 
 def test_lidar_box_corner() -> None:
-    # Unit box at (4, 0) turned 45 deg: its corner points at the LIDAR, at x = 4 - 0.7071 =
-    # 3.2929, range 1.6729. The left face is the line y = x - 3.2929; the beam at angle th
-    # from (1.62, 0) meets it at r = 1.6729 / (cos th - sin th): +5 deg -> 1.6729 / 0.90904
-    # = 1.8403; the right face y = 3.2929 - x mirrors it: -5 deg -> 1.8403 too. At +20 deg
-    # (past the corner's face span? no: face spans 0.7071 m) r = 1.6729 / 0.59767 = 2.7990.
+    # Unit box at (4, 0) turned 45 deg: its corner (3.2929, 0) points at the LIDAR at
+    # (1.62, 0): range 1.6729. The face on the left is y = x - 3.2929, from the corner to
+    # (4, 0.7071) at bearing atan(0.7071 / 2.38) = 16.5 deg; the beam at th meets it at
+    # r = 1.6729 / (cos th - sin th): th = 5 deg -> 1.6729 / (0.99619 - 0.08716) = 1.8403.
+    # The face on the right mirrors it. Past 16.5 deg the beam clears the box.
     box = {
         "name": "b",
         "box": {"center": [4.0, 0.0], "size": [1.0, 1.0], "yaw": math.pi / 4},
@@ -328,9 +328,6 @@ def test_lidar_box_corner() -> None:
         assert s[AHEAD + k] == pytest.approx(want, abs=1e-5)
         assert s[AHEAD - k] == pytest.approx(want, abs=1e-5)
     assert s[AHEAD + 10] == pytest.approx(1.8403, abs=1e-4)
-    # Far past the corner (+30 deg) the beam clears the box: the top corner (4, 0.7071) is
-    # at bearing atan(0.7071 / 2.38) = 16.5 deg; but the face runs on to it from the corner,
-    # so the last hit is near 16.5 deg and +30 deg sees nothing.
     assert s[AHEAD + 60] == np.inf
 
 
@@ -541,20 +538,26 @@ def test_random_poses_match_reference(x: float, y: float, yaw: float) -> None:
     _assert_matches_reference(ROOM_RC.depth(pose), ref, LIMITS)
 
 
-def test_reference_scan_in_room() -> None:
-    # Every beam equals the min over all 2D hits of edges and circles at the LIDAR height.
-    rc = Raycaster(ROOM, CHAIR)
-    pose = Pose2D(3.0, 0.2, -0.3)
-    s = rc.scan(pose)
+def _camera_inside_solid(rc: Raycaster, sc: Scenario, pose: Pose2D) -> bool:
+    _, t = rc.camera_pose(pose)
+    return any(
+        o.z_min <= t[2] <= o.z_max
+        and _inside(np.array([t[0]]), np.array([t[1]]), np.asarray(o.polygon))[0]
+        for o in sc.obstacles
+    )
+
+
+def reference_scan(rc: Raycaster, sc: Scenario, pose: Pose2D) -> np.ndarray:
+    """Min over all 2D hits of every edge and circle whose band holds the LIDAR height."""
     amin, inc, n = rc.scan_angles()
-    lx = 3.0 + 0.62 * math.cos(-0.3)
-    ly = 0.2 + 0.62 * math.sin(-0.3)
-    th = -0.3 + amin + inc * np.arange(n)
+    mx, my, mz = rc.lidar.mount.xyz
+    c, s_ = math.cos(pose.yaw), math.sin(pose.yaw)
+    o = np.array([pose.x + c * mx - s_ * my, pose.y + s_ * mx + c * my, 0.0])
+    th = pose.yaw + amin + inc * np.arange(n)
     d = np.column_stack([np.cos(th), np.sin(th)])
-    o = np.array([lx, ly, 0.0])
     best = np.full(n, np.inf)
-    for ob in ROOM.obstacles:
-        if not ob.z_min <= 0.25 <= ob.z_max:
+    for ob in sc.obstacles:
+        if not ob.z_min <= mz <= ob.z_max:
             continue
         if ob.kind == "circle":
             oc = o[:2] - np.asarray(ob.center)
@@ -565,5 +568,107 @@ def test_reference_scan_in_room() -> None:
         else:
             for zz in _edge_hits(o, d, np.asarray(ob.polygon)):
                 best = np.minimum(best, zz)
-    assert np.isfinite(best).all()
+    best[best > rc.lidar.range_max] = np.inf
+    best[best < rc.lidar.range_min] = -np.inf
+    return best
+
+
+def test_reference_scan_in_room() -> None:
+    rc = Raycaster(ROOM, CHAIR)
+    s = rc.scan(Pose2D(3.0, 0.2, -0.3))
+    best = reference_scan(rc, ROOM, Pose2D(3.0, 0.2, -0.3))
+    assert np.isfinite(best).all()  # a closed room
     np.testing.assert_allclose(s, best, rtol=1e-5)
+
+
+@settings(max_examples=25, deadline=None)
+@given(x=st.floats(0.3, 7.7), y=st.floats(-2.3, 2.3), yaw=st.floats(-math.pi, math.pi))
+def test_random_scans_match_reference(x: float, y: float, yaw: float) -> None:
+    rc = ROOM_SCAN_RC
+    pose = Pose2D(x, y, yaw)
+    mx = rc.lidar.mount.xyz[0]
+    lidar = (x + mx * math.cos(yaw), y + mx * math.sin(yaw))
+    assume(
+        not any(
+            o.z_min <= 0.25 <= o.z_max
+            and _inside(np.array([lidar[0]]), np.array([lidar[1]]), np.asarray(o.polygon))[0]
+            for o in ROOM.obstacles
+        )
+    )
+    np.testing.assert_allclose(rc.scan(pose), reference_scan(rc, ROOM, pose), rtol=1e-5)
+
+
+def test_full_turn_scan_wraps_around() -> None:
+    # 360 deg in 0.5 deg: 721 beams, the first and the last both point backwards.
+    chair = load_chair(overrides={"sensors.lidar.fov_deg": 360.0})
+    rc = Raycaster(ROOM, chair)
+    for pose in (Pose2D(3.0, 0.2, -0.3), Pose2D(5.0, 1.0, 2.0), Pose2D(1.0, -1.0, 3.1)):
+        s = rc.scan(pose)
+        assert len(s) == 721 and s[0] == s[-1]
+        np.testing.assert_allclose(s, reference_scan(rc, ROOM, pose), rtol=1e-5)
+
+
+ROOM_SCAN_RC = Raycaster(ROOM, CHAIR)
+
+# An L-shaped kerb, a notched (non-convex) block, a round table and a camera mount with
+# roll and yaw: the general paths (ear-clipped caps and regions, a floor not constant
+# along rows, a cylinder seen from inside its footprint).
+ODD = scene(
+    [
+        {
+            "name": "notch",
+            "polygon": [[3.0, -1.0], [4.0, -1.0], [4.0, 0.0], [3.5, -0.5], [3.0, 0.0]],
+            "z": [0.0, 0.9],
+        },
+        {"name": "table", "circle": {"center": [2.6, 1.2], "radius": 0.7}, "z": [0.72, 0.76]},
+        {"name": "stool", "circle": {"center": [3.3, 0.6], "radius": 0.2}, "z": [0.0, 0.5]},
+        {
+            "name": "shelf",
+            "box": {"center": [3.0, 2.0], "size": [1.5, 0.3], "yaw": 0.3},
+            "z": [0.3, 1.9],
+        },
+    ],
+    [
+        {
+            "polygon": [[3.2, 0.3], [5.0, 0.3], [5.0, 2.5], [4.3, 2.5], [4.3, 1.2], [3.2, 1.2]],
+            "height": -0.2,
+        }
+    ],
+    walls=True,
+    size=(6.0, 5.0),
+)
+ODD_CHAIR = load_chair(overrides={"sensors.depth.mount.rpy_deg": [4.0, 27.0, 8.0]})
+ODD_RC = Raycaster(ODD, ODD_CHAIR, scale=0.25)
+
+
+@pytest.mark.parametrize(
+    "pose",
+    [
+        Pose2D(1.0, 0.3, 0.2),
+        Pose2D(2.2, 1.0, 0.3),
+        Pose2D(1.5, -1.5, 0.9),
+        Pose2D(5.5, 0.0, 2.6),
+        Pose2D(2.6, 1.4, 0.0),
+    ],
+)
+def test_odd_shapes_match_reference(pose: Pose2D) -> None:
+    assert not _camera_inside_solid(ODD_RC, ODD, pose)
+    ref = reference_depth(ODD_RC, ODD, pose)
+    assert (ref[0] > 0).mean() > 0.3
+    _assert_matches_reference(ODD_RC.depth(pose), ref, LIMITS)
+
+
+def test_round_table_top_seen_from_inside_its_footprint() -> None:
+    # Table top z [0.72, 0.76], centre (1.55, 0), r 1.0: the camera at (0.75, 0, 1.65) is
+    # above it, 0.8 m from the centre. Centre ray: Z = (1.65 - 0.76) / sin 30 = 1.78,
+    # hitting x = 0.75 + 1.78 * 0.866 = 2.29, 0.74 m from the centre: on the top.
+    table = {"name": "t", "circle": {"center": [1.55, 0.0], "radius": 1.0}, "z": [0.72, 0.76]}
+    rc = Raycaster(scene([table]), CHAIR, width=161, height=121)
+    z = rc.depth(HOME)
+    assert z[60, 80] == pytest.approx(1.78, rel=1e-5)
+    xn, yn = rays(rc)
+    z_top = 0.89 / (SP + yn * CP)
+    hx, hy = CAM_X + z_top * (CP - yn * SP), -z_top * xn
+    on = np.hypot(hx - 1.55, hy) < 0.97
+    assert on.sum() > 1000
+    np.testing.assert_allclose(z[on], z_top[on], rtol=1e-4)

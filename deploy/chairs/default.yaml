@@ -14,14 +14,16 @@ drive:
 # friction: speed_coeff = 1/friction (eq 11); x: turn_coeff = speed_coeff/x (eq 18),
 # at least 10*speed_coeff/((a-b)+speed_coeff) (eq 19); k_f: steepness of eq 5.
 # footprint: the chair's outline in this band (body frame polygons), for the sim and
-# for clearance. The inner ellipse is tuned to contain the footprint ahead of the axle
-# (b < 0.40 passes a 0.80 m door); behind the axle the base's corners stand outside it,
-# as on the paper's chair: that is where its assisted collisions happened.
+# for clearance. Each inner ellipse contains its footprint ahead of the axle with about
+# 5 cm to spare (F = 1 only on the ellipse, so a chair creeping under a force just below 1
+# must not touch before it), and b < 0.40 passes a 0.80 m doorway. Behind the axle the
+# base's corners stand outside it, as on the paper's chair: that is where its assisted
+# collisions happened.
 layers:
   - name: legs
     z: [0.0, 0.45]
-    a: 0.515
-    l: 0.85
+    a: 0.53
+    l: 0.90
     friction: 10.0
     x: 5.0
     k_f: 0.12

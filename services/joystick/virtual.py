@@ -32,6 +32,8 @@ from shared.types import JoystickDemand, Motion, Pose2D
 ARRIVE_RADIUS = 0.2  # m from the last route point
 STUCK_WINDOW = 1.5  # s
 STUCK_DISTANCE = 0.05  # m
+STUCK_TURN = math.radians(5.0)  # rad: turned less than this in the window, and moved less
+
 FORWARD_MIN = 0.05  # joystick speed above which the driver "commands forward"
 NOISE_DT = 0.02  # s, grid of the steering noise
 _NOISE_CHUNK = 1024
@@ -221,7 +223,9 @@ class VirtualDriver:
         self._noise = np.zeros(1)
         self._noise[0] = self._rng.standard_normal() * profile.noise_sigma
         self._decisions: collections.deque[tuple[float, float, float]] = collections.deque()
-        self._history: collections.deque[tuple[float, float, float, bool]] = collections.deque()
+        self._history: collections.deque[tuple[float, float, float, float, bool]] = (
+            collections.deque()
+        )
         self._backup_until = -math.inf
         self._backup_sign = 1.0
 
@@ -284,9 +288,11 @@ class VirtualDriver:
             h.popleft()  # keep one sample at or before the window's start as the anchor
         if not h or h[0][0] > t - STUCK_WINDOW:
             return False
-        if not all(fwd for *_, fwd in h):
+        if not all(pushing for *_, pushing in h):
             return False
-        return math.hypot(pose.x - h[0][1], pose.y - h[0][2]) < STUCK_DISTANCE
+        moved = math.hypot(pose.x - h[0][1], pose.y - h[0][2])
+        turned = abs(_wrap(pose.yaw - h[0][3]))
+        return moved < STUCK_DISTANCE and turned < STUCK_TURN
 
     def step(self, t: float, pose: Pose2D, motion: Motion | None = None) -> JoystickDemand:
         """The joystick at time t (s) for the chair at `pose` (world frame, f1).
@@ -321,7 +327,9 @@ class VirtualDriver:
             speed, turn = d[0][1], d[0][2]
         else:
             speed, turn = 0.0, 0.0
-        self._history.append((t, pose.x, pose.y, speed > FORWARD_MIN))
+        # pushing: forward, or turning on the spot (a person blocked mid-turn backs up too)
+        pushing = speed > FORWARD_MIN or (abs(speed) <= FORWARD_MIN and abs(turn) > FORWARD_MIN)
+        self._history.append((t, pose.x, pose.y, pose.yaw, pushing))
         return JoystickDemand(speed=speed, turn=turn, buttons=(), source=self.name)
 
 

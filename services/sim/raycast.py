@@ -1,0 +1,861 @@
+"""The simulator's sensor renderer: the depth camera and the planar LIDAR over the 2.5D world.
+
+Depth is rendered by per-face rasterisation into an inverse-depth buffer. For a plane,
+1/Z is affine in the pixel coordinates (u, v), so a visible face costs one affine
+evaluation and one maximum over the pixels whose centre lies inside its projected
+(convex) polygon; the nearest hit is the largest inverse depth. Faces are culled against
+the view frustum, range_max and their back side, clipped at a near plane, and their row
+spans computed for all faces at once; small faces are then written all together through
+their pixel list (np.maximum.at), big ones box by box. Coverage is exact (pixel centre
+inside; an edge shared by two faces is evaluated identically for both, so no cracks).
+Circles (cylinders) are intersected exactly per pixel inside their projected bounding
+box. The floor z = 0 is one affine plane over the image; inside the opening of a lower
+FloorRegion it is cleared, and the region's floor and inner step walls (all below
+z = 0, so they lose to the nominal floor everywhere else) take over. The LIDAR is an
+exact 2D raycast against the edges facing it and the circles whose z band contains its
+height. The chair itself is not rendered.
+
+Depth values are Z along the optical axis (what a Kinect reports), 0 = no return.
+A Raycaster keeps scratch buffers: one instance is not safe to share between threads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+
+from services.sim.scenario import FloorRegion, Obstacle, Scenario
+from shared.config import ChairProfile, DepthCameraProfile, Mount
+from shared.types import Pose2D
+
+NEAR = 0.02  # m, near clipping plane of the depth camera (far below any range_min)
+GUARD = 1 << 20  # px; projected polygons reaching past this are clipped to the guard band
+CIRCLE_HULL = 16  # sides of the polygon circumscribing a circle, only for its bounding box
+LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
+SMALL_BOX = 1500  # px; faces and circles with smaller boxes are rasterised as one batch
+
+# Optical frame (z forward, x right, y down) in the sensor link frame (x forward, y left, z up).
+_LINK_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """ROS fixed-axis roll, pitch, yaw (radians): R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return rz @ ry @ rx
+
+
+def mount_in_world(pose: Pose2D, mount: Mount) -> tuple[np.ndarray, np.ndarray]:
+    """(R_world_link, t_world) of a sensor mount with the body at `pose` (body z = world z)."""
+    r_body = rotation_rpy(0.0, 0.0, pose.yaw)
+    r_mount = rotation_rpy(*(math.radians(a) for a in mount.rpy_deg))
+    t = np.array([pose.x, pose.y, 0.0]) + r_body @ np.asarray(mount.xyz, dtype=float)
+    return r_body @ r_mount, t
+
+
+def _clip_near_all(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sutherland-Hodgman clip of polygons (F, K, 3) to z >= NEAR, all at once.
+
+    Returns (F, 2K, 3) rings padded by repeating their last vertex, and their lengths.
+    """
+    f, k = q.shape[:2]
+    inside = q[..., 2] >= NEAR
+    qn = np.roll(q, -1, axis=1)
+    cross = inside != np.roll(inside, -1, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (NEAR - q[..., 2]) / (qn[..., 2] - q[..., 2])
+    cut = q + np.where(cross, s, 0.0)[..., None] * (qn - q)
+    cand = np.stack([q, cut], axis=2).reshape(f, 2 * k, 3)
+    valid = np.stack([inside, cross], axis=2).reshape(f, 2 * k)
+    order = np.argsort(~valid, axis=1, kind="stable")  # kept vertices first, in order
+    n = valid.sum(axis=1)
+    pos = np.minimum(np.arange(2 * k)[None, :], np.maximum(n - 1, 0)[:, None])
+    idx = np.take_along_axis(order, pos, axis=1)
+    return np.take_along_axis(cand, idx[..., None], axis=1), n
+
+
+def _pad_to(a: np.ndarray, k: int) -> np.ndarray:
+    """Pad rings (F, K, D) to K' = k vertices by repeating the last one."""
+    if a.shape[1] >= k:
+        return a
+    return np.concatenate([a, np.repeat(a[:, -1:], k - a.shape[1], axis=1)], axis=1)
+
+
+def _clip_guard(p: np.ndarray, lo: float, hi_x: float, hi_y: float) -> np.ndarray:
+    """Clip a projected polygon (k, 2) to the guard rectangle (keeps the spans' rows few)."""
+    for axis, bound, keep_below in (
+        (0, lo, False),
+        (0, hi_x, True),
+        (1, lo, False),
+        (1, hi_y, True),
+    ):
+        if len(p) == 0:
+            return p
+        c = p[:, axis]
+        inside = c <= bound if keep_below else c >= bound
+        if inside.all():
+            continue
+        out = []
+        k = len(p)
+        for i in range(k):
+            j = (i + 1) % k
+            if inside[i]:
+                out.append(p[i])
+            if inside[i] != inside[j]:
+                s = (bound - p[i, axis]) / (p[j, axis] - p[i, axis])
+                out.append(p[i] + s * (p[j] - p[i]))
+        p = np.array(out).reshape(-1, 2)
+    return p
+
+
+@dataclasses.dataclass(frozen=True)
+class _Faces:
+    """Convex planar faces n . p = d in the world, padded to the same vertex count K.
+
+    `opening` marks the convex pieces of the lower floor regions' outlines at z = 0:
+    not surfaces, but where the nominal floor is cleared.
+    """
+
+    rings: np.ndarray  # (F, K, 3) world vertices, short rings padded by repeating the last
+    normal: np.ndarray  # (F, 3), the side a face is seen from
+    d: np.ndarray  # (F,)
+    center: np.ndarray  # (F, 3) bounding sphere
+    radius: np.ndarray  # (F,)
+    opening: np.ndarray  # (F,) bool
+
+
+def _pad(rings: list[np.ndarray], k: int) -> np.ndarray:
+    return np.array([np.concatenate([r, np.repeat(r[-1:], k - len(r), axis=0)]) for r in rings])
+
+
+def _face_set(rings: list[np.ndarray], normals: list[np.ndarray], opening: list[bool]) -> _Faces:
+    k = max(len(r) for r in rings)
+    n = np.array(normals, dtype=float).reshape(-1, 3)
+    lo = np.array([r.min(axis=0) for r in rings])
+    hi = np.array([r.max(axis=0) for r in rings])
+    return _Faces(
+        rings=_pad(rings, k),
+        normal=n,
+        d=np.array([float(nn @ r[0]) for nn, r in zip(n, rings, strict=True)]),
+        center=(lo + hi) / 2.0,
+        radius=np.linalg.norm(hi - lo, axis=1) / 2.0,
+        opening=np.array(opening, bool),
+    )
+
+
+def _side_quads(
+    poly: np.ndarray, z0: float, z1: float
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The vertical faces over the edges of a ccw polygon, with outward normals."""
+    rings, normals = [], []
+    k = len(poly)
+    for i in range(k):
+        a, b = poly[i], poly[(i + 1) % k]
+        e = b - a
+        length = math.hypot(e[0], e[1])
+        if length < 1e-12:
+            continue
+        rings.append(
+            np.array([[a[0], a[1], z0], [b[0], b[1], z0], [b[0], b[1], z1], [a[0], a[1], z1]])
+        )
+        normals.append(np.array([e[1] / length, -e[0] / length, 0.0]))
+    return rings, normals
+
+
+def _prism_faces(obstacles: list[Obstacle]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Side quads, top and bottom (bottom only when above the floor) of polygon prisms."""
+    rings, normals = [], []
+    for ob in obstacles:
+        poly = np.asarray(ob.polygon, dtype=float)  # ccw
+        r, n = _side_quads(poly, ob.z_min, ob.z_max)
+        rings += r
+        normals += n
+        caps = [(ob.z_max, 1.0)] + ([(ob.z_min, -1.0)] if ob.z_min > 0.0 else [])
+        for piece in _convex_pieces(poly):
+            for z, up in caps:
+                rings.append(np.column_stack([piece, np.full(len(piece), z)]))
+                normals.append(np.array([0.0, 0.0, up]))
+    return rings, normals
+
+
+def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+
+def _is_convex(poly: np.ndarray) -> bool:
+    k = len(poly)
+    return all(_cross(poly[i - 1], poly[i], poly[(i + 1) % k]) >= -1e-12 for i in range(k))
+
+
+def _convex_pieces(poly: np.ndarray) -> list[np.ndarray]:
+    """A ccw polygon as convex pieces: itself when convex, else ear-clipped triangles."""
+    if _is_convex(poly):
+        return [poly]
+    idx = list(range(len(poly)))
+    pieces = []
+    while len(idx) > 3:
+        n = len(idx)
+        for i in range(n):
+            ia, ib, ic = idx[i - 1], idx[i], idx[(i + 1) % n]
+            a, b, c = poly[ia], poly[ib], poly[ic]
+            if _cross(a, b, c) <= 1e-12:
+                continue  # reflex or flat corner: not an ear
+            if any(
+                _cross(a, b, poly[j]) >= 0
+                and _cross(b, c, poly[j]) >= 0
+                and _cross(c, a, poly[j]) >= 0
+                for j in idx
+                if j not in (ia, ib, ic)
+            ):
+                continue
+            pieces.append(np.array([a, b, c]))
+            del idx[i]
+            break
+        else:  # no ear (degenerate outline): keep the rest as one piece
+            break
+    pieces.append(poly[idx])
+    return pieces
+
+
+def _region_faces(fr: FloorRegion) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """A lower floor region as faces: its floor at `height` (facing up) and its step walls
+    facing inwards (a ray only meets them from inside, having passed the opening), plus
+    the opening at z = 0 as convex pieces."""
+    poly = np.asarray(fr.polygon, dtype=float)
+    pieces = _convex_pieces(poly)
+    rings, normals = _side_quads(poly, fr.height, 0.0)
+    normals = [-n for n in normals]
+    for p in pieces:
+        rings.append(np.column_stack([p, np.full(len(p), fr.height)]))
+        normals.append(np.array([0.0, 0.0, 1.0]))
+    return rings, normals, [np.column_stack([p, np.zeros(len(p))]) for p in pieces]
+
+
+def _circle_hulls(circ: np.ndarray) -> np.ndarray:
+    """(C, 2n, 3) vertices of the prisms circumscribing the cylinders (x, y, r, z0, z1)."""
+    ang = 2.0 * np.pi * np.arange(CIRCLE_HULL) / CIRCLE_HULL
+    grow = 1.0 / math.cos(math.pi / CIRCLE_HULL)
+    ring = np.column_stack([np.cos(ang), np.sin(ang)]) * grow  # (n, 2), unit radius
+    xy = circ[:, None, :2] + circ[:, None, 2:3] * ring  # (C, n, 2)
+    z0 = np.broadcast_to(circ[:, None, 3:4], xy.shape[:2] + (1,))
+    z1 = np.broadcast_to(circ[:, None, 4:5], xy.shape[:2] + (1,))
+    return np.concatenate(
+        [np.concatenate([xy, z0], axis=2), np.concatenate([xy, z1], axis=2)], axis=1
+    )
+
+
+def _hull_edges(n: int) -> np.ndarray:
+    """Edges of a prism whose vertices are a bottom ring 0..n-1 and a top ring n..2n-1."""
+    i = np.arange(n)
+    return np.concatenate(
+        [
+            np.column_stack([i, (i + 1) % n]),
+            np.column_stack([i + n, (i + 1) % n + n]),
+            np.column_stack([i, i + n]),
+        ]
+    )
+
+
+def _optical(v: np.ndarray, rot: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """World points (..., 3) in the optical frame, q = R^T (v - t).
+
+    Element-wise (not BLAS) so that a vertex shared by two faces maps to bitwise the same
+    point: their shared edge then splits pixels identically.
+    """
+    d = v - t
+    return d[..., 0:1] * rot[0] + d[..., 1:2] * rot[1] + d[..., 2:3] * rot[2]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Spans:
+    """Row spans of projected convex polygons clipped to a window; rows of all polygons flat."""
+
+    sel: np.ndarray  # indices of the polygons that cover any pixel
+    box: list[list[int]]  # per polygon [x0, y0, x1, y1], pixel ranges [x0, x1) x [y0, y1)
+    row0: list[int]  # per polygon, its first row in xl / xr
+    face: np.ndarray  # (rows,) polygon (index into sel) of every row
+    v: np.ndarray  # (rows,) image row
+    xl: np.ndarray  # (rows, 1) float32, leftmost pixel centre u inside
+    xr: np.ndarray  # (rows, 1) float32, rightmost
+
+
+class Raycaster:
+    """Depth camera and LIDAR renderer for one scenario and chair; precomputes the world.
+
+    `scale` (or `width`/`height`) sets the depth resolution at the same field of view,
+    e.g. scale=0.25 renders 160x120 for lockstep trials; `camera` is the effective profile
+    (fx, fy, cx, cy follow from it), which is what camera_info should report.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        chair: ChairProfile,
+        *,
+        scale: float = 1.0,
+        width: int | None = None,
+        height: int | None = None,
+    ) -> None:
+        cam = chair.depth
+        w = width if width is not None else max(1, int(round(cam.width * scale)))
+        h = height if height is not None else max(1, int(round(cam.height * scale)))
+        self.camera: DepthCameraProfile = dataclasses.replace(cam, width=w, height=h)
+        self.lidar = chair.lidar
+        self.scenario = scenario
+        self._w, self._h = w, h
+        fx, fy, cx, cy = self.camera.fx, self.camera.fy, self.camera.cx, self.camera.cy
+        self._k = (fx, fy, cx, cy)
+        # Normalised image coordinates of the pixel centres: ray r(u, v) = (uc[u], vc[v], 1).
+        self._uc = ((np.arange(w) - cx) / fx).astype(np.float32)
+        self._vc = ((np.arange(h) - cy) / fy).astype(np.float32)
+        # Frustum side planes in the optical frame (unit normals pointing inside), 1 px margin.
+        tl, tr = (cx + 1.5) / fx, (w + 0.5 - cx) / fx
+        tt, tb = (cy + 1.5) / fy, (h + 0.5 - cy) / fy
+        planes = np.array([[1.0, 0.0, tl], [-1.0, 0.0, tr], [0.0, 1.0, tt], [0.0, -1.0, tb]])
+        self._frustum = planes / np.linalg.norm(planes, axis=1, keepdims=True)
+
+        polys = [o for o in scenario.obstacles if o.kind != "circle"]
+        circles = [o for o in scenario.obstacles if o.kind == "circle"]
+        # One face set, all culled by the same rule (camera on the side the normal points to).
+        rings, normals = _prism_faces(polys)
+        openings = []
+        for fr in scenario.floor:
+            r, n, o = _region_faces(fr)
+            rings += r
+            normals += n
+            openings += o
+        flags = [False] * len(rings) + [True] * len(openings)
+        normals += [np.array([0.0, 0.0, 1.0])] * len(openings)
+        rings += openings
+        self._faces = _face_set(rings, normals, flags) if rings else None
+        # Circles: exact cylinders; a circumscribed prism only bounds their projection.
+        self._circ = np.array(
+            [[o.center[0], o.center[1], o.radius, o.z_min, o.z_max] for o in circles], dtype=float
+        ).reshape(-1, 5)
+        self._circ_hull = _circle_hulls(self._circ)
+        self._hull_edges = _hull_edges(CIRCLE_HULL)
+        self._circ_center = np.column_stack(
+            [self._circ[:, 0], self._circ[:, 1], (self._circ[:, 3] + self._circ[:, 4]) / 2]
+        )
+        self._circ_radius = np.hypot(self._circ[:, 2], (self._circ[:, 4] - self._circ[:, 3]) / 2)
+
+        # Scratch buffers (reused every frame).
+        self._cols = np.arange(w, dtype=np.float32)
+        self._inv = np.empty((h, w), np.float32)
+        self._tmp = np.empty(h * w, np.float32)
+        self._in1 = np.empty(h * w, bool)
+        self._in2 = np.empty(h * w, bool)
+        self._noise = np.empty(h * w + (h * w) % 2, np.float32)
+
+        # LIDAR: the edges and circles whose z band contains the mount height.
+        lz = self.lidar.mount.xyz[2]
+        seg_a, seg_e = [], []
+        for o in polys:
+            if o.z_min <= lz <= o.z_max:
+                p = np.asarray(o.polygon, dtype=float)
+                seg_a.append(p)
+                seg_e.append(np.roll(p, -1, axis=0) - p)
+        self._seg_a = np.concatenate(seg_a) if seg_a else np.zeros((0, 2))
+        self._seg_e = np.concatenate(seg_e) if seg_e else np.zeros((0, 2))
+        keep = (self._circ[:, 3] <= lz) & (lz <= self._circ[:, 4])
+        self._lidar_circ = self._circ[keep, :3]
+        n = self.lidar.beams
+        self._beam_rel = math.radians(-self.lidar.fov_deg / 2.0) + np.arange(n) * math.radians(
+            self.lidar.step_deg
+        )
+
+    # ----------------------------------------------------------------------------- camera
+
+    def camera_pose(self, pose: Pose2D) -> tuple[np.ndarray, np.ndarray]:
+        """(R_world_optical, t_world) of the depth camera with the body at `pose`."""
+        r, t = mount_in_world(pose, self.camera.mount)
+        return r @ _LINK_FROM_OPTICAL, t
+
+    def inverse_depth(self, pose: Pose2D) -> np.ndarray:
+        """1/Z of the nearest surface per pixel (<= 0 where no surface is in front).
+
+        The returned array is a scratch buffer, overwritten by the next call.
+        """
+        rot, t = self.camera_pose(pose)
+        inv = self._inv
+        # Floor z = 0: Z = -t_z / dz with dz the world z of R r(u, v), so 1/Z = -dz / t_z.
+        s = -1.0 / float(t[2]) if t[2] > 1e-9 else 0.0
+        r2 = [float(x) * s for x in rot[2]]
+        if r2[0] == 0.0:  # no roll: the floor's inverse depth is constant along each row
+            inv[...] = (r2[1] * self._vc + r2[2])[:, None]
+        else:
+            np.add(r2[1] * self._vc[:, None] + r2[2], r2[0] * self._uc[None, :], out=inv)
+        if self._faces is not None:
+            self._render_faces(inv, self._faces, rot, t)
+        if len(self._circ):
+            self._render_circles(inv, rot, t)
+        return inv
+
+    def depth(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Depth image float32 (H, W): Z in metres, 0 = no return or outside the range."""
+        inv = self.inverse_depth(pose)
+        z = cv2.divide(1.0, inv)  # no surface: 1/0 = inf or negative, both cut below
+        cam = self.camera
+        cv2.threshold(z, cam.range_min, 0.0, cv2.THRESH_TOZERO, dst=z)
+        cv2.threshold(z, cam.range_max, 0.0, cv2.THRESH_TOZERO_INV, dst=z)
+        if rng is not None:
+            if cam.noise_sigma_at_1m > 0.0:
+                # sigma = sigma_at_1m * Z^2 (axial noise of a structured-light camera)
+                noise = _standard_normal(rng, self._noise)[: z.size].reshape(z.shape)
+                cv2.multiply(noise, z, dst=noise, scale=cam.noise_sigma_at_1m)
+                cv2.multiply(noise, z, dst=noise)
+                cv2.add(z, noise, dst=z)
+            if cam.dropout > 0.0:
+                z.reshape(-1)[_dropout_index(rng, z.size, cam.dropout)] = 0.0
+        return z
+
+    def depth_mm(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
+        """The same image as 16UC1 millimetres (0 = no return)."""
+        # OpenCV rounds to nearest and saturates to [0, 65535] on the way to uint16.
+        return cv2.multiply(self.depth(pose, rng), 1000.0, dtype=cv2.CV_16U)
+
+    def _visible(
+        self, center: np.ndarray, radius: np.ndarray, rot: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        """Bounding spheres that may show in the image and within range_max."""
+        qc = (center - t) @ rot  # optical frame
+        keep = (qc[:, 2] + radius > NEAR) & (qc[:, 2] - radius < self.camera.range_max)
+        keep &= ((qc @ self._frustum.T) > -radius[:, None]).all(axis=1)
+        return keep
+
+    def _project(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Image coordinates (F', K', 2) of polygons (F, K, 3) in the optical frame.
+
+        Polygons reaching behind the near plane are clipped (all at once), those reaching
+        past the guard band one by one (rare); returns (polygons, index into q).
+        """
+        fx, fy, cx, cy = self._k
+        clip = (q[..., 2] < NEAR).any(axis=1)
+        index = np.arange(len(q))
+        if clip.any():
+            qc, n = _clip_near_all(q[clip])
+            keep = n >= 3
+            k = qc.shape[1]
+            q = np.concatenate([_pad_to(q[~clip], k), qc[keep]])
+            index = np.concatenate([index[~clip], index[clip][keep]])
+        p = np.empty(q.shape[:2] + (2,))
+        p[..., 0] = fx * q[..., 0] / q[..., 2] + cx
+        p[..., 1] = fy * q[..., 1] / q[..., 2] + cy
+        far = (np.abs(p) > GUARD).any(axis=(1, 2))
+        if far.any():
+            guarded = [_clip_guard(pp, -GUARD, GUARD, GUARD) for pp in p[far]]
+            ok = [len(g) >= 3 for g in guarded]
+            k = max([p.shape[1]] + [len(g) for g in guarded])
+            extra = [g for g, o in zip(guarded, ok, strict=True) if o]
+            p = np.concatenate([_pad_to(p[~far], k)] + ([_pad(extra, k)] if extra else []))
+            index = np.concatenate([index[~far], index[far][np.array(ok, bool)]])
+        return p, index
+
+    def _spans(self, p: np.ndarray) -> _Spans | None:
+        """Per row of every polygon, the pixel centres inside: u in [xl, xr].
+
+        A convex polygon is the intersection of its edges' half-planes; in row v each
+        non-horizontal edge bounds u from one side at its line's x(v) (horizontal edges are
+        the top and bottom and bound the rows). Every edge is evaluated from its lower end,
+        so two faces sharing an edge compute the same x(v) and leave no crack.
+        """
+        lim_lo = np.zeros(2)
+        lim_hi = np.array([self._w, self._h], dtype=float)
+        b0 = np.minimum(np.maximum(np.ceil(p.min(axis=1)), lim_lo), lim_hi).astype(np.int64)
+        b1 = np.minimum(np.maximum(np.floor(p.max(axis=1)) + 1.0, lim_lo), lim_hi).astype(np.int64)
+        q = np.roll(p, -1, axis=1)  # edge ends
+        px, py, bx, by = p[..., 0], p[..., 1], q[..., 0], q[..., 1]
+        area = (px * by - bx * py).sum(axis=1)
+        sel = np.flatnonzero((b1 > b0).all(axis=1) & (area != 0.0))
+        if not len(sel):
+            return None
+        if len(sel) < len(p):
+            px, py, bx, by, area = px[sel], py[sel], bx[sel], by[sel], area[sel]
+            b0, b1 = b0[sel], b1[sel]
+        dy = by - py
+        first = dy > 0.0  # the edge's start is its lower end
+        lox, loy = np.where(first, px, bx), np.where(first, py, by)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slope = (np.where(first, bx, px) - lox) / np.abs(dy)
+        side = np.sign(area)[:, None] * dy  # > 0: bounds u from the right
+        h = b1[:, 1] - b0[:, 1]
+        row0 = np.cumsum(h) - h
+        face = np.repeat(np.arange(len(sel)), h)
+        v = np.arange(int(h.sum())) - (row0 - b0[:, 1])[face]
+        with np.errstate(invalid="ignore"):
+            x = lox[face] + (v[:, None] - loy[face]) * slope[face]
+        xl = np.where(side[face] < 0.0, x, -np.inf).max(axis=1, keepdims=True)
+        xr = np.where(side[face] > 0.0, x, np.inf).min(axis=1, keepdims=True)
+        box = np.concatenate([b0, b1], axis=1).tolist()
+        return _Spans(
+            sel, box, row0.tolist(), face, v, xl.astype(np.float32), xr.astype(np.float32)
+        )
+
+    def _mask(self, sp: _Spans, j: int) -> np.ndarray:
+        """Pixels of polygon j's box whose centre lies inside it (a scratch buffer)."""
+        x0, y0, x1, y1 = sp.box[j]
+        h, w = y1 - y0, x1 - x0
+        r0 = sp.row0[j]
+        m = self._in1[: h * w].reshape(h, w)
+        m2 = self._in2[: h * w].reshape(h, w)
+        cols = self._cols[None, x0:x1]
+        np.greater_equal(cols, sp.xl[r0 : r0 + h], out=m)
+        np.less_equal(cols, sp.xr[r0 : r0 + h], out=m2)
+        np.logical_and(m, m2, out=m)
+        return m
+
+    def _fill_planes(
+        self, inv: np.ndarray, sp: _Spans, coef: np.ndarray, clear: np.ndarray
+    ) -> None:
+        """np.maximum each plane's inverse depth into `inv` inside its polygon.
+
+        coef (F, 3) = (A, B, C) per polygon of `sp`, with 1/Z = A*uc + B*vc + C. Polygons
+        flagged `clear` (the openings of lower floor regions) are first set to 0: there the
+        nominal floor is absent, and the region's floor and inner step walls, all below
+        z = 0, win; everywhere else they lie behind the nominal floor and lose to it. Big
+        polygons are done box by box, small ones all together through the list of their
+        pixels (np.maximum.at), which saves the Python per face.
+        """
+        w_img = self._w
+        flat_inv = inv.reshape(-1)
+        box = np.array(sp.box)
+        area = (box[:, 2] - box[:, 0]) * (box[:, 3] - box[:, 1])
+        small = area < SMALL_BOX
+        big = np.flatnonzero(~small).tolist()
+        a, b, c = coef.T
+        # 1/Z = (B vc + C)[row] + (A uc)[column]
+        rowterm = (b[sp.face] * self._vc[sp.v] + c[sp.face]).astype(np.float32)
+        if small.any():
+            rows = np.flatnonzero(small[sp.face])
+            f = sp.face[rows]
+            lo = np.ceil(np.fmax(sp.xl[rows, 0], box[f, 0]))  # fmax: NaN-safe
+            hi = np.floor(np.fmin(sp.xr[rows, 0], box[f, 2] - 1))
+            n = np.maximum(hi - lo + 1, 0).astype(np.int64)
+            start = np.cumsum(n) - n
+            r = np.repeat(np.arange(len(rows)), n)
+            u = np.arange(int(n.sum())) - start[r] + lo.astype(np.int64)[r]
+            flat = sp.v[rows][r] * w_img + u
+            pix_clear = clear[f][r]
+            if clear.any():
+                flat_inv[flat[pix_clear]] = 0.0
+        for j in big:
+            if clear[j]:
+                x0, y0, x1, y1 = sp.box[j]
+                inv[y0:y1, x0:x1][self._mask(sp, j)] = 0.0
+        if small.any():
+            keep = ~pix_clear
+            vals = (a[f][r] * self._uc[u]).astype(np.float32)
+            vals += rowterm[rows][r]
+            np.maximum.at(flat_inv, flat[keep], vals[keep])
+        rowterm = rowterm[:, None]
+        for j in big:
+            if clear[j]:
+                continue
+            x0, y0, x1, y1 = sp.box[j]
+            m = self._mask(sp, j)
+            view = inv[y0:y1, x0:x1]
+            h, w = m.shape
+            tmp = self._tmp[: h * w].reshape(h, w)
+            r0 = sp.row0[j]
+            np.add(rowterm[r0 : r0 + h], (float(a[j]) * self._uc[x0:x1])[None, :], out=tmp)
+            cv2.max(view, tmp, dst=tmp)  # OpenCV: in place on the window, SIMD, 2 threads
+            cv2.copyTo(tmp, m.view(np.uint8), view)
+
+    def _render_faces(self, inv: np.ndarray, g: _Faces, rot: np.ndarray, t: np.ndarray) -> None:
+        # Openings face up at z = 0, so this keeps them whenever the camera is above the floor.
+        side = g.normal @ t - g.d  # > 0: camera on the side the face is seen from
+        keep = (side > 1e-9) & self._visible(g.center, g.radius, rot, t)
+        idx = np.flatnonzero(keep)
+        if not len(idx):
+            return
+        p, kept = self._project(_optical(g.rings[idx], rot, t))
+        sp = self._spans(p) if len(kept) else None
+        if sp is None:
+            return
+        # 1/Z = (m . r) / D with m = R^T n (optical normal) and D = d - n . t.
+        i = idx[kept[sp.sel]]
+        coef = (g.normal[i] @ rot) / (-side[i])[:, None]
+        self._fill_planes(inv, sp, coef, g.opening[i])
+
+    def _circle_boxes(self, idx: np.ndarray, rot: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Pixel boxes [x0, y0, x1, y1] bounding the circles idx (from circumscribed prisms)."""
+        q = _optical(self._circ_hull[idx], rot, t)  # (C, 2n, 3)
+        fx, fy, cx, cy = self._k
+        lo = np.zeros((len(idx), 2))
+        hi = np.zeros((len(idx), 2))
+        front = (q[..., 2] >= NEAR).all(axis=1)
+        if front.any():
+            qf = q[front]
+            u = fx * qf[..., 0] / qf[..., 2] + cx
+            v = fy * qf[..., 1] / qf[..., 2] + cy
+            lo[front] = np.column_stack([u.min(axis=1), v.min(axis=1)])
+            hi[front] = np.column_stack([u.max(axis=1), v.max(axis=1)])
+        for j in np.flatnonzero(~front):  # clip the prism: keep the part in front
+            qj = q[j]
+            e = self._hull_edges
+            za, zb = qj[e[:, 0], 2], qj[e[:, 1], 2]
+            cross = (za - NEAR) * (zb - NEAR) < 0
+            sfrac = (NEAR - za[cross]) / (zb[cross] - za[cross])
+            cut = qj[e[cross, 0]] + sfrac[:, None] * (qj[e[cross, 1]] - qj[e[cross, 0]])
+            qj = np.concatenate([qj[qj[:, 2] >= NEAR], cut])
+            if len(qj):
+                uv = np.column_stack([fx * qj[:, 0] / qj[:, 2] + cx, fy * qj[:, 1] / qj[:, 2] + cy])
+                lo[j], hi[j] = uv.min(axis=0), uv.max(axis=0)
+            else:
+                lo[j], hi[j] = 1.0, 0.0  # empty
+        size = np.array([self._w, self._h], dtype=float)
+        b0 = np.clip(np.ceil(lo), 0.0, size)
+        b1 = np.clip(np.floor(hi) + 1.0, 0.0, size)
+        return np.concatenate([b0, b1], axis=1).astype(np.int64)
+
+    def _render_circles(self, inv: np.ndarray, rot: np.ndarray, t: np.ndarray) -> None:
+        """Exact ray / finite vertical cylinder: entry = max(side entry, slab entry).
+
+        For the ray t + Z d(u, v) and a circle (centre k, radius r), with o = t_xy - k:
+        a Z^2 + 2 b Z + c = 0, b = o . d, c = |o|^2 - r^2, and b^2 - a c = a r^2 - (o x d)^2.
+        b, o x d and d_z are affine in (uc, vc) like d itself, and a = (b^2 + (o x d)^2)/|o|^2.
+        """
+        idx = np.flatnonzero(self._visible(self._circ_center, self._circ_radius, rot, t))
+        if not len(idx):
+            return
+        boxes = self._circle_boxes(idx, rot, t)
+        ok = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
+        idx, boxes = idx[ok], boxes[ok]
+        if not len(idx):
+            return
+        ccx, ccy, r, z0, z1 = self._circ[idx].T
+        ox, oy = t[0] - ccx, t[1] - ccy
+        o2 = ox * ox + oy * oy
+        # d = R r with r = (uc, vc, 1): per circle, coefficients of b, o x d and d_z on
+        # (uc, vc, 1).
+        cb = ox[:, None] * rot[0] + oy[:, None] * rot[1]  # (C, 3)
+        ccr = ox[:, None] * rot[1] - oy[:, None] * rot[0]
+        cdz = np.broadcast_to(rot[2], cb.shape)
+        par = np.column_stack(
+            [(o2 - r * r), r * r / np.maximum(o2, 1e-12), o2, z0 - t[2], z1 - t[2]]
+        )  # c, r^2/|o|^2, |o|^2, slab
+        area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+        small = area < SMALL_BOX
+        uc, vc = self._uc, self._vc
+        if small.any():
+            js = np.flatnonzero(small)
+            bx = boxes[js]
+            w, h = bx[:, 2] - bx[:, 0], bx[:, 3] - bx[:, 1]
+            n = w * h
+            start = np.cumsum(n) - n
+            k = np.repeat(np.arange(len(js)), n)
+            i = np.arange(int(n.sum())) - start[k]
+            u = bx[k, 0] + i % w[k]
+            v = bx[k, 1] + i // w[k]
+            ucu, vcv = uc[u], vc[v]
+
+            def lin(cf: np.ndarray) -> np.ndarray:
+                c32 = cf[js].astype(np.float32)
+                return c32[k, 0] * ucu + c32[k, 1] * vcv + c32[k, 2]
+
+            pk = par[js].astype(np.float32)[k]
+            res = _cylinder_inv(lin(cb), lin(ccr), lin(cdz), *pk.T)
+            np.maximum.at(inv.reshape(-1), v * self._w + u, res)
+        for j in np.flatnonzero(~small).tolist():
+            x0, y0, x1, y1 = boxes[j].tolist()
+            ur, vr = uc[None, x0:x1], vc[y0:y1, None]
+
+            def grid(
+                cf: np.ndarray, j: int = j, ur: np.ndarray = ur, vr: np.ndarray = vr
+            ) -> np.ndarray:
+                c0, c1, c2 = (float(x) for x in cf[j])
+                return c0 * ur + (c1 * vr + c2)
+
+            pj = [np.float32(x) for x in par[j]]
+            res = _cylinder_inv(grid(cb), grid(ccr), grid(cdz), *pj)
+            view = inv[y0:y1, x0:x1]
+            np.maximum(view, res, out=view)
+
+    # ------------------------------------------------------------------------------ LIDAR
+
+    def scan_angles(self) -> tuple[float, float, int]:
+        """(angle_min, angle_increment, count) of the scan, relative to the LIDAR's forward axis."""
+        return (
+            math.radians(-self.lidar.fov_deg / 2.0),
+            math.radians(self.lidar.step_deg),
+            self.lidar.beams,
+        )
+
+    def scan(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Ranges float32 (beams,) from the LIDAR; inf = no return within range_max.
+
+        A return nearer than range_min is -inf (REP 117); a dropped beam is inf.
+        """
+        lid = self.lidar
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        mx, my = lid.mount.xyz[0], lid.mount.xyz[1]
+        o = np.array([pose.x + c * mx - s * my, pose.y + s * mx + c * my])
+        th0 = pose.yaw + math.radians(lid.mount.rpy_deg[2]) + self._beam_rel[0]
+        inc = math.radians(lid.step_deg)
+        nb = len(self._beam_rel)
+        theta = th0 + inc * np.arange(nb)
+        dx, dy = np.cos(theta), np.sin(theta)
+        best = np.full(nb, np.inf)
+        if len(self._seg_a):
+            # Only edges facing the LIDAR, within range, and only the beams between their
+            # ends: a front edge a -> b of a ccw outline is seen clockwise, from b to a.
+            w = self._seg_a - o  # edge start relative to the LIDAR
+            e = self._seg_e
+            wb = w + e
+            front = w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0] < 0.0  # outward normal . w < 0
+            ee = np.maximum((e * e).sum(axis=1), 1e-18)
+            f = np.clip(-(w * e).sum(axis=1) / ee, 0.0, 1.0)
+            near = np.hypot(w[:, 0] + f * e[:, 0], w[:, 1] + f * e[:, 1]) <= lid.range_max
+            k = np.flatnonzero(front & near)
+            if len(k):
+                ang_a = np.arctan2(w[k, 1], w[k, 0])
+                ang_b = np.arctan2(wb[k, 1], wb[k, 0])
+                span = np.mod(ang_a - ang_b, 2 * math.pi)
+                owner, beam = _beam_pairs(np.mod(ang_b - th0, 2 * math.pi), span, inc, nb)
+                if len(owner):
+                    kk = k[owner]
+                    wx, wy, ex, ey = w[kk, 0], w[kk, 1], e[kk, 0], e[kk, 1]
+                    bx, by = dx[beam], dy[beam]
+                    # o + t d = a + s e: t = (w x e) / (d x e), s = (w x d) / (d x e)
+                    den = bx * ey - by * ex
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        tt = (wx * ey - wy * ex) / den
+                        ss = (wx * by - wy * bx) / den
+                    ok = (ss >= 0.0) & (ss <= 1.0) & (tt > 0.0)
+                    np.minimum.at(best, beam[ok], tt[ok])
+        if len(self._lidar_circ):
+            cc = self._lidar_circ[:, :2] - o  # centres relative to the LIDAR
+            r = self._lidar_circ[:, 2]
+            dist = np.hypot(cc[:, 0], cc[:, 1])
+            k = np.flatnonzero((dist - r <= lid.range_max) & (dist > r))
+            if len(k):
+                half = np.arcsin(r[k] / dist[k])
+                start = np.mod(np.arctan2(cc[k, 1], cc[k, 0]) - half - th0, 2 * math.pi)
+                owner, beam = _beam_pairs(start, 2 * half, inc, nb)
+                if len(owner):
+                    kk = k[owner]
+                    bx, by = dx[beam], dy[beam]
+                    along = bx * cc[kk, 0] + by * cc[kk, 1]
+                    across = bx * cc[kk, 1] - by * cc[kk, 0]
+                    with np.errstate(invalid="ignore"):
+                        tt = along - np.sqrt(r[kk] ** 2 - across**2)  # near root
+                    ok = tt > 0.0  # NaN (miss) fails too
+                    np.minimum.at(best, beam[ok], tt[ok])
+        ranges = best.astype(np.float32)
+        ranges[ranges > lid.range_max] = np.inf
+        if rng is not None:
+            if lid.noise_sigma > 0.0:
+                finite = np.isfinite(ranges)
+                noise = rng.standard_normal(len(ranges)).astype(np.float32)
+                ranges[finite] += np.float32(lid.noise_sigma) * noise[finite]
+            if lid.dropout > 0.0:
+                ranges[_dropout_index(rng, len(ranges), lid.dropout)] = np.inf
+        ranges[ranges < lid.range_min] = LIDAR_TOO_CLOSE
+        return ranges
+
+
+def _beam_pairs(
+    start: np.ndarray, span: np.ndarray, inc: float, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(owner, beam) for every beam within [start, start + span] of each owner (one beam of
+    margin each side; the exact test decides), angles from the first beam, in [0, 2 pi)."""
+    owners, beams = [], []
+    i0 = np.floor(start / inc).astype(np.int64) - 1
+    i1 = np.ceil((start + span) / inc).astype(np.int64) + 1
+    full = 2.0 * math.pi / inc
+    # Also one turn down (owners reaching past 2 pi) and up (a 360 deg scan's last beams).
+    for lo, hi in ((i0, i1), (i0 - full, i1 - full), (i0 + full, i1 + full)):
+        lo = np.maximum(np.ceil(lo), 0).astype(np.int64)
+        hi = np.minimum(np.floor(hi), n - 1).astype(np.int64)
+        cnt = np.maximum(hi - lo + 1, 0)
+        own = np.repeat(np.arange(len(start)), cnt)
+        start_k = np.cumsum(cnt) - cnt
+        owners.append(own)
+        beams.append(np.arange(int(cnt.sum())) - start_k[own] + lo[own])
+    return np.concatenate(owners), np.concatenate(beams)
+
+
+def _cylinder_inv(
+    b: np.ndarray,
+    cr: np.ndarray,
+    dz: np.ndarray,
+    c: np.ndarray | float,
+    k: np.ndarray | float,
+    o2: np.ndarray | float,
+    s0: np.ndarray | float,
+    s1: np.ndarray | float,
+) -> np.ndarray:
+    """1/Z of the entry into a finite vertical cylinder, 0 where the ray misses it.
+
+    b = o . d, cr = o x d, dz = d_z per ray; c = |o|^2 - r^2, k = r^2/|o|^2, o2 = |o|^2,
+    s0, s1 = z_min - t_z, z_max - t_z (scalars, or one per ray).
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cr2 = cr * cr
+        a = b * b
+        a += cr2  # a |o|^2
+        disc = a * k
+        disc -= cr2  # b^2 - a c = a r^2 - (o x d)^2
+        np.sqrt(disc, out=disc)  # NaN where the ray misses the infinite cylinder
+        disc -= b  # q = -b + sqrt(b^2 - a c)
+        t_in = c / disc  # near root c / q (stable); <= 0 from inside the footprint
+        t_out = disc / a
+        t_out *= o2  # far root q / a
+        inv_dz = 1.0 / dz
+        lo = s0 * inv_dz
+        hi = s1 * inv_dz
+        np.maximum(t_in, np.minimum(lo, hi), out=t_in)
+        np.minimum(t_out, np.maximum(lo, hi), out=t_out)
+        hit = t_in <= t_out
+        hit &= t_in > 0.0
+        res = np.zeros_like(t_in)
+        np.divide(1.0, t_in, out=res, where=hit)
+    return res
+
+
+def _standard_normal(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
+    """Fill float32 `out` (even length) with N(0, 1) by Box-Muller, seeded by rng.
+
+    Uniforms come from the raw 64-bit stream (two 23-bit mantissas per draw), about 3x
+    faster than rng.standard_normal(dtype=float32) for a full frame.
+    """
+    h = len(out) // 2
+    bits = rng.bit_generator.random_raw(h).view(np.uint32)  # 2h words
+    bits >>= 9
+    bits |= 0x3F800000  # float32 in [1, 2)
+    f = bits.view(np.float32)
+    rad, ang = f[:h], f[h:]
+    np.subtract(2.0, rad, out=rad)  # 1 - u in (0, 1]
+    np.log(rad, out=rad)
+    rad *= -2.0
+    np.sqrt(rad, out=rad)
+    ang *= np.float32(2.0 * math.pi)  # 2 pi (1 + u): same cos and sin as 2 pi u
+    np.cos(ang, out=out[:h])
+    out[:h] *= rad
+    np.sin(ang, out=out[h:])
+    out[h:] *= rad
+    return out
+
+
+def _dropout_index(rng: np.random.Generator, n: int, p: float) -> np.ndarray:
+    """Indices of a Bernoulli(p) process over n items, drawn as geometric gaps (cheap, small p)."""
+    if p >= 1.0:
+        return np.arange(n)
+    chunks, last = [], -1
+    k = int(n * p + 6.0 * math.sqrt(n * p) + 16)
+    while last < n - 1:
+        idx = last + np.cumsum(rng.geometric(p, size=k))
+        chunks.append(idx)
+        last = int(idx[-1])
+    idx = np.concatenate(chunks)
+    return idx[idx < n]
+
+
+__all__ = ["Raycaster", "mount_in_world", "rotation_rpy"]
