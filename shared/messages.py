@@ -403,9 +403,16 @@ def depth_image_msg(stamp: int, depth: np.ndarray, frame_id: str = "depth_optica
     else:
         raise TypeError(f"depth must be uint16 mm or float32 m, got {depth.dtype}")
     h, w = depth.shape
-    return new("sensor_msgs/msg/Image", header=header(stamp, frame_id), height=h, width=w,
-               encoding=enc, is_bigendian=0, step=w * bpp,
-               data=np.ascontiguousarray(depth).view(np.uint8).reshape(-1))
+    return new(
+        "sensor_msgs/msg/Image",
+        header=header(stamp, frame_id),
+        height=h,
+        width=w,
+        encoding=enc,
+        is_bigendian=0,
+        step=w * bpp,
+        data=np.ascontiguousarray(depth).view(np.uint8).reshape(-1),
+    )
 
 
 def depth_array(msg: Any) -> np.ndarray:
@@ -418,27 +425,59 @@ def depth_array(msg: Any) -> np.ndarray:
     return img.astype(dtype.newbyteorder("=")) if msg.is_bigendian else img
 
 
-def camera_info_msg(stamp: int, width: int, height: int, fx: float, fy: float, cx: float,
-                    cy: float, frame_id: str = "depth_optical") -> Any:
+def camera_info_msg(
+    stamp: int,
+    width: int,
+    height: int,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    frame_id: str = "depth_optical",
+) -> Any:
     t = typestore().types
     return new(
-        "sensor_msgs/msg/CameraInfo", header=header(stamp, frame_id), height=height,
-        width=width, distortion_model="plumb_bob", d=np.zeros(5),
-        k=np.array([fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]), r=np.eye(3).ravel(),
-        p=np.array([fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]), binning_x=0,
-        binning_y=0, roi=t["sensor_msgs/msg/RegionOfInterest"](
-            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+        "sensor_msgs/msg/CameraInfo",
+        header=header(stamp, frame_id),
+        height=height,
+        width=width,
+        distortion_model="plumb_bob",
+        d=np.zeros(5),
+        k=np.array([fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]),
+        r=np.eye(3).ravel(),
+        p=np.array([fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]),
+        binning_x=0,
+        binning_y=0,
+        roi=t["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
+    )
 
 
-def scan_msg(stamp: int, ranges: np.ndarray, angle_min: float, angle_increment: float,
-             range_min: float, range_max: float, scan_time: float,
-             frame_id: str = "laser") -> Any:
+def scan_msg(
+    stamp: int,
+    ranges: np.ndarray,
+    angle_min: float,
+    angle_increment: float,
+    range_min: float,
+    range_max: float,
+    scan_time: float,
+    frame_id: str = "laser",
+) -> Any:
     n = len(ranges)
     return new(
-        "sensor_msgs/msg/LaserScan", header=header(stamp, frame_id), angle_min=angle_min,
-        angle_max=angle_min + (n - 1) * angle_increment, angle_increment=angle_increment,
-        time_increment=0.0, scan_time=scan_time, range_min=range_min, range_max=range_max,
-        ranges=np.asarray(ranges, dtype=np.float32), intensities=np.zeros(0, np.float32))
+        "sensor_msgs/msg/LaserScan",
+        header=header(stamp, frame_id),
+        angle_min=angle_min,
+        angle_max=angle_min + (n - 1) * angle_increment,
+        angle_increment=angle_increment,
+        time_increment=0.0,
+        scan_time=scan_time,
+        range_min=range_min,
+        range_max=range_max,
+        ranges=np.asarray(ranges, dtype=np.float32),
+        intensities=np.zeros(0, np.float32),
+    )
 
 
 def sim_event_msg(

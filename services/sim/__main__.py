@@ -38,8 +38,11 @@ class SimParams(Params):
     state_hz: float = 50.0
 
     def validate(self) -> None:
-        require(0.05 <= self.depth_scale <= 1.0, "depth_scale",
-                f"must be in [0.05, 1], got {self.depth_scale}")
+        require(
+            0.05 <= self.depth_scale <= 1.0,
+            "depth_scale",
+            f"must be in [0.05, 1], got {self.depth_scale}",
+        )
         require(self.command_timeout > 0, "command_timeout", "must be > 0")
         require(self.state_hz > 0, "state_hz", "must be > 0")
 
@@ -60,10 +63,20 @@ class Schedule:
 
 def event_msg(stamp: int, ev: CollisionEvent | RunEvent):  # type: ignore[no-untyped-def]
     if isinstance(ev, CollisionEvent):
-        return messages.sim_event_msg(stamp, "collision", ev.t, ev.layer, ev.obstacle, ev.where,
-                                      ev.in_view, ev.point[0], ev.point[1])
-    return messages.sim_event_msg(stamp, ev.kind, ev.t, obstacle=ev.detail, x=ev.point[0],
-                                  y=ev.point[1])
+        return messages.sim_event_msg(
+            stamp,
+            "collision",
+            ev.t,
+            ev.layer,
+            ev.obstacle,
+            ev.where,
+            ev.in_view,
+            ev.point[0],
+            ev.point[1],
+        )
+    return messages.sim_event_msg(
+        stamp, ev.kind, ev.t, obstacle=ev.detail, x=ev.point[0], y=ev.point[1]
+    )
 
 
 def serve(ctx: ServiceContext) -> None:
@@ -77,14 +90,27 @@ def serve(ctx: ServiceContext) -> None:
     a_min, a_inc, _ = ray.scan_angles()
     bus = ctx.bus
     bus.subscribe(["motor/command"])
-    pubs = {t: bus.publisher(t) for t in ("sensors/depth", "sensors/camera_info",
-                                          "sensors/scan", "motor/state", "sim/truth",
-                                          "sim/events")}
+    pubs = {
+        t: bus.publisher(t)
+        for t in (
+            "sensors/depth",
+            "sensors/camera_info",
+            "sensors/scan",
+            "motor/state",
+            "sim/truth",
+            "sim/events",
+        )
+    }
     guard = SequenceGuard()
-    ctx.log.info("scenario %s (%s): %d obstacles, depth %dx%d", scn.name, scn.source,
-                 len(scn.obstacles), cam.width, cam.height)
-    sched = Schedule({"depth": cam.rate_hz, "scan": chair.lidar.rate_hz,
-                      "state": params.state_hz})
+    ctx.log.info(
+        "scenario %s (%s): %d obstacles, depth %dx%d",
+        scn.name,
+        scn.source,
+        len(scn.obstacles),
+        cam.width,
+        cam.height,
+    )
+    sched = Schedule({"depth": cam.rate_hz, "scan": chair.lidar.rate_hz, "state": params.state_hz})
     demand = WheelDemand(0.0, 0.0)
     demand_ns = 0
     t0 = time.monotonic()
@@ -104,28 +130,47 @@ def serve(ctx: ServiceContext) -> None:
             pubs["sim/events"].put(event_msg(now_ns, ev))
             if isinstance(ev, RunEvent) and not announced:
                 out = world.outcome()
-                ctx.log.info("run ended: %s at %.1f s, %d collisions", out.reason, out.time_s,
-                             len(out.collisions))
+                ctx.log.info(
+                    "run ended: %s at %.1f s, %d collisions",
+                    out.reason,
+                    out.time_s,
+                    len(out.collisions),
+                )
                 announced = True
             elif isinstance(ev, CollisionEvent):
-                ctx.log.info("collision: %s layer with %s (%s, %s)", ev.layer, ev.obstacle,
-                             ev.where, "in view" if ev.in_view else "out of view")
+                ctx.log.info(
+                    "collision: %s layer with %s (%s, %s)",
+                    ev.layer,
+                    ev.obstacle,
+                    ev.where,
+                    "in view" if ev.in_view else "out of view",
+                )
         for what in sched.due(world.t):
             stamp = time.time_ns()
             if what == "state":
-                pubs["sim/truth"].put(messages.odometry(stamp, world.pose, world.motion,
-                                                        "world"))
+                pubs["sim/truth"].put(messages.odometry(stamp, world.pose, world.motion, "world"))
                 odo = world.odometry
                 pubs["motor/state"].put(messages.odometry(stamp, odo, world.motion, "odom"))
             elif what == "scan":
-                pubs["sensors/scan"].put(messages.scan_msg(
-                    stamp, ray.scan(world.pose, rng), a_min, a_inc, chair.lidar.range_min,
-                    chair.lidar.range_max, 1.0 / chair.lidar.rate_hz))
+                pubs["sensors/scan"].put(
+                    messages.scan_msg(
+                        stamp,
+                        ray.scan(world.pose, rng),
+                        a_min,
+                        a_inc,
+                        chair.lidar.range_min,
+                        chair.lidar.range_max,
+                        1.0 / chair.lidar.rate_hz,
+                    )
+                )
             elif what == "depth":
                 img = ray.depth_mm(world.pose, rng)
                 pubs["sensors/depth"].put(messages.depth_image_msg(stamp, img))
-                pubs["sensors/camera_info"].put(messages.camera_info_msg(
-                    stamp, cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy))
+                pubs["sensors/camera_info"].put(
+                    messages.camera_info_msg(
+                        stamp, cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy
+                    )
+                )
         lag = time.monotonic() - (t0 + world.t)
         if lag > 1.0:
             ctx.log.warning("sim is %.1f s behind real time; skipping ahead", lag)

@@ -31,10 +31,20 @@ from shared.config import load_chair
 from shared.tools.trial import Job, default_workers, run_jobs
 
 MODES = ("none", "dlaff2d", "dlaff3d")
-PARTICIPANTS = (("A", "proficient"), ("B", "novice"), ("C", "novice"), ("D", "novice"),
-                ("E", "novice"), ("F", "novice"))
-PAPER = {"collision_reduction_pct": 91.7, "completion_assisted": 1.0,
-         "completion_unassisted": 0.875, "time_overhead_pct": 42.8}
+PARTICIPANTS = (
+    ("A", "proficient"),
+    ("B", "novice"),
+    ("C", "novice"),
+    ("D", "novice"),
+    ("E", "novice"),
+    ("F", "novice"),
+)
+PAPER = {
+    "collision_reduction_pct": 91.7,
+    "completion_assisted": 1.0,
+    "completion_unassisted": 0.875,
+    "time_overhead_pct": 42.8,
+}
 COURSE = "paper-course"
 
 
@@ -55,20 +65,27 @@ def mode_stats(runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def compare(base: list[dict[str, Any]], other: list[dict[str, Any]], stats: dict[str, Any],
-            ref: dict[str, Any]) -> None:
+def compare(
+    base: list[dict[str, Any]],
+    other: list[dict[str, Any]],
+    stats: dict[str, Any],
+    ref: dict[str, Any],
+) -> None:
     """collision_reduction_pct and time_overhead_pct of `other` against `base` (paired runs)."""
     nb, no = ref["collisions"], stats["collisions"]
     stats["collision_reduction_pct"] = round(100.0 * (nb - no) / nb, 1) if nb else None
-    pct = [100.0 * (o["time_s"] - b["time_s"]) / b["time_s"]
-           for b, o in zip(base, other, strict=True) if b["completed"] and o["completed"]]
+    pct = [
+        100.0 * (o["time_s"] - b["time_s"]) / b["time_s"]
+        for b, o in zip(base, other, strict=True)
+        if b["completed"] and o["completed"]
+    ]
     stats["time_overhead_pct"] = round(float(np.mean(pct)), 1) if pct else None
     stats["time_overhead_sd"] = round(float(np.std(pct, ddof=1)), 1) if len(pct) > 1 else None
 
 
 def table_rows(by: dict[tuple[str, int, str], dict[str, Any]], runs: int) -> list[dict[str, Any]]:
     rows = []
-    for pid, (name, exp) in enumerate(PARTICIPANTS):
+    for name, exp in PARTICIPANTS:
         for run in range(1, runs + 1):
             row: dict[str, Any] = {"id": name, "experience": exp, "run": run}
             for m in MODES:
@@ -77,8 +94,11 @@ def table_rows(by: dict[tuple[str, int, str], dict[str, Any]], runs: int) -> lis
                 row[f"{m}_collisions"] = len(r["collisions"])
                 row[f"{m}_completed"] = r["completed"]
             a, na = by[(name, run, "dlaff3d")], by[(name, run, "none")]
-            row["pct_3d_vs_none"] = (round(100 * (a["time_s"] - na["time_s"]) / na["time_s"], 1)
-                                     if a["completed"] and na["completed"] else None)
+            row["pct_3d_vs_none"] = (
+                round(100 * (a["time_s"] - na["time_s"]) / na["time_s"], 1)
+                if a["completed"] and na["completed"]
+                else None
+            )
             rows.append(row)
     return rows
 
@@ -92,8 +112,18 @@ def _ms(values: list[float | None]) -> str:
 
 def render_table(rows: list[dict[str, Any]]) -> list[list[str]]:
     """Table I's shape: per participant and run, then mean/sd per participant."""
-    head = ["ID", "PWC experience", "Run", "3D time", "3D coll.", "2D time", "2D coll.",
-            "NA time", "NA coll.", "% (t3D-tNA)/tNA"]
+    head = [
+        "ID",
+        "PWC experience",
+        "Run",
+        "3D time",
+        "3D coll.",
+        "2D time",
+        "2D coll.",
+        "NA time",
+        "NA coll.",
+        "% (t3D-tNA)/tNA",
+    ]
     out = [head]
 
     def t(v: float | None) -> str:
@@ -102,17 +132,34 @@ def render_table(rows: list[dict[str, Any]]) -> list[list[str]]:
     for name, exp in PARTICIPANTS:
         mine = [r for r in rows if r["id"] == name]
         for i, r in enumerate(mine):
-            out.append([name if i == 0 else "", exp if i == 0 else "", str(r["run"]),
-                        t(r["dlaff3d_time"]), str(r["dlaff3d_collisions"]), t(r["dlaff2d_time"]),
-                        str(r["dlaff2d_collisions"]), t(r["none_time"]),
-                        str(r["none_collisions"]),
-                        "-" if r["pct_3d_vs_none"] is None else f"{r['pct_3d_vs_none']:.1f}"])
-        out.append(["", "", "mean/sd", _ms([r["dlaff3d_time"] for r in mine]),
-                    _ms([r["dlaff3d_collisions"] for r in mine]),
-                    _ms([r["dlaff2d_time"] for r in mine]),
-                    _ms([r["dlaff2d_collisions"] for r in mine]),
-                    _ms([r["none_time"] for r in mine]), _ms([r["none_collisions"] for r in mine]),
-                    _ms([r["pct_3d_vs_none"] for r in mine])])
+            out.append(
+                [
+                    name if i == 0 else "",
+                    exp if i == 0 else "",
+                    str(r["run"]),
+                    t(r["dlaff3d_time"]),
+                    str(r["dlaff3d_collisions"]),
+                    t(r["dlaff2d_time"]),
+                    str(r["dlaff2d_collisions"]),
+                    t(r["none_time"]),
+                    str(r["none_collisions"]),
+                    "-" if r["pct_3d_vs_none"] is None else f"{r['pct_3d_vs_none']:.1f}",
+                ]
+            )
+        out.append(
+            [
+                "",
+                "",
+                "mean/sd",
+                _ms([r["dlaff3d_time"] for r in mine]),
+                _ms([r["dlaff3d_collisions"] for r in mine]),
+                _ms([r["dlaff2d_time"] for r in mine]),
+                _ms([r["dlaff2d_collisions"] for r in mine]),
+                _ms([r["none_time"] for r in mine]),
+                _ms([r["none_collisions"] for r in mine]),
+                _ms([r["pct_3d_vs_none"] for r in mine]),
+            ]
+        )
     return out
 
 
@@ -133,37 +180,41 @@ def headline(result: dict[str, Any]) -> str:
     def pct(v: float | None) -> str:
         return "-" if v is None else f"{v:+.1f}%" if v < 0 else f"{v:.1f}%"
 
-    return "\n".join([
-        f"{'':34}{'this run (simulated)':>24}{'paper (6 people)':>20}",
-        f"{'collision reduction, 3D vs none':34}{pct(a3['collision_reduction_pct']):>24}"
-        f"{PAPER['collision_reduction_pct']:>19.1f}%",
-        f"{'collision reduction, 2D vs none':34}{pct(a2['collision_reduction_pct']):>24}{'-':>20}",
-        f"{'completion, 3D assisted':34}{100 * a3['completion_rate']:>23.1f}%"
-        f"{100 * PAPER['completion_assisted']:>19.1f}%",
-        f"{'completion, unassisted':34}{100 * n['completion_rate']:>23.1f}%"
-        f"{100 * PAPER['completion_unassisted']:>19.1f}%",
-        f"{'time overhead, 3D vs none':34}{pct(a3['time_overhead_pct']):>24}"
-        f"{PAPER['time_overhead_pct']:>19.1f}%",
-        f"{'time overhead, 2D vs none':34}{pct(a2['time_overhead_pct']):>24}{'-':>20}",
-        f"{'collisions (total), none/2D/3D':34}"
-        f"{str(n['collisions']) + '/' + str(a2['collisions']) + '/' + str(a3['collisions']):>24}"
-        f"{'48/-/4':>20}",
-    ])
+    return "\n".join(
+        [
+            f"{'':34}{'this run (simulated)':>24}{'paper (6 people)':>20}",
+            f"{'collision reduction, 3D vs none':34}{pct(a3['collision_reduction_pct']):>24}"
+            f"{PAPER['collision_reduction_pct']:>19.1f}%",
+            f"{'collision reduction, 2D vs none':34}{pct(a2['collision_reduction_pct']):>24}{'-':>20}",
+            f"{'completion, 3D assisted':34}{100 * a3['completion_rate']:>23.1f}%"
+            f"{100 * PAPER['completion_assisted']:>19.1f}%",
+            f"{'completion, unassisted':34}{100 * n['completion_rate']:>23.1f}%"
+            f"{100 * PAPER['completion_unassisted']:>19.1f}%",
+            f"{'time overhead, 3D vs none':34}{pct(a3['time_overhead_pct']):>24}"
+            f"{PAPER['time_overhead_pct']:>19.1f}%",
+            f"{'time overhead, 2D vs none':34}{pct(a2['time_overhead_pct']):>24}{'-':>20}",
+            f"{'collisions (total), none/2D/3D':34}"
+            f"{str(n['collisions']) + '/' + str(a2['collisions']) + '/' + str(a3['collisions']):>24}"
+            f"{'48/-/4':>20}",
+        ]
+    )
 
 
-def library_rows(by_lib: dict[tuple[str, str], list[dict[str, Any]]], scenarios: list[str]
-                 ) -> list[dict[str, Any]]:
+def library_rows(
+    by_lib: dict[tuple[str, str], list[dict[str, Any]]], scenarios: list[str]
+) -> list[dict[str, Any]]:
     rows = []
     for scn in scenarios:
         row: dict[str, Any] = {"scenario": scn}
         for m in MODES:
             s = summarize(by_lib[(scn, m)])
-            row[m] = {"collisions": s["collisions_total"], "completion_rate": s["completion_rate"],
-                      "mean_time_s": s["time_s"]["mean"],
-                      "layers": sorted({c["layer"] for r in by_lib[(scn, m)]
-                                        for c in r["collisions"]}),
-                      "reasons": sorted({r["reason"] for r in by_lib[(scn, m)]
-                                         if not r["completed"]})}
+            row[m] = {
+                "collisions": s["collisions_total"],
+                "completion_rate": s["completion_rate"],
+                "mean_time_s": s["time_s"]["mean"],
+                "layers": sorted({c["layer"] for r in by_lib[(scn, m)] for c in r["collisions"]}),
+                "reasons": sorted({r["reason"] for r in by_lib[(scn, m)] if not r["completed"]}),
+            }
         rows.append(row)
     return rows
 
@@ -174,18 +225,25 @@ def library_table(rows: list[dict[str, Any]]) -> list[list[str]]:
         cells = [r["scenario"]]
         for m in MODES:
             v = r[m]
-            cells += [str(v["collisions"]), f"{100 * v['completion_rate']:.0f}%",
-                      "-" if v["mean_time_s"] is None else f"{v['mean_time_s']:.1f}"]
+            cells += [
+                str(v["collisions"]),
+                f"{100 * v['completion_rate']:.0f}%",
+                "-" if v["mean_time_s"] is None else f"{v['mean_time_s']:.1f}",
+            ]
         out.append(cells)
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="forcefield evaluate", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="forcefield evaluate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--runs", type=int, default=4, help="runs per participant (paper: 4)")
-    p.add_argument("--library-runs", type=int, default=1,
-                   help="runs per participant per library scenario")
+    p.add_argument(
+        "--library-runs", type=int, default=1, help="runs per participant per library scenario"
+    )
     p.add_argument("--no-library", action="store_true", help="only the paper's course")
     p.add_argument("--jobs", type=int, default=default_workers())
     p.add_argument("--chair", help="chair profile (default deploy/chairs/default.yaml)")
@@ -196,19 +254,31 @@ def main(argv: list[str] | None = None) -> int:
         print("forcefield evaluate: --runs must be >= 1 and --library-runs >= 0", file=sys.stderr)
         return 2
     t0 = time.monotonic()
-    scenarios = [] if args.no_library or not args.library_runs else [
-        s for s in list_scenarios() if s != COURSE]
+    scenarios = (
+        []
+        if args.no_library or not args.library_runs
+        else [s for s in list_scenarios() if s != COURSE]
+    )
     jobs = []
     for pid, (name, driver) in enumerate(PARTICIPANTS):
         for run in range(1, args.runs + 1):
             for m in MODES:
-                jobs.append(Job(COURSE, driver, m, seed_of(pid, run), args.chair,
-                                label=f"{name}:{run}"))
+                jobs.append(
+                    Job(COURSE, driver, m, seed_of(pid, run), args.chair, label=f"{name}:{run}")
+                )
         for scn in scenarios:
             for run in range(1, args.library_runs + 1):
                 for m in MODES:
-                    jobs.append(Job(scn, driver, m, seed_of(pid, 100 + run), args.chair,
-                                    label=f"{name}:{run}"))
+                    jobs.append(
+                        Job(
+                            scn,
+                            driver,
+                            m,
+                            seed_of(pid, 100 + run),
+                            args.chair,
+                            label=f"{name}:{run}",
+                        )
+                    )
     runs = run_jobs(jobs, args.jobs, "evaluate")
     elapsed = time.monotonic() - t0
     by: dict[tuple[str, int, str], dict[str, Any]] = {}
@@ -219,8 +289,9 @@ def main(argv: list[str] | None = None) -> int:
             by[(name, int(run), r["mode"])] = r
         else:
             by_lib.setdefault((r["scenario"], r["mode"]), []).append(r)
-    course = {m: [by[(n, k, m)] for n, _ in PARTICIPANTS for k in range(1, args.runs + 1)]
-              for m in MODES}
+    course = {
+        m: [by[(n, k, m)] for n, _ in PARTICIPANTS for k in range(1, args.runs + 1)] for m in MODES
+    }
     result: dict[str, Any] = {m: mode_stats(course[m]) for m in MODES}
     for m in MODES[1:]:
         compare(course["none"], course[m], result[m], result["none"])
@@ -228,30 +299,39 @@ def main(argv: list[str] | None = None) -> int:
     lib = library_rows(by_lib, scenarios)
     sim = sum(r["sim_s"] for r in runs)
     wall = sum(r["wall_s"] for r in runs)
-    result.update({
-        "course": COURSE,
-        "participants": [{"id": n, "experience": e} for n, e in PARTICIPANTS],
-        "simulated_participants": True,
-        "table": rows,
-        "library": lib,
-        "paper": PAPER,
-        "elapsed_s": round(elapsed, 1),
-        "runs_total": len(runs),
-        "sim_rtf": round(sim / wall, 2) if wall else None,
-        "workers": args.jobs,
-    })
+    result.update(
+        {
+            "course": COURSE,
+            "participants": [{"id": n, "experience": e} for n, e in PARTICIPANTS],
+            "simulated_participants": True,
+            "table": rows,
+            "library": lib,
+            "paper": PAPER,
+            "elapsed_s": round(elapsed, 1),
+            "runs_total": len(runs),
+            "sim_rtf": round(sim / wall, 2) if wall else None,
+            "workers": args.jobs,
+        }
+    )
     cells = render_table(rows)
-    print(f"Table I with simulated participants on {COURSE} ({args.runs} runs each):",
-          file=sys.stderr)
+    print(
+        f"Table I with simulated participants on {COURSE} ({args.runs} runs each):", file=sys.stderr
+    )
     print(text_table(cells), file=sys.stderr)
     print("", file=sys.stderr)
     print(headline(result), file=sys.stderr)
     if lib:
-        print("\nThe scenario library (6 simulated participants x"
-              f" {args.library_runs} run per mode):", file=sys.stderr)
+        print(
+            "\nThe scenario library (6 simulated participants x"
+            f" {args.library_runs} run per mode):",
+            file=sys.stderr,
+        )
         print(text_table(library_table(lib)), file=sys.stderr)
-    print(f"\n{len(runs)} runs in {elapsed:.0f} s on {args.jobs} workers; simulator real-time"
-          f" factor {result['sim_rtf']} per worker", file=sys.stderr)
+    print(
+        f"\n{len(runs)} runs in {elapsed:.0f} s on {args.jobs} workers; simulator real-time"
+        f" factor {result['sim_rtf']} per worker",
+        file=sys.stderr,
+    )
     if args.report:
         write_report(args.report, result, cells, lib, by, by_lib, args)
     if args.json:
@@ -259,16 +339,32 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def write_report(folder: Path, result: dict[str, Any], cells: list[list[str]],
-                 lib: list[dict[str, Any]], by: dict, by_lib: dict,  # type: ignore[type-arg]
-                 args: argparse.Namespace) -> None:
+def write_report(
+    folder: Path,
+    result: dict[str, Any],
+    cells: list[list[str]],
+    lib: list[dict[str, Any]],
+    by: dict,
+    by_lib: dict,  # type: ignore[type-arg]
+    args: argparse.Namespace,
+) -> None:
     from shared.tools.report import write_side_by_side
 
     folder.mkdir(parents=True, exist_ok=True)
-    md = ["# Evaluation (simulated participants)", "",
-          "Command: `forcefield evaluate --report " + str(folder) + "`", "",
-          f"Table I with simulated participants on `{COURSE}`:", "", markdown_table(cells), "",
-          "```", headline(result), "```", ""]
+    md = [
+        "# Evaluation (simulated participants)",
+        "",
+        "Command: `forcefield evaluate --report " + str(folder) + "`",
+        "",
+        f"Table I with simulated participants on `{COURSE}`:",
+        "",
+        markdown_table(cells),
+        "",
+        "```",
+        headline(result),
+        "```",
+        "",
+    ]
     if lib:
         md += ["The scenario library:", "", markdown_table(library_table(lib)), ""]
     (folder / "evaluate.md").write_text("\n".join(md))
@@ -284,11 +380,11 @@ def write_report(folder: Path, result: dict[str, Any], cells: list[list[str]],
     pics = folder / "paths"
     for name, _ in PARTICIPANTS:
         for run in range(1, args.runs + 1):
-            write_side_by_side([by[(name, run, m)] for m in MODES],
-                               pics / f"{COURSE}-{name}{run}.png", chair)
-    for (scn, m), runs in sorted(by_lib.items()):
-        if m == "none":
-            write_side_by_side([by_lib[(scn, mm)][0] for mm in MODES], pics / f"{scn}.png", chair)
+            write_side_by_side(
+                [by[(name, run, m)] for m in MODES], pics / f"{COURSE}-{name}{run}.png", chair
+            )
+    for scn in sorted({s for s, _ in by_lib}):
+        write_side_by_side([by_lib[(scn, m)][0] for m in MODES], pics / f"{scn}.png", chair)
     print(f"wrote {folder}/evaluate.md, table.csv and {pics}/", file=sys.stderr)
 
 
