@@ -290,6 +290,11 @@ class Perception:
         ] or list(self.layers[0].footprint)
         self._scan_footprint = _Footprint(scan_polys, self_margin)
         self._cam: CameraModel | None = None
+        # The last input of each sensor and what it gave: a depth frame (30 Hz) and a scan
+        # (20 Hz) arrive apart, so each output re-fuses only the one that is new. Inputs
+        # are matched by identity; callers must not modify an array after passing it in.
+        self._depth_memo: tuple[object, object, tuple[np.ndarray, ...]] | None = None
+        self._scan_memo: tuple[object, tuple[np.ndarray, ...]] | None = None
 
     def _camera(self, cam: CameraModel) -> CameraModel:
         """The same camera as last time keeps its ray cache even if rebuilt per message."""
@@ -310,9 +315,24 @@ class Perception:
         observed = np.zeros((nl + 1, nb), dtype=bool)
         floor_drop = np.full(nb, np.nan, dtype=np.float32)
         if depth is not None and cam is not None:
-            self._fuse_depth(depth, self._camera(cam), ranges, observed, floor_drop)
+            m = self._depth_memo
+            if m is None or m[0] is not depth or m[1] != cam:
+                part = (np.full((nl + 1, nb), np.inf, dtype=np.float32),
+                        np.zeros((nl + 1, nb), dtype=bool), np.full(nb, np.nan, np.float32))
+                self._fuse_depth(depth, self._camera(cam), *part)
+                self._depth_memo = m = (depth, cam, part)
+            np.minimum(ranges, m[2][0], out=ranges)
+            observed |= m[2][1]
+            floor_drop[:] = m[2][2]
         if scan is not None:
-            self._fuse_scan(scan, ranges, observed)
+            sm = self._scan_memo
+            if sm is None or sm[0] is not scan:
+                part = (np.full((nl + 1, nb), np.inf, dtype=np.float32),
+                        np.zeros((nl + 1, nb), dtype=bool))
+                self._fuse_scan(scan, *part)
+                self._scan_memo = sm = (scan, part)
+            np.minimum(ranges, sm[1][0], out=ranges)
+            observed |= sm[1][1]
         ranges[~observed] = np.nan
         out = [
             LayerRanges(lp.name, lp.z_min, lp.z_max, ranges[i], floor_drop if i == 0 else None)

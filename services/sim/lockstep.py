@@ -31,6 +31,7 @@ DT = 0.01  # s, the world's step (physics substeps inside)
 JOYSTICK_HZ = 50.0
 MOTOR_HZ = 50.0
 PATH_HZ = 5.0
+CLEARANCE_HZ = 20.0  # minimum clearance sampled at 20 Hz: 6 cm of travel at full speed
 GRACE_S = 1.0  # after the time limit, the world says time_limit; stop a little later
 
 
@@ -81,7 +82,7 @@ class Every:
 def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -> TrialResult:
     """Run one trial to its end (goal, drop, no progress or time limit)."""
     scn, chair = spec.scenario, spec.chair
-    world = SimWorld(scn, chair, seed=spec.seed)
+    world = SimWorld(scn, chair, seed=spec.seed, clearance_hz=CLEARANCE_HZ)
     ray = Raycaster(scn, chair, scale=spec.depth_scale)
     cam = CameraModel.from_profile(ray.camera)
     perception = Perception(chair)
