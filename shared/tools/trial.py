@@ -72,8 +72,13 @@ def run_jobs(jobs: list[Job], workers: int, what: str = "runs") -> list[dict[str
     t0 = time.monotonic()
     tty = sys.stderr.isatty()
 
+    last = [0.0]
+
     def progress(done: int) -> None:
         el = time.monotonic() - t0
+        if not tty and done < len(jobs) and el - last[0] < 10.0:
+            return  # in a log, a line every 10 s is enough
+        last[0] = el
         eta = el / done * (len(jobs) - done) if done else 0.0
         line = f"{what}: {done}/{len(jobs)} done, {el:.0f} s elapsed, ~{eta:.0f} s to go"
         print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)

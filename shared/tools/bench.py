@@ -1,0 +1,434 @@
+"""`forcefield bench`: the figures of the brief, each beside its baseline from the same run.
+
+- perception_ms: one 640x480 depth frame + a 720-beam scan, median; beside frame_period_ms.
+- arbiter_ms: one DLAFF step (3 layers + scan, 180 bins), median.
+- raycast_ms: a 640x480 depth frame of a cluttered room, median.
+- sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time.
+- bus_p50_ms / bus_p99_ms: a joystick sample to the motor demand it causes, through the
+  router, the arbiter and the motor driver as real processes; bare_p99_ms: the same two
+  hops through two bare relays (shared/tools/relay.py), measured in the same run.
+- recorder_dropped: messages published minus messages in the MCAP file, with 30 Hz
+  full-resolution depth plus every other topic at its rate for `--record-s` seconds.
+Medians, not bests. JSON on stdout with --json; a summary on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from shared import messages
+from shared.bus import BusConfig, key
+from shared.config import REPO_ROOT, load_chair
+from shared.messages import Envelope
+from shared.types import JoystickDemand, Pose2D
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Procs:
+    """Real processes for one bench section, all stopped at the end."""
+
+    def __init__(self, chair_id: str, endpoint: str) -> None:
+        self.chair_id, self.endpoint = chair_id, endpoint
+        self.procs: list[subprocess.Popen] = []
+
+    def service(self, name: str, *args: str) -> None:
+        where = ["--listen" if name == "router" else "--connect", self.endpoint]
+        self.procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "shared.cli",
+                    name,
+                    "--chair-id",
+                    self.chair_id,
+                    *where,
+                    "--log-level",
+                    "WARNING",
+                    *args,
+                ],
+                cwd=REPO_ROOT,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+        )
+
+    def relay(self, source: str, target: str) -> None:
+        self.procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "shared.tools.relay",
+                    source,
+                    target,
+                    "--connect",
+                    self.endpoint,
+                ],
+                cwd=REPO_ROOT,
+                start_new_session=True,
+            )
+        )
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def __enter__(self) -> Procs:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _session(endpoint: str) -> zenoh.Session:
+    return zenoh.open(BusConfig(connect=(endpoint,)).zenoh())
+
+
+def _wait_alive(s: zenoh.Session, chair_id: str, names: set[str], timeout: float = 20) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        alive = {
+            str(r.ok.key_expr).rsplit("/", 1)[-1]
+            for r in s.liveliness().get(key(chair_id, "alive/*"), timeout=1.0)
+            if r.ok
+        }
+        if names <= alive:
+            return
+        time.sleep(0.1)
+    raise RuntimeError(f"bench: services not up: {names}")
+
+
+def _latency(
+    s: zenoh.Session,
+    put_key: str,
+    reply_key: str,
+    make: Callable[[int], bytes],
+    matches: Callable[[bytes, int], bool],
+    n: int,
+    period: float,
+) -> np.ndarray:
+    """Put n samples; the time from each put to the first reply that carries it."""
+    lock = threading.Lock()
+    got: dict[int, float] = {}
+    pending: list[int] = []
+
+    def on_reply(sample: zenoh.Sample) -> None:
+        t = time.perf_counter()
+        data = sample.payload.to_bytes()
+        with lock:
+            if pending and pending[0] not in got and matches(data, pending[0]):
+                got[pending[0]] = t
+
+    sub = s.declare_subscriber(reply_key, on_reply)
+    pub = s.declare_publisher(put_key, express=True)
+    sent: dict[int, float] = {}
+    time.sleep(0.5)
+    for i in range(n):
+        payload = make(i)
+        with lock:
+            pending[:] = [i]
+        sent[i] = time.perf_counter()
+        pub.put(payload, attachment=Envelope(i + 1, time.time_ns(), b"forcefield-bench").pack())
+        deadline = time.perf_counter() + 0.2
+        while time.perf_counter() < deadline:
+            with lock:
+                if i in got:
+                    break
+            time.sleep(0.0002)
+        time.sleep(max(0.0, period - (time.perf_counter() - sent[i])))
+    sub.undeclare()
+    pub.undeclare()
+    lat = [(got[i] - sent[i]) * 1e3 for i in sent if i in got]
+    return np.asarray(lat)
+
+
+def _speed(i: int) -> float:
+    return 0.2 + 0.05 * (i % 10)  # distinct from the previous sample every time
+
+
+def bench_bus(n: int = 400) -> dict[str, Any]:
+    chair = load_chair()
+    out: dict[str, Any] = {}
+    # the stack's path: joystick -> arbiter (mode none) -> motor (ramps out of the way)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    with Procs("benchbus", endpoint) as procs:
+        procs.service("router")
+        procs.service("arbiter", "--set", "mode=none")
+        procs.service(
+            "motor", "--set", "accel=1000", "--set", "decel=1000", "--set", "max_wheel_speed=10"
+        )
+        with _session(endpoint) as s:
+            _wait_alive(s, "benchbus", {"arbiter", "motor"})
+
+            def make(i: int) -> bytes:
+                return messages.encode(
+                    "joystick",
+                    messages.joy(JoystickDemand(_speed(i), 0.0, (), "bench"), time.time_ns()),
+                )
+
+            def matches(data: bytes, i: int) -> bool:
+                try:
+                    m = messages.decode("motor/command", data)
+                except messages.DecodeError:
+                    return False
+                return abs(m.left - _speed(i) * chair.drive.max_speed) < 1e-4
+
+            lat = _latency(
+                s,
+                key("benchbus", "joystick"),
+                key("benchbus", "motor/command"),
+                make,
+                matches,
+                n,
+                0.02,
+            )
+    out["bus_samples"] = int(len(lat))
+    out["bus_p50_ms"] = round(float(np.percentile(lat, 50)), 3) if len(lat) else None
+    out["bus_p99_ms"] = round(float(np.percentile(lat, 99)), 3) if len(lat) else None
+    # the bare baseline: the same two hops through relays that only forward bytes
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    with Procs("benchbare", endpoint) as procs:
+        procs.service("router")
+        procs.relay("bench/bare/in", "bench/bare/mid")
+        procs.relay("bench/bare/mid", "bench/bare/out")
+        with _session(endpoint) as s:
+            time.sleep(1.5)
+            lat = _latency(
+                s,
+                "bench/bare/in",
+                "bench/bare/out",
+                lambda i: i.to_bytes(4, "little") + b"\0" * 60,
+                lambda data, i: data[:4] == i.to_bytes(4, "little"),
+                n,
+                0.02,
+            )
+    out["bare_samples"] = int(len(lat))
+    out["bare_p50_ms"] = round(float(np.percentile(lat, 50)), 3) if len(lat) else None
+    out["bare_p99_ms"] = round(float(np.percentile(lat, 99)), 3) if len(lat) else None
+    if out["bus_p99_ms"] and out["bare_p99_ms"]:
+        out["bus_over_bare_p99"] = round(out["bus_p99_ms"] / out["bare_p99_ms"], 2)
+    return out
+
+
+def bench_recorder(seconds: float = 10.0) -> dict[str, Any]:
+    """Publish depth 30 Hz (640x480 16UC1) and the other topics; count what the file holds."""
+    from mcap.reader import make_reader
+
+    chair = load_chair()
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    rng = np.random.default_rng(0)
+    depth = rng.integers(800, 4000, size=(480, 640), dtype=np.uint16)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.mcap"
+        published = 0
+        with Procs("benchrec", endpoint) as procs:
+            procs.service("router")
+            procs.service("record", "--out", str(path))
+            with _session(endpoint) as s:
+                _wait_alive(s, "benchrec", {"record"})
+                time.sleep(0.5)
+                pubs = {
+                    t: s.declare_publisher(key("benchrec", t))
+                    for t in (
+                        "sensors/depth",
+                        "sensors/camera_info",
+                        "sensors/scan",
+                        "joystick",
+                        "motor/state",
+                        "sim/truth",
+                        "motor/command",
+                        "arbiter/command",
+                        "perception/layers",
+                    )
+                }
+                seq: dict[str, int] = dict.fromkeys(pubs, 0)
+
+                def put(topic: str, msg: Any) -> None:
+                    nonlocal published
+                    seq[topic] += 1
+                    pubs[topic].put(
+                        messages.encode(topic, msg),
+                        attachment=Envelope(seq[topic], time.time_ns(), b"forcefield-bench").pack(),
+                    )
+                    published += 1
+
+                t0 = time.monotonic()
+                tick = 0
+                cam = chair.depth
+                layers = _bench_layers()
+                while time.monotonic() - t0 < seconds:
+                    now = time.time_ns()
+                    if tick % 5 == 0:  # 150 Hz ticks: depth at 30 Hz
+                        put("sensors/depth", messages.depth_image_msg(now, depth))
+                        put(
+                            "sensors/camera_info",
+                            messages.camera_info_msg(
+                                now, cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy
+                            ),
+                        )
+                        layers_msg = messages.layers_msg(
+                            layers.__class__(
+                                now, layers.angle_min, layers.angle_increment, layers.layers
+                            )
+                        )
+                        put("perception/layers", layers_msg)
+                    if tick % 3 == 0:  # 50 Hz
+                        put("joystick", messages.joy(JoystickDemand(0.3, 0.0), now))
+                        odo = messages.odometry(now, Pose2D(1, 2, 0.3), _motion())
+                        put("motor/state", odo)
+                        put("sim/truth", odo)
+                        put("motor/command", messages.wheel_demand_msg(now, 0.3, 0.3, "drive"))
+                        put(
+                            "arbiter/command",
+                            messages.wheel_command_msg(
+                                now,
+                                "dlaff3d",
+                                JoystickDemand(0.3, 0.0),
+                                0.3,
+                                0.3,
+                                0.3,
+                                0.3,
+                                (0.0, 0.0, 0.0, 0.0),
+                                "",
+                            ),
+                        )
+                    if tick % 7 == 0:  # ~20 Hz
+                        put(
+                            "sensors/scan",
+                            messages.scan_msg(
+                                now,
+                                np.full(720, 3.0, np.float32),
+                                -np.pi,
+                                np.pi / 360,
+                                0.08,
+                                10.0,
+                                0.05,
+                            ),
+                        )
+                    tick += 1
+                    time.sleep(max(0.0, t0 + tick / 150.0 - time.monotonic()))
+                time.sleep(1.0)
+        recorded = 0
+        with open(path, "rb") as f:
+            for _ in make_reader(f).iter_messages():
+                recorded += 1
+        size_mb = path.stat().st_size / 1e6
+    return {
+        "recorder_published": published,
+        "recorder_recorded": recorded,
+        "recorder_dropped": published - recorded,
+        "recorder_seconds": seconds,
+        "recorder_mb_s": round(size_mb / seconds, 2),
+    }
+
+
+def _motion():  # type: ignore[no-untyped-def]
+    from shared.types import Motion
+
+    return Motion(0.3, 0.0)
+
+
+def _bench_layers():  # type: ignore[no-untyped-def]
+    from services.arbiter.bench import corridor_layers
+
+    return corridor_layers(load_chair())
+
+
+def bench_sim() -> dict[str, Any]:
+    from services.sim.lockstep import TrialSpec, run_trial
+    from services.sim.scenario import load_scenario
+
+    t0 = time.perf_counter()
+    res = run_trial(TrialSpec(load_scenario("paper-course"), load_chair(), "novice", "dlaff3d", 1))
+    wall = time.perf_counter() - t0
+    return {
+        "sim_rtf": round(res.sim_time_s / wall, 2),
+        "sim_trial_s": round(res.sim_time_s, 2),
+        "sim_wall_s": round(wall, 2),
+    }
+
+
+SECTIONS = ("perception", "arbiter", "raycast", "sim", "bus", "recorder")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="forcefield bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--only", help=f"comma-separated sections of {', '.join(SECTIONS)}")
+    p.add_argument("--record-s", type=float, default=10.0)
+    p.add_argument("--samples", type=int, default=400, help="bus latency samples")
+    args = p.parse_args(argv)
+    only = set(args.only.split(",")) if args.only else set(SECTIONS)
+    unknown = only - set(SECTIONS)
+    if unknown:
+        print(f"forcefield bench: unknown sections {sorted(unknown)}", file=sys.stderr)
+        return 2
+    out: dict[str, Any] = {}
+    for name in SECTIONS:
+        if name not in only:
+            continue
+        print(f"bench: {name} ...", file=sys.stderr, flush=True)
+        t0 = time.monotonic()
+        if name == "perception":
+            from services.perception.bench import bench_perception
+
+            out.update(bench_perception())
+        elif name == "arbiter":
+            from services.arbiter.bench import bench_arbiter
+
+            out.update(bench_arbiter())
+        elif name == "raycast":
+            from services.sim.bench_raycast import bench_raycast
+
+            out.update(bench_raycast())
+        elif name == "sim":
+            out.update(bench_sim())
+        elif name == "bus":
+            out.update(bench_bus(args.samples))
+        elif name == "recorder":
+            out.update(bench_recorder(args.record_s))
+        print(f"bench: {name} done in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+    if "perception_ms" in out and "frame_period_ms" in out:
+        out["perception_over_period"] = round(out["perception_ms"] / out["frame_period_ms"], 3)
+    summary = ", ".join(f"{k}={v}" for k, v in out.items() if not isinstance(v, dict | list))
+    print(summary, file=sys.stderr)
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
