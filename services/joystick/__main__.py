@@ -94,6 +94,12 @@ def serve(ctx: ServiceContext) -> None:
     else:
         device = open_source(params.source)
         name = params.source
+    neutral_count = {"neutral": 0}
+    bus.extra_stats = lambda: {
+        "source": name,
+        "neutral_published": neutral_count["neutral"],
+        "device": dict(getattr(device, "counters", {}) or {}),
+    }
     ctx.log.info("joystick source %s at %.0f Hz", name, params.rate_hz)
     last: JoystickDemand | None = None
     last_ns: int | None = None
@@ -122,6 +128,8 @@ def serve(ctx: ServiceContext) -> None:
                 out, reason = virtual.demand(now_ns)
             else:
                 out, reason = neutral_on_silence(last, last_ns, now_ns, name, params.silence_s)
+            if reason:
+                neutral_count["neutral"] += 1
             if reason and time.monotonic() - reason_logged.get(reason, -1e9) > REASON_LOG_S:
                 ctx.log.warning("neutral: %s", reason)
                 reason_logged[reason] = time.monotonic()
