@@ -7,6 +7,7 @@ reached by the services through symlinks (the stable device names udev would giv
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -43,10 +44,8 @@ class Bridge:
 
     def write(self, data: bytes) -> None:
         if self.master >= 0:
-            try:
+            with contextlib.suppress(OSError):
                 os.write(self.master, data)
-            except OSError:
-                pass
 
 
 class Stick(threading.Thread):

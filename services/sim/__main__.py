@@ -85,7 +85,7 @@ def serve(ctx: ServiceContext) -> None:
     scn = load_scenario(params.scenario)
     world = SimWorld(scn, chair, seed=params.seed)
     ray = Raycaster(scn, chair, scale=params.depth_scale)
-    rng = np.random.default_rng(params.seed) if params.noise else None
+    rng = np.random.default_rng([params.seed, 7]) if params.noise else None  # as lockstep
     cam = ray.camera
     a_min, a_inc, _ = ray.scan_angles()
     bus = ctx.bus
