@@ -38,7 +38,12 @@ def serve(ctx: ServiceContext) -> None:
     cmd_pub = bus.publisher("arbiter/command")
     field_pub = bus.publisher("arbiter/field")
     guard = SequenceGuard()
-    bus.extra_stats = lambda: {"rejected": guard.counts()}
+    override = {"sum": 0.0, "n": 0}
+    bus.extra_stats = lambda: {
+        "rejected": guard.counts(),
+        "override": override["sum"] / override["n"] if override["n"] else 0.0,
+        "commands": override["n"],
+    }
     inp = Inputs()
     next_tick = time.monotonic()
     while not ctx.stopping:
@@ -63,6 +68,11 @@ def serve(ctx: ServiceContext) -> None:
             params,
         )
         demand = inp.demand or JoystickDemand(0.0, 0.0)
+        if triggered:  # per joystick sample, as a trial in lockstep counts it
+            override["sum"] += (
+                abs(res.demand.left - res.wheels.left) + abs(res.demand.right - res.wheels.right)
+            ) / (2 * ctx.chair.drive.max_speed)
+            override["n"] += 1
         cmd_pub.put(
             messages.wheel_command_msg(
                 now_ns,

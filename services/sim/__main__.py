@@ -102,6 +102,11 @@ def serve(ctx: ServiceContext) -> None:
         )
     }
     guard = SequenceGuard()
+    bus.extra_stats = lambda: {
+        "scenario": scn.name,
+        "t": round(world.t, 3),
+        "outcome": world.outcome().as_dict(),
+    }
     ctx.log.info(
         "scenario %s (%s): %d obstacles, depth %dx%d",
         scn.name,

@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -30,101 +28,11 @@ import numpy as np
 import zenoh
 
 from shared import messages
-from shared.bus import BusConfig, key
-from shared.config import REPO_ROOT, load_chair
+from shared.bus import key
+from shared.config import load_chair
 from shared.messages import Envelope
+from shared.tools.common import Procs, free_port, open_client, wait_alive
 from shared.types import JoystickDemand, Pose2D
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Procs:
-    """Real processes for one bench section, all stopped at the end."""
-
-    def __init__(self, chair_id: str, endpoint: str) -> None:
-        self.chair_id, self.endpoint = chair_id, endpoint
-        self.procs: list[subprocess.Popen] = []
-
-    def service(self, name: str, *args: str) -> None:
-        where = ["--listen" if name == "router" else "--connect", self.endpoint]
-        self.procs.append(
-            subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "shared.cli",
-                    name,
-                    "--chair-id",
-                    self.chair_id,
-                    *where,
-                    "--log-level",
-                    "WARNING",
-                    *args,
-                ],
-                cwd=REPO_ROOT,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-                start_new_session=True,
-            )
-        )
-
-    def relay(self, source: str, target: str) -> None:
-        self.procs.append(
-            subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "shared.tools.relay",
-                    source,
-                    target,
-                    "--connect",
-                    self.endpoint,
-                ],
-                cwd=REPO_ROOT,
-                start_new_session=True,
-            )
-        )
-
-    def close(self) -> None:
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-
-    def __enter__(self) -> Procs:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def _session(endpoint: str) -> zenoh.Session:
-    return zenoh.open(BusConfig(connect=(endpoint,)).zenoh())
-
-
-def _wait_alive(s: zenoh.Session, chair_id: str, names: set[str], timeout: float = 20) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        alive = {
-            str(r.ok.key_expr).rsplit("/", 1)[-1]
-            for r in s.liveliness().get(key(chair_id, "alive/*"), timeout=1.0)
-            if r.ok
-        }
-        if names <= alive:
-            return
-        time.sleep(0.1)
-    raise RuntimeError(f"bench: services not up: {names}")
 
 
 def _latency(
@@ -179,15 +87,15 @@ def bench_bus(n: int = 400) -> dict[str, Any]:
     chair = load_chair()
     out: dict[str, Any] = {}
     # the stack's path: joystick -> arbiter (mode none) -> motor (ramps out of the way)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     with Procs("benchbus", endpoint) as procs:
         procs.service("router")
         procs.service("arbiter", "--set", "mode=none")
         procs.service(
             "motor", "--set", "accel=1000", "--set", "decel=1000", "--set", "max_wheel_speed=10"
         )
-        with _session(endpoint) as s:
-            _wait_alive(s, "benchbus", {"arbiter", "motor"})
+        with open_client(endpoint) as s:
+            wait_alive(s, "benchbus", {"arbiter", "motor"})
 
             def make(i: int) -> bytes:
                 return messages.encode(
@@ -215,12 +123,12 @@ def bench_bus(n: int = 400) -> dict[str, Any]:
     out["bus_p50_ms"] = round(float(np.percentile(lat, 50)), 3) if len(lat) else None
     out["bus_p99_ms"] = round(float(np.percentile(lat, 99)), 3) if len(lat) else None
     # the bare baseline: the same two hops through relays that only forward bytes
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     with Procs("benchbare", endpoint) as procs:
         procs.service("router")
         procs.relay("bench/bare/in", "bench/bare/mid")
         procs.relay("bench/bare/mid", "bench/bare/out")
-        with _session(endpoint) as s:
+        with open_client(endpoint) as s:
             time.sleep(1.5)
             lat = _latency(
                 s,
@@ -244,7 +152,7 @@ def bench_recorder(seconds: float = 10.0) -> dict[str, Any]:
     from mcap.reader import make_reader
 
     chair = load_chair()
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     rng = np.random.default_rng(0)
     depth = rng.integers(800, 4000, size=(480, 640), dtype=np.uint16)
     with tempfile.TemporaryDirectory() as tmp:
@@ -253,8 +161,8 @@ def bench_recorder(seconds: float = 10.0) -> dict[str, Any]:
         with Procs("benchrec", endpoint) as procs:
             procs.service("router")
             procs.service("record", "--out", str(path))
-            with _session(endpoint) as s:
-                _wait_alive(s, "benchrec", {"record"})
+            with open_client(endpoint) as s:
+                wait_alive(s, "benchrec", {"record"})
                 time.sleep(0.5)
                 pubs = {
                     t: s.declare_publisher(key("benchrec", t))

@@ -4,9 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
-from shared.bus import DEFAULT_CHAIR_ID, DEFAULT_ZENOH_CONFIG, BusConfig
+import zenoh
+
+from shared.bus import DEFAULT_CHAIR_ID, DEFAULT_ZENOH_CONFIG, BusConfig, key
+from shared.config import REPO_ROOT
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,3 +37,94 @@ def tool_zenoh_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     conf = bus_config(args).zenoh()
     conf.insert_json5("connect/timeout_ms", json.dumps(3000))
     return conf
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Procs:
+    """Real processes for one tool run (bench, bus trials), all stopped at the end."""
+
+    def __init__(self, chair_id: str, endpoint: str) -> None:
+        self.chair_id, self.endpoint = chair_id, endpoint
+        self.procs: list[subprocess.Popen] = []
+
+    def service(self, name: str, *args: str) -> None:
+        where = ["--listen" if name == "router" else "--connect", self.endpoint]
+        self.procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "shared.cli",
+                    name,
+                    "--chair-id",
+                    self.chair_id,
+                    *where,
+                    "--log-level",
+                    "WARNING",
+                    *args,
+                ],
+                cwd=REPO_ROOT,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+        )
+
+    def relay(self, source: str, target: str) -> None:
+        self.procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "shared.tools.relay",
+                    source,
+                    target,
+                    "--connect",
+                    self.endpoint,
+                ],
+                cwd=REPO_ROOT,
+                start_new_session=True,
+            )
+        )
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def __enter__(self) -> Procs:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_client(endpoint: str) -> zenoh.Session:
+    return zenoh.open(BusConfig(connect=(endpoint,)).zenoh())
+
+
+def wait_alive(s: zenoh.Session, chair_id: str, names: set[str], timeout: float = 20) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        alive = {
+            str(r.ok.key_expr).rsplit("/", 1)[-1]
+            for r in s.liveliness().get(key(chair_id, "alive/*"), timeout=1.0)
+            if r.ok
+        }
+        if names <= alive:
+            return
+        time.sleep(0.1)
+    raise RuntimeError(f"bench: services not up: {names}")

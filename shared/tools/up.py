@@ -150,7 +150,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--record", help="MCAP path (default recordings/<time>.mcap); 'off' to not record"
     )
-    p.add_argument("--view", help="'live' for a Rerun viewer, a path for an .rrd file, 'off'")
+    p.add_argument(
+        "--view",
+        help="Rerun: a path for an .rrd file (default recordings/<time>.rrd), 'live' for a"
+        " viewer here, a viewer's URL, 'off'",
+    )
     p.add_argument("--file", default="", help="the recording to replay (PROFILE=replay)")
     p.add_argument("--chair-id", default="chair0")
     p.add_argument(
@@ -168,13 +172,23 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     record = args.record or f"recordings/{stamp}.mcap"
-    view = args.view or ""
+    view = args.view or f"recordings/{stamp}.rrd"
     values = {
         "scenario": args.scenario,
         "driver": args.driver,
         "assist": args.assist,
         "record": "" if record == "off" else record,
         "view": "" if view == "off" else view,
+        # the view service's one flag: --live, --live=URL (a remote viewer) or --out=FILE
+        "view_flag": (
+            ""
+            if view == "off"
+            else "--live"
+            if view == "live"
+            else f"--live={view}"
+            if "://" in view
+            else f"--out={view}"
+        ),
         "file": args.file,
         "chair_id": args.chair_id,
     }

@@ -1,0 +1,106 @@
+"""Trials: lockstep is deterministic; the bus gives the same run within a stated tolerance."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from services.sim.lockstep import TrialSpec, run_trial, summarize
+from services.sim.scenario import load_scenario
+from shared.config import load_chair
+from shared.tools.bustrial import run_bus_trial
+from tests.procs import REPO
+
+CHAIR = load_chair()
+
+
+def _run(scenario: str, driver: str, mode: str, seed: int) -> dict:
+    return run_trial(TrialSpec(load_scenario(scenario), CHAIR, driver, mode, seed)).as_run()
+
+
+def test_lockstep_is_deterministic_for_a_seed_and_seeds_differ() -> None:
+    a = _run("doorway", "novice", "dlaff3d", 5)
+    b = _run("doorway", "novice", "dlaff3d", 5)
+    c = _run("doorway", "novice", "dlaff3d", 6)
+    assert a == b
+    assert a["path"] != c["path"]
+
+
+def test_desk_approach_3d_stops_the_body_at_the_edge_2d_does_not() -> None:
+    # the legs pass under the desk top (0.70-0.75 m); only the body layer sees it
+    none = _run("desk-approach", "proficient", "none", 1)
+    d2 = _run("desk-approach", "proficient", "dlaff2d", 1)
+    d3 = _run("desk-approach", "proficient", "dlaff3d", 1)
+    assert [(c["layer"], c["obstacle"]) for c in none["collisions"]] == [("body", "desk-top")]
+    assert [(c["layer"], c["obstacle"]) for c in d2["collisions"]] == [("body", "desk-top")]
+    assert d3["collisions"] == [] and d3["completed"]
+    assert d3["override"] > 0.0 == none["override"]
+
+
+def test_summary_has_the_brief_fields() -> None:
+    runs = [_run("doorway", "proficient", "dlaff3d", s) for s in (1, 2)]
+    s = summarize(runs)
+    assert s["runs"] == 2 and 0.0 <= s["completion_rate"] <= 1.0
+    assert set(s["time_s"]) == {"mean", "sd"}
+    for r in runs:
+        assert {"completed", "time_s", "collisions", "min_clearance", "override"} <= set(r)
+
+
+def test_trial_cli_prints_one_json_object() -> None:
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shared.cli",
+            "trial",
+            "--scenario",
+            "doorway",
+            "--driver",
+            "proficient",
+            "--assist",
+            "dlaff3d",
+            "--runs",
+            "2",
+            "--seed",
+            "1",
+            "--json",
+            "--jobs",
+            "1",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert len(out["runs"]) == 2 and out["summary"]["runs"] == 2
+    assert "2/2 done" in r.stderr
+
+
+def test_trial_cli_names_a_bad_argument() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "shared.cli", "trial", "--assist", "warp"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "--assist 'warp'" in r.stderr
+
+
+@pytest.mark.slow
+def test_the_bus_gives_the_lockstep_run_within_tolerance() -> None:
+    """Tolerance: same completion and collisions, time within 10 %, the body's minimum
+    clearance at the desk within 3 cm, the mean override within 0.05. The bus adds a few
+    ms of latency per hop and real-time scheduling; nothing else differs."""
+    lock = _run("desk-approach", "proficient", "dlaff3d", 3)
+    bus = run_bus_trial("desk-approach", "proficient", "dlaff3d", 3, 0.25, None, 120.0)
+    assert bus["completed"] == lock["completed"] is True
+    assert len(bus["collisions"]) == len(lock["collisions"]) == 0
+    assert abs(bus["time_s"] - lock["time_s"]) <= 0.10 * lock["time_s"]
+    assert abs(bus["min_clearance"]["body"] - lock["min_clearance"]["body"]) <= 0.03
+    assert abs(bus["override"] - lock["override"]) <= 0.05
