@@ -160,3 +160,159 @@ def test_sigterm_and_sigint_exit_zero_within_two_seconds(stack: Stack) -> None:
     t0 = time.monotonic()
     assert stack.stop("router") == 0
     assert time.monotonic() - t0 < 2.0
+
+
+def test_status_lists_live_services_rates_and_decode_errors(stack: Stack) -> None:
+    stack.start("router")
+    stack.start("arbiter")
+    stack.wait_alive("router", "arbiter")
+    import json
+
+    time.sleep(0.5)
+    for i in range(5):
+        stack.client().put(
+            stack.key("joystick"), b"not cdr", attachment=Envelope(i + 1, 0, b"y" * 16).pack()
+        )
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        rep = list(stack.client().get(stack.key("stats/arbiter"), timeout=1.0))
+        body = json.loads(rep[0].ok.payload.to_bytes())
+        if body["topics"].get("joystick", {}).get("decode_errors") == 5:
+            break
+        time.sleep(0.1)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shared.cli",
+            "status",
+            "--json",
+            "--window",
+            "1",
+            "--chair-id",
+            stack.chair_id,
+            "--connect",
+            stack.endpoint,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 0, r.stderr
+    snap = json.loads(r.stdout)
+    assert {"arbiter", "router"} <= set(snap["alive"])
+    # the arbiter commands every 20 ms: about 50 Hz, and the last one is fresh
+    assert 20 <= snap["topics"]["arbiter/command"]["rate_hz"] <= 80, snap["topics"]
+    assert snap["topics"]["arbiter/command"]["age_ms"] < 200
+    assert snap["errors"]["arbiter:joystick"]["decode_errors"] == 5, snap
+
+
+def test_status_without_a_router_says_so() -> None:
+    from tests.procs import free_port
+
+    r = subprocess.run(
+        [sys.executable, "-m", "shared.cli", "status", "--connect", f"tcp/127.0.0.1:{free_port()}"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 1 and "cannot reach the router" in r.stderr
+
+
+def test_a_command_that_does_not_exist_says_so() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "shared.cli", "warp"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 2 and "unknown command 'warp'" in r.stderr
+    r = subprocess.run(
+        [sys.executable, "-m", "shared.cli", "--help"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    for cmd in (
+        "router",
+        "sim",
+        "joystick",
+        "perception",
+        "arbiter",
+        "motor",
+        "record",
+        "replay",
+        "view",
+        "sensors",
+        "trial",
+        "evaluate",
+        "bench",
+        "status",
+        "params",
+    ):
+        assert f"  {cmd} " in r.stdout
+
+
+def test_every_service_starts_as_python_m_and_says_who_and_where(stack: Stack) -> None:
+    stack.start("router")
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.arbiter",
+            "--chair-id",
+            stack.chair_id,
+            "--connect",
+            stack.endpoint,
+        ],
+        cwd=REPO,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    stack.wait_alive("arbiter")
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=10)
+    assert p.returncode == 0
+    assert f"arbiter starting: chair {stack.chair_id}" in err
+    assert f"connect {stack.endpoint}" in err
+
+
+def test_a_bad_set_is_refused_with_the_key_named(stack: Stack) -> None:
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shared.cli",
+            "arbiter",
+            "--set",
+            "mode=warp",
+            "--connect",
+            stack.endpoint,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 2 and "mode: unknown mode 'warp'" in r.stderr
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shared.cli",
+            "arbiter",
+            "--set",
+            "chair.layers.0.l=2.0",
+            "--connect",
+            stack.endpoint,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 2 and "layers[0] (legs).l" in r.stderr

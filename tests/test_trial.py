@@ -104,3 +104,8 @@ def test_the_bus_gives_the_lockstep_run_within_tolerance() -> None:
     assert abs(bus["time_s"] - lock["time_s"]) <= 0.10 * lock["time_s"]
     assert abs(bus["min_clearance"]["body"] - lock["min_clearance"]["body"]) <= 0.03
     assert abs(bus["override"] - lock["override"]) <= 0.05
+
+
+def test_the_default_chair_passes_the_0_80_m_doorway_assisted() -> None:
+    run = _run("doorway", "proficient", "dlaff3d", 2)
+    assert run["completed"] and run["collisions"] == []

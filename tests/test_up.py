@@ -52,6 +52,8 @@ def _up(tmp: Path, tag: str, *extra: str) -> subprocess.Popen:
         f"tcp/127.0.0.1:{free_port()}",
         "--record",
         str(tmp / "run.mcap"),
+        "--view",
+        str(tmp / "run.rrd"),
         "--set",
         "sim.depth_scale=0.5",
         *extra,
@@ -66,7 +68,7 @@ def _up(tmp: Path, tag: str, *extra: str) -> subprocess.Popen:
     )
 
 
-def _wait_all_up(proc: subprocess.Popen, tag: str, n: int = 7, timeout: float = 40.0) -> None:
+def _wait_all_up(proc: subprocess.Popen, tag: str, n: int = 8, timeout: float = 40.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if len(_ours(tag)) >= n + 1:  # up itself and its services
@@ -89,10 +91,11 @@ def test_duration_runs_the_whole_stack_and_exits_zero_leaving_nothing(tmp_path, 
     proc = _up(tmp_path, tag, "--duration", "8")
     _, err = proc.communicate(timeout=90)
     assert proc.returncode == 0, err
-    assert "alive 7/7" in err
+    assert "alive 8/8" in err
     assert "dlaff3d" in err
     assert _wait_gone(tag) == []
     assert (tmp_path / "run.mcap").stat().st_size > 0
+    assert (tmp_path / "run.rrd").stat().st_size > 0
 
 
 def test_a_service_that_dies_is_named_and_up_exits_nonzero(tmp_path, tag) -> None:  # noqa: ANN001
