@@ -101,3 +101,110 @@ def test_files_split_by_size(stack: Stack, tmp_path: Path) -> None:
     assert len(parts) >= 2
     total = sum(_read(p)[0].get("/arbiter/command", 0) for p in parts)
     assert total >= 40
+
+
+def _one_of_each(now: int) -> dict:
+    import numpy as np
+
+    from services.arbiter.bench import corridor_layers
+    from shared.config import load_chair
+    from shared.types import JoystickDemand, Motion, Pose2D
+
+    chair = load_chair()
+    cam = chair.depth
+    lay = corridor_layers(chair)
+    odo = messages.odometry(now, Pose2D(1.0, 2.0, 0.5), Motion(0.3, 0.1))
+    t = messages.typestore().types
+    from types import SimpleNamespace as NS
+
+    q = [NS(F=0.5, range=1.0, bearing=0.1, r_in=0.8, r_out=1.4) for _ in range(4)]
+    lf = [
+        NS(
+            name="legs",
+            z_min=0.0,
+            z_max=0.45,
+            a=0.5,
+            b=0.4,
+            e=0.6,
+            a_out=1.0,
+            b_out=0.5,
+            e_out=0.8,
+            quadrants=q,
+        )
+    ]
+    return {
+        "joystick": messages.joy(JoystickDemand(0.3, 0.1), now),
+        "sensors/depth": messages.depth_image_msg(now, np.full((48, 64), 2000, np.uint16)),
+        "sensors/camera_info": messages.camera_info_msg(
+            now, 64, 48, cam.fx / 10, cam.fy / 10, 31.5, 23.5
+        ),
+        "sensors/scan": messages.scan_msg(
+            now, np.full(720, 3.0, np.float32), -3.14159, 0.008727, 0.08, 10.0, 0.05
+        ),
+        "motor/state": odo,
+        "sim/truth": odo,
+        "motor/command": messages.wheel_demand_msg(now, 0.3, 0.3, "drive"),
+        "arbiter/command": messages.wheel_command_msg(
+            now, "dlaff3d", JoystickDemand(0.3, 0.0), 0.3, 0.3, 0.2, 0.2, (0.1, 0, 0, 0), ""
+        ),
+        "arbiter/field": messages.field_msg(now, "dlaff3d", 2.0, 1.0, (0.1, 0, 0, 0), lf),
+        "perception/layers": messages.layers_msg(
+            type(lay)(now, lay.angle_min, lay.angle_increment, lay.layers)
+        ),
+        "sim/events": messages.sim_event_msg(
+            now, "collision", 1.0, "legs", "wall", "front", True, 1.0, 2.0
+        ),
+        "clock": messages.new(
+            "rosgraph_msgs/msg/Clock", clock=t["builtin_interfaces/msg/Time"](sec=1, nanosec=0)
+        ),
+    }
+
+
+def test_rerun_reads_and_decodes_every_channel(stack: Stack, tmp_path: Path) -> None:
+    from shared.messages import Envelope
+
+    out = tmp_path / "all.mcap"
+    stack.start("router")
+    stack.start("record", "--out", str(out))
+    stack.wait_alive("record")
+    time.sleep(0.5)
+    for i in range(3):
+        for topic, msg in _one_of_each(time.time_ns()).items():
+            stack.client().put(
+                stack.key(topic),
+                messages.encode(topic, msg),
+                attachment=Envelope(i + 1, time.time_ns(), b"t" * 16).pack(),
+            )
+        time.sleep(0.05)
+    time.sleep(0.5)
+    assert stack.stop("record") == 0
+    counts, _ = _read(out)
+    assert set(counts) == {"/" + t for t in messages.TOPICS}
+    assert all(n == 3 for n in counts.values()), counts
+    info = subprocess.run(
+        [RERUN, "mcap", "info", str(out)], capture_output=True, text=True, timeout=60
+    )
+    assert info.returncode == 0
+    for t in messages.TOPICS:
+        assert f"/{t} " in info.stdout, t
+    conv = subprocess.run(
+        [
+            RERUN,
+            "mcap",
+            "convert",
+            "-d",
+            "ros2_reflection",
+            "-d",
+            "ros2msg",
+            "--disable-raw-fallback",
+            str(out),
+            "-o",
+            str(tmp_path / "all.rrd"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert conv.returncode == 0, conv.stderr
+    for t in messages.TOPICS:  # decoded from the ros2msg schemas alone, no raw fallback
+        assert f"/{t}," in conv.stderr or f"/{t}/" in conv.stderr, (t, conv.stderr[-2000:])
