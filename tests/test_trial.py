@@ -109,3 +109,30 @@ def test_the_bus_gives_the_lockstep_run_within_tolerance() -> None:
 def test_the_default_chair_passes_the_0_80_m_doorway_assisted() -> None:
     run = _run("doorway", "proficient", "dlaff3d", 2)
     assert run["completed"] and run["collisions"] == []
+
+
+def test_report_draws_the_path_and_the_collisions_by_layer(tmp_path) -> None:  # noqa: ANN001
+    import cv2
+    import numpy as np
+
+    from shared.tools.report import LAYER_BGR, draw_trials, write_side_by_side
+
+    none = _run("desk-approach", "proficient", "none", 1) | {
+        "scenario": "desk-approach",
+        "driver": "proficient",
+        "mode": "none",
+        "seed": 1,
+    }
+    d3 = _run("desk-approach", "proficient", "dlaff3d", 1) | {
+        "scenario": "desk-approach",
+        "driver": "proficient",
+        "mode": "dlaff3d",
+        "seed": 1,
+    }
+    [png] = draw_trials([none], tmp_path)
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[0] > 100
+    body = np.array(LAYER_BGR["body"])
+    assert (np.abs(img.astype(int) - body).sum(axis=2) < 10).sum() > 20, "a body collision dot"
+    both = cv2.imread(str(write_side_by_side([none, d3], tmp_path / "pair.png", CHAIR)))
+    assert both.shape[1] == 2 * img.shape[1]
