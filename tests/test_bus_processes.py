@@ -9,6 +9,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from shared import messages
 from shared.messages import Envelope
@@ -316,3 +317,20 @@ def test_a_bad_set_is_refused_with_the_key_named(stack: Stack) -> None:
         timeout=30,
     )
     assert r.returncode == 2 and "layers[0] (legs).l" in r.stderr
+
+
+@pytest.mark.parametrize("service", ["sim", "perception", "arbiter", "motor", "joystick", "record"])
+def test_every_service_stops_on_sigterm_with_exit_0_within_2_s(
+    stack: Stack, tmp_path, service: str
+) -> None:  # noqa: ANN001
+    stack.start("router")
+    extra = ["--out", str(tmp_path / "r.mcap")] if service == "record" else []
+    if service == "sim":
+        extra = ["--set", "depth_scale=0.25"]
+    stack.start(service, *extra)
+    stack.wait_alive(service)
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    rc = stack.stop(service, signal.SIGTERM, timeout=5)
+    assert rc == 0, stack.log(service)
+    assert time.monotonic() - t0 < 2.0
