@@ -187,11 +187,13 @@ def test_scene_logs_every_entity_at_its_rate_and_clears_layers_that_go(tmp_path:
     rec.flush()
     rec.disconnect()
     ents = rrd_entities(out)
-    # 20 samples 50 ms apart at <= 10 Hz: every other one, 10 in all; depth at 5 Hz: 5
+    # 20 samples 50 ms apart (0..950 ms). Scene at 10 Hz: a 100 ms grid with 25 ms of slack
+    # takes 0, 100, ..., 900 ms: 10. Depth at 5 Hz: 0, then the grid 200, 400, ... less 50 ms
+    # of slack takes 150, 350, 550, 750, 950: 6 in all.
     assert ents[f"{sc.OBSTACLES}/legs"]["Points3D"] == 10
     assert ents[f"{sc.OBSTACLES}/scan"]["Points3D"] == 10
     assert ents[sc.CHAIR]["Transform3D"] == 10
-    assert ents[sc.DEPTH]["DepthImage"] == 5
+    assert ents[sc.DEPTH]["DepthImage"] == 6
     assert ents[sc.CAMERA]["Pinhole"] == 1  # only when the intrinsics change
     assert ents[sc.JOYSTICK_SERIES]["Scalars"] == 20  # series at their own rate
     # the inner ellipse is logged once per layer (fixed), the outer on every field update
@@ -288,3 +290,23 @@ def test_a_short_run_reads_back_with_every_entity(stack: Stack, tmp_path: Path) 
     assert ents[sc.EVENTS]["TextLog"] == 1
     assert any(e.startswith("view/") for e in ents), "no blueprint in the recording"
     assert "showed" in stack.log("view")
+
+
+def test_rate_limit_on_message_stamps_restarts_when_time_goes_back_or_skips() -> None:
+    scene = sc.Scene(rr.RecordingStream("forcefield-test", recording_id="due-test"), CHAIR)
+    ms = 1_000_000
+    # period 100 ms, slack 25 ms: 0 yes, 50 no, 80 yes (>= 100 - 25), next due at 200
+    assert [scene._due("x", t * ms, 100 * ms) for t in (0, 50, 80, 120, 180)] == [
+        True,
+        False,
+        True,
+        False,
+        True,
+    ]
+    # a replay started again: time goes back, the grid restarts at once
+    assert scene._due("x", 10 * ms, 100 * ms)
+    assert not scene._due("x", 60 * ms, 100 * ms)
+    # a gap of seconds: the next sample is shown and the grid follows it
+    assert scene._due("x", 5000 * ms, 100 * ms)
+    assert not scene._due("x", 5050 * ms, 100 * ms)
+    assert scene._due("x", 5100 * ms, 100 * ms)
