@@ -14,6 +14,30 @@ import numpy as np
 
 from shared.types import Pose2D
 
+# The optical frame (z forward, x right, y down; REP 103) in the sensor link frame
+# (x forward, y left, z up).
+LINK_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """ROS fixed-axis roll, pitch, yaw (radians): R = Rz(yaw) Ry(pitch) Rx(roll).
+
+    Positive pitch tilts the x axis down (Ry maps x to (cos p, 0, -sin p)).
+    """
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return rz @ ry @ rx
+
+
+def mount_rotation(mount) -> np.ndarray:  # noqa: ANN001 - shared.config.Mount
+    """Rotation body <- sensor link of a mount whose rpy_deg follows ROS."""
+    return rotation_rpy(*(math.radians(a) for a in mount.rpy_deg))
+
+
 ArrayLike2 = np.ndarray | Sequence[Sequence[float]] | Sequence[float]
 
 _EPS = 1e-12
@@ -245,11 +269,13 @@ def triangulate(poly: ArrayLike2) -> list[np.ndarray]:
 
 
 __all__ = [
+    "LINK_FROM_OPTICAL",
     "as_points",
     "compose",
     "inverse",
     "inverse_transform_points",
     "is_convex",
+    "mount_rotation",
     "point_segment_distance",
     "points_in_polygon",
     "points_to_polygon_edges",
@@ -258,6 +284,7 @@ __all__ = [
     "polygon_edges",
     "polygons_overlap",
     "rotate_points",
+    "rotation_rpy",
     "segment_intersection",
     "segments_intersect",
     "transform_points",

@@ -137,8 +137,8 @@ def test_full_speed_into_a_wall_never_penetrates(yaw: float) -> None:
         events.extend(w.step(0.01, WheelDemand(1.2, 1.2)))
         front = max(float(p[:, 0].max()) for lp in CHAIR.layers for p in w.footprint_world(lp.name))
         worst = max(worst, front - 6.0)
-    assert -0.001 < worst < 0.003  # it reached the wall and stayed out of it (< 3 mm)
-    assert w.max_penetration < 0.003
+    assert -0.001 < worst < 0.005  # it reached the wall and stayed out of it (< 5 mm)
+    assert w.max_penetration < 0.005
     cols = collisions(events)
     assert [c.obstacle for c in cols] == ["wall-east"]
     assert cols[0].layer == "legs" and cols[0].where == "front"

@@ -24,30 +24,11 @@ import cv2
 import numpy as np
 
 from shared.config import ChairProfile, DepthCameraProfile, LayerProfile, Mount
+from shared.geometry import LINK_FROM_OPTICAL, mount_rotation
 from shared.types import LayeredRanges, LayerRanges
 
 SCAN_LAYER = "scan"
 SCAN_HALF_BAND = 0.05  # m either side of the LIDAR's height: the 2D method's slice
-
-# Optical frame (z fwd, x right, y down) to the camera link frame (x fwd, y left, z up).
-_LINK_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-
-
-def mount_rotation(mount: Mount) -> np.ndarray:
-    """Rotation body <- sensor for a ROS rpy mount: R = Rz(yaw) @ Ry(pitch) @ Rx(roll)."""
-    r, p, y = (math.radians(a) for a in mount.rpy_deg)
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(r),
-        math.sin(r),
-        math.cos(p),
-        math.sin(p),
-        math.cos(y),
-        math.sin(y),
-    )
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    return rz @ ry @ rx
 
 
 @dataclass(frozen=True)
@@ -108,7 +89,7 @@ class CameraModel:
         v = (np.arange(0, self.height, downsample, dtype=np.float64) - self.cy) / self.fy
         uu, vv = np.meshgrid(u, v)
         optical = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
-        body = mount_rotation(self.mount) @ _LINK_FROM_OPTICAL @ optical
+        body = mount_rotation(self.mount) @ LINK_FROM_OPTICAL @ optical
         out = tuple(np.ascontiguousarray(body[i], dtype=np.float32) for i in range(3))
         self._rays[downsample] = out  # type: ignore[assignment]
         return out  # type: ignore[return-value]
@@ -317,8 +298,11 @@ class Perception:
         if depth is not None and cam is not None:
             m = self._depth_memo
             if m is None or m[0] is not depth or m[1] != cam:
-                part = (np.full((nl + 1, nb), np.inf, dtype=np.float32),
-                        np.zeros((nl + 1, nb), dtype=bool), np.full(nb, np.nan, np.float32))
+                part = (
+                    np.full((nl + 1, nb), np.inf, dtype=np.float32),
+                    np.zeros((nl + 1, nb), dtype=bool),
+                    np.full(nb, np.nan, np.float32),
+                )
                 self._fuse_depth(depth, self._camera(cam), *part)
                 self._depth_memo = m = (depth, cam, part)
             np.minimum(ranges, m[2][0], out=ranges)
@@ -327,8 +311,10 @@ class Perception:
         if scan is not None:
             sm = self._scan_memo
             if sm is None or sm[0] is not scan:
-                part = (np.full((nl + 1, nb), np.inf, dtype=np.float32),
-                        np.zeros((nl + 1, nb), dtype=bool))
+                part = (
+                    np.full((nl + 1, nb), np.inf, dtype=np.float32),
+                    np.zeros((nl + 1, nb), dtype=bool),
+                )
                 self._fuse_scan(scan, *part)
                 self._scan_memo = sm = (scan, part)
             np.minimum(ranges, sm[1][0], out=ranges)

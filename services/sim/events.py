@@ -40,8 +40,9 @@ from typing import Any
 import numpy as np
 
 from services.sim.scenario import Obstacle, Scenario
-from shared.config import ChairProfile, LayerProfile, Mount
+from shared.config import ChairProfile, LayerProfile
 from shared.geometry import (
+    mount_rotation,
     point_segment_distance,
     points_in_polygon,
     polygon_edges,
@@ -123,26 +124,6 @@ def classify_where(layer: LayerProfile, x_body: float, margin: float = WHERE_MAR
     return "side"
 
 
-def _rpy_matrix(mount: Mount) -> np.ndarray:
-    """Sensor -> body rotation, ROS roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll)).
-
-    Positive pitch tilts the sensor's x axis down (Ry maps x to (cos, 0, -sin)).
-    """
-    r, p, y = (math.radians(v) for v in mount.rpy_deg)
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(r),
-        math.sin(r),
-        math.cos(p),
-        math.sin(p),
-        math.cos(y),
-        math.sin(y),
-    )
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return rz @ ry @ rx
-
-
 def camera_sees(chair: ChairProfile, pts_body: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
     """Per body-frame point (N, 2): is it in the depth camera's frustum at some z in [z_lo, z_hi]?"""
     cam = chair.depth
@@ -153,7 +134,7 @@ def camera_sees(chair: ChairProfile, pts_body: np.ndarray, z_lo: float, z_hi: fl
     p3[..., 1] = pts[:, None, 1]
     p3[..., 2] = zs[None, :]
     rel = p3 - np.asarray(cam.mount.xyz)
-    pc = rel @ _rpy_matrix(cam.mount)  # body -> camera: R^T applied to each row
+    pc = rel @ mount_rotation(cam.mount)  # body -> camera: R^T applied to each row
     depth = pc[..., 0]
     with np.errstate(divide="ignore", invalid="ignore"):
         h_ok = np.abs(pc[..., 1]) <= depth * math.tan(math.radians(cam.hfov_deg) / 2.0)

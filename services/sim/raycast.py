@@ -29,6 +29,7 @@ import numpy as np
 
 from services.sim.scenario import FloorRegion, Obstacle, Scenario
 from shared.config import ChairProfile, DepthCameraProfile, Mount
+from shared.geometry import LINK_FROM_OPTICAL, mount_rotation, rotation_rpy
 from shared.types import Pose2D
 
 NEAR = 0.02  # m, near clipping plane of the depth camera (far below any range_min)
@@ -37,25 +38,11 @@ CIRCLE_HULL = 16  # sides of the polygon circumscribing a circle, only for its b
 LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
 SMALL_BOX = 1500  # px; faces and circles with smaller boxes are rasterised as one batch
 
-# Optical frame (z forward, x right, y down) in the sensor link frame (x forward, y left, z up).
-_LINK_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-
-
-def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """ROS fixed-axis roll, pitch, yaw (radians): R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return rz @ ry @ rx
-
 
 def mount_in_world(pose: Pose2D, mount: Mount) -> tuple[np.ndarray, np.ndarray]:
     """(R_world_link, t_world) of a sensor mount with the body at `pose` (body z = world z)."""
     r_body = rotation_rpy(0.0, 0.0, pose.yaw)
-    r_mount = rotation_rpy(*(math.radians(a) for a in mount.rpy_deg))
+    r_mount = mount_rotation(mount)
     t = np.array([pose.x, pose.y, 0.0]) + r_body @ np.asarray(mount.xyz, dtype=float)
     return r_body @ r_mount, t
 
@@ -376,7 +363,7 @@ class Raycaster:
     def camera_pose(self, pose: Pose2D) -> tuple[np.ndarray, np.ndarray]:
         """(R_world_optical, t_world) of the depth camera with the body at `pose`."""
         r, t = mount_in_world(pose, self.camera.mount)
-        return r @ _LINK_FROM_OPTICAL, t
+        return r @ LINK_FROM_OPTICAL, t
 
     def inverse_depth(self, pose: Pose2D) -> np.ndarray:
         """1/Z of the nearest surface per pixel (<= 0 where no surface is in front).
