@@ -129,3 +129,69 @@ def test_killing_up_itself_leaves_no_service_behind(tmp_path, tag) -> None:  # n
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=10)
     assert _wait_gone(tag) == []
+
+
+def test_replay_profile_ends_cleanly_at_the_end_of_the_file(tmp_path, tag) -> None:  # noqa: ANN001
+    rec = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shared.cli",
+            "up",
+            "--chair-id",
+            tag + "r",
+            "--endpoint",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--record",
+            str(tmp_path / "src.mcap"),
+            "--view",
+            "off",
+            "--duration",
+            "4",
+            "--set",
+            "sim.depth_scale=0.25",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
+    assert rec.returncode == 0, rec.stderr
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shared.cli",
+            "up",
+            "--profile",
+            "replay",
+            "--file",
+            str(tmp_path / "src.mcap"),
+            "--chair-id",
+            tag,
+            "--endpoint",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--record",
+            "off",
+            "--view",
+            "off",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "replay finished" in r.stderr
+    assert _wait_gone(tag) == []
+
+
+def test_replay_profile_without_a_file_says_what_is_missing() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "shared.cli", "up", "--profile", "replay"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert r.returncode == 2 and "needs FILE=" in r.stderr

@@ -3,12 +3,14 @@
 Sources (`--set source=...`): a virtual driver profile (`proficient`, `novice`,
 `cautious`: follows the scenario's route from `sim/truth`, never sees obstacles),
 `serial:<port>` (the chair controller's bridge), `js:<path>` or `joystick`
-(/dev/input/js0), `keyboard`. A source silent for `silence_s` (100 ms) gives neutral,
+(/dev/input/js0), `keyboard`, `replay:<file>` (the `/joystick` channel of a recording,
+at its original timing with fresh stamps, then neutral). A source silent for `silence_s` (100 ms) gives neutral,
 and the reason is logged; a virtual driver without a fresh pose gives neutral too.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from dataclasses import dataclass
@@ -17,7 +19,8 @@ from services.joystick.sources import neutral, neutral_on_silence, open_source
 from services.joystick.virtual import PROFILES, VirtualDriver, profile_for
 from services.sim.scenario import load_scenario
 from shared import messages
-from shared.config import Params, require
+from shared.bus import Publisher
+from shared.config import ConfigError, Params, require
 from shared.freshness import SequenceGuard
 from shared.service import ServiceContext, run_service
 from shared.types import JoystickDemand, Pose2D
@@ -37,12 +40,12 @@ class JoystickParams(Params):
     def validate(self) -> None:
         require(self.rate_hz > 0, "rate_hz", f"must be > 0, got {self.rate_hz}")
         require(self.silence_s > 0, "silence_s", f"must be > 0, got {self.silence_s}")
-        kinds = ("serial:", "js:", "joystick", "keyboard", "virtual:")
+        kinds = ("serial:", "js:", "joystick", "keyboard", "virtual:", "replay:")
         require(
             self.source in PROFILES or self.source.startswith(kinds),
             "source",
             f"unknown source {self.source!r} (virtual: {', '.join(PROFILES)}; or"
-            " serial:<port>, js:<path>, joystick, keyboard)",
+            " serial:<port>, js:<path>, joystick, keyboard, replay:<file>)",
         )
 
 
@@ -85,6 +88,9 @@ def serve(ctx: ServiceContext) -> None:
     params: JoystickParams = ctx.params  # type: ignore[assignment]
     bus = ctx.bus
     pub = bus.publisher("joystick")
+    if params.source.startswith("replay:"):
+        replay_joystick(ctx, params, pub)
+        return
     guard = SequenceGuard()
     virtual = None
     device = None
@@ -137,6 +143,32 @@ def serve(ctx: ServiceContext) -> None:
     finally:
         if device is not None:
             device.close()
+
+
+def replay_joystick(ctx: ServiceContext, params: JoystickParams, pub: Publisher) -> None:
+    """`replay:<file>`: the recorded joystick samples at their original times, restamped
+    with their recorded age (`services/replay/player.py`); neutral at `rate_hz` after."""
+    from services.replay import player
+
+    path = params.source[len("replay:") :]
+    try:
+        rec = player.Recording(path)
+        clock = None
+        for m in player.prefetched(rec.messages(["joystick"]), ctx.stop):
+            with contextlib.suppress(messages.DecodeError):
+                if clock is None:  # the first encode builds the serialiser: before the clock
+                    player.restamp("joystick", m.payload, m.log_ns, 0)
+                    clock = player.Clock(m.log_ns, time.monotonic_ns())
+                if not player.wait_until(clock.due_ns(m.log_ns), ctx.stop, ctx.bus.poll):
+                    return
+                pub.put_raw(player.restamp("joystick", m.payload, m.log_ns, time.time_ns()))
+    except player.RecordingError as exc:
+        raise ConfigError(f"source replay:{path}: {exc}") from None
+    ctx.log.warning("replay: end of %s%s; neutral from now", path, " (cut off)" * rec.truncated)
+    while not ctx.stopping:
+        pub.put(messages.joy(neutral(f"replay:{path}"), time.time_ns()))
+        ctx.sleep(1.0 / params.rate_hz)
+        ctx.bus.poll(0)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -40,6 +40,7 @@ PR_SET_PDEATHSIG = 1
 class ServiceSpec:
     name: str
     args: tuple[str, ...]
+    ends_run: bool = False  # its clean exit (code 0) is the end of the run, not a failure
 
 
 def load_stack(profile: str, values: dict[str, str]) -> list[ServiceSpec]:
@@ -57,13 +58,19 @@ def load_stack(profile: str, values: dict[str, str]) -> list[ServiceSpec]:
         when = entry.get("when")
         if when and not values.get(when):
             continue
+        need = entry.get("needs")
+        if need and not values.get(need):
+            raise ConfigError(
+                f"PROFILE={profile}: {entry['name']} needs {need.upper()}=..."
+                f" (forcefield up --{need} ...)"
+            )
         try:
             args = tuple(str(a).format(**values) for a in entry.get("args", []))
         except KeyError as exc:
             raise ConfigError(
                 f"{path}: services[{i}] ({entry['name']}): unknown field {exc}"
             ) from None
-        specs.append(ServiceSpec(entry["name"], args))
+        specs.append(ServiceSpec(entry["name"], args, bool(entry.get("ends_run", False))))
     return specs
 
 
@@ -239,8 +246,13 @@ def main(argv: list[str] | None = None) -> int:
 
     def dead() -> list[str]:
         return [
-            f"{s.name} exited with code {pr.returncode}" for s, pr in procs if pr.poll() is not None
+            f"{s.name} exited with code {pr.returncode}"
+            for s, pr in procs
+            if pr.poll() is not None and not (s.ends_run and pr.returncode == 0)
         ]
+
+    def finished() -> list[str]:
+        return [s.name for s, pr in procs if s.ends_run and pr.poll() == 0]
 
     try:
         for spec in specs:
@@ -281,6 +293,13 @@ def main(argv: list[str] | None = None) -> int:
         while not failed and not stop.is_set():
             stop.wait(0.2)
             failed = dead()
+            done = finished()
+            if done and not failed:
+                print(
+                    f"\nforcefield up: {', '.join(done)} finished; stopping the stack",
+                    file=sys.stderr,
+                )
+                break
             now = time.monotonic()
             if now - last >= 1.0 or stop.is_set() or failed:
                 line = status_line(mon, mon.digest(), now - last, [s.name for s, _ in procs])

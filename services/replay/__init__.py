@@ -1,0 +1,1 @@
+"""`forcefield replay`: a recording back onto the bus, at its original pace."""
