@@ -161,6 +161,16 @@ def test_unplug_gives_neutral_and_replug_resumes(stack: Stack, tmp_path: Path) -
         t_zero = reader.wait_for(lambda f: f.left == 0.0, timeout=5)
         # neutral after 100 ms of silence, then the ramp from 0.36 m/s at 2 m/s^2 (0.18 s)
         print(f"unplugged: demand zero after {1e3 * (t_zero - t0):.0f} ms")
+        got: list = []
+        sub = stack.client().declare_subscriber(
+            stack.key("joystick"), lambda s: got.append(s.payload.to_bytes())
+        )
+        time.sleep(0.2)
+        sub.undeclare()
+        from shared import messages
+
+        src = messages.decode("joystick", got[-1]).header.frame_id
+        assert "neutral" in src and "no frame for 100 ms" in src, src
         assert t_zero - t0 < 1.0
         js.plug()
         stick.on = True

@@ -4,13 +4,16 @@ Sources (`--set source=...`): a virtual driver profile (`proficient`, `novice`,
 `cautious`: follows the scenario's route from `sim/truth`, never sees obstacles),
 `serial:<port>` (the chair controller's bridge), `js:<path>` or `joystick`
 (/dev/input/js0), `keyboard`, `replay:<file>` (the `/joystick` channel of a recording,
-at its original timing with fresh stamps, then neutral). A source silent for `silence_s` (100 ms) gives neutral,
-and the reason is logged; a virtual driver without a fresh pose gives neutral too.
+at its original timing with fresh stamps, then neutral). A source silent for `silence_s`
+(100 ms) gives neutral, with the reason in the sample's header.frame_id (e.g. "serial:/dev/
+ttyUSB0 neutral: serial: no frame for 100 ms") and in the log; a virtual driver without a
+fresh pose gives neutral too.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass
@@ -139,6 +142,8 @@ def serve(ctx: ServiceContext) -> None:
             if reason and time.monotonic() - reason_logged.get(reason, -1e9) > REASON_LOG_S:
                 ctx.log.warning("neutral: %s", reason)
                 reason_logged[reason] = time.monotonic()
+            if reason:  # the reason travels with the sample (header.frame_id) and is recorded
+                out = dataclasses.replace(out, source=f"{name} neutral: {reason}")
             pub.put(messages.joy(out, now_ns))
     finally:
         if device is not None:
