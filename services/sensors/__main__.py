@@ -1,0 +1,227 @@
+"""`forcefield sensors`: the chair's LIDAR and depth camera on the bus, instead of the sim.
+
+Publishes what the sim publishes, so perception and everything after it run unchanged:
+`sensors/scan` (LaserScan, one per LIDAR revolution, on the chair profile's grid unless
+the devices profile sets fov_deg/step_deg), `sensors/depth` (16UC1 mm) and
+`sensors/camera_info`. The devices come from a devices profile
+(`--config deploy/devices/chair.yaml`, or `--set devices=<file>`) with a `lidar:` and a
+`depth:` entry; either may be `off`. Each device runs in its own thread and hands
+finished messages to this thread, which publishes them and answers the bus. A device
+that is unplugged, stalls or streams garbage is reported and reopened; meanwhile its
+topic is silent, so perception's output goes stale and the arbiter stops the chair.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import sys
+import threading
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from services.sensors.depthcam import (
+    DepthDevice,
+    DepthSource,
+    depth_messages,
+    intrinsics_for,
+    open_depth_source,
+)
+from services.sensors.rplidar import LidarDevice, RplidarDriver, revolution_ranges
+from shared import messages
+from shared.config import ChairProfile, ConfigError, Params, load_yaml, require
+from shared.service import ServiceContext, run_service
+
+OPTIONS: dict[str, Any] = {"devices": "", "lidar": None, "depth": None}
+
+
+@dataclass
+class SensorsParams(Params):
+    stall_timeout: float = 1.0  # s without a whole LIDAR revolution: restart the scan
+    min_quality: int = 0  # LIDAR nodes of lower quality count as no return
+
+    def validate(self) -> None:
+        require(self.stall_timeout > 0, "stall_timeout", "must be > 0")
+        require(0 <= self.min_quality <= 63, "min_quality", "must be in [0, 63]")
+
+
+def _off(v: Any) -> bool:
+    return v is None or v is False or (isinstance(v, str) and v.lower() in ("off", "none", ""))
+
+
+def device_config(options: Mapping[str, Any]) -> tuple[LidarDevice | None, DepthDevice | None]:
+    """The lidar and depth entries: a `devices` file, overridden by `lidar`/`depth` keys."""
+    merged: dict[str, Any] = {}
+    source = "--config"
+    if options.get("devices"):
+        source = str(options["devices"])
+        data = load_yaml(source)
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected a mapping with lidar and depth entries")
+        merged.update({k: data.get(k) for k in ("lidar", "depth")})
+    for k in ("lidar", "depth"):
+        if options.get(k) is not None:
+            merged[k] = options[k]
+    out: list[Any] = []
+    for k, cls in (("lidar", LidarDevice), ("depth", DepthDevice)):
+        v = merged.get(k)
+        if _off(v):
+            out.append(None)
+        elif isinstance(v, Mapping):
+            out.append(cls.from_mapping(v, f"{source}: {k}"))
+        else:
+            raise ConfigError(f"{source}: {k}: expected a mapping or off, got {v!r}")
+    if out[0] is None and out[1] is None:
+        raise ConfigError(
+            f"{source}: neither lidar nor depth is configured (see deploy/devices/chair.yaml)"
+        )
+    return out[0], out[1]
+
+
+class Outbox:
+    """Finished messages from the device threads to the service thread (newest kept)."""
+
+    def __init__(self, maxlen: int = 16) -> None:
+        self._items: collections.deque[tuple[tuple[str, Any], ...]] = collections.deque(
+            maxlen=maxlen
+        )
+        self._wake = threading.Event()
+
+    def put(self, *items: tuple[str, Any]) -> None:
+        self._items.append(items)
+        self._wake.set()
+
+    def take(self, timeout: float) -> list[tuple[str, Any]]:
+        if not self._items:
+            self._wake.wait(timeout)
+        self._wake.clear()
+        out: list[tuple[str, Any]] = []
+        while self._items:
+            out.extend(self._items.popleft())
+        return out
+
+
+def lidar_loop(
+    ctx: ServiceContext, dev: LidarDevice, outbox: Outbox, report: Callable[[RplidarDriver], None]
+) -> None:
+    chair: ChairProfile = ctx.chair
+    params: SensorsParams = ctx.params  # type: ignore[assignment]
+    grid = dev.grid(chair.lidar)
+    range_min, range_max = dev.ranges(chair.lidar)
+    drv = RplidarDriver(dev, stall_timeout=params.stall_timeout)
+    report(drv)
+    ctx.log.info(
+        "lidar %s: %d beams from %.1f deg, step %.2f deg, range [%.2f, %.1f] m",
+        dev.port,
+        grid.beams,
+        math.degrees(grid.angle_min),
+        math.degrees(grid.angle_increment),
+        range_min,
+        range_max,
+    )
+    try:
+        while not ctx.stopping:
+            drv.stall_timeout = params.stall_timeout
+            for rev in drv.poll(0.1):
+                ranges = revolution_ranges(
+                    rev, grid, range_min, range_max, dev.angle_offset_deg, params.min_quality
+                )
+                msg = messages.scan_msg(
+                    rev.start_ns,
+                    ranges,
+                    grid.angle_min,
+                    grid.angle_increment,
+                    range_min,
+                    range_max,
+                    rev.duration_s,
+                    dev.frame_id,
+                )
+                outbox.put(("sensors/scan", msg))
+    finally:
+        drv.close()
+
+
+def depth_loop(
+    ctx: ServiceContext, dev: DepthDevice, outbox: Outbox, report: Callable[[DepthSource], None]
+) -> None:
+    profile = ctx.chair.depth
+    src = open_depth_source(dev, profile)
+    report(src)
+    ctx.log.info("depth %s (%s)", src.name, dev.driver)
+    intr = None
+    try:
+        while not ctx.stopping:
+            frame = src.read(0.1)
+            if frame is None:
+                continue
+            h, w = frame.depth.shape
+            if intr is None or (intr.width, intr.height) != (w, h):
+                intr = intrinsics_for(dev, profile, src.intrinsics, w, h)
+                ctx.log.info(
+                    "depth %dx%d: fx %.1f fy %.1f cx %.1f cy %.1f",
+                    w,
+                    h,
+                    intr.fx,
+                    intr.fy,
+                    intr.cx,
+                    intr.cy,
+                )
+            img, info = depth_messages(frame, intr, dev.frame_id)
+            outbox.put(("sensors/depth", img), ("sensors/camera_info", info))
+    finally:
+        src.close()
+
+
+def serve(ctx: ServiceContext) -> None:
+    lidar, depth = device_config(ctx.options)
+    bus = ctx.bus
+    outbox = Outbox()
+    pubs = {t: bus.publisher(t) for t in ("sensors/scan", "sensors/depth", "sensors/camera_info")}
+    devices: dict[str, Any] = {}
+    errors: list[BaseException] = []
+    bus.extra_stats = lambda: {
+        "lidar": devices["lidar"].snapshot() if "lidar" in devices else None,
+        "depth": dict(devices["depth"].counters) if "depth" in devices else None,
+    }
+
+    def run(name: str, loop: Callable[..., None], dev: Any) -> threading.Thread:
+        def target() -> None:
+            try:
+                loop(ctx, dev, outbox, lambda d: devices.__setitem__(name, d))
+            except BaseException as exc:  # noqa: BLE001 - reported on the service thread
+                errors.append(exc)
+                ctx.stop.set()
+
+        t = threading.Thread(target=target, name=f"sensors-{name}", daemon=True)
+        t.start()
+        return t
+
+    threads = []
+    if lidar is not None:
+        threads.append(run("lidar", lidar_loop, lidar))
+    if depth is not None:
+        threads.append(run("depth", depth_loop, depth))
+    try:
+        while not ctx.stopping:
+            for topic, msg in outbox.take(0.02):
+                pubs[topic].put(msg)
+            bus.poll(0)
+    finally:
+        ctx.stop.set()
+        for t in threads:
+            t.join(3.0)
+    if errors:
+        exc = errors[0]
+        if isinstance(exc, ConfigError):
+            raise exc
+        ctx.log.error("a device thread failed: %s: %s", type(exc).__name__, exc)
+        raise SystemExit(1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("sensors", serve, SensorsParams(), argv, __doc__, options=dict(OPTIONS))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
