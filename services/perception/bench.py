@@ -7,6 +7,7 @@ a real structured-light sensor. Rendered once, outside the timed loop.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import statistics
 import time
@@ -85,12 +86,16 @@ def bench_perception(repeats: int = 50) -> dict:
     depth = render_depth(cam, rng)
     scan = render_scan(profile)
     perception = Perception(profile)
-    for _ in range(5):  # warm the ray cache and the allocator
-        perception.process(depth, cam, scan, 0)
+    # two copies of each input, alternated: Perception re-fuses only an input it has not
+    # just seen (by identity), and every frame of the benchmark must be fused in full
+    depths = (depth, depth.copy())
+    scans = (scan, dataclasses.replace(scan, ranges=scan.ranges.copy()))
+    for i in range(5):  # warm the ray cache and the allocator
+        perception.process(depths[i % 2], cam, scans[i % 2], 0)
     times = []
     for i in range(max(1, repeats)):
         t0 = time.perf_counter()
-        perception.process(depth, cam, scan, i)
+        perception.process(depths[i % 2], cam, scans[i % 2], i)
         times.append((time.perf_counter() - t0) * 1e3)
     return {
         "perception_ms": statistics.median(times),
