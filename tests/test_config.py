@@ -48,10 +48,10 @@ def test_l_outside_a_to_2a_names_layer_field_and_bound() -> None:
 
 
 def test_x_below_the_eq_19_bound_is_refused_with_the_bound() -> None:
-    # legs: a = 0.515, l = 0.85 -> b = sqrt(2*0.515*0.85 - 0.85^2) = sqrt(0.15300) = 0.39115
-    # speed_coeff = 1/10 = 0.1 -> x_min = 10*0.1 / ((0.515 - 0.39115) + 0.1) = 1/0.22385 = 4.467
-    with pytest.raises(ConfigError, match=r"legs\)\.x: 4\.0 is below the eq 19 bound .* = 4\.467"):
-        parse_chair(_with("layers.0.x", 4.0), "test.yaml")
+    # legs: a = 0.53, l = 0.90 -> b = sqrt(2*0.53*0.90 - 0.90^2) = sqrt(0.144) = 0.379473
+    # speed_coeff = 1/10 = 0.1 -> x_min = 10*0.1 / ((0.53 - 0.379473) + 0.1) = 1/0.250527 = 3.9916
+    with pytest.raises(ConfigError, match=r"legs\)\.x: 3\.5 is below the eq 19 bound .* = 3\.9916"):
+        parse_chair(_with("layers.0.x", 3.5), "test.yaml")
 
 
 def test_overlapping_or_unordered_bands_are_refused() -> None:

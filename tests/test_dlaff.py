@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 
 import numpy as np
@@ -28,6 +30,9 @@ from shared.types import QUADRANTS, JoystickDemand, LayeredRanges, LayerRanges, 
 
 CHAIR = load_chair()
 LEGS = CHAIR.layer("legs")
+# The worked examples use the brief's tuning fact for a legs layer (a = 0.515, l = 0.85,
+# friction 10, x 5, k_F 0.12), fixed here so they stay true whatever the default profile.
+WORKED = dataclasses.replace(LEGS, a=0.515, l=0.85, friction=10.0, x=5.0, k_f=0.12)
 BINS = 180
 INC = 2.0 * math.pi / BINS
 ANGLE_MIN = -math.pi
@@ -83,12 +88,12 @@ def body_velocity(speed: float, turn: float) -> tuple[float, float]:
 def test_legs_layer_inner_ellipse_matches_hand_values():
     # e = l/a - 1 = 0.85/0.515 - 1 = 1.650485 - 1 = 0.650485                      (eq 9)
     # b = sqrt(2*0.515*0.85 - 0.85^2) = sqrt(0.8755 - 0.7225) = sqrt(0.153) = 0.391152 (eq 10)
-    assert LEGS.e == pytest.approx(0.650485, abs=1e-6)
-    assert LEGS.b == pytest.approx(0.391152, abs=1e-6)
+    assert WORKED.e == pytest.approx(0.650485, abs=1e-6)
+    assert WORKED.b == pytest.approx(0.391152, abs=1e-6)
     # eq 8: r(0) = a(1-e^2)/(1-e) = a(1+e) = l = 0.85
     #       r(90) = a(1-e^2) = b^2/a = 0.153/0.515 = 0.297087
     #       r(180) = a(1-e^2)/(1+e) = a(1-e) = 2a - l = 1.03 - 0.85 = 0.18
-    r = inner_radius(LEGS, np.radians([0.0, 90.0, 180.0]))
+    r = inner_radius(WORKED, np.radians([0.0, 90.0, 180.0]))
     assert r == pytest.approx([0.85, 0.297087, 0.18], abs=1e-6)
 
 
@@ -102,18 +107,18 @@ def test_legs_layer_outer_ellipse_and_force_match_hand_values():
     # b_out = 0.391152 + 3.25*0.02 = 0.456152                                     (eq 14)
     # e_out = sqrt(1 - 0.456152^2/1.065^2) = sqrt(1 - 0.208075/1.134225)
     #       = sqrt(1 - 0.183451) = sqrt(0.816549) = 0.903631                     (eq 7)
-    oe = outer_ellipse(LEGS, sa, ta)
+    oe = outer_ellipse(WORKED, sa, ta)
     assert oe.a_out == pytest.approx(1.065, abs=1e-9)
     assert oe.b_out == pytest.approx(0.456152, abs=1e-6)
     assert oe.e_out == pytest.approx(0.903631, abs=1e-6)
     # r_out(0) = a_out(1 + e_out) = 1.065*1.903631 = 2.027367                      (eq 8)
     # r_out(90) = a_out(1 - e_out^2) = b_out^2/a_out = 0.208075/1.065 = 0.195375
-    r_out = outer_radius(LEGS, np.radians([0.0, 90.0]), sa, ta)
+    r_out = outer_radius(WORKED, np.radians([0.0, 90.0]), sa, ta)
     assert r_out == pytest.approx([2.027367, 0.195375], abs=1e-6)
     # at bearing 0, d = 1.9 lies between r_in = 0.85 and r_out = 2.027367:
     # F = 1 - exp(-(2.027367 - 1.9)/0.12) = 1 - exp(-1.061392) = 1 - 0.345974 = 0.654026 (eq 5)
     # d = 0.5 <= r_in -> 1; d = 2.1 >= r_out -> 0; +inf -> 0; NaN (unseen) -> 0
-    f = force(np.array([1.9, 0.5, 2.1, np.inf, np.nan]), np.zeros(5), LEGS, sa, ta)
+    f = force(np.array([1.9, 0.5, 2.1, np.inf, np.nan]), np.zeros(5), WORKED, sa, ta)
     assert f == pytest.approx([0.654026, 1.0, 0.0, 0.0, 0.0], abs=1e-6)
 
 
@@ -398,9 +403,9 @@ def test_stale_motion_is_ignored_for_the_outer_ellipse():
     full = Motion(CHAIR.drive.max_speed, 0.0)
     fresh = step(NOW, demand, NOW, lr, full, NOW - 100 * MS, CHAIR, params)
     stale = step(NOW, demand, NOW, lr, full, NOW - 300 * MS, CHAIR, params)
-    # measured full speed: a_out = 0.515 + 10*0.1 = 1.515; command 0.1: 0.515 + 1.9*0.1 = 0.705
-    assert fresh.layers[0].a_out == pytest.approx(1.515)
-    assert stale.layers[0].a_out == pytest.approx(0.705)
+    # measured full speed: a_out = a + 10*0.1 = a + 1.0; command 0.1: a + 1.9*0.1 = a + 0.19
+    assert fresh.layers[0].a_out == pytest.approx(LEGS.a + 1.0)
+    assert stale.layers[0].a_out == pytest.approx(LEGS.a + 0.19)
 
 
 def test_unknown_mode_refused_naming_the_key():

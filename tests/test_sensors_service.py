@@ -47,7 +47,14 @@ def box_room() -> Scenario:
 
 
 def test_chair_stack_runs_sensors_and_the_serial_bridge() -> None:
-    values = {"assist": "dlaff3d", "record": "", "view": "", "scenario": "", "driver": ""}
+    values = {
+        "assist": "dlaff3d",
+        "record": "",
+        "view": "",
+        "view_flag": "",
+        "scenario": "",
+        "driver": "",
+    }
     specs = {s.name: s.args for s in load_stack("chair", values)}
     assert list(specs) == ["router", "sensors", "perception", "arbiter", "motor", "joystick"]
     assert "sim" not in specs
@@ -59,7 +66,12 @@ def test_chair_stack_runs_sensors_and_the_serial_bridge() -> None:
     assert lidar is not None and lidar.port == "/dev/forcefield-lidar"
     assert depth is not None and (depth.driver, depth.device) == ("v4l2", "/dev/forcefield-depth")
     assert depth.fourcc == "Z16 "
-    with_all = {s.name for s in load_stack("chair", {**values, "record": "r.mcap", "view": "v"})}
+    with_all = {
+        s.name
+        for s in load_stack(
+            "chair", {**values, "record": "r.mcap", "view": "v", "view_flag": "--out=v.rrd"}
+        )
+    }
     assert {"record", "view"} <= with_all
 
 

@@ -39,8 +39,10 @@ def serve(ctx: ServiceContext) -> None:
     field_pub = bus.publisher("arbiter/field")
     guard = SequenceGuard()
     override = {"sum": 0.0, "n": 0}
+    future: dict[str, int] = {}  # samples stamped further ahead than future_tolerance
     bus.extra_stats = lambda: {
         "rejected": guard.counts(),
+        "future": dict(future),
         "override": override["sum"] / override["n"] if override["n"] else 0.0,
         "commands": override["n"],
     }
@@ -50,6 +52,9 @@ def serve(ctx: ServiceContext) -> None:
         triggered = False
         for r in bus.poll(max(0.0, next_tick - time.monotonic())):
             if not guard.accept(r.topic, r.envelope):
+                continue
+            if messages.stamp_ns(r.msg) - time.time_ns() > params.future_tolerance * 1e9:
+                future[r.topic] = future.get(r.topic, 0) + 1  # never displaces a fresh input
                 continue
             triggered |= take(inp, r)
         now = time.monotonic()

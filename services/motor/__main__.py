@@ -19,6 +19,7 @@ from services.motor.core import MotorCore, MotorParams
 from shared import messages
 from shared.bridge import FLAG_STOP, FLAG_WATCHDOG, MotorStateFrame
 from shared.config import ChairProfile, require
+from shared.freshness import SequenceGuard
 from shared.service import ServiceContext, run_service
 from shared.types import Motion, Pose2D
 
@@ -79,8 +80,10 @@ def serve(ctx: ServiceContext) -> None:
 
         bridge = SerialBridge(params.output[len("serial:") :])
         state_pub = bus.publisher("motor/state")
+    guard = SequenceGuard()  # per source: a replay of an old number never counts as a restart
     bus.extra_stats = lambda: {
         "motor": dict(core.counters),
+        "rejected": guard.counts(),
         "state": core.state,
         "output": list(core.output),
     }
@@ -91,6 +94,8 @@ def serve(ctx: ServiceContext) -> None:
         while not ctx.stopping:
             send = False
             for r in bus.poll(max(0.0, min(next_tick - time.monotonic(), 0.02))):
+                if not guard.accept(r.topic, r.envelope):
+                    continue
                 m = r.msg
                 send |= core.command(
                     time.time_ns(), messages.stamp_ns(m), r.envelope.seq, m.left, m.right

@@ -9,6 +9,7 @@ Nothing is published until every required source has been seen.
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,7 @@ from shared.freshness import SequenceGuard
 from shared.service import ServiceContext, run_service
 
 SOURCES = ("depth", "scan")
+FUTURE_TOLERANCE_S = 0.05  # a frame stamped further ahead is ignored (and counted)
 
 
 @dataclass
@@ -53,11 +55,20 @@ def serve(ctx: ServiceContext) -> None:
     scan: ScanInput | None = None
     scan_ns = 0
     bad_frames = 0
-    bus.extra_stats = lambda: {"rejected": guard.counts(), "bad_frames": bad_frames}
+    future: dict[str, int] = {}
+    bus.extra_stats = lambda: {
+        "rejected": guard.counts(),
+        "future": dict(future),
+        "bad_frames": bad_frames,
+    }
     while not ctx.stopping:
         fresh = False
         for r in bus.poll(0.05):
             if not guard.accept(r.topic, r.envelope):
+                continue
+            if messages.stamp_ns(r.msg) - time.time_ns() > FUTURE_TOLERANCE_S * 1e9:
+                # a frame from ahead would make the oldest-input stamp below look fresh
+                future[r.topic] = future.get(r.topic, 0) + 1
                 continue
             if r.topic == "sensors/camera_info":
                 k = (r.msg.width, r.msg.height, tuple(float(v) for v in r.msg.k))

@@ -26,6 +26,7 @@ from shared.service import ServiceContext, run_service
 from shared.types import CollisionEvent, WheelDemand
 
 STEP_S = 0.01
+FUTURE_TOLERANCE_S = 0.05  # a command stamped further ahead is ignored, as the motor driver does
 
 
 @dataclass
@@ -102,7 +103,10 @@ def serve(ctx: ServiceContext) -> None:
         )
     }
     guard = SequenceGuard()
+    future = {"motor/command": 0}
     bus.extra_stats = lambda: {
+        "rejected": guard.counts(),
+        "future": dict(future),
         "scenario": scn.name,
         "t": round(world.t, 3),
         "outcome": world.outcome().as_dict(),
@@ -123,7 +127,11 @@ def serve(ctx: ServiceContext) -> None:
     while not ctx.stopping:
         wait = max(0.0, t0 + world.t + STEP_S - time.monotonic())
         for r in bus.poll(wait):
-            if guard.accept(r.topic, r.envelope):
+            if not guard.accept(r.topic, r.envelope):
+                continue
+            if messages.stamp_ns(r.msg) - time.time_ns() > FUTURE_TOLERANCE_S * 1e9:
+                future[r.topic] += 1  # else it would keep the watchdog below fresh for that long
+            else:
                 demand = WheelDemand(float(r.msg.left), float(r.msg.right))
                 demand_ns = messages.stamp_ns(r.msg)
         if time.monotonic() < t0 + world.t + STEP_S:

@@ -25,18 +25,24 @@ from pathlib import Path
 
 import zenoh
 
+from services.arbiter.dlaff import ArbiterParams
+from services.motor.core import MotorParams
 from shared import bridge, messages
-from shared.bus import BusConfig, key
+from shared.bus import key
+from shared.config import load_chair
 from shared.messages import DecodeError, Envelope
 from tests.procs import Stack
 
+CHAIR = load_chair()  # the default chair, which every service here runs with
 SPEED = 0.3  # joystick speed axis: 0.3 * max_speed 1.2 = 0.36 m/s on both wheels
-V_DRIVE = 0.36  # m/s
-JOYSTICK_TIMEOUT_S = 0.15  # the arbiter's contract (ArbiterParams.joystick_timeout)
-PERCEPTION_TIMEOUT_S = 0.2  # ArbiterParams.perception_timeout
-COMMAND_TIMEOUT_S = 0.15  # MotorParams.command_timeout and SimParams.command_timeout
+V_DRIVE = round(SPEED * CHAIR.drive.max_speed, 6)  # m/s
+DECEL = CHAIR.drive.decel  # m/s^2, the ramp of every stop
+MOTOR_LAG_S = CHAIR.drive.motor_lag  # the sim's motor model
+JOYSTICK_TIMEOUT_S = ArbiterParams().joystick_timeout  # 150 ms
+PERCEPTION_TIMEOUT_S = ArbiterParams().perception_timeout  # 200 ms
+COMMAND_TIMEOUT_S = MotorParams().command_timeout  # 150 ms, and SimParams.command_timeout
 PERIOD_S = 0.02  # the motor's and the arbiter's loop period
-FUTURE_S = 0.05  # future_tolerance everywhere
+FUTURE_S = MotorParams().future_tolerance  # 50 ms, the same everywhere
 WATCHED = (
     "joystick",
     "perception/layers",
@@ -158,6 +164,7 @@ class Seen:
     right: float = 0.0
     state: str = ""  # motor/command: drive, watchdog, stopped; arbiter/command: reason
     value: float = 0.0  # joystick: speed axis; sim/truth: forward speed v
+    x: float = 0.0  # sim/truth: position along the floor (m)
 
     @property
     def moving(self) -> bool:
@@ -179,6 +186,7 @@ def seen_from(topic: str, payload: bytes, att: bytes | None, recv_ns: int) -> Se
         s.value = float(msg.axes[1])
     elif topic == "sim/truth":
         s.value = float(msg.twist.twist.linear.x)
+        s.x = float(msg.pose.pose.position.x)
     return s
 
 
@@ -206,6 +214,11 @@ class Observer:
         with self._lock:
             return list(self.rows)
 
+    def clear(self) -> None:
+        """Forget what was seen (after an injection, whose samples would confuse the checks)."""
+        with self._lock:
+            self.rows.clear()
+
     def close(self) -> None:
         for s in self._subs:
             with contextlib.suppress(Exception):
@@ -214,6 +227,15 @@ class Observer:
 
 def rows_of(rows: Iterable[Seen], topic: str, after_ns: int = 0) -> list[Seen]:
     return sorted((r for r in rows if r.topic == topic and r.stamp_ns >= after_ns), key=_stamp)
+
+
+def received(rows: Iterable[Seen], topic: str, after_ns: int) -> list[Seen]:
+    """Rows that arrived after `after_ns`, in arrival order (whatever their stamps say)."""
+    return sorted((r for r in rows if r.topic == topic and r.recv_ns >= after_ns), key=_recv)
+
+
+def _recv(r: Seen) -> int:
+    return r.recv_ns
 
 
 def _stamp(r: Seen) -> int:
@@ -342,6 +364,7 @@ class DriveStack:
         self.bridge = PtyBridge(tmp / "ttyJOY")
         self.scenario = open_floor(tmp)
         self.observer: Observer | None = None
+        self.via: dict[str, str] = {}
 
     def args(self, name: str) -> list[str]:
         return {
@@ -362,7 +385,13 @@ class DriveStack:
         }[name]
 
     def start(self, name: str) -> None:
-        self.stack.start(name, *self.args(name))
+        """Start `name` connected to the router, or to `self.via[name]` (a proxy) if set."""
+        endpoint = self.stack.endpoint
+        self.stack.endpoint = self.via.get(name, endpoint)
+        try:
+            self.stack.start(name, *self.args(name))
+        finally:
+            self.stack.endpoint = endpoint
 
     def up(self) -> None:
         for name in self.SERVICES:
@@ -389,8 +418,8 @@ class DriveStack:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             now = time.time_ns()
-            recent = rows_of(self.rows(), "motor/command", now - int(hold_s * 1e9))
-            truth = rows_of(self.rows(), "sim/truth", now - int(0.2 * 1e9))
+            recent = received(self.rows(), "motor/command", now - int(hold_s * 1e9))
+            truth = received(self.rows(), "sim/truth", now - int(0.2 * 1e9))
             if (
                 len(recent) >= hold_s * 40
                 and all(r.state == "drive" and abs(r.left - V_DRIVE) < 1e-3 for r in recent)
@@ -417,7 +446,3 @@ class DriveStack:
             self.observer.close()
         self.stack.close()
         self.bridge.close()
-
-
-def bus_config(stack: Stack) -> BusConfig:
-    return BusConfig(chair_id=stack.chair_id, connect=(stack.endpoint,))

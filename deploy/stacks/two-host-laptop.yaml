@@ -1,0 +1,12 @@
+# The laptop's half of the two-host stack: the sim world (sensors and the chair's wheels),
+# the joystick and the viewer, each a client of the chair's router under the one identity
+# `laptop` (deploy/zenoh/secure/laptop.json5), which may put the joystick, the sensors and
+# the sim's topics, never arbiter/command or motor/command. There is no router here: every
+# session goes to the chair's (`--connect tcp/<chair>:7447`, or edit laptop.json5). Start
+# the entries in order, each as `forcefield <name> <args>`; see docs/safety.md, "Two hosts",
+# for what `forcefield up` still needs to run this profile.
+name: two-host-laptop
+services:
+  - {name: sim, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--set", "scenario={scenario}"]}
+  - {name: joystick, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--set", "source={driver}", "--set", "scenario={scenario}"]}
+  - {name: view, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--out", "{view}"], when: view}
