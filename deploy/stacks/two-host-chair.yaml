@@ -7,6 +7,7 @@
 # tcp/<chair>:7447 --listen tcp/127.0.0.1:7447); `forcefield up` runs them once its own
 # status session can authenticate as `monitor` (docs/safety.md, "Two hosts").
 name: two-host-chair
+monitor_zenoh: deploy/zenoh/secure/monitor.json5  # `up`'s own status session
 services:
   - {name: router, args: ["--zenoh", "deploy/zenoh/secure/router.json5"]}
   - {name: record, args: ["--zenoh", "deploy/zenoh/secure/record.json5", "--out", "{record}"], when: record}

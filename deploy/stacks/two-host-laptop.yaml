@@ -6,7 +6,8 @@
 # the entries in order, each as `forcefield <name> <args>`; see docs/safety.md, "Two hosts",
 # for what `forcefield up` still needs to run this profile.
 name: two-host-laptop
+monitor_zenoh: deploy/zenoh/secure/monitor.json5  # `up`'s own status session
 services:
   - {name: sim, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--set", "scenario={scenario}"]}
   - {name: joystick, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--set", "source={driver}", "--set", "scenario={scenario}"]}
-  - {name: view, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--out", "{view}"], when: view}
+  - {name: view, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "{view_flag}"], when: view_flag}

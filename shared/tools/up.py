@@ -14,6 +14,7 @@ import argparse
 import contextlib
 import ctypes
 import datetime
+import json
 import signal
 import subprocess
 import sys
@@ -27,12 +28,13 @@ from typing import Any
 import zenoh
 
 from shared import messages
-from shared.bus import DEFAULT_ENDPOINT, BusConfig, key, topic_of
+from shared.bus import DEFAULT_ENDPOINT, DEFAULT_ZENOH_CONFIG, BusConfig, key, topic_of
 from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError, load_yaml
 
 STACK_DIR = DEPLOY_DIR / "stacks"
 START_TIMEOUT_S = 20.0
 STOP_TIMEOUT_S = 3.0
+MONITOR_CONNECT_S = 10.0
 PR_SET_PDEATHSIG = 1
 
 
@@ -72,6 +74,15 @@ def load_stack(profile: str, values: dict[str, str]) -> list[ServiceSpec]:
             ) from None
         specs.append(ServiceSpec(entry["name"], args, bool(entry.get("ends_run", False))))
     return specs
+
+
+def monitor_zenoh(profile: str) -> Path:
+    """The Zenoh config of `up`'s own status session: the profile's `monitor_zenoh`
+    (an identity the secure router admits, read-only by its ACL) or the default client."""
+    path = Path(profile) if profile.endswith(".yaml") else STACK_DIR / f"{profile}.yaml"
+    data = load_yaml(path) if path.exists() else {}
+    conf = data.get("monitor_zenoh") if isinstance(data, dict) else None
+    return REPO_ROOT / conf if conf else DEFAULT_ZENOH_CONFIG
 
 
 def _pdeathsig() -> None:
@@ -254,19 +265,24 @@ def main(argv: list[str] | None = None) -> int:
     def finished() -> list[str]:
         return [s.name for s, pr in procs if s.ends_run and pr.poll() == 0]
 
+    has_router = any(s.name == "router" for s in specs)
     try:
+        if not has_router:  # the router is another host's: watch it before starting anything
+            try:
+                session = open_monitor(args, mon)
+            except ConfigError as exc:
+                failed = [str(exc)]
         for spec in specs:
-            if stop.is_set():
+            if stop.is_set() or failed:
                 break
             print(f"forcefield up: starting {spec.name}", file=sys.stderr)
             procs.append((spec, launch(spec)))
             if spec.name == "router":
-                conf = BusConfig(chair_id=args.chair_id, connect=(args.endpoint,)).zenoh()
-                session = zenoh.open(conf)
-                session.declare_subscriber(key(args.chair_id, "**"), mon.on_sample)
-                session.liveliness().declare_subscriber(
-                    key(args.chair_id, "alive/*"), mon.on_token, history=True
-                )
+                try:
+                    session = open_monitor(args, mon)
+                except ConfigError as exc:
+                    failed = [str(exc)]
+                    break
             deadline = time.monotonic() + START_TIMEOUT_S
             while spec.name != "router" and not stop.is_set():
                 with mon.lock:
@@ -321,6 +337,22 @@ def main(argv: list[str] | None = None) -> int:
             session.close()
         shutdown(procs)
     return 1 if failed else 0
+
+
+def open_monitor(args: argparse.Namespace, mon: Monitor) -> zenoh.Session:
+    conf = BusConfig(
+        chair_id=args.chair_id, zenoh_config=monitor_zenoh(args.profile), connect=(args.endpoint,)
+    ).zenoh()
+    conf.insert_json5("connect/timeout_ms", json.dumps(int(MONITOR_CONNECT_S * 1000)))
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise ConfigError(f"cannot reach the router at {args.endpoint}: {exc}") from None
+    session.declare_subscriber(key(args.chair_id, "**"), mon.on_sample)
+    session.liveliness().declare_subscriber(
+        key(args.chair_id, "alive/*"), mon.on_token, history=True
+    )
+    return session
 
 
 def shutdown(procs: list[tuple[Any, subprocess.Popen]]) -> None:
