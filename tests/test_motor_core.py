@@ -168,3 +168,29 @@ def test_output_bounded_and_ramp_limited(
                 assert abs(b) - abs(a) <= accel * min(dt, p.max_dt) + 1e-9
         assert out[2] in (DRIVE, WATCHDOG, STOPPED)
         prev = out[:2]
+
+
+def test_an_emergency_watchdog_deceleration_reaches_zero_within_200_ms() -> None:
+    # 1.2 m/s, last fresh command at t = 0; the watchdog engages after 150 ms and with
+    # watchdog_decel 24 m/s^2 the ramp takes 1.2 / 24 = 50 ms: zero by 200 ms (+ one 10 ms step)
+    p = MotorParams(accel=1000.0, decel=2.0, watchdog_decel=24.0)
+    core = MotorCore(p)
+    ms = 1_000_000
+    assert core.command(0, 0, 1, 1.2, 1.2)
+    core.update(0)
+    core.update(10 * ms)
+    assert core.output == (1.2, 1.2)
+    t = 10
+    while core.output != (0.0, 0.0):
+        t += 10
+        core.update(t * ms)
+        assert t <= 210, core.output
+    assert core.state == "stopped"
+    # the default (0) keeps the contract's ramp at decel: 1.2 / 2 = 0.6 s after the watchdog
+    slow = MotorCore(MotorParams(accel=1000.0, decel=2.0))
+    slow.command(0, 0, 1, 1.2, 1.2)
+    slow.update(0)
+    slow.update(10 * ms)
+    for t in range(20, 500, 10):
+        slow.update(t * ms)
+    assert slow.output[0] > 0.0

@@ -37,6 +37,10 @@ class MotorParams(Params):
     decel: float = 2.0  # m/s^2 per wheel, speed falling or reversing, and the watchdog stop
     max_wheel_speed: float = 1.632  # m/s, |wheel demand| limit
     max_dt: float = 0.1  # s, the longest step one update may accelerate over
+    # m/s^2 of the watchdog's stop; 0 = `decel` (the brief's contract: ramp at the
+    # configured deceleration). An emergency-stop policy sets it higher, at the price of
+    # a harder stop for the person in the chair (docs/safety.md).
+    watchdog_decel: float = 0.0
 
     @classmethod
     def from_chair(cls, chair: ChairProfile, **overrides: float) -> MotorParams:
@@ -54,6 +58,11 @@ class MotorParams(Params):
     def validate(self) -> None:
         for key in ("command_timeout", "accel", "decel", "max_wheel_speed", "max_dt"):
             require(getattr(self, key) > 0, key, f"must be > 0, got {getattr(self, key)}")
+        require(
+            self.watchdog_decel >= 0,
+            "watchdog_decel",
+            f"must be >= 0 (0 = decel), got {self.watchdog_decel}",
+        )
         require(
             self.future_tolerance >= 0,
             "future_tolerance",
@@ -180,8 +189,9 @@ class MotorCore:
         peak = max(abs(target[0]), abs(target[1]))
         if peak > p.max_wheel_speed:
             target = (target[0] * p.max_wheel_speed / peak, target[1] * p.max_wheel_speed / peak)
+        decel = p.watchdog_decel if state == WATCHDOG and p.watchdog_decel > 0 else p.decel
         out = [
-            ramp(cur, tgt, dt, p.accel, p.decel, accel_dt=p.max_dt)
+            ramp(cur, tgt, dt, p.accel, decel, accel_dt=p.max_dt)
             for cur, tgt in zip(self._out, target, strict=True)
         ]
         self._out = (out[0], out[1])
