@@ -56,7 +56,8 @@ CHAIR_IP, LAPTOP_IP = f"{NET}.1", f"{NET}.2"
 
 
 def _run(*cmd: str, check: bool = True, stdin: str | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, capture_output=True, text=True, check=check, input=stdin)
+    # bounded: a tool that hangs fails the test with its command line instead of the suite
+    return subprocess.run(cmd, capture_output=True, text=True, check=check, input=stdin, timeout=60)
 
 
 def _why_not() -> str | None:
@@ -136,12 +137,15 @@ class TwoHosts:
     # ------------------------------------------------------------- processes
     def spawn(self, alias: str, ns: str, cmd: list[str]) -> None:
         log = open(self.tmp / f"{alias}.log", "ab")  # noqa: SIM115 - closed with the process
+        # Toxiproxy logs every link event at its default level: that costs CPU the test needs
+        env = {**os.environ, "LOG_LEVEL": "warn"}
         self.procs[alias] = subprocess.Popen(
             ["ip", "netns", "exec", ns, *cmd],
             cwd=REPO,
             stdout=log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
+            env=env,
         )
 
     def service(self, alias: str, ns: str, name: str, args: list[str]) -> None:
@@ -201,9 +205,10 @@ def _toxic(hosts: TwoHosts, api_port: int, method: str, path: str, body: dict | 
     """Call the API inside the laptop's namespace (its loopback is not ours)."""
     code = (
         "import json,sys,time,urllib.request as u\n"
-        "for i in range(100):\n"
+        "body=sys.stdin.read().encode() or None\n"
+        "for i in range(40):\n"
         "  try:\n"
-        f"    r=u.Request('http://127.0.0.1:{api_port}{path}',data=sys.stdin.read().encode() or None,"
+        f"    r=u.Request('http://127.0.0.1:{api_port}{path}',data=body,"
         f"method='{method}',headers={{'Content-Type':'application/json'}}); u.urlopen(r,timeout=5); break\n"
         "  except OSError: time.sleep(0.05)\n"
     )
