@@ -127,8 +127,9 @@ def test_killing_up_itself_leaves_no_service_behind(tmp_path, tag) -> None:  # n
     proc = _up(tmp_path, tag)
     _wait_all_up(proc, tag)
     proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)  # the launcher itself; its children hold its stderr pipe a while
+    assert _wait_gone(tag, timeout=20) == []  # PR_SET_PDEATHSIG: SIGTERM, then a clean stop
     proc.communicate(timeout=10)
-    assert _wait_gone(tag) == []
 
 
 def test_replay_profile_ends_cleanly_at_the_end_of_the_file(tmp_path, tag) -> None:  # noqa: ANN001
