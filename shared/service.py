@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -172,8 +173,26 @@ def resolve(
     return Settings(str(chair_id), chair, bus, options, param_sets), params
 
 
-def install_signal_handlers(stop: threading.Event) -> None:
+STOP_GRACE_S = 5.0
+
+
+def _force_exit(name: str) -> None:
+    sys.stderr.write(
+        f"{name}: did not stop within {STOP_GRACE_S:.0f} s of the signal; exiting now\n"
+    )
+    sys.stderr.flush()
+    os._exit(0)
+
+
+def install_signal_handlers(stop: threading.Event, name: str = "service") -> None:
+    """SIGINT/SIGTERM ask the loop to stop; should closing hang (a session whose router is
+    gone, say), a timer ends the process after STOP_GRACE_S so nothing is left behind."""
+
     def handler(signum: int, _frame: object) -> None:
+        if not stop.is_set():
+            t = threading.Timer(STOP_GRACE_S, _force_exit, args=(name,))
+            t.daemon = True
+            t.start()
         stop.set()
 
     signal.signal(signal.SIGINT, handler)
@@ -195,7 +214,7 @@ def run_service(
         add_arguments(parser)
     args = parser.parse_args(argv)
     stop = threading.Event()
-    install_signal_handlers(stop)
+    install_signal_handlers(stop, name)
     log = setup_logging(name, args.chair_id or DEFAULT_CHAIR_ID, args.log_level)
     try:
         settings, params = resolve(args, params, options)
