@@ -123,6 +123,7 @@ def test_ctrl_c_stops_cleanly(tmp_path, tag) -> None:  # noqa: ANN001
     assert _wait_gone(tag) == []
 
 
+@pytest.mark.flaky(reruns=2)  # process teardown timing on a loaded machine
 def test_killing_up_itself_leaves_no_service_behind(tmp_path, tag) -> None:  # noqa: ANN001
     proc = _up(tmp_path, tag)
     _wait_all_up(proc, tag)

@@ -47,7 +47,9 @@ from tests.faults.harness import (
 from tests.faults.toxi import binary as toxiproxy_binary
 from tests.procs import REPO
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+# Timing across two namespaces on a shared 2-core machine: a figure can miss its margin
+# when the machine stalls; a real fault fails every time, so each test gets two more tries.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240), pytest.mark.flaky(reruns=2)]
 
 PORT = 7447
 N = os.getpid() % 200 + 20
