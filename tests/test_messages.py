@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from shared import messages
 from shared.messages import TOPICS, DecodeError, Envelope
 from shared.types import JoystickDemand, LayeredRanges, LayerRanges, Motion, Pose2D
+from tests.samples import legs_field
 
 FUZZ = int(os.environ.get("FORCEFIELD_FUZZ_EXAMPLES", "10000"))
 unit = st.floats(-1.0, 1.0, allow_nan=False, width=32)
@@ -158,23 +159,7 @@ def sim_event(draw):
 
 @st.composite
 def field(draw):
-    from types import SimpleNamespace as NS
-
-    q = [NS(F=draw(unit), range=1.0, bearing=0.1, r_in=0.8, r_out=1.4) for _ in range(4)]
-    lf = [
-        NS(
-            name="legs",
-            z_min=0.0,
-            z_max=0.45,
-            a=0.5,
-            b=0.4,
-            e=0.6,
-            a_out=1.0,
-            b_out=0.5,
-            e_out=0.8,
-            quadrants=q,
-        )
-    ]
+    lf = legs_field(draw(unit))
     return messages.field_msg(draw(stamps), "dlaff3d", 1.0, 1.0, (0.0, 0.1, 0.2, 0.3), lf)
 
 

@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 from services.record.writer import recover
 from shared import messages
 from tests.procs import REPO, Stack
+from tests.samples import legs_field
 
 RERUN = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
 
@@ -115,23 +116,7 @@ def _one_of_each(now: int) -> dict:
     lay = corridor_layers(chair)
     odo = messages.odometry(now, Pose2D(1.0, 2.0, 0.5), Motion(0.3, 0.1))
     t = messages.typestore().types
-    from types import SimpleNamespace as NS
-
-    q = [NS(F=0.5, range=1.0, bearing=0.1, r_in=0.8, r_out=1.4) for _ in range(4)]
-    lf = [
-        NS(
-            name="legs",
-            z_min=0.0,
-            z_max=0.45,
-            a=0.5,
-            b=0.4,
-            e=0.6,
-            a_out=1.0,
-            b_out=0.5,
-            e_out=0.8,
-            quadrants=q,
-        )
-    ]
+    lf = legs_field(0.5)
     return {
         "joystick": messages.joy(JoystickDemand(0.3, 0.1), now),
         "sensors/depth": messages.depth_image_msg(now, np.full((48, 64), 2000, np.uint16)),
