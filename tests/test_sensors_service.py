@@ -190,6 +190,8 @@ def test_sensors_feed_perception_and_survive_unplug_and_replug(
         return m is not None and np.allclose(_wall_ahead(m), 2.0, atol=0.05)
 
     wait_for(wall_seen, "perception sees the wall", stack)
+    # The depth camera alone can show the wall first: wait for a scan to reach the tap too.
+    wait_for(lambda: tap.last("sensors/scan") is not None, "a scan reaches the tap", stack)
     scan = tap.last("sensors/scan")
     # The chair profile's grid, as the sim publishes it: 270 deg in 0.5 deg steps.
     assert scan.header.frame_id == "laser" and len(scan.ranges) == chair.lidar.beams == 541
