@@ -22,6 +22,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "services.motor.__main__",
         "motor driver: ramps, watchdog, to the sim or serial bridge",
     ),
+    "bridge": (
+        "services.bridge.__main__",
+        "one serial port of the bridge module served as a joystick and a motor link",
+    ),
     "record": ("services.record.__main__", "record the whole bus to MCAP"),
     "replay": ("services.replay.__main__", "publish a recording back onto the bus"),
     "view": ("services.view.__main__", "Rerun view of the stack (live or to an .rrd file)"),

@@ -319,7 +319,9 @@ def test_a_bad_set_is_refused_with_the_key_named(stack: Stack) -> None:
     assert r.returncode == 2 and "layers[0] (legs).l" in r.stderr
 
 
-@pytest.mark.parametrize("service", ["sim", "perception", "arbiter", "motor", "joystick", "record"])
+@pytest.mark.parametrize(
+    "service", ["sim", "perception", "arbiter", "motor", "joystick", "record", "bridge"]
+)
 def test_every_service_stops_on_sigterm_with_exit_0_within_2_s(
     stack: Stack, tmp_path, service: str
 ) -> None:  # noqa: ANN001
@@ -327,6 +329,9 @@ def test_every_service_stops_on_sigterm_with_exit_0_within_2_s(
     extra = ["--out", str(tmp_path / "r.mcap")] if service == "record" else []
     if service == "sim":
         extra = ["--set", "depth_scale=0.25"]
+    if service == "bridge":  # its port absent (reopened every 0.2 s), links under tmp
+        extra = [f"--set=port={tmp_path / 'tty'}"]
+        extra += [f"--set={k}_link={tmp_path / k}" for k in ("joystick", "motor")]
     stack.start(service, *extra)
     stack.wait_alive(service)
     time.sleep(0.5)

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from shared.cli import COMMANDS
+from shared.tools.up import STACK_DIR, load_stack
 from tests.procs import REPO, free_port
 
 
@@ -197,3 +199,12 @@ def test_replay_profile_without_a_file_says_what_is_missing() -> None:
         timeout=30,
     )
     assert r.returncode == 2 and "needs FILE=" in r.stderr
+
+
+@pytest.mark.parametrize("profile", sorted(p.stem for p in STACK_DIR.glob("*.yaml")))
+def test_every_stack_profile_loads_and_names_only_known_services(profile: str) -> None:
+    values = dict.fromkeys(("scenario", "driver", "assist", "record", "view_flag", "file"), "x")
+    specs = load_stack(profile, values)
+    assert specs
+    unknown = [s.name for s in specs if s.name not in COMMANDS]
+    assert not unknown, f"{profile}: no such command {unknown}"

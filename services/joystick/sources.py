@@ -137,6 +137,10 @@ class SerialBridge:
     def connected(self) -> bool:
         return self._ser is not None
 
+    def fileno(self) -> int | None:
+        """The open port's descriptor, for a caller's select (None while disconnected)."""
+        return self._ser.fileno() if self._ser is not None else None
+
     @property
     def counters(self) -> dict[str, int]:
         """Link counters (opens, disconnects, ...) and the parser's error counters."""
