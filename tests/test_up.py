@@ -208,3 +208,59 @@ def test_every_stack_profile_loads_and_names_only_known_services(profile: str) -
     assert specs
     unknown = [s.name for s in specs if s.name not in COMMANDS]
     assert not unknown, f"{profile}: no such command {unknown}"
+
+
+def test_keyboard_driver_under_up_drives_and_the_terminal_is_restored(tmp_path, tag) -> None:  # noqa: ANN001
+    """DRIVER=keyboard: the joystick service reads the keys typed into `up`'s terminal."""
+    import pty
+    import termios
+
+    import zenoh
+
+    from shared import messages
+    from shared.bus import BusConfig, key
+
+    master, slave = pty.openpty()
+    before = termios.tcgetattr(slave)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cmd = [sys.executable, "-m", "shared.cli", "up", "--chair-id", tag, "--endpoint", endpoint]
+    cmd += ["--record", "off", "--view", "off", "--driver", "keyboard", "--duration", "12"]
+    cmd += ["--set", "sim.depth_scale=0.25", "--scenario", "corridor"]
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, stdin=slave, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    speeds: list[tuple[float, str]] = []
+    try:
+        with zenoh.open(BusConfig(chair_id=tag, connect=(endpoint,)).zenoh()) as s:
+
+            def on_joy(sample: zenoh.Sample) -> None:
+                m = messages.decode("joystick", sample.payload.to_bytes())
+                speeds.append((float(m.axes[1]), m.header.frame_id))
+
+            sub = s.declare_subscriber(key(tag, "joystick"), on_joy)
+            deadline = time.monotonic() + 40
+            while not speeds and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert speeds, "no joystick samples from the stack"
+            assert all(v == 0.0 for v, _ in speeds), "moving before a key was pressed"
+            assert not termios.tcgetattr(slave)[3] & termios.ICANON, "the keys are not in cbreak"
+            n0 = len(speeds)
+            for _ in range(40):  # 'w' held: the terminal's auto-repeat, every 50 ms
+                os.write(master, b"w")
+                time.sleep(0.05)
+            time.sleep(1.2)  # released: back to 0 after the hold time
+            sub.undeclare()
+        pressed = speeds[n0:]
+        assert any(v == pytest.approx(0.6) and src == "keyboard" for v, src in pressed), pressed[
+            -5:
+        ]
+        assert pressed[-1][0] == 0.0
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        assert termios.tcgetattr(slave) == before, "the terminal was left in cbreak mode"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        os.close(master)
+        os.close(slave)
+    assert _wait_gone(tag) == []
