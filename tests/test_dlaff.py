@@ -186,6 +186,28 @@ def test_force_never_increases_with_range(d1, d2, bearing, layer, sa, ta):
     ranges=sparse_ranges(),
     mv=st.one_of(st.none(), st.floats(-2.0, 2.0)),
 )
+def test_without_detail_the_wheels_and_forces_are_the_same(speed, turn, mode, ranges, mv):
+    lr = layered(ranges)
+    motion = None if mv is None else Motion(mv, -mv)
+    full = arbitrate(JoystickDemand(speed, turn), lr, motion, CHAIR, mode)
+    bare = arbitrate(JoystickDemand(speed, turn), lr, motion, CHAIR, mode, detail=False)
+    assert (bare.wheels, bare.demand, bare.force, bare.reason) == (
+        full.wheels,
+        full.demand,
+        full.force,
+        full.reason,
+    )
+    assert bare.layers == () and (mode == "none" or len(full.layers) > 0)
+
+
+@FAST
+@given(
+    speed=unit,
+    turn=unit,
+    mode=st.sampled_from(MODES),
+    ranges=sparse_ranges(),
+    mv=st.one_of(st.none(), st.floats(-2.0, 2.0)),
+)
 def test_damping_never_raises_a_wheel_demand_nor_flips_its_sign(speed, turn, mode, ranges, mv):
     lr = layered(ranges)
     motion = None if mv is None else Motion(mv, -mv)

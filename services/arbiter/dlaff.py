@@ -275,8 +275,13 @@ def arbitrate(
     motion: Motion | None,
     chair: ChairProfile,
     mode: str,
+    detail: bool = True,
 ) -> ArbiterResult:
-    """One pure arbitration: the joystick demand damped by the field of `mode`."""
+    """One pure arbitration: the joystick demand damped by the field of `mode`.
+
+    `detail` False leaves out `layers` (each layer's ellipses and acting obstacles, for
+    the viewer), which the wheels do not depend on: a lockstep trial saves the time.
+    """
     if mode not in MODES:
         raise ConfigError(f"mode: unknown mode {mode!r} (allowed: {', '.join(MODES)})")
     drive = chair.drive
@@ -325,6 +330,8 @@ def arbitrate(
     idx = np.where(cand, d[:, None, :], np.inf).argmin(axis=2)  # (L, 4)
     force_q = fmax.max(axis=0)
     wheels = damp(wheel_demand, tuple(force_q.tolist()))
+    if not detail:
+        return ArbiterResult(wheels, wheel_demand, tuple(force_q.tolist()))
 
     rows = np.arange(len(profiles))[:, None]
     present = fmax > 0.0
@@ -381,6 +388,7 @@ def step(
     motion_stamp_ns: int | None,
     chair: ChairProfile,
     params: ArbiterParams,
+    detail: bool = True,
 ) -> ArbiterResult:
     """`arbitrate` behind the safety contract: zero unless the joystick (and, when
     assisted, the perception) is fresh; a stale motor state falls back to the command."""
@@ -399,7 +407,7 @@ def step(
     ):
         res = arbitrate(demand, None, motion, chair, "none")
         return ArbiterResult(_ZERO, res.demand, _NO_FORCE, (), "perception stale")
-    return arbitrate(demand, layers, motion, chair, params.mode)
+    return arbitrate(demand, layers, motion, chair, params.mode, detail)
 
 
 __all__ = [

@@ -195,8 +195,8 @@ class _Footprint:
 
     def __init__(self, polygons: Sequence[Sequence[tuple[float, float]]], margin: float) -> None:
         self.margin = float(margin)
-        self.edges: list[tuple[float, float, float, float, float, float]] = []
-        self.polygons: list[list[tuple[float, float, float, float, float, float]]] = []
+        # per polygon, its edges as float32 columns (x1, y1, x2, y2, dx/dy, 1/|e|^2), (6, E)
+        self.polygons: list[np.ndarray] = []
         radius = 0.0
         for poly in polygons:
             pts = [(float(px), float(py)) for px, py in poly]
@@ -206,24 +206,24 @@ class _Footprint:
                 slope = dx / dy if dy != 0.0 else 0.0
                 inv_len2 = 1.0 / (dx * dx + dy * dy) if (dx or dy) else 0.0
                 edges.append((x1, y1, x2, y2, slope, inv_len2))
-            self.polygons.append(edges)
+            self.polygons.append(np.array(edges, dtype=np.float32).T.copy())
             radius = max([radius, *(math.hypot(px, py) for px, py in pts)])
         self.radius = radius + self.margin if self.polygons else 0.0
 
     def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Inside a polygon (crossing number) or within `margin` of its outline."""
         out = np.zeros(x.shape, dtype=bool)
-        m2 = self.margin**2
-        for edges in self.polygons:  # a handful of polygons and edges; points vectorised
-            parity = np.zeros(x.shape, dtype=bool)
-            for x1, y1, x2, y2, slope, inv_len2 in edges:
-                crosses = (y1 > y) != (y2 > y)
-                parity ^= crosses & (x < x1 + (y - y1) * slope)
-                if m2 > 0.0:
-                    t = np.clip(((x - x1) * (x2 - x1) + (y - y1) * (y2 - y1)) * inv_len2, 0.0, 1.0)
-                    ex, ey = x - (x1 + t * (x2 - x1)), y - (y1 + t * (y2 - y1))
-                    out |= ex * ex + ey * ey <= m2
-            out |= parity
+        m2 = np.float32(self.margin**2)
+        xs = np.asarray(x, dtype=np.float32)[:, None]
+        ys = np.asarray(y, dtype=np.float32)[:, None]
+        for x1, y1, x2, y2, slope, inv_len2 in self.polygons:  # points x edges at once
+            crosses = (y1 > ys) != (y2 > ys)
+            out |= np.logical_xor.reduce(crosses & (xs < x1 + (ys - y1) * slope), axis=1)
+            if m2 > 0.0:
+                ex, ey = x2 - x1, y2 - y1
+                t = np.clip(((xs - x1) * ex + (ys - y1) * ey) * inv_len2, 0.0, 1.0)
+                dx, dy = xs - (x1 + t * ex), ys - (y1 + t * ey)
+                out |= (dx * dx + dy * dy <= m2).any(axis=1)
         return out
 
     def mask(self, x: np.ndarray, y: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -130,7 +130,7 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
             layers = perception.process(depth, cam, scan, min(depth_ns, scan_ns))
         if joy_clock.due(t):
             demand = driver.step(t, pose, world.motion)
-            res = step(t_ns, demand, t_ns, layers, world.motion, t_ns, chair, params)
+            res = step(t_ns, demand, t_ns, layers, world.motion, t_ns, chair, params, False)
             seq += 1
             motor.command(t_ns, t_ns, seq, res.wheels.left, res.wheels.right)
             override_sum += (
