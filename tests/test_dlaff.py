@@ -178,19 +178,26 @@ def test_force_never_increases_with_range(d1, d2, bearing, layer, sa, ta):
     assert f[0] >= f[1] >= f[2]
 
 
-@FAST
-@given(
+# any joystick, mode, perception and measured motion
+arbitration_cases = given(
     speed=unit,
     turn=unit,
     mode=st.sampled_from(MODES),
     ranges=sparse_ranges(),
     mv=st.one_of(st.none(), st.floats(-2.0, 2.0)),
 )
-def test_without_detail_the_wheels_and_forces_are_the_same(speed, turn, mode, ranges, mv):
-    lr = layered(ranges)
+
+
+def _arbitrate(speed, turn, mode, ranges, mv, **kw):  # noqa: ANN001, ANN202
     motion = None if mv is None else Motion(mv, -mv)
-    full = arbitrate(JoystickDemand(speed, turn), lr, motion, CHAIR, mode)
-    bare = arbitrate(JoystickDemand(speed, turn), lr, motion, CHAIR, mode, detail=False)
+    return arbitrate(JoystickDemand(speed, turn), layered(ranges), motion, CHAIR, mode, **kw)
+
+
+@FAST
+@arbitration_cases
+def test_without_detail_the_wheels_and_forces_are_the_same(speed, turn, mode, ranges, mv):
+    full = _arbitrate(speed, turn, mode, ranges, mv)
+    bare = _arbitrate(speed, turn, mode, ranges, mv, detail=False)
     assert (bare.wheels, bare.demand, bare.force, bare.reason) == (
         full.wheels,
         full.demand,
@@ -201,17 +208,9 @@ def test_without_detail_the_wheels_and_forces_are_the_same(speed, turn, mode, ra
 
 
 @FAST
-@given(
-    speed=unit,
-    turn=unit,
-    mode=st.sampled_from(MODES),
-    ranges=sparse_ranges(),
-    mv=st.one_of(st.none(), st.floats(-2.0, 2.0)),
-)
+@arbitration_cases
 def test_damping_never_raises_a_wheel_demand_nor_flips_its_sign(speed, turn, mode, ranges, mv):
-    lr = layered(ranges)
-    motion = None if mv is None else Motion(mv, -mv)
-    res = arbitrate(JoystickDemand(speed, turn), lr, motion, CHAIR, mode)
+    res = _arbitrate(speed, turn, mode, ranges, mv)
     for got, want in ((res.wheels.left, res.demand.left), (res.wheels.right, res.demand.right)):
         assert abs(got) <= abs(want)
         assert got * want >= 0.0
