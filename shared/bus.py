@@ -159,15 +159,13 @@ class Bus:
         self._stats: dict[str, TopicStats] = {}
         self._declared: list[Any] = []
         self.extra_stats: Callable[[], dict[str, Any]] | None = None
+        self._alive = False
 
     # --- life cycle ---------------------------------------------------------------
     def __enter__(self) -> Bus:
         self.session = zenoh.open(self.config.zenoh())
         try:
             chair = self.config.chair_id
-            self._declared.append(
-                self.session.liveliness().declare_token(key(chair, f"alive/{self.service}"))
-            )
             self._declared.append(
                 self.session.declare_queryable(
                     key(chair, f"params/{self.service}"), lambda q: self._enqueue_query("params", q)
@@ -198,6 +196,7 @@ class Bus:
             with contextlib.suppress(Exception):  # closing goes on whatever one entity says
                 d.undeclare()
         self._declared.clear()
+        self._alive = False
         self.session.close()
         self.session = None
 
@@ -287,7 +286,15 @@ class Bus:
         """Wait up to `timeout` s for samples; answer queries; return decoded samples.
 
         Undecodable samples are dropped, counted and logged at most every 5 s per topic.
+        The first call declares the liveliness token: a service is alive once its loop
+        runs, with its subscriptions in place, so what is put after that reaches it.
         """
+        if not self._alive:
+            assert self.session is not None, "Bus used outside its with-block"
+            self._declared.append(
+                self.session.liveliness().declare_token(self.key(f"alive/{self.service}"))
+            )
+            self._alive = True
         with self._cond:
             if not (self._queue or self._latest or self._queries):
                 self._cond.wait(timeout)

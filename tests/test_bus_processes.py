@@ -181,6 +181,7 @@ def test_status_lists_live_services_rates_and_decode_errors(stack: Stack) -> Non
         if body["topics"].get("joystick", {}).get("decode_errors") == 5:
             break
         time.sleep(0.1)
+    assert body["topics"].get("joystick", {}).get("decode_errors") == 5, body["topics"]
     r = subprocess.run(
         [
             sys.executable,
