@@ -14,6 +14,7 @@ from pathlib import Path
 import zenoh
 
 from shared.bus import BusConfig, key
+from shared.tools.common import terminate
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -105,12 +106,4 @@ class Stack:
         if self.session is not None:
             self.session.close()
             self.session = None
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs.values():
-            try:
-                p.wait(3)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        terminate(self.procs.values())

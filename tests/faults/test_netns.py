@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ from pathlib import Path
 
 import pytest
 
+from shared.tools.common import terminate
 from shared.tools.up import load_stack
 from tests.faults import secure
 from tests.faults.harness import (
@@ -168,15 +168,7 @@ class TwoHosts:
         return out
 
     def close(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs.values():
-            try:
-                p.wait(3)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        terminate(self.procs.values())
         for ns in (self.chair_ns, self.laptop_ns):
             _run("ip", "netns", "del", ns, check=False)
 
