@@ -1,12 +1,28 @@
-"""Sample values of the project's own types, shared by the message and recorder tests."""
+"""Sample values shared by several tests: the project's own types, a small scene."""
 
 from __future__ import annotations
 
 from services.arbiter.dlaff import LayerField, QuadrantObstacle
-from shared.types import QUADRANTS
+from services.sim.scenario import Scenario, parse_scenario
+from shared.types import QUADRANTS, Pose2D
+
+POSE = Pose2D(3.0, 0.0, 0.0)  # in the box room, 2 m from the east wall, facing it
 
 
 def legs_field(force: float = 0.5) -> list[LayerField]:
     """One layer's field as the arbiter reports it (arbiter/field), with `force` per quadrant."""
     quads = tuple(QuadrantObstacle(q, force, 1.0, 0.1, 0.8, 1.4) for q in QUADRANTS)
     return [LayerField("legs", 0.0, 0.45, 0.5, 0.4, 0.6, 1.0, 0.5, 0.8, quads)]
+
+
+def box_room() -> Scenario:
+    """A 5 m x 4 m walled room; the chair at (3, 0) facing the east wall (inner face x = 5)."""
+    return parse_scenario(
+        {
+            "name": "box-room",
+            "world": {"size": [5.0, 4.0], "walls": True},
+            "start": [3.0, 0.0, 0.0],
+            "route": [[3.0, 0.0], [4.0, 0.0]],
+            "goal": {"center": [4.0, 0.0], "radius": 0.3},
+        }
+    )

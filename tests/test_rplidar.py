@@ -44,25 +44,10 @@ from services.sensors.rplidar import (
 )
 from services.sensors.rplidar_emulator import RplidarEmulator, device_order
 from services.sim.raycast import Raycaster
-from services.sim.scenario import Scenario, parse_scenario
 from shared.config import ChairProfile, ConfigError, load_chair
-from shared.types import Pose2D
+from tests.samples import POSE, box_room
 
 DEADLINE_S = 5.0  # generous: the tests wait for behaviour, they do not time it
-POSE = Pose2D(3.0, 0.0, 0.0)
-
-
-def box_room() -> Scenario:
-    """A 5 m x 4 m walled room; the chair at (3, 0) facing the east wall (inner face x = 5)."""
-    return parse_scenario(
-        {
-            "name": "box-room",
-            "world": {"size": [5.0, 4.0], "walls": True},
-            "start": [3.0, 0.0, 0.0],
-            "route": [[3.0, 0.0], [4.0, 0.0]],
-            "goal": {"center": [4.0, 0.0], "radius": 0.3},
-        }
-    )
 
 
 @pytest.fixture(scope="module")

@@ -19,28 +19,13 @@ from services.sensors.__main__ import device_config
 from services.sensors.depthcam import save_frames
 from services.sensors.rplidar_emulator import RplidarEmulator
 from services.sim.raycast import Raycaster
-from services.sim.scenario import Scenario, parse_scenario
 from shared import messages
 from shared.config import DEPLOY_DIR, ConfigError, load_chair
 from shared.tools.up import load_stack
-from shared.types import Pose2D
 from tests.procs import Stack
+from tests.samples import POSE, box_room
 
 DEADLINE_S = 15.0  # generous: the test waits for behaviour, it does not time it
-POSE = Pose2D(3.0, 0.0, 0.0)
-
-
-def box_room() -> Scenario:
-    """A 5 m x 4 m walled room; the chair at (3, 0) facing the east wall (inner face x = 5)."""
-    return parse_scenario(
-        {
-            "name": "box-room",
-            "world": {"size": [5.0, 4.0], "walls": True},
-            "start": [3.0, 0.0, 0.0],
-            "route": [[3.0, 0.0], [4.0, 0.0]],
-            "goal": {"center": [4.0, 0.0], "radius": 0.3},
-        }
-    )
 
 
 # --- the profiles ------------------------------------------------------------------------
