@@ -29,7 +29,7 @@ import numpy as np
 
 from services.sim.scenario import FloorRegion, Obstacle, Scenario
 from shared.config import ChairProfile, DepthCameraProfile, Mount
-from shared.geometry import LINK_FROM_OPTICAL, mount_rotation, rotation_rpy
+from shared.geometry import LINK_FROM_OPTICAL, mount_rotation, rotation_rpy, triangulate
 from shared.types import Pose2D
 
 NEAR = 0.02  # m, near clipping plane of the depth camera (far below any range_min)
@@ -165,50 +165,11 @@ def _prism_faces(obstacles: list[Obstacle]) -> tuple[list[np.ndarray], list[np.n
         rings += r
         normals += n
         caps = [(ob.z_max, 1.0)] + ([(ob.z_min, -1.0)] if ob.z_min > 0.0 else [])
-        for piece in _convex_pieces(poly):
+        for piece in triangulate(poly):
             for z, up in caps:
                 rings.append(np.column_stack([piece, np.full(len(piece), z)]))
                 normals.append(np.array([0.0, 0.0, up]))
     return rings, normals
-
-
-def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-
-def _is_convex(poly: np.ndarray) -> bool:
-    k = len(poly)
-    return all(_cross(poly[i - 1], poly[i], poly[(i + 1) % k]) >= -1e-12 for i in range(k))
-
-
-def _convex_pieces(poly: np.ndarray) -> list[np.ndarray]:
-    """A ccw polygon as convex pieces: itself when convex, else ear-clipped triangles."""
-    if _is_convex(poly):
-        return [poly]
-    idx = list(range(len(poly)))
-    pieces = []
-    while len(idx) > 3:
-        n = len(idx)
-        for i in range(n):
-            ia, ib, ic = idx[i - 1], idx[i], idx[(i + 1) % n]
-            a, b, c = poly[ia], poly[ib], poly[ic]
-            if _cross(a, b, c) <= 1e-12:
-                continue  # reflex or flat corner: not an ear
-            if any(
-                _cross(a, b, poly[j]) >= 0
-                and _cross(b, c, poly[j]) >= 0
-                and _cross(c, a, poly[j]) >= 0
-                for j in idx
-                if j not in (ia, ib, ic)
-            ):
-                continue
-            pieces.append(np.array([a, b, c]))
-            del idx[i]
-            break
-        else:  # no ear (degenerate outline): keep the rest as one piece
-            break
-    pieces.append(poly[idx])
-    return pieces
 
 
 def _region_faces(fr: FloorRegion) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
@@ -216,7 +177,7 @@ def _region_faces(fr: FloorRegion) -> tuple[list[np.ndarray], list[np.ndarray], 
     facing inwards (a ray only meets them from inside, having passed the opening), plus
     the opening at z = 0 as convex pieces."""
     poly = np.asarray(fr.polygon, dtype=float)
-    pieces = _convex_pieces(poly)
+    pieces = triangulate(poly)
     rings, normals = _side_quads(poly, fr.height, 0.0)
     normals = [-n for n in normals]
     for p in pieces:
