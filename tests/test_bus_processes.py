@@ -246,6 +246,7 @@ def test_a_command_that_does_not_exist_says_so() -> None:
         "perception",
         "arbiter",
         "motor",
+        "bridge",
         "record",
         "replay",
         "view",

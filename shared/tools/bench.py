@@ -3,7 +3,7 @@
 - perception_ms: one 640x480 depth frame + a 720-beam scan, median; beside frame_period_ms.
 - arbiter_ms: one DLAFF step (3 layers + scan, 180 bins), median.
 - raycast_ms: a 640x480 depth frame of a cluttered room, median.
-- sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time.
+- sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time, median of 3.
 - bus_p50_ms / bus_p99_ms: a joystick sample to the motor demand it causes, through the
   router, the arbiter and the motor driver as real processes; bare_p99_ms: the same two
   hops through two bare relays (shared/tools/relay.py), measured in the same run.
@@ -271,17 +271,23 @@ def _bench_layers():  # type: ignore[no-untyped-def]
     return corridor_layers(load_chair())
 
 
-def bench_sim() -> dict[str, Any]:
+def bench_sim(repeats: int = 3) -> dict[str, Any]:
+    """The same lockstep trial `repeats` times: the median wall time (the run is deterministic)."""
     from services.sim.lockstep import TrialSpec, run_trial
     from services.sim.scenario import load_scenario
 
-    t0 = time.perf_counter()
-    res = run_trial(TrialSpec(load_scenario("paper-course"), load_chair(), "novice", "dlaff3d", 1))
-    wall = time.perf_counter() - t0
+    spec = TrialSpec(load_scenario("paper-course"), load_chair(), "novice", "dlaff3d", 1)
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = run_trial(spec)
+        walls.append(time.perf_counter() - t0)
+    wall = float(np.median(walls))
     return {
         "sim_rtf": round(res.sim_time_s / wall, 2),
         "sim_trial_s": round(res.sim_time_s, 2),
         "sim_wall_s": round(wall, 2),
+        "sim_repeats": repeats,
     }
 
 

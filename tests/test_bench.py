@@ -1,0 +1,50 @@
+"""`forcefield bench --json`: the brief's keys, each beside its baseline (no timing asserted)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.procs import REPO
+
+
+def test_bench_json_carries_the_figures_and_their_baselines() -> None:
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shared.cli",
+            "bench",
+            "--json",
+            "--only",
+            "perception,arbiter,raycast",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    for k in ("perception_ms", "frame_period_ms", "arbiter_ms", "raycast_ms"):
+        assert isinstance(out[k], float) and out[k] > 0, k
+    assert out["frame_period_ms"] == pytest.approx(1000 / 30)
+    assert out["perception_over_period"] == pytest.approx(
+        out["perception_ms"] / out["frame_period_ms"], abs=1e-3
+    )
+    assert out["resolution"] == [640, 480] and out["perception_beams"] == 720
+    assert "sim_rtf" not in out  # --only leaves the other sections out
+
+
+def test_bench_refuses_an_unknown_section_naming_it() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "shared.cli", "bench", "--only", "perception,warp"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode != 0 and "warp" in r.stderr
