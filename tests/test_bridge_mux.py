@@ -207,3 +207,17 @@ def test_frames_a_stalled_gateway_left_unread_are_not_read_later_as_new(
     assert after, "the gateway published nothing after SIGCONT"
     assert 0.5 not in after, "a frame from the stall reached the bus as new"
     assert _stats(stack, "bridge")["links"]["joystick"]["flushed"] > 0
+
+
+def test_a_link_that_cannot_be_made_is_a_clear_error(stack: Stack, tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("")  # a file where the link's folder would be
+    stack.start("router")
+    proc = stack.start(
+        "bridge",
+        "--set",
+        f"port={tmp_path / 'tty'}",
+        "--set",
+        f"motor_link={tmp_path / 'file' / 'm'}",
+    )
+    assert proc.wait(15) == 2
+    assert f"motor_link: cannot make the link {tmp_path / 'file' / 'm'}" in stack.log("bridge")

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from services.bridge.core import JOYSTICK_LINK, LINKS, MOTOR_LINK, Backlog, Routing
 from shared.bridge import Frame, FrameParser, encode
-from shared.config import Params, require
+from shared.config import ConfigError, Params, require
 from shared.service import ServiceContext, run_service
 
 LOOP_S = 0.01
@@ -129,10 +129,14 @@ def serve(ctx: ServiceContext) -> None:
 
     p: BridgeParams = ctx.params  # type: ignore[assignment]
     routing = Routing()
-    links = {
-        JOYSTICK_LINK: PtyLink(JOYSTICK_LINK, Path(p.joystick_link), p.stale_s),
-        MOTOR_LINK: PtyLink(MOTOR_LINK, Path(p.motor_link), p.stale_s),
-    }
+    links: dict[str, PtyLink] = {}
+    for name, path in ((JOYSTICK_LINK, p.joystick_link), (MOTOR_LINK, p.motor_link)):
+        try:
+            links[name] = PtyLink(name, Path(path), p.stale_s)
+        except OSError as exc:
+            for link in links.values():
+                link.close()
+            raise ConfigError(f"{name}_link: cannot make the link {path}: {exc}") from None
     port = SerialBridge(p.port, p.baud, reopen_interval=p.reopen_interval)
     ctx.log.info(
         "bridge %s: joystick link %s, motor link %s", p.port, p.joystick_link, p.motor_link
