@@ -169,7 +169,7 @@ def test_status_lists_live_services_rates_and_decode_errors(stack: Stack) -> Non
     stack.wait_alive("router", "arbiter")
     import json
 
-    time.sleep(0.5)
+    # no pause: a service is alive only once its subscriptions are in place
     for i in range(5):
         stack.client().put(
             stack.key("joystick"), b"not cdr", attachment=Envelope(i + 1, 0, b"y" * 16).pack()
@@ -204,6 +204,7 @@ def test_status_lists_live_services_rates_and_decode_errors(stack: Stack) -> Non
     assert r.returncode == 0, r.stderr
     snap = json.loads(r.stdout)
     assert {"arbiter", "router"} <= set(snap["alive"])
+    assert {"arbiter", "router"} <= set(snap["stats"]), "a service's stats are missing"
     # the arbiter commands every 20 ms: about 50 Hz, and the last one is fresh
     assert 20 <= snap["topics"]["arbiter/command"]["rate_hz"] <= 80, snap["topics"]
     assert snap["topics"]["arbiter/command"]["age_ms"] < 200

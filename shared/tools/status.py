@@ -40,7 +40,14 @@ def snapshot(session: zenoh.Session, chair_id: str, window: float) -> dict:
         if r.ok is not None
     )
     stats = {}
-    for r in session.get(key(chair_id, "stats/*"), timeout=1.0):
+    # every service's queryable, not the one a default (best-matching) query would pick
+    replies = session.get(
+        key(chair_id, "stats/*"),
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        timeout=1.0,
+    )
+    for r in replies:
         if r.ok is not None:
             body = json.loads(r.ok.payload.to_bytes())
             stats[body.get("service", str(r.ok.key_expr))] = body
