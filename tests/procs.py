@@ -19,6 +19,17 @@ from shared.tools.common import terminate
 REPO = Path(__file__).resolve().parent.parent
 
 
+def forcefield(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
+    """Run `forcefield <args>` (as `python -m shared.cli`) in the checkout; output captured."""
+    return subprocess.run(
+        [sys.executable, "-m", "shared.cli", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -3,30 +3,14 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
-from tests.procs import REPO
+from tests.procs import forcefield
 
 
 def test_bench_json_carries_the_figures_and_their_baselines() -> None:
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "shared.cli",
-            "bench",
-            "--json",
-            "--only",
-            "perception,arbiter,raycast",
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    r = forcefield("bench", "--json", "--only", "perception,arbiter,raycast", timeout=300)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     for k in ("perception_ms", "frame_period_ms", "arbiter_ms", "raycast_ms"):
@@ -40,11 +24,5 @@ def test_bench_json_carries_the_figures_and_their_baselines() -> None:
 
 
 def test_bench_refuses_an_unknown_section_naming_it() -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "shared.cli", "bench", "--only", "perception,warp"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = forcefield("bench", "--only", "perception,warp", timeout=60)
     assert r.returncode != 0 and "warp" in r.stderr

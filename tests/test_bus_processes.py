@@ -14,7 +14,7 @@ import pytest
 from shared import messages
 from shared.messages import Envelope
 from shared.types import JoystickDemand
-from tests.procs import REPO, Stack
+from tests.procs import REPO, Stack, forcefield
 
 
 def _publish_joystick(stack: Stack, demand: JoystickDemand, seq: int) -> None:
@@ -182,23 +182,15 @@ def test_status_lists_live_services_rates_and_decode_errors(stack: Stack) -> Non
             break
         time.sleep(0.1)
     assert body["topics"].get("joystick", {}).get("decode_errors") == 5, body["topics"]
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "shared.cli",
-            "status",
-            "--json",
-            "--window",
-            "1",
-            "--chair-id",
-            stack.chair_id,
-            "--connect",
-            stack.endpoint,
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
+    r = forcefield(
+        "status",
+        "--json",
+        "--window",
+        "1",
+        "--chair-id",
+        stack.chair_id,
+        "--connect",
+        stack.endpoint,
         timeout=30,
     )
     assert r.returncode == 0, r.stderr
@@ -214,32 +206,14 @@ def test_status_lists_live_services_rates_and_decode_errors(stack: Stack) -> Non
 def test_status_without_a_router_says_so() -> None:
     from tests.procs import free_port
 
-    r = subprocess.run(
-        [sys.executable, "-m", "shared.cli", "status", "--connect", f"tcp/127.0.0.1:{free_port()}"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=30,
-    )
+    r = forcefield("status", "--connect", f"tcp/127.0.0.1:{free_port()}", timeout=30)
     assert r.returncode == 1 and "cannot reach the router" in r.stderr
 
 
 def test_a_command_that_does_not_exist_says_so() -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "shared.cli", "warp"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=30,
-    )
+    r = forcefield("warp", timeout=30)
     assert r.returncode == 2 and "unknown command 'warp'" in r.stderr
-    r = subprocess.run(
-        [sys.executable, "-m", "shared.cli", "--help"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=30,
-    )
+    r = forcefield("--help", timeout=30)
     for cmd in (
         "router",
         "sim",
@@ -286,38 +260,10 @@ def test_every_service_starts_as_python_m_and_says_who_and_where(stack: Stack) -
 
 
 def test_a_bad_set_is_refused_with_the_key_named(stack: Stack) -> None:
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "shared.cli",
-            "arbiter",
-            "--set",
-            "mode=warp",
-            "--connect",
-            stack.endpoint,
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=30,
-    )
+    r = forcefield("arbiter", "--set", "mode=warp", "--connect", stack.endpoint, timeout=30)
     assert r.returncode == 2 and "mode: unknown mode 'warp'" in r.stderr
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "shared.cli",
-            "arbiter",
-            "--set",
-            "chair.layers.0.l=2.0",
-            "--connect",
-            stack.endpoint,
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=30,
+    r = forcefield(
+        "arbiter", "--set", "chair.layers.0.l=2.0", "--connect", stack.endpoint, timeout=30
     )
     assert r.returncode == 2 and "layers[0] (legs).l" in r.stderr
 

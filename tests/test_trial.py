@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -12,7 +10,7 @@ from services.sim.lockstep import TrialSpec, run_trial, summarize
 from services.sim.scenario import load_scenario
 from shared.config import load_chair
 from shared.tools.bustrial import run_bus_trial
-from tests.procs import REPO
+from tests.procs import forcefield
 
 CHAIR = load_chair()
 
@@ -50,29 +48,21 @@ def test_summary_has_the_brief_fields() -> None:
 
 
 def test_trial_cli_prints_one_json_object() -> None:
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "shared.cli",
-            "trial",
-            "--scenario",
-            "doorway",
-            "--driver",
-            "proficient",
-            "--assist",
-            "dlaff3d",
-            "--runs",
-            "2",
-            "--seed",
-            "1",
-            "--json",
-            "--jobs",
-            "1",
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
+    r = forcefield(
+        "trial",
+        "--scenario",
+        "doorway",
+        "--driver",
+        "proficient",
+        "--assist",
+        "dlaff3d",
+        "--runs",
+        "2",
+        "--seed",
+        "1",
+        "--json",
+        "--jobs",
+        "1",
         timeout=120,
     )
     assert r.returncode == 0, r.stderr
@@ -82,13 +72,7 @@ def test_trial_cli_prints_one_json_object() -> None:
 
 
 def test_trial_cli_names_a_bad_argument() -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "shared.cli", "trial", "--assist", "warp"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = forcefield("trial", "--assist", "warp", timeout=60)
     assert r.returncode == 2 and "--assist 'warp'" in r.stderr
 
 

@@ -13,7 +13,7 @@ import pytest
 
 from shared.cli import COMMANDS
 from shared.tools.up import STACK_DIR, load_stack
-from tests.procs import REPO, free_port
+from tests.procs import REPO, forcefield, free_port
 
 
 def _ours(tag: str) -> list[int]:
@@ -136,53 +136,37 @@ def test_killing_up_itself_leaves_no_service_behind(tmp_path, tag) -> None:  # n
 
 
 def test_replay_profile_ends_cleanly_at_the_end_of_the_file(tmp_path, tag) -> None:  # noqa: ANN001
-    rec = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "shared.cli",
-            "up",
-            "--chair-id",
-            tag + "r",
-            "--endpoint",
-            f"tcp/127.0.0.1:{free_port()}",
-            "--record",
-            str(tmp_path / "src.mcap"),
-            "--view",
-            "off",
-            "--duration",
-            "4",
-            "--set",
-            "sim.depth_scale=0.25",
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
+    rec = forcefield(
+        "up",
+        "--chair-id",
+        tag + "r",
+        "--endpoint",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--record",
+        str(tmp_path / "src.mcap"),
+        "--view",
+        "off",
+        "--duration",
+        "4",
+        "--set",
+        "sim.depth_scale=0.25",
         timeout=90,
     )
     assert rec.returncode == 0, rec.stderr
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "shared.cli",
-            "up",
-            "--profile",
-            "replay",
-            "--file",
-            str(tmp_path / "src.mcap"),
-            "--chair-id",
-            tag,
-            "--endpoint",
-            f"tcp/127.0.0.1:{free_port()}",
-            "--record",
-            "off",
-            "--view",
-            "off",
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
+    r = forcefield(
+        "up",
+        "--profile",
+        "replay",
+        "--file",
+        str(tmp_path / "src.mcap"),
+        "--chair-id",
+        tag,
+        "--endpoint",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--record",
+        "off",
+        "--view",
+        "off",
         timeout=90,
     )
     assert r.returncode == 0, r.stderr
@@ -191,13 +175,7 @@ def test_replay_profile_ends_cleanly_at_the_end_of_the_file(tmp_path, tag) -> No
 
 
 def test_replay_profile_without_a_file_says_what_is_missing() -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "shared.cli", "up", "--profile", "replay"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=30,
-    )
+    r = forcefield("up", "--profile", "replay", timeout=30)
     assert r.returncode == 2 and "needs FILE=" in r.stderr
 
 

@@ -48,6 +48,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def ask_all(session: zenoh.Session, key_expr: str, timeout: float) -> list[zenoh.Reply]:
+    """A query every matching queryable answers (a default, best-matching query may reach
+    only one of several), with no reply merged away."""
+    return list(
+        session.get(
+            key_expr,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=timeout,
+        )
+    )
+
+
 def terminate(procs: Iterable[subprocess.Popen], timeout: float = 3.0) -> None:
     """SIGTERM every process still running, in the given order, then wait; SIGKILL what
     has not ended after `timeout` s."""

@@ -16,7 +16,7 @@ from collections import defaultdict
 import zenoh
 
 from shared.bus import key, topic_of
-from shared.tools.common import add_bus_arguments, tool_zenoh_config
+from shared.tools.common import add_bus_arguments, ask_all, tool_zenoh_config
 
 
 def snapshot(session: zenoh.Session, chair_id: str, window: float) -> dict:
@@ -40,14 +40,7 @@ def snapshot(session: zenoh.Session, chair_id: str, window: float) -> dict:
         if r.ok is not None
     )
     stats = {}
-    # every service's queryable, not the one a default (best-matching) query would pick
-    replies = session.get(
-        key(chair_id, "stats/*"),
-        target=zenoh.QueryTarget.ALL,
-        consolidation=zenoh.ConsolidationMode.NONE,
-        timeout=1.0,
-    )
-    for r in replies:
+    for r in ask_all(session, key(chair_id, "stats/*"), timeout=1.0):
         if r.ok is not None:
             body = json.loads(r.ok.payload.to_bytes())
             stats[body.get("service", str(r.ok.key_expr))] = body

@@ -29,6 +29,7 @@ import zenoh
 from shared import messages
 from shared.bus import topic_of
 from shared.messages import Envelope
+from shared.tools.common import ask_all
 from tests.faults import inject
 from tests.faults.harness import (
     COMMAND_TIMEOUT_S,
@@ -382,12 +383,8 @@ def _mount_tiny_disk(where: Path) -> Path | None:
 
 
 def _recorder_stats(ds: DriveStack, path: str) -> dict:
-    replies = ds.stack.client().get(  # two recorders answer on one key: keep both
-        ds.stack.key("stats/record"),
-        target=zenoh.QueryTarget.ALL,
-        consolidation=zenoh.ConsolidationMode.NONE,
-        timeout=2.0,
-    )
+    # two recorders answer on one key: keep both
+    replies = ask_all(ds.stack.client(), ds.stack.key("stats/record"), timeout=2.0)
     for r in replies:
         if r.ok is not None:
             body = json.loads(r.ok.payload.to_bytes())
