@@ -14,15 +14,15 @@ from pathlib import Path
 import zenoh
 
 from shared.bus import BusConfig, key
-from shared.tools.common import terminate
+from tools.common import terminate
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 def forcefield(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
-    """Run `forcefield <args>` (as `python -m shared.cli`) in the checkout; output captured."""
+    """Run `forcefield <args>` (as `python -m tools.cli`) in the checkout; output captured."""
     return subprocess.run(
-        [sys.executable, "-m", "shared.cli", *args],
+        [sys.executable, "-m", "tools.cli", *args],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -56,7 +56,7 @@ class Stack:
             common += ["--connect", self.endpoint]
         log = open(self.tmp / f"{alias}.log", "ab")  # noqa: SIM115 - closed with the process
         proc = subprocess.Popen(
-            [sys.executable, "-m", "shared.cli", name, *common, *args],
+            [sys.executable, "-m", "tools.cli", name, *common, *args],
             cwd=REPO,
             stdout=log,
             stderr=subprocess.STDOUT,

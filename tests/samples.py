@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from services.arbiter.dlaff import LayerField, QuadrantObstacle
-from services.sim.scenario import Scenario, parse_scenario
+from shared.scenario import Scenario, parse_scenario
 from shared.types import QUADRANTS, Pose2D
 
 POSE = Pose2D(3.0, 0.0, 0.0)  # in the box room, 2 m from the east wall, facing it

@@ -109,7 +109,7 @@ def test_params_cli_reads_sets_and_refuses(stack: Stack) -> None:
     base = [
         sys.executable,
         "-m",
-        "shared.cli",
+        "tools.cli",
         "params",
         "arbiter",
         "--chair-id",

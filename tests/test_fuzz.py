@@ -26,10 +26,10 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from services.sim.scenario import SCENARIO_DIR, Scenario, parse_scenario
 from shared import bridge, messages
 from shared.config import DEFAULT_CHAIR, ChairProfile, ConfigError, apply_overrides, parse_chair
 from shared.messages import DecodeError, Envelope
+from shared.scenario import SCENARIO_DIR, Scenario, parse_scenario
 from shared.types import JoystickDemand, LayeredRanges, LayerRanges, Motion, Pose2D
 
 EXAMPLES = int(os.environ.get("FORCEFIELD_FUZZ_EXAMPLES", "10000"))  # inputs per decoder

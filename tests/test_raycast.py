@@ -18,11 +18,11 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from services.sim.bench_raycast import cluttered_room
 from services.sim.raycast import Raycaster
-from services.sim.scenario import Scenario, parse_scenario
 from shared.config import load_chair
+from shared.scenario import Scenario, parse_scenario
 from shared.types import Pose2D
+from tools.bench_raycast import cluttered_room
 
 CHAIR = load_chair()
 P = math.radians(30.0)

@@ -74,7 +74,7 @@ def test_sigkill_loses_at_most_the_open_chunk_and_recover_makes_it_whole(
         [
             sys.executable,
             "-m",
-            "shared.cli",
+            "tools.cli",
             "record",
             "--recover",
             str(out),
@@ -107,9 +107,9 @@ def test_files_split_by_size(stack: Stack, tmp_path: Path) -> None:
 def _one_of_each(now: int) -> dict:
     import numpy as np
 
-    from services.arbiter.bench import corridor_layers
     from shared.config import load_chair
     from shared.types import JoystickDemand, Motion, Pose2D
+    from tools.bench_arbiter import corridor_layers
 
     chair = load_chair()
     cam = chair.depth

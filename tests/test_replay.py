@@ -24,7 +24,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from services.record.writer import McapSink
-from services.replay.player import (
+from shared import messages
+from shared.bus import topic_of
+from shared.recording import (
     DEFAULT_TOPICS,
     Clock,
     Recording,
@@ -34,8 +36,6 @@ from services.replay.player import (
     restamp_ns,
     select_topics,
 )
-from shared import messages
-from shared.bus import topic_of
 from shared.types import JoystickDemand
 from tests.procs import REPO, Stack
 
@@ -363,7 +363,7 @@ def test_a_file_that_is_not_a_recording_is_a_clear_error(tmp_path: Path) -> None
     cases = {text: "not an MCAP file", junk: "not a readable MCAP", tmp_path / "no.mcap": "cannot"}
     procs = {
         p: subprocess.Popen(
-            [sys.executable, "-m", "shared.cli", "replay", str(p)],
+            [sys.executable, "-m", "tools.cli", "replay", str(p)],
             cwd=REPO,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,

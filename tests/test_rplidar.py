@@ -42,10 +42,10 @@ from services.sensors.rplidar import (
     request,
     revolution_ranges,
 )
-from services.sensors.rplidar_emulator import RplidarEmulator, device_order
 from services.sim.raycast import Raycaster
 from shared.config import ChairProfile, ConfigError, load_chair
 from tests.samples import POSE, box_room
+from tools.emulators.rplidar import RplidarEmulator, device_order
 
 DEADLINE_S = 5.0  # generous: the tests wait for behaviour, they do not time it
 

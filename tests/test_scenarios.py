@@ -10,7 +10,6 @@ import pytest
 
 from services.sim.events import bands_overlap
 from services.sim.physics import SimWorld
-from services.sim.scenario import Scenario, list_scenarios, load_scenario
 from shared.config import ConfigError, load_chair
 from shared.geometry import (
     points_in_polygon,
@@ -18,6 +17,7 @@ from shared.geometry import (
     polygon_distance,
     transform_points,
 )
+from shared.scenario import Scenario, list_scenarios, load_scenario
 from shared.types import CollisionEvent, Pose2D, WheelDemand
 
 CHAIR = load_chair()
@@ -189,7 +189,7 @@ def test_geometry_of_the_named_scenarios() -> None:
 def test_the_kerb_is_a_drop_for_the_follower_that_misses_the_goal() -> None:
     import dataclasses
 
-    from services.sim.scenario import Goal
+    from shared.scenario import Goal
 
     scn = dataclasses.replace(load_scenario("kerb"), goal=Goal((1.0, 1.5), 0.2))
     out = follow(scn, 20.0).outcome()
@@ -260,7 +260,7 @@ def test_collision_events_are_the_shared_type() -> None:
     # a follower driving the desk route past its goal meets the desk with the body only
     import dataclasses
 
-    from services.sim.scenario import Goal
+    from shared.scenario import Goal
 
     scn = dataclasses.replace(load_scenario("desk-approach"), goal=Goal((1.0, 2.0), 0.1))
     world = follow(scn, 15.0)

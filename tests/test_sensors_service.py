@@ -17,13 +17,13 @@ import yaml
 
 from services.sensors.__main__ import device_config
 from services.sensors.depthcam import save_frames
-from services.sensors.rplidar_emulator import RplidarEmulator
 from services.sim.raycast import Raycaster
 from shared import messages
 from shared.config import DEPLOY_DIR, ConfigError, load_chair
-from shared.tools.up import load_stack
 from tests.procs import Stack
 from tests.samples import POSE, box_room
+from tools.emulators.rplidar import RplidarEmulator
+from tools.up import load_stack
 
 DEADLINE_S = 15.0  # generous: the test waits for behaviour, it does not time it
 

@@ -20,9 +20,9 @@ from services.sim.events import (
     lidar_sees,
 )
 from services.sim.physics import MotorModel, SimWorld, ramp_toward
-from services.sim.scenario import Goal, load_scenario, parse_scenario
 from shared.config import load_chair
 from shared.geometry import polygon_distance, transform_points
+from shared.scenario import Goal, load_scenario, parse_scenario
 from shared.types import CollisionEvent, Pose2D, WheelDemand
 
 CHAIR = load_chair()  # track W = 0.54, accel 1.0, decel 2.0, motor_lag 0.08

@@ -6,11 +6,11 @@ import json
 
 import pytest
 
-from services.sim.lockstep import TrialSpec, run_trial, summarize
-from services.sim.scenario import load_scenario
 from shared.config import load_chair
-from shared.tools.bustrial import run_bus_trial
+from shared.scenario import load_scenario
 from tests.procs import forcefield
+from tools.bustrial import run_bus_trial
+from tools.lockstep import TrialSpec, run_trial, summarize
 
 CHAIR = load_chair()
 
@@ -99,7 +99,7 @@ def test_report_draws_the_path_and_the_collisions_by_layer(tmp_path) -> None:  #
     import cv2
     import numpy as np
 
-    from shared.tools.report import LAYER_BGR, draw_trials, write_side_by_side
+    from tools.report import LAYER_BGR, draw_trials, write_side_by_side
 
     none = _run("desk-approach", "proficient", "none", 1) | {
         "scenario": "desk-approach",

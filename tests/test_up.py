@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from shared.cli import COMMANDS
-from shared.tools.up import STACK_DIR, load_stack
 from tests.procs import REPO, forcefield, free_port
+from tools.cli import COMMANDS
+from tools.up import STACK_DIR, load_stack
 
 
 def _ours(tag: str) -> list[int]:
@@ -46,7 +46,7 @@ def _up(tmp: Path, tag: str, *extra: str) -> subprocess.Popen:
     cmd = [
         sys.executable,
         "-m",
-        "shared.cli",
+        "tools.cli",
         "up",
         "--chair-id",
         tag,
@@ -201,7 +201,7 @@ def test_keyboard_driver_under_up_drives_and_the_terminal_is_restored(tmp_path, 
     master, slave = pty.openpty()
     before = termios.tcgetattr(slave)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cmd = [sys.executable, "-m", "shared.cli", "up", "--chair-id", tag, "--endpoint", endpoint]
+    cmd = [sys.executable, "-m", "tools.cli", "up", "--chair-id", tag, "--endpoint", endpoint]
     cmd += ["--record", "off", "--view", "off", "--driver", "keyboard", "--duration", "12"]
     cmd += ["--set", "sim.depth_scale=0.25", "--scenario", "corridor"]
     proc = subprocess.Popen(

@@ -125,7 +125,7 @@ class PtyLink:
 
 
 def serve(ctx: ServiceContext) -> None:
-    from services.joystick.sources import SerialBridge
+    from shared.serial_link import SerialBridge
 
     p: BridgeParams = ctx.params  # type: ignore[assignment]
     routing = Routing()

@@ -20,11 +20,11 @@ from dataclasses import dataclass
 
 from services.joystick.sources import neutral, neutral_on_silence, open_source
 from services.joystick.virtual import PROFILES, VirtualDriver, profile_for
-from services.sim.scenario import load_scenario
 from shared import messages
 from shared.bus import Publisher
 from shared.config import ConfigError, Params, require
 from shared.freshness import SequenceGuard
+from shared.scenario import load_scenario
 from shared.service import ServiceContext, run_service
 from shared.types import JoystickDemand, Pose2D
 
@@ -152,8 +152,8 @@ def serve(ctx: ServiceContext) -> None:
 
 def replay_joystick(ctx: ServiceContext, params: JoystickParams, pub: Publisher) -> None:
     """`replay:<file>`: the recorded joystick samples at their original times, restamped
-    with their recorded age (`services/replay/player.py`); neutral at `rate_hz` after."""
-    from services.replay import player
+    with their recorded age (`shared/recording.py`); neutral at `rate_hz` after."""
+    from shared import recording as player
 
     path = params.source[len("replay:") :]
     try:

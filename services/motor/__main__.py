@@ -76,7 +76,7 @@ def serve(ctx: ServiceContext) -> None:
     bridge = None
     odo = Odometry(ctx.chair.drive.track)
     if params.output.startswith("serial:"):
-        from services.joystick.sources import SerialBridge
+        from shared.serial_link import SerialBridge
 
         bridge = SerialBridge(params.output[len("serial:") :])
         state_pub = bus.publisher("motor/state")

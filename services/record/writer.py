@@ -19,6 +19,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from shared import messages
+from shared.recording import channel_topic
 
 QOS = (
     "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n"
@@ -27,14 +28,6 @@ QOS = (
     "  liveliness_lease_duration: {sec: 2147483647, nsec: 4294967295}\n"
     "  avoid_ros_namespace_conventions: false\n"
 )
-
-
-def channel_topic(topic: str) -> str:
-    return "/" + topic
-
-
-def bus_topic(channel: str) -> str:
-    return channel.lstrip("/")
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 Each message goes out on its topic at its original time (the log-time offsets of the
 recording, divided by `--rate`), with a fresh header stamp that keeps the age it had
-when it was recorded (`player.restamp`), so the consumers' freshness checks pass as
+when it was recorded (`shared.recording.restamp`), so the consumers' freshness checks pass as
 they did live. Sequence numbers are the replayer's own, so `--loop` is not taken for
 a replay attack. `--topics` (comma-separated, globs, repeatable) defaults to what the
 rest of the stack consumes: the sensors, `joystick`, `motor/state` and `sim/truth`;
@@ -24,7 +24,10 @@ import sys
 import time
 from collections.abc import Iterator
 
-from services.replay.player import (
+from shared.bus import Publisher
+from shared.config import ConfigError
+from shared.messages import DecodeError
+from shared.recording import (
     PREFETCH,
     Clock,
     Recorded,
@@ -36,9 +39,6 @@ from services.replay.player import (
     select_topics,
     wait_until,
 )
-from shared.bus import Publisher
-from shared.config import ConfigError
-from shared.messages import DecodeError
 from shared.service import NoParams, ServiceContext, common_parser, run_service
 
 PROGRESS_S = 2.0

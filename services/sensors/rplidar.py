@@ -47,6 +47,7 @@ import numpy as np
 import serial
 
 from shared.config import ConfigError, LidarProfile
+from shared.serial_link import device_identity
 
 log = logging.getLogger("forcefield.rplidar")
 
@@ -626,10 +627,6 @@ class LidarDevice:
         return self.range or (profile.range_min, profile.range_max)
 
 
-def _identity(st: os.stat_result) -> tuple[int, int, int]:
-    return (st.st_dev, st.st_ino, st.st_rdev)
-
-
 @dataclass
 class _Timer:
     """Exponential back-off between attempts: base, 2 base, ... up to `cap`."""
@@ -796,7 +793,7 @@ class RplidarDriver:
             ser = serial.Serial(
                 self.dev.port, self.dev.baud, timeout=0, write_timeout=0.1, exclusive=True
             )
-            self._ident = _identity(os.fstat(ser.fileno()))
+            self._ident = device_identity(os.fstat(ser.fileno()))
         except (OSError, serial.SerialException, ValueError) as exc:
             self.status.counters["open_failures"] += 1
             delay = self._reopen.fail(now)
@@ -844,7 +841,7 @@ class RplidarDriver:
             return
         self._next_check = now + 0.5
         try:
-            ident = _identity(os.stat(self.dev.port))
+            ident = device_identity(os.stat(self.dev.port))
         except OSError:
             raise _Lost("port vanished") from None
         if ident != self._ident:

@@ -18,10 +18,10 @@ import numpy as np
 from services.sim.events import RunEvent
 from services.sim.physics import SimWorld
 from services.sim.raycast import Raycaster
-from services.sim.scenario import load_scenario
 from shared import messages
 from shared.config import Params, require
 from shared.freshness import SequenceGuard
+from shared.scenario import load_scenario
 from shared.service import ServiceContext, run_service
 from shared.types import CollisionEvent, WheelDemand
 

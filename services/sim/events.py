@@ -39,7 +39,6 @@ from typing import Any
 
 import numpy as np
 
-from services.sim.scenario import Obstacle, Scenario
 from shared.config import ChairProfile, LayerProfile
 from shared.geometry import (
     mount_rotation,
@@ -49,6 +48,7 @@ from shared.geometry import (
     segments_intersect,
     transform_points,
 )
+from shared.scenario import Obstacle, Scenario
 from shared.types import CollisionEvent, Motion, Pose2D
 
 MERGE_S = 1.0

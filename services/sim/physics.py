@@ -28,9 +28,9 @@ import numpy as np
 import pymunk
 
 from services.sim.events import RunEvent, RunMonitor, RunOutcome, bands_overlap
-from services.sim.scenario import Obstacle, Scenario
 from shared.config import ChairProfile
 from shared.geometry import polygon_area, transform_points, triangulate, wrap_angle
+from shared.scenario import Obstacle, Scenario
 from shared.types import CollisionEvent, Motion, Pose2D, WheelDemand
 
 PHYSICS_HZ = 200.0

@@ -27,9 +27,9 @@ import math
 import cv2
 import numpy as np
 
-from services.sim.scenario import FloorRegion, Obstacle, Scenario
 from shared.config import ChairProfile, DepthCameraProfile, Mount
 from shared.geometry import LINK_FROM_OPTICAL, mount_rotation, rotation_rpy, triangulate
+from shared.scenario import FloorRegion, Obstacle, Scenario
 from shared.types import Pose2D
 
 NEAR = 0.02  # m, near clipping plane of the depth camera (far below any range_min)

@@ -26,8 +26,6 @@ from pathlib import Path
 
 import pytest
 
-from shared.tools.common import terminate
-from shared.tools.up import load_stack
 from tests.faults import secure
 from tests.faults.harness import (
     COMMAND_TIMEOUT_S,
@@ -46,6 +44,8 @@ from tests.faults.harness import (
 )
 from tests.faults.toxi import binary as toxiproxy_binary
 from tests.procs import REPO
+from tools.common import terminate
+from tools.up import load_stack
 
 # Timing across two namespaces on a shared 2-core machine: a figure can miss its margin
 # when the machine stalls; a real fault fails every time, so each test gets two more tries.
@@ -152,7 +152,7 @@ class TwoHosts:
 
     def service(self, alias: str, ns: str, name: str, args: list[str]) -> None:
         common = ["--chair-id", self.chair_id]
-        self.spawn(alias, ns, [sys.executable, "-m", "shared.cli", name, *common, *args])
+        self.spawn(alias, ns, [sys.executable, "-m", "tools.cli", name, *common, *args])
 
     def log(self, alias: str) -> str:
         return (self.tmp / f"{alias}.log").read_text(errors="replace")

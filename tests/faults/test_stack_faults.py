@@ -29,7 +29,6 @@ import zenoh
 from shared import messages
 from shared.bus import topic_of
 from shared.messages import Envelope
-from shared.tools.common import ask_all
 from tests.faults import inject
 from tests.faults.harness import (
     COMMAND_TIMEOUT_S,
@@ -47,6 +46,7 @@ from tests.faults.harness import (
     unsafe_motor_outputs,
     wheels_stop,
 )
+from tools.common import ask_all
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 

@@ -57,8 +57,8 @@ from services.sensors.rplidar import (
     encode_nodes,
 )
 from services.sim.raycast import Raycaster
-from services.sim.scenario import Scenario
 from shared.config import ChairProfile
+from shared.scenario import Scenario
 from shared.types import Pose2D
 
 TICK_S = 0.005

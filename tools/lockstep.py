@@ -23,8 +23,8 @@ from services.motor.core import MotorCore, MotorParams
 from services.perception.core import CameraModel, Perception, ScanInput
 from services.sim.physics import SimWorld
 from services.sim.raycast import Raycaster
-from services.sim.scenario import Scenario
 from shared.config import ChairProfile
+from shared.scenario import Scenario
 from shared.types import JoystickDemand, LayeredRanges, WheelDemand
 
 DT = 0.01  # s, the world's step (physics substeps inside)

@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 
 from services.sim.raycast import Raycaster
-from services.sim.scenario import Scenario, parse_scenario
 from shared.config import load_chair
+from shared.scenario import Scenario, parse_scenario
 from shared.types import Pose2D
 
 

@@ -90,7 +90,7 @@ class Procs:
                 [
                     sys.executable,
                     "-m",
-                    "shared.cli",
+                    "tools.cli",
                     name,
                     "--chair-id",
                     self.chair_id,
@@ -112,7 +112,7 @@ class Procs:
                 [
                     sys.executable,
                     "-m",
-                    "shared.tools.relay",
+                    "tools.relay",
                     source,
                     target,
                     "--connect",

@@ -21,9 +21,9 @@ from typing import Any
 
 from services.arbiter.dlaff import MODES
 from services.joystick.virtual import PROFILES
-from services.sim.lockstep import TrialSpec, run_trial, summarize
-from services.sim.scenario import list_scenarios, load_scenario
 from shared.config import ConfigError, load_chair
+from shared.scenario import list_scenarios, load_scenario
+from tools.lockstep import TrialSpec, run_trial, summarize
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"forcefield trial: {exc}", file=sys.stderr)
         return 2
     if args.bus:
-        from shared.tools.bustrial import run_bus_trials
+        from tools.bustrial import run_bus_trials
 
         runs = run_bus_trials(args)
     else:
@@ -166,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         "sim_rtf": round(sim / wall, 2) if wall else None,
     }
     if args.report:
-        from shared.tools.report import draw_trials
+        from tools.report import draw_trials
 
         for path in draw_trials(runs, args.report, args.chair):
             print(f"wrote {path}", file=sys.stderr)

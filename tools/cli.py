@@ -33,12 +33,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "services.sensors.__main__",
         "real sensors (LIDAR, depth camera) instead of the sim",
     ),
-    "trial": ("shared.tools.trial", "runs of one scenario, driver and assistance mode"),
-    "evaluate": ("shared.tools.evaluate", "the paper's protocol (Table I), all modes"),
-    "bench": ("shared.tools.bench", "benchmarks as JSON"),
-    "status": ("shared.tools.status", "live services, topic rates and ages, error counters"),
-    "params": ("shared.tools.params", "read or set a running service's parameters"),
-    "up": ("shared.tools.up", "launch the whole stack (what `make up` runs)"),
+    "trial": ("tools.trial", "runs of one scenario, driver and assistance mode"),
+    "evaluate": ("tools.evaluate", "the paper's protocol (Table I), all modes"),
+    "bench": ("tools.bench", "benchmarks as JSON"),
+    "status": ("tools.status", "live services, topic rates and ages, error counters"),
+    "params": ("tools.params", "read or set a running service's parameters"),
+    "up": ("tools.up", "launch the whole stack (what `make up` runs)"),
 }
 
 

@@ -16,8 +16,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from services.sim.scenario import Scenario, load_scenario
 from shared.config import ChairProfile, load_chair
+from shared.scenario import Scenario, load_scenario
 
 PX_PER_M = 80
 MARGIN_PX = 20

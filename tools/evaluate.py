@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from services.sim.lockstep import summarize
-from services.sim.scenario import list_scenarios
 from shared.config import load_chair
-from shared.tools.trial import Job, default_workers, run_jobs
+from shared.scenario import list_scenarios
+from tools.lockstep import summarize
+from tools.trial import Job, default_workers, run_jobs
 
 MODES = ("none", "dlaff2d", "dlaff3d")
 PARTICIPANTS = (
@@ -348,7 +348,7 @@ def write_report(
     by_lib: dict,  # type: ignore[type-arg]
     args: argparse.Namespace,
 ) -> None:
-    from shared.tools.report import write_side_by_side
+    from tools.report import write_side_by_side
 
     folder.mkdir(parents=True, exist_ok=True)
     md = [

@@ -35,7 +35,6 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Header, Message
 from mcap.stream_reader import StreamReader
 
-from services.record.writer import bus_topic
 from shared import messages
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -56,6 +55,15 @@ DEFAULT_TOPICS: tuple[str, ...] = (
     "motor/state",
     "sim/truth",
 )
+
+
+def channel_topic(topic: str) -> str:
+    """The MCAP channel of a bus topic (ROS 2 names: `/<topic>`)."""
+    return "/" + topic
+
+
+def bus_topic(channel: str) -> str:
+    return channel.lstrip("/")
 
 
 class RecordingError(ValueError):

@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"forcefield up: {exc}", file=sys.stderr)
         return 2
-    from shared.cli import COMMANDS
+    from tools.cli import COMMANDS
 
     missing = [s.name for s in specs if s.name not in COMMANDS]
     if missing:
@@ -245,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         cmd = [
             sys.executable,
             "-m",
-            "shared.cli",
+            "tools.cli",
             spec.name,
             "--chair-id",
             args.chair_id,

@@ -16,7 +16,7 @@ from collections import defaultdict
 import zenoh
 
 from shared.bus import key, topic_of
-from shared.tools.common import add_bus_arguments, ask_all, tool_zenoh_config
+from tools.common import add_bus_arguments, ask_all, tool_zenoh_config
 
 
 def snapshot(session: zenoh.Session, chair_id: str, window: float) -> dict:

@@ -15,7 +15,7 @@ import zenoh
 
 from shared.bus import key
 from shared.config import ConfigError, parse_sets
-from shared.tools.common import add_bus_arguments, tool_zenoh_config
+from tools.common import add_bus_arguments, tool_zenoh_config
 
 
 def main(argv: list[str] | None = None) -> int:

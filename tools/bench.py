@@ -6,7 +6,7 @@
 - sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time, median of 3.
 - bus_p50_ms / bus_p99_ms: a joystick sample to the motor demand it causes, through the
   router, the arbiter and the motor driver as real processes; bare_p99_ms: the same two
-  hops through two bare relays (shared/tools/relay.py), measured in the same run.
+  hops through two bare relays (tools/relay.py), measured in the same run.
 - recorder_dropped: messages published minus messages in the MCAP file, with 30 Hz
   full-resolution depth plus every other topic at its rate for `--record-s` seconds.
 Medians, not bests. JSON on stdout with --json; a summary on stderr.
@@ -31,8 +31,8 @@ from shared import messages
 from shared.bus import key
 from shared.config import load_chair
 from shared.messages import Envelope
-from shared.tools.common import Procs, free_port, open_client, wait_alive
 from shared.types import JoystickDemand, Pose2D
+from tools.common import Procs, free_port, open_client, wait_alive
 
 
 def _latency(
@@ -266,15 +266,15 @@ def _motion():  # type: ignore[no-untyped-def]
 
 
 def _bench_layers():  # type: ignore[no-untyped-def]
-    from services.arbiter.bench import corridor_layers
+    from tools.bench_arbiter import corridor_layers
 
     return corridor_layers(load_chair())
 
 
 def bench_sim(repeats: int = 3) -> dict[str, Any]:
     """The same lockstep trial `repeats` times: the median wall time (the run is deterministic)."""
-    from services.sim.lockstep import TrialSpec, run_trial
-    from services.sim.scenario import load_scenario
+    from shared.scenario import load_scenario
+    from tools.lockstep import TrialSpec, run_trial
 
     spec = TrialSpec(load_scenario("paper-course"), load_chair(), "novice", "dlaff3d", 1)
     walls = []
@@ -317,15 +317,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench: {name} ...", file=sys.stderr, flush=True)
         t0 = time.monotonic()
         if name == "perception":
-            from services.perception.bench import bench_perception
+            from tools.bench_perception import bench_perception
 
             out.update(bench_perception())
         elif name == "arbiter":
-            from services.arbiter.bench import bench_arbiter
+            from tools.bench_arbiter import bench_arbiter
 
             out.update(bench_arbiter())
         elif name == "raycast":
-            from services.sim.bench_raycast import bench_raycast
+            from tools.bench_raycast import bench_raycast
 
             out.update(bench_raycast())
         elif name == "sim":

@@ -20,7 +20,7 @@ from typing import Any
 
 from shared import messages
 from shared.bus import key
-from shared.tools.common import Procs, free_port, open_client, wait_alive
+from tools.common import Procs, free_port, open_client, wait_alive
 
 END_KINDS = ("goal", "drop", "no_progress", "time_limit")
 SERVICES = ("sim", "perception", "arbiter", "motor", "joystick")
@@ -112,7 +112,7 @@ def run_bus_trial(
 
 
 def run_bus_trials(args: argparse.Namespace) -> list[dict[str, Any]]:
-    from services.sim.scenario import load_scenario
+    from shared.scenario import load_scenario
 
     limit = load_scenario(args.scenario).time_limit
     runs = []
