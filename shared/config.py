@@ -134,6 +134,16 @@ class Mount:
 
 
 @dataclass(frozen=True)
+class Mast:
+    """A vertical pole under a sensor (a cylinder of `radius` at the mount's x, y over
+    [z_min, z_max]): part of the chair its sensors see, not a collision shape."""
+
+    radius: float
+    z_min: float
+    z_max: float
+
+
+@dataclass(frozen=True)
 class DepthCameraProfile:
     width: int
     height: int
@@ -145,6 +155,8 @@ class DepthCameraProfile:
     mount: Mount
     noise_sigma_at_1m: float
     dropout: float
+    name: str = "depth"  # the camera's name: its topics and frame id (README, docs/perception.md)
+    mast: Mast | None = None
 
     @property
     def fx(self) -> float:
@@ -190,14 +202,41 @@ class PerceptionProfile:
 
 
 @dataclass(frozen=True)
+class OdometryProfile:
+    """The sim's wheel encoders (what `motor/state` reads): all zero = exact odometry.
+
+    Per wheel, encoder speed = (1 + k) * (rolling + slip * (motor - rolling)) * (1 + n(t)):
+    k ~ N(0, scale_sigma) once per run (the wheel's radius error), n a first-order
+    Gauss-Markov noise of standard deviation noise_sigma and correlation time noise_tau,
+    `slip` the part of the motor's speed beyond the chair's actual motion that the
+    encoder reads (a wheel spinning against a wall). docs/odometry.md.
+    """
+
+    scale_sigma: float = 0.0
+    noise_sigma: float = 0.0
+    noise_tau: float = 0.2
+    slip: float = 0.0
+
+    @property
+    def exact(self) -> bool:
+        return self.scale_sigma == 0.0 and self.noise_sigma == 0.0 and self.slip == 0.0
+
+
+@dataclass(frozen=True)
 class ChairProfile:
     name: str
     drive: DriveProfile
     layers: tuple[LayerProfile, ...]
-    depth: DepthCameraProfile
+    cameras: tuple[DepthCameraProfile, ...]  # the depth cameras, the first is `depth`
     lidar: LidarProfile
     perception: PerceptionProfile
     source: str = ""
+    odometry: OdometryProfile = OdometryProfile()
+
+    @property
+    def depth(self) -> DepthCameraProfile:
+        """The first depth camera (the one on `sensors/depth`)."""
+        return self.cameras[0]
 
     def layer(self, name: str) -> LayerProfile:
         for lp in self.layers:
@@ -305,25 +344,19 @@ def parse_chair(data: Any, source: str = "<chair profile>") -> ChairProfile:
                 " bands must be ordered bottom to top without overlap"
             )
     sensors = _mapping(d.get("sensors"), source, "sensors")
-    dc = _mapping(sensors.get("depth"), source, "sensors", "depth")
-    dnoise = _mapping(dc.get("noise", {}), source, "sensors", "depth", "noise")
-    dmin, dmax = _pair(dc, "range", source, "sensors", "depth")
-    depth = DepthCameraProfile(
-        width=int(_num(dc, "width", source, "sensors", "depth", positive=True)),
-        height=int(_num(dc, "height", source, "sensors", "depth", positive=True)),
-        hfov_deg=_num(dc, "hfov_deg", source, "sensors", "depth", positive=True),
-        vfov_deg=_num(dc, "vfov_deg", source, "sensors", "depth", positive=True),
-        range_min=dmin,
-        range_max=dmax,
-        rate_hz=_num(dc, "rate_hz", source, "sensors", "depth", positive=True),
-        mount=_mount(dc.get("mount"), source, "sensors", "depth", "mount"),
-        noise_sigma_at_1m=_num(
-            dnoise, "sigma_at_1m", source, "sensors.depth.noise", non_negative=True, default=0.0
-        ),
-        dropout=_num(
-            dnoise, "dropout", source, "sensors.depth.noise", non_negative=True, default=0.0
-        ),
-    )
+    raw_depth = sensors.get("depth")
+    if isinstance(raw_depth, list):
+        if not raw_depth:
+            raise ConfigError(f"{_where(source, 'sensors', 'depth')}: an empty list of cameras")
+        cameras = tuple(
+            _depth_camera(c, source, f"sensors.depth[{i}]", f"depth{i}")
+            for i, c in enumerate(raw_depth)
+        )
+    else:
+        cameras = (_depth_camera(raw_depth, source, "sensors.depth", "depth"),)
+    names = [c.name for c in cameras]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{source}: sensors.depth: duplicate camera names {names}")
     lc = _mapping(sensors.get("lidar"), source, "sensors", "lidar")
     lnoise = _mapping(lc.get("noise", {}), source, "sensors", "lidar", "noise")
     lmin, lmax = _pair(lc, "range", source, "sensors", "lidar")
@@ -358,7 +391,67 @@ def parse_chair(data: Any, source: str = "<chair profile>") -> ChairProfile:
         raise ConfigError(
             f"{source}: perception.despeckle: must be 0, 1, 3 or 5, got {perception.despeckle}"
         )
-    return ChairProfile(str(name), drive, tuple(layers), depth, lidar, perception, source)
+    od = _mapping(d.get("odometry", {}), source, "odometry")
+    _known(od, ("scale_sigma", "noise_sigma", "noise_tau", "slip"), source, "odometry")
+    odometry = OdometryProfile(
+        scale_sigma=_num(od, "scale_sigma", source, "odometry", non_negative=True, default=0.0),
+        noise_sigma=_num(od, "noise_sigma", source, "odometry", non_negative=True, default=0.0),
+        noise_tau=_num(od, "noise_tau", source, "odometry", positive=True, default=0.2),
+        slip=_num(od, "slip", source, "odometry", non_negative=True, default=0.0),
+    )
+    if odometry.slip > 1.0:
+        raise ConfigError(f"{source}: odometry.slip: must be in [0, 1], got {odometry.slip}")
+    if odometry.scale_sigma > 0.2 or odometry.noise_sigma > 0.5:
+        raise ConfigError(
+            f"{source}: odometry: scale_sigma must be <= 0.2 and noise_sigma <= 0.5"
+            f" (fractions of the wheel speed), got {odometry.scale_sigma}, {odometry.noise_sigma}"
+        )
+    return ChairProfile(
+        str(name), drive, tuple(layers), cameras, lidar, perception, source, odometry
+    )
+
+
+def _known(d: Mapping[str, Any], keys: tuple[str, ...], source: str, where: str) -> None:
+    unknown = sorted(set(d) - set(keys))
+    if unknown:
+        raise ConfigError(
+            f"{source}: {where}: unknown key {unknown[0]!r} (known: {', '.join(keys)})"
+        )
+
+
+def _depth_camera(raw: Any, source: str, where: str, default_name: str) -> DepthCameraProfile:
+    """One `sensors.depth` entry (`where` names it in errors: sensors.depth[1])."""
+    dc = _mapping(raw, source, where)
+    name = dc.get("name", default_name)
+    if not isinstance(name, str) or not name or not all(c.isalnum() or c in "_-" for c in name):
+        raise ConfigError(
+            f"{source}: {where}.name: expected a name of letters, digits, _ or -, got {name!r}"
+        )
+    dnoise = _mapping(dc.get("noise", {}), source, where, "noise")
+    dmin, dmax = _pair(dc, "range", source, where)
+    mount = _mount(dc.get("mount"), source, where, "mount")
+    mast = None
+    if dc.get("mast") is not None:
+        md = _mapping(dc["mast"], source, where, "mast")
+        _known(md, ("radius", "z"), source, f"{where}.mast")
+        z0, z1 = _pair(md, "z", source, where, "mast")
+        mast = Mast(_num(md, "radius", source, where, "mast", positive=True), z0, z1)
+    return DepthCameraProfile(
+        width=int(_num(dc, "width", source, where, positive=True)),
+        height=int(_num(dc, "height", source, where, positive=True)),
+        hfov_deg=_num(dc, "hfov_deg", source, where, positive=True),
+        vfov_deg=_num(dc, "vfov_deg", source, where, positive=True),
+        range_min=dmin,
+        range_max=dmax,
+        rate_hz=_num(dc, "rate_hz", source, where, positive=True),
+        mount=mount,
+        noise_sigma_at_1m=_num(
+            dnoise, "sigma_at_1m", source, f"{where}.noise", non_negative=True, default=0.0
+        ),
+        dropout=_num(dnoise, "dropout", source, f"{where}.noise", non_negative=True, default=0.0),
+        name=name,
+        mast=mast,
+    )
 
 
 def load_yaml(path: str | Path) -> Any:
@@ -495,7 +588,9 @@ __all__ = [
     "DriveProfile",
     "LayerProfile",
     "LidarProfile",
+    "Mast",
     "Mount",
+    "OdometryProfile",
     "Params",
     "PerceptionProfile",
     "apply_overrides",

@@ -50,6 +50,14 @@ TOPICS: dict[str, str] = {
     "clock": "rosgraph_msgs/msg/Clock",
 }
 
+# Further depth cameras of a chair (shared/config.py: sensors.depth as a list): the first
+# camera keeps sensors/depth and sensors/camera_info, camera <name> after it publishes on
+# sensors/depth/<name> and sensors/camera_info/<name> (`depth_topics`).
+CAMERA_TOPIC_PREFIXES: dict[str, str] = {
+    "sensors/depth/": "sensor_msgs/msg/Image",
+    "sensors/camera_info/": "sensor_msgs/msg/CameraInfo",
+}
+
 ATTACHMENT = struct.Struct("<Qq16s")
 MAX_IMAGE_BYTES = 4096 * 4096 * 4
 
@@ -103,9 +111,29 @@ def msg_type(topic: str) -> str:
     try:
         return TOPICS[topic]
     except KeyError:
+        for prefix, typename in CAMERA_TOPIC_PREFIXES.items():
+            name = topic[len(prefix) :]
+            if topic.startswith(prefix) and name and "/" not in name:
+                return typename
         raise UnknownTopic(
-            f"{topic}: not a forcefield topic (known: {', '.join(TOPICS)})"
+            f"{topic}: not a forcefield topic (known: {', '.join(TOPICS)},"
+            " sensors/depth/<camera>, sensors/camera_info/<camera>)"
         ) from None
+
+
+def known_topic(topic: str) -> bool:
+    try:
+        msg_type(topic)
+    except UnknownTopic:
+        return False
+    return True
+
+
+def depth_topics(index: int, name: str) -> tuple[str, str]:
+    """(image topic, camera_info topic) of the chair's `index`-th depth camera `name`."""
+    if index == 0:
+        return "sensors/depth", "sensors/camera_info"
+    return f"sensors/depth/{name}", f"sensors/camera_info/{name}"
 
 
 def new(typename: str, **fields: Any) -> Any:
@@ -194,9 +222,11 @@ def _validate(topic: str, typename: str, msg: Any) -> None:
         if n == 0 or abs(n * msg.angle_increment - 2 * math.pi) > 1e-3:
             raise DecodeError(topic, f"{n} bins of {msg.angle_increment} rad do not cover 360 deg")
         for lr in msg.layers:
-            if len(lr.ranges) != n or len(lr.floor_drop) not in (0, n):
+            if len(lr.ranges) != n or any(
+                len(a) not in (0, n) for a in (lr.floor_drop, lr.seen_from, lr.seen_to)
+            ):
                 raise DecodeError(topic, f"layer {lr.name!r}: bin count differs from {n}")
-            if np.any(lr.ranges < 0):
+            if np.any(lr.ranges < 0) or np.any(lr.seen_from < 0) or np.any(lr.seen_to < 0):
                 raise DecodeError(topic, f"layer {lr.name!r}: negative range")
 
 
@@ -235,6 +265,10 @@ def joystick_demand(msg: Any) -> JoystickDemand:
     )
 
 
+def _bins_or_empty(a: np.ndarray | None) -> np.ndarray:
+    return np.asarray(a, dtype=np.float32) if a is not None else np.zeros(0, np.float32)
+
+
 def layers_msg(lr: LayeredRanges) -> Any:
     types = typestore().types
     return new(
@@ -248,11 +282,9 @@ def layers_msg(lr: LayeredRanges) -> Any:
                 z_min=float(layer.z_min),
                 z_max=float(layer.z_max),
                 ranges=np.asarray(layer.ranges, dtype=np.float32),
-                floor_drop=(
-                    np.asarray(layer.floor_drop, dtype=np.float32)
-                    if layer.floor_drop is not None
-                    else np.zeros(0, np.float32)
-                ),
+                floor_drop=_bins_or_empty(layer.floor_drop),
+                seen_from=_bins_or_empty(layer.seen_from),
+                seen_to=_bins_or_empty(layer.seen_to),
             )
             for layer in lr.layers
         ],
@@ -271,6 +303,8 @@ def layered_ranges(msg: Any) -> LayeredRanges:
                 float(lr.z_max),
                 lr.ranges,
                 lr.floor_drop if len(lr.floor_drop) else None,
+                lr.seen_from if len(lr.seen_from) else None,
+                lr.seen_to if len(lr.seen_to) else None,
             )
             for lr in msg.layers
         ),
@@ -512,7 +546,9 @@ __all__ = [
     "DecodeError",
     "Envelope",
     "decode",
+    "depth_topics",
     "encode",
+    "known_topic",
     "header",
     "new",
     "schema",

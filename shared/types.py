@@ -41,9 +41,13 @@ class WheelDemand:
 class LayerRanges:
     """Nearest obstacle range per polar bin around f1 for one height layer.
 
-    `+inf` = observed and free, `NaN` = not observed. `floor_drop` (optional, same
-    length) is how far the floor lies below z = 0 in the bin (m, > 0 is lower), NaN
-    where the floor was not seen.
+    The meaning of every field is in shared/msg/LayerRanges.msg (docs/perception.md):
+    `ranges` the nearest obstacle seen, `+inf` = none, and the band was seen from the
+    chair's outline outwards, `NaN` = none, and the band next to the chair was not seen.
+    `seen_from`/`seen_to` (optional, same length): the nearest and farthest range from
+    f1 at which a sensor saw the band in the bin, NaN = not at all. `floor_drop`
+    (optional, same length): how far the floor lies below z = 0 in the bin (m, > 0 is
+    lower), NaN where the floor was not seen.
     """
 
     name: str
@@ -51,6 +55,8 @@ class LayerRanges:
     z_max: float
     ranges: np.ndarray  # float32 (bins,)
     floor_drop: np.ndarray | None = None
+    seen_from: np.ndarray | None = None
+    seen_to: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

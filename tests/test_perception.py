@@ -164,12 +164,30 @@ def test_wall_at_2m_seen_by_lidar_alone():
         assert np.all(np.isfinite(r[wide]))
         assert np.all(r[wide] >= near[wide] - 0.01) and np.all(r[wide] <= far[wide] + 0.01)
         # Beyond 2/cos(t) > 6 m (t > 70.5 deg) hits are ignored, and beyond 82 deg from the
-        # sensor the beams are free: observed and free, not unseen.
+        # sensor the beams are free; but the sensor sits 0.62 m ahead of f1, and the
+        # chair's base (front face x = 0.55, |y| <= 0.31) stops every beam beyond
+        # phi = atan2(0.31, -0.07) = 102.7 deg from its axis. Bearing t from f1 is then seen
+        # only from where the last free beam crosses it, rho = 0.62 sin(phi) / sin(phi - t)
+        # (law of sines), with the beams 1 deg apart (the last free one at 102 to 102.7
+        # deg). The band next to the chair is not seen: NaN, and seen_from says from where.
         side = np.flatnonzero(
             (np.abs(CENTRES) > math.radians(75)) & (np.abs(CENTRES) < math.radians(125))
         )
-        assert np.all(np.isposinf(r[side]))
+        assert np.all(np.isnan(r[side]))
+        t = np.abs(EDGES_LO[side, None] + np.linspace(0.0, INC, 50)[None, :])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lo, hi = (
+                np.where(t < phi, 0.62 * np.sin(phi) / np.sin(phi - t), np.inf).min(axis=1)
+                for phi in (math.radians(102.72), math.radians(102.0))
+            )
+        seen_from = layers[name].seen_from[side]
+        close = hi <= 5.0  # within max_range (6 m) with room for the bin's width
+        assert close.sum() >= 12
+        assert np.all(seen_from[close] >= lo[close] - 0.02), (seen_from[close], lo[close])
+        assert np.all(seen_from[close] <= hi[close] + 0.02), (seen_from[close], hi[close])
+        assert np.all(np.isnan(seen_from[np.isinf(lo)]))  # past 102.7 deg: never seen
         assert np.all(np.isnan(r[BEHIND]))
+        assert np.all(np.isnan(layers[name].seen_from[BEHIND]))
     for name in ("body", "head"):  # the LIDAR slice says nothing about the upper layers
         assert np.all(np.isnan(layers[name].ranges))
 
@@ -190,7 +208,10 @@ def test_desk_top_lands_in_body_layer_not_legs():
     assert np.all(body >= near[FRONT] - 0.01) and np.all(body <= far[FRONT] + 0.01)
     np.testing.assert_allclose(layers["body"].ranges[[89, 90]], 1.5, atol=0.01)
     assert np.all(np.isposinf(layers["legs"].ranges[FRONT]))  # the legs pass under it
-    assert np.all(np.isposinf(layers["head"].ranges[FRONT]))
+    # Nothing at head height, but the user's head hides the band next to it from the
+    # camera (behind and above it), and the rays that clear the head meet nothing within
+    # the camera's 4 m: not seen, not free.
+    assert np.all(np.isnan(layers["head"].ranges[FRONT]))
 
 
 def test_bins_behind_the_chair_are_not_observed():
@@ -236,7 +257,6 @@ def test_floor_is_not_an_obstacle():
     for name in ("legs", "body", "head"):
         r = layers[name].ranges
         assert not np.any(np.isfinite(r)), name
-        assert np.all(np.isposinf(r[FRONT])), name  # every band was crossed on the way down
     np.testing.assert_array_equal(layers["legs"].floor_drop[FRONT], 0.0)
 
 

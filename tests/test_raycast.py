@@ -68,7 +68,7 @@ WALL = {"name": "wall", "box": {"center": [3.1, 0.0], "size": [0.2, 4.0]}, "z": 
 
 
 def test_camera_pose_follows_ros_pitch_and_optical_axes() -> None:
-    rc = Raycaster(scene([]), CHAIR)
+    rc = Raycaster(scene([]), CHAIR, self_render=False)
     rot, t = rc.camera_pose(HOME)
     np.testing.assert_allclose(t, [CAM_X, 0.0, CAM_Z], atol=1e-12)
     np.testing.assert_allclose(rot[:, 2], [CP, 0.0, -SP], atol=1e-12)  # optical z: fwd, down
@@ -79,7 +79,9 @@ def test_camera_pose_follows_ros_pitch_and_optical_axes() -> None:
 def test_wall_depth_is_the_plane_intersection() -> None:
     # Wall face at x = 3.0: Z = (3.0 - 0.75) / (cos p - yn sin p). Centre pixel (yn = 0):
     # Z = 2.25 / 0.8660 = 2.598 m, hitting the wall at z = 1.65 - 2.598 * 0.5 = 0.351.
-    rc = Raycaster(scene([WALL]), CHAIR, width=161, height=121)  # odd: a true centre pixel
+    rc = Raycaster(
+        scene([WALL]), CHAIR, width=161, height=121, self_render=False
+    )  # odd: a true centre pixel
     z = rc.depth(HOME)
     cy, cx = 60, 80
     assert rc.camera.cx == cx and rc.camera.cy == cy
@@ -100,7 +102,7 @@ def test_wall_depth_is_the_plane_intersection() -> None:
 
 def test_full_resolution_wall_every_column() -> None:
     # x = const plane: Z depends on yn only, so every column of a row agrees.
-    rc = Raycaster(scene([WALL]), CHAIR)
+    rc = Raycaster(scene([WALL]), CHAIR, self_render=False)
     z = rc.depth(HOME)
     assert z.shape == (480, 640) and z.dtype == np.float32
     xn, yn = rays(rc)
@@ -116,7 +118,7 @@ def test_yawed_pose_sees_wall_on_its_left() -> None:
     # Body at (1, 0) facing +y (yaw 90 deg): camera at (1, -0.25, 1.65); wall face y = 2.0:
     # Z = 2.25 / (cos p - yn sin p) as in the straight case.
     wall = {"name": "w", "box": {"center": [1.0, 2.1], "size": [4.0, 0.2]}, "z": [0.0, 2.0]}
-    rc = Raycaster(scene([wall]), CHAIR, width=161, height=121)
+    rc = Raycaster(scene([wall]), CHAIR, width=161, height=121, self_render=False)
     z = rc.depth(Pose2D(1.0, 0.0, math.pi / 2))
     assert z[60, 80] == pytest.approx(2.25 / CP, rel=1e-5)
 
@@ -126,7 +128,7 @@ def test_cylinder_depth_is_exact() -> None:
     # the wall: Z = 2.25 / 0.866 = 2.598. Off-centre, the ray at xn hits where
     # (0.75 + Z dx - 3.5)^2 + (Z xn)^2 = 0.25, the near root of a quadratic in Z.
     cyl = {"name": "c", "circle": {"center": [3.5, 0.0], "radius": 0.5}, "z": [0.0, 2.0]}
-    rc = Raycaster(scene([cyl]), CHAIR, width=161, height=121)
+    rc = Raycaster(scene([cyl]), CHAIR, width=161, height=121, self_render=False)
     z = rc.depth(HOME)
     assert z[60, 80] == pytest.approx(2.25 / CP, rel=1e-5)
     xn, yn = rays(rc)
@@ -150,7 +152,7 @@ def test_desk_top_seen_from_above() -> None:
     # Body at (1.5, 0): camera at (1.25, 0, 1.65). Top plane z = 0.75:
     # Z = (1.65 - 0.75) / (sin p + yn cos p); hit x = 1.25 + Z dx, y = -Z xn.
     # Centre ray: Z = 0.9 / 0.5 = 1.8, x = 1.25 + 1.8 * 0.866 = 2.81 (on the top, 2.6..3.4).
-    rc = Raycaster(scene([DESK, BACK_WALL]), CHAIR, width=161, height=121)
+    rc = Raycaster(scene([DESK, BACK_WALL]), CHAIR, width=161, height=121, self_render=False)
     pose = Pose2D(1.5, 0.0, 0.0)
     z = rc.depth(pose)
     assert z[60, 80] == pytest.approx(1.8, rel=1e-5)
@@ -169,7 +171,7 @@ def test_slab_bottom_seen_from_below() -> None:
     # hitting x = 0.75 + 1.1695 * 0.93969 = 1.849 (on the shelf).
     chair = load_chair(overrides={"sensors.depth.mount.rpy_deg": [0.0, -20.0, 0.0]})
     shelf = {"name": "s", "box": {"center": [3.0, 0.0], "size": [3.0, 4.0]}, "z": [2.05, 2.10]}
-    rc = Raycaster(scene([shelf]), chair, width=161, height=121)
+    rc = Raycaster(scene([shelf]), chair, width=161, height=121, self_render=False)
     z = rc.depth(HOME)
     assert z[60, 80] == pytest.approx(0.40 / math.sin(math.radians(20)), rel=1e-5)
     assert z[60, 80] == pytest.approx(1.1695, abs=1e-4)
@@ -190,7 +192,7 @@ def test_kerb_floor_is_deeper_than_the_nominal_floor() -> None:
     # X0 > 3 it continues to z = -0.15: Z = 1.80 / (sin p + yn cos p), 1.80/1.65 = 1.09 times
     # the nominal floor's Z. Centre ray: X0 = 0.75 + 1.65 * 0.866 / 0.5 = 3.608 -> Z = 3.6.
     kerb = {"polygon": [[3.0, -3.0], [10.0, -3.0], [10.0, 3.0], [3.0, 3.0]], "height": -0.15}
-    rc = Raycaster(scene([], [kerb]), CHAIR, width=161, height=121)
+    rc = Raycaster(scene([], [kerb]), CHAIR, width=161, height=121, self_render=False)
     z = rc.depth(HOME)
     assert z[60, 80] == pytest.approx(3.6, rel=1e-5)
     xn, yn = rays(rc)
@@ -210,7 +212,7 @@ def test_trench_far_step_wall_is_hit() -> None:
     # 0.15 m, travelling 0.15 dx / (-dz) ~ 0.2 m forward, so it hits the far step wall x = 3.1:
     # Z = (3.1 - 0.75) / (cos p - yn sin p).
     trench = {"polygon": [[3.0, -3.0], [3.1, -3.0], [3.1, 3.0], [3.0, 3.0]], "height": -0.15}
-    rc = Raycaster(scene([], [trench]), CHAIR)
+    rc = Raycaster(scene([], [trench]), CHAIR, self_render=False)
     z = rc.depth(HOME)
     xn, yn = rays(rc)
     ddz = SP + yn * CP
@@ -227,7 +229,7 @@ def test_nothing_beyond_range_max() -> None:
     # Empty world: floor Z = 1.65 / (sin p + yn cos p); top row yn = -0.394 gives
     # Z = 1.65 / (0.5 - 0.341) = 10.4 m > 4 -> 0. A wall 6 m ahead is out of range too.
     far_wall = {"name": "far", "box": {"center": [7.0, 0.0], "size": [0.2, 4.0]}, "z": [0.0, 2.0]}
-    rc = Raycaster(scene([far_wall]), CHAIR)
+    rc = Raycaster(scene([far_wall]), CHAIR, self_render=False)
     z = rc.depth(HOME)
     xn, yn = rays(rc)
     z_floor = CAM_Z / (SP + yn * CP)
@@ -238,12 +240,12 @@ def test_nothing_beyond_range_max() -> None:
     assert (z[0] == 0.0).all()
     # Too close: a wall 0.5 m in front of the lens reads 0 (not the floor behind it).
     near_wall = {"name": "n", "box": {"center": [1.3, 0.0], "size": [0.2, 4.0]}, "z": [0.0, 2.0]}
-    z2 = Raycaster(scene([near_wall]), CHAIR).depth(HOME)
+    z2 = Raycaster(scene([near_wall]), CHAIR, self_render=False).depth(HOME)
     assert (z2[:, 320] == 0.0).all()
 
 
 def test_depth_mm_is_millimetres() -> None:
-    rc = Raycaster(scene([WALL]), CHAIR, scale=0.25)
+    rc = Raycaster(scene([WALL]), CHAIR, scale=0.25, self_render=False)
     z = rc.depth(HOME)
     mm = rc.depth_mm(HOME)
     assert mm.dtype == np.uint16 and mm.shape == (120, 160)
@@ -251,7 +253,7 @@ def test_depth_mm_is_millimetres() -> None:
 
 
 def test_noise_is_seeded_zero_mean_and_scaled_with_z_squared() -> None:
-    rc = Raycaster(scene([WALL]), CHAIR)
+    rc = Raycaster(scene([WALL]), CHAIR, self_render=False)
     clean = rc.depth(HOME)
     a = rc.depth(HOME, np.random.default_rng(7))
     b = rc.depth(HOME, np.random.default_rng(7))
@@ -269,7 +271,7 @@ def test_noise_is_seeded_zero_mean_and_scaled_with_z_squared() -> None:
 
 
 def test_small_resolution_keeps_the_field_of_view() -> None:
-    rc = Raycaster(scene([WALL]), CHAIR, scale=0.25)
+    rc = Raycaster(scene([WALL]), CHAIR, scale=0.25, self_render=False)
     assert (rc.camera.width, rc.camera.height) == (160, 120)
     assert rc.camera.fx == pytest.approx(CHAIR.depth.fx / 4.0)
     z = rc.depth(HOME)
@@ -284,7 +286,7 @@ def test_small_resolution_keeps_the_field_of_view() -> None:
 
 
 def test_scan_angles() -> None:
-    rc = Raycaster(scene([]), CHAIR)
+    rc = Raycaster(scene([]), CHAIR, self_render=False)
     amin, inc, n = rc.scan_angles()
     assert amin == pytest.approx(math.radians(-135.0))
     assert inc == pytest.approx(math.radians(0.5))
@@ -293,7 +295,7 @@ def test_scan_angles() -> None:
 
 def test_lidar_wall_straight_ahead() -> None:
     # LIDAR at x = 1.62, wall face x = 3.0: range 1.38; 10 deg off: 1.38 / cos 10 = 1.4013.
-    rc = Raycaster(scene([WALL]), CHAIR)
+    rc = Raycaster(scene([WALL]), CHAIR, self_render=False)
     s = rc.scan(HOME)
     assert s.dtype == np.float32 and s.shape == (541,)
     assert s[AHEAD] == pytest.approx(1.38, abs=1e-5)
@@ -304,7 +306,7 @@ def test_lidar_wall_straight_ahead() -> None:
 def test_lidar_yawed_pose() -> None:
     # Body at (1, 0) facing +y: LIDAR at (1, 0.62); wall face y = 2.0 -> 1.38.
     wall = {"name": "w", "box": {"center": [1.0, 2.1], "size": [4.0, 0.2]}, "z": [0.0, 2.0]}
-    s = Raycaster(scene([wall]), CHAIR).scan(Pose2D(1.0, 0.0, math.pi / 2))
+    s = Raycaster(scene([wall]), CHAIR, self_render=False).scan(Pose2D(1.0, 0.0, math.pi / 2))
     assert s[AHEAD] == pytest.approx(1.38, abs=1e-5)
 
 
@@ -319,7 +321,7 @@ def test_lidar_box_corner() -> None:
         "box": {"center": [4.0, 0.0], "size": [1.0, 1.0], "yaw": math.pi / 4},
         "z": [0.0, 1.0],
     }
-    s = Raycaster(scene([box]), CHAIR).scan(HOME)
+    s = Raycaster(scene([box]), CHAIR, self_render=False).scan(HOME)
     d = 4.0 - math.sqrt(0.5) - LIDAR_X
     assert s[AHEAD] == pytest.approx(d, abs=1e-5)
     for k in (2, 10, 20):
@@ -335,7 +337,7 @@ def test_lidar_circle_exact() -> None:
     # Circle centre (4, 0), r 0.5: straight ahead 4 - 0.5 - 1.62 = 1.88. At angle th the near
     # root of |o + r d - c|^2 = 0.25: r = D cos th - sqrt(0.25 - (D sin th)^2), D = 2.38.
     pole = {"name": "p", "circle": {"center": [4.0, 0.0], "radius": 0.5}, "z": [0.0, 1.0]}
-    s = Raycaster(scene([pole]), CHAIR).scan(HOME)
+    s = Raycaster(scene([pole]), CHAIR, self_render=False).scan(HOME)
     assert s[AHEAD] == pytest.approx(1.88, abs=1e-5)
     for k in (4, 12, 22):
         th = math.radians(0.5 * k)
@@ -347,26 +349,28 @@ def test_lidar_circle_exact() -> None:
 def test_lidar_passes_under_the_desk_and_sees_the_wall_behind() -> None:
     # Desk top band [0.70, 0.75] does not contain the LIDAR height 0.25; body at (1.5, 0):
     # LIDAR at 2.12, back wall face at 4.9 -> 2.78. The camera sees the top (test above).
-    s = Raycaster(scene([DESK, BACK_WALL]), CHAIR).scan(Pose2D(1.5, 0.0, 0.0))
+    s = Raycaster(scene([DESK, BACK_WALL]), CHAIR, self_render=False).scan(Pose2D(1.5, 0.0, 0.0))
     assert s[AHEAD] == pytest.approx(2.78, abs=1e-5)
     legs = {"name": "leg", "box": {"center": [3.0, 0.0], "size": [0.1, 0.1]}, "z": [0.0, 0.7]}
-    s2 = Raycaster(scene([DESK, BACK_WALL, legs]), CHAIR).scan(Pose2D(1.5, 0.0, 0.0))
+    s2 = Raycaster(scene([DESK, BACK_WALL, legs]), CHAIR, self_render=False).scan(
+        Pose2D(1.5, 0.0, 0.0)
+    )
     assert s2[AHEAD] == pytest.approx(3.0 - 0.05 - 2.12, abs=1e-5)
 
 
 def test_lidar_range_limits() -> None:
     # Beyond range_max 10 m: inf. Nearer than range_min 0.08: -inf (REP 117).
     far = {"name": "far", "box": {"center": [13.0, 0.0], "size": [0.2, 4.0]}, "z": [0.0, 2.0]}
-    s = Raycaster(scene([far], size=(20.0, 6.0)), CHAIR).scan(HOME)
+    s = Raycaster(scene([far], size=(20.0, 6.0)), CHAIR, self_render=False).scan(HOME)
     assert s[AHEAD] == np.inf  # 11.28 m
     near = {"name": "near", "box": {"center": [1.70, 0.0], "size": [0.06, 0.5]}, "z": [0.0, 1.0]}
-    s = Raycaster(scene([near]), CHAIR).scan(HOME)
+    s = Raycaster(scene([near]), CHAIR, self_render=False).scan(HOME)
     assert s[AHEAD] == -np.inf  # 0.05 m
 
 
 def test_lidar_noise_and_dropout_are_seeded() -> None:
     chair = load_chair(overrides={"sensors.lidar.noise.dropout": 0.2})
-    rc = Raycaster(scene([], walls=True), chair)
+    rc = Raycaster(scene([], walls=True), chair, self_render=False)
     pose = Pose2D(5.0, 0.0, 0.3)
     clean = rc.scan(pose)
     a = rc.scan(pose, np.random.default_rng(3))
@@ -500,7 +504,7 @@ def _assert_matches_reference(
 
 
 ROOM = cluttered_room()
-ROOM_RC = Raycaster(ROOM, CHAIR, scale=0.25)
+ROOM_RC = Raycaster(ROOM, CHAIR, scale=0.25, self_render=False)
 LIMITS = (CHAIR.depth.range_min, CHAIR.depth.range_max)
 
 
@@ -574,7 +578,7 @@ def reference_scan(rc: Raycaster, sc: Scenario, pose: Pose2D) -> np.ndarray:
 
 
 def test_reference_scan_in_room() -> None:
-    rc = Raycaster(ROOM, CHAIR)
+    rc = Raycaster(ROOM, CHAIR, self_render=False)
     s = rc.scan(Pose2D(3.0, 0.2, -0.3))
     best = reference_scan(rc, ROOM, Pose2D(3.0, 0.2, -0.3))
     assert np.isfinite(best).all()  # a closed room
@@ -601,14 +605,14 @@ def test_random_scans_match_reference(x: float, y: float, yaw: float) -> None:
 def test_full_turn_scan_wraps_around() -> None:
     # 360 deg in 0.5 deg: 721 beams, the first and the last both point backwards.
     chair = load_chair(overrides={"sensors.lidar.fov_deg": 360.0})
-    rc = Raycaster(ROOM, chair)
+    rc = Raycaster(ROOM, chair, self_render=False)
     for pose in (Pose2D(3.0, 0.2, -0.3), Pose2D(5.0, 1.0, 2.0), Pose2D(1.0, -1.0, 3.1)):
         s = rc.scan(pose)
         assert len(s) == 721 and s[0] == s[-1]
         np.testing.assert_allclose(s, reference_scan(rc, ROOM, pose), rtol=1e-5)
 
 
-ROOM_SCAN_RC = Raycaster(ROOM, CHAIR)
+ROOM_SCAN_RC = Raycaster(ROOM, CHAIR, self_render=False)
 
 # An L-shaped kerb, a notched (non-convex) block, a round table and a camera mount with
 # roll and yaw: the general paths (ear-clipped caps and regions, a floor not constant
@@ -638,7 +642,7 @@ ODD = scene(
     size=(6.0, 5.0),
 )
 ODD_CHAIR = load_chair(overrides={"sensors.depth.mount.rpy_deg": [4.0, 27.0, 8.0]})
-ODD_RC = Raycaster(ODD, ODD_CHAIR, scale=0.25)
+ODD_RC = Raycaster(ODD, ODD_CHAIR, scale=0.25, self_render=False)
 
 
 @pytest.mark.parametrize(
@@ -663,7 +667,7 @@ def test_round_table_top_seen_from_inside_its_footprint() -> None:
     # above it, 0.8 m from the centre. Centre ray: Z = (1.65 - 0.76) / sin 30 = 1.78,
     # hitting x = 0.75 + 1.78 * 0.866 = 2.29, 0.74 m from the centre: on the top.
     table = {"name": "t", "circle": {"center": [1.55, 0.0], "radius": 1.0}, "z": [0.72, 0.76]}
-    rc = Raycaster(scene([table]), CHAIR, width=161, height=121)
+    rc = Raycaster(scene([table]), CHAIR, width=161, height=121, self_render=False)
     z = rc.depth(HOME)
     assert z[60, 80] == pytest.approx(1.78, rel=1e-5)
     xn, yn = rays(rc)

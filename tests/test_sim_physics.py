@@ -15,15 +15,14 @@ from services.sim.events import (
     RunEvent,
     RunMonitor,
     bands_overlap,
-    camera_sees,
     classify_where,
-    lidar_sees,
 )
 from services.sim.physics import MotorModel, SimWorld, ramp_toward
 from shared.config import load_chair
 from shared.geometry import polygon_distance, transform_points
 from shared.scenario import Goal, load_scenario, parse_scenario
 from shared.types import CollisionEvent, Pose2D, WheelDemand
+from shared.visibility import OCCLUDED, OUTSIDE, SEEN, Sight
 
 CHAIR = load_chair()  # track W = 0.54, accel 1.0, decel 2.0, motor_lag 0.08
 FAR_GOAL = Goal((0.5, 1.5), 0.1)
@@ -332,15 +331,39 @@ def test_bad_step_arguments_are_refused() -> None:
 
 
 def test_sensor_views_by_hand() -> None:
-    # depth camera at (-0.25, 0, 1.65) pitched 30 deg down: its axis meets the floor
-    # 1.65 / tan 30 = 2.858 m ahead of the mount, at x = 2.608, depth 1.65 / sin 30 = 3.3 m.
-    # Half hfov 28.5 deg: tan = 0.543, so at depth 3.3 it sees y within +-1.79 m.
-    pts = np.array([[2.608, 0.0], [2.608, 1.5], [2.608, 2.0], [0.2, 0.0]])
-    assert camera_sees(CHAIR, pts, 0.0, 0.0).tolist() == [True, True, False, False]
-    # LIDAR at (0.62, 0, 0.25), 270 deg fov: not straight behind it; only bands holding z 0.25
-    pts = np.array([[0.62, 1.0], [0.0, 0.0], [3.0, -0.5], [0.63, 0.0]])
-    assert lidar_sees(CHAIR, pts, 0.0, 0.45).tolist() == [True, False, True, False]
-    assert not lidar_sees(CHAIR, pts, 0.45, 1.0).any()
+    # Depth camera at (-0.25, 0, 1.65) pitched 30 deg down, vfov 43: it looks 8.5 to 51.5 deg
+    # below its horizon. Its axis meets the floor at x = 2.608 (depth 3.3 m), in view, but
+    # passes z = 1.5 (the head's top) at x = -0.25 + 0.15 / tan 30 = 0.01, inside the
+    # head's outline: the user's head hides it. So does it (2.608, 1.5, 0), crossing z = 1.5
+    # at (0.01, 0.14). (3.0, 0, 1.0) is 11.3 deg down, depth 3.25 cos 30 + 0.65 sin 30 =
+    # 3.14 m, and passes over the head (z >= 1.55 above its outline): seen. (0.2, 0, 0)
+    # is below the frustum.
+    sight = Sight(CHAIR)
+    pts = np.array([[2.608, 0.0, 0.0], [2.608, 1.5, 0.0], [3.0, 0.0, 1.0], [0.2, 0.0, 0.0]])
+    in_view, seen = sight.views(pts)
+    assert in_view[:, 0].tolist() == [True, True, True, False]
+    assert seen[:, 0].tolist() == [False, False, True, False]
+    assert sight.classify(pts).tolist() == [OCCLUDED, OCCLUDED, SEEN, OUTSIDE]
+    # LIDAR at (0.62, 0, 0.25), 270 deg fov, range from 0.08: (0.62, 1.0) straight left and
+    # (3, -0.5) are seen; (0, 0) is behind it, (0.63, 0) too close; (0.2, 0.9) is 115 deg
+    # left, in its field of view, but the beam crosses the base's front face x = 0.55 at
+    # y = 0.9 * 0.07 / 0.42 = 0.15 (|y| <= 0.31): the chair hides it.
+    lz = 0.25
+    pts = np.array(
+        [[0.62, 1.0, lz], [0.0, 0.0, lz], [3.0, -0.5, lz], [0.63, 0.0, lz], [0.2, 0.9, lz]]
+    )
+    in_view, seen = sight.views(pts)
+    assert in_view[:, -1].tolist() == [True, False, True, False, True]
+    assert seen[:, -1].tolist() == [True, False, True, False, False]
+    assert not sight.views(pts + [0.0, 0.0, 0.3])[0][:, -1].any()  # off its plane
+    # With the chair at (1, 0) facing +x, a wall at x = 3.5, y -0.7..0.3 stands between the
+    # LIDAR (world (1.62, 0)) and (3, -0.5) (world (4, -0.5)): the beam crosses x = 3.5 at
+    # y = -0.5 * 1.88 / 2.38 = -0.39. Hidden by the world, seen without it.
+    wall = {"name": "w", "box": {"center": [3.5, -0.2], "size": [0.1, 1.0]}, "z": [0.0, 1.0]}
+    world = open_world(size=(6.0, 4.0), obstacles=[wall])
+    block = Sight(CHAIR, world.obstacles)
+    assert not block.sees(pts[2:3], Pose2D(1.0, 0.0, 0.0))[0]
+    assert block.sees(pts[2:3])[0] and block.sees(pts[2:3], Pose2D(1.0, 1.0, 0.0))[0]
     # where: the body footprint spans x -0.20..0.52
     body = CHAIR.layer("body")
     assert [classify_where(body, x) for x in (0.5, 0.1, -0.15)] == ["front", "side", "rear"]

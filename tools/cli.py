@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "trial": ("tools.trial", "runs of one scenario, driver and assistance mode"),
     "evaluate": ("tools.evaluate", "the paper's protocol (Table I), all modes"),
     "bench": ("tools.bench", "benchmarks as JSON"),
+    "coverage": ("tools.coverage", "where the sensors see, per layer, with the chair in the way"),
     "status": ("tools.status", "live services, topic rates and ages, error counters"),
     "params": ("tools.params", "read or set a running service's parameters"),
     "up": ("tools.up", "launch the whole stack (what `make up` runs)"),

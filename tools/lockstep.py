@@ -1,11 +1,13 @@
 """One trial in lockstep, in one process, as fast as the machine goes.
 
 The same cores as the stack on the bus, in the same order and at the same rates, on a
-simulated clock: the sim world (`SimWorld`), its sensors (`Raycaster`), perception
-(`Perception`), a virtual driver at 50 Hz, the DLAFF arbiter behind its safety wrapper
-(`dlaff.step`) and the motor driver's core (`MotorCore`), which feeds the wheel demands
-back to the world. Deterministic for a seed. What is left out is the bus's latency
-(a few milliseconds): a trial over the bus (`--bus`) measures that.
+simulated clock: the sim world (`SimWorld`), its sensors (a `Raycaster` per depth camera,
+the chair rendered into each), perception (`Perception`, one source per sensor), a
+virtual driver at 50 Hz, the DLAFF arbiter behind its safety wrapper (`dlaff.step`, fed
+the odometry's motion, as `motor/state` carries it) and the motor driver's core
+(`MotorCore`), which feeds the wheel demands back to the world. Deterministic for a seed.
+What is left out is the bus's latency (a few milliseconds): a trial over the bus
+(`--bus`) measures that.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from services.joystick.virtual import VirtualDriver, profile_for
 from services.motor.core import MotorCore, MotorParams
 from services.perception.core import CameraModel, Perception, ScanInput
 from services.sim.physics import SimWorld
-from services.sim.raycast import Raycaster
+from services.sim.raycast import sensor_rig
 from shared.config import ChairProfile
 from shared.scenario import Scenario
 from shared.types import JoystickDemand, LayeredRanges, WheelDemand
@@ -82,10 +84,15 @@ class Every:
 def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -> TrialResult:
     """Run one trial to its end (goal, drop, no progress or time limit)."""
     scn, chair = spec.scenario, spec.chair
+    rig = sensor_rig(scn, chair, scale=spec.depth_scale)
+    ray = rig[0]
     world = SimWorld(scn, chair, seed=spec.seed, clearance_hz=CLEARANCE_HZ)
-    ray = Raycaster(scn, chair, scale=spec.depth_scale)
-    cam = CameraModel.from_profile(ray.camera)
     perception = Perception(chair)
+    cameras = [
+        (r, perception.depth_source(CameraModel.from_profile(r.camera), r.camera.name)) for r in rig
+    ]
+    scan_source = perception.scan_source()
+    sources = [src for _, src in cameras] + [scan_source]
     rng = np.random.default_rng([spec.seed, 7]) if spec.noise else None
     d = chair.drive
     driver = VirtualDriver(
@@ -96,12 +103,10 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
     a_min, a_inc, _ = ray.scan_angles()
     lidar = chair.lidar
 
-    depth_clock, scan_clock = Every(ray.camera.rate_hz), Every(lidar.rate_hz)
+    depth_clocks, scan_clock = [Every(r.camera.rate_hz) for r in rig], Every(lidar.rate_hz)
     joy_clock, motor_clock = Every(JOYSTICK_HZ), Every(MOTOR_HZ)
     path_clock = Every(PATH_HZ)
     path: list[tuple[float, float, float]] = []
-    depth = scan = None
-    depth_ns = scan_ns = 0
     layers: LayeredRanges | None = None
     demand: JoystickDemand | None = None
     wheels = WheelDemand(0.0, 0.0)
@@ -118,19 +123,23 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
         if path_clock.due(t):
             path.append((pose.x, pose.y, pose.yaw))
         fresh = False
-        if depth_clock.due(t):
-            depth, depth_ns, fresh = ray.depth_mm(pose, rng), t_ns, True
-            frames += 1
+        for (r, src), clock in zip(cameras, depth_clocks, strict=True):
+            if clock.due(t):
+                src.update(r.depth_mm(pose, rng), t_ns)
+                fresh = True
+                frames += 1
         if scan_clock.due(t):
             scan = ScanInput(
                 ray.scan(pose, rng), a_min, a_inc, lidar.range_min, lidar.range_max, lidar.mount
             )
-            scan_ns, fresh = t_ns, True
-        if fresh and depth is not None and scan is not None:
-            layers = perception.process(depth, cam, scan, min(depth_ns, scan_ns))
+            scan_source.update(scan, t_ns)
+            fresh = True
+        if fresh and all(src.stamp_ns is not None for src in sources):
+            layers = perception.fuse(sources)  # stamped with the oldest input
         if joy_clock.due(t):
             demand = driver.step(t, pose, world.motion)
-            res = step(t_ns, demand, t_ns, layers, world.motion, t_ns, chair, params, False)
+            odo = world.odometry_motion
+            res = step(t_ns, demand, t_ns, layers, odo, t_ns, chair, params, False)
             seq += 1
             motor.command(t_ns, t_ns, seq, res.wheels.left, res.wheels.right)
             override_sum += (

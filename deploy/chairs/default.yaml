@@ -49,8 +49,14 @@ layers:
     k_f: 0.10
     footprint:
       - [[-0.14, -0.10], [-0.08, -0.19], [0.10, -0.21], [0.18, -0.15], [0.22, -0.08], [0.22, 0.08], [0.18, 0.15], [0.10, 0.21], [-0.08, 0.19], [-0.14, 0.10]]  # head and upper torso
+# The chair is in its sensors' view (shared/body.py): the sim renders every layer's
+# footprint over its band and each camera's mast into every frame, and perception drops
+# the returns on them. `forcefield coverage` shows what is left of each layer's view.
 sensors:
+  # One depth camera (a mapping, published on sensors/depth), or a list of them (the first
+  # on sensors/depth, camera <name> after it on sensors/depth/<name>): wide-view.yaml.
   depth:
+    name: depth            # topics and frame id (depth_optical)
     width: 640
     height: 480
     hfov_deg: 57.0
@@ -58,6 +64,7 @@ sensors:
     range: [0.8, 4.0]
     rate_hz: 30.0
     mount: {xyz: [-0.25, 0.0, 1.65], rpy_deg: [0.0, 30.0, 0.0]}   # behind and above the head, pitched down
+    mast: {radius: 0.02, z: [0.45, 1.62]}                         # the pole under it, from the seat back
     noise: {sigma_at_1m: 0.0015, dropout: 0.01}                   # sigma grows with range squared
   lidar:
     fov_deg: 270.0
@@ -66,6 +73,13 @@ sensors:
     rate_hz: 20.0
     mount: {xyz: [0.62, 0.0, 0.25], rpy_deg: [0.0, 0.0, 0.0]}
     noise: {sigma: 0.01, dropout: 0.0}
+# The sim's wheel encoders, what motor/state reads (docs/odometry.md); all 0 = exact.
+# sim/truth and the scoring stay exact whatever these are.
+odometry:
+  scale_sigma: 0.003     # each wheel's radius error, fraction (1 sigma), drawn once per run
+  noise_sigma: 0.02      # wheel-speed noise, fraction of the wheel's speed (1 sigma)
+  noise_tau: 0.2         # s, its correlation time
+  slip: 0.5              # part of the motor's speed beyond the chair's motion the encoder reads
 perception:
   bins: 180              # polar bins over 360 degrees around f1
   floor_clearance: 0.05  # points lower than this above the floor plane are floor

@@ -1,9 +1,13 @@
 """`forcefield perception`: sensors/depth + sensors/camera_info + sensors/scan -> perception/layers.
 
-The shell around `Perception.process`: keeps the newest frame of each sensor, and on
-every new frame publishes the layers with the stamp of the OLDEST input that went into
-them, so a sensor that stops makes the output stale and the arbiter stops the chair.
-Nothing is published until every required source has been seen.
+The shell around the perception core: one source per sensor of the chair profile (each
+depth camera on its topics, `sensors/depth` and `sensors/camera_info` for the first,
+`sensors/depth/<name>` and `sensors/camera_info/<name>` for each further one; the LIDAR on
+`sensors/scan`), keeping the newest frame of each; on every new frame it publishes the
+layers with the stamp of the OLDEST input that went into them, so a sensor that stops
+makes the output stale and the arbiter stops the chair. Nothing is published until every
+required source has been seen; a frame that cannot be fused is dropped, counted, and its
+source waits for its next frame.
 """
 
 from __future__ import annotations
@@ -12,11 +16,9 @@ import sys
 import time
 from dataclasses import dataclass
 
-import numpy as np
-
-from services.perception.core import CameraModel, Perception, ScanInput
+from services.perception.core import CameraModel, DepthSource, Perception, ScanInput
 from shared import messages
-from shared.config import Params, require
+from shared.config import DepthCameraProfile, Params, require
 from shared.freshness import SequenceGuard
 from shared.service import ServiceContext, run_service
 
@@ -26,7 +28,7 @@ FUTURE_TOLERANCE_S = 0.05  # a frame stamped further ahead is ignored (and count
 
 @dataclass
 class PerceptionParams(Params):
-    sources: str = "depth,scan"  # which sensors are required: depth, scan or both
+    sources: str = "depth,scan"  # which sensors are required: depth (every camera), scan or both
 
     def validate(self) -> None:
         names = [s for s in self.sources.split(",") if s]
@@ -40,20 +42,33 @@ class PerceptionParams(Params):
         return {s for s in self.sources.split(",") if s}
 
 
+@dataclass
+class Camera:
+    """One depth camera of the profile: its topics, its profile and its perception source."""
+
+    profile: DepthCameraProfile
+    image_topic: str
+    info_topic: str
+    source: DepthSource
+    model: CameraModel
+    info_key: tuple = ()
+
+
 def serve(ctx: ServiceContext) -> None:
     params: PerceptionParams = ctx.params  # type: ignore[assignment]
     bus = ctx.bus
-    bus.subscribe(["sensors/camera_info"], latest=["sensors/depth", "sensors/scan"])
+    core = Perception(ctx.chair)
+    cameras: list[Camera] = []
+    for i, prof in enumerate(ctx.chair.cameras):
+        image, info = messages.depth_topics(i, prof.name)
+        model = CameraModel.from_profile(prof)
+        cameras.append(Camera(prof, image, info, core.depth_source(model, prof.name), model))
+    by_image = {c.image_topic: c for c in cameras}
+    by_info = {c.info_topic: c for c in cameras}
+    scan_source = core.scan_source()
+    bus.subscribe(list(by_info), latest=[*by_image, "sensors/scan"])
     out = bus.publisher("perception/layers")
     guard = SequenceGuard()
-    core = Perception(ctx.chair)
-    profile = ctx.chair.depth
-    cam = CameraModel.from_profile(profile)
-    cam_key: tuple = ()
-    depth: np.ndarray | None = None
-    depth_ns = 0
-    scan: ScanInput | None = None
-    scan_ns = 0
     bad_frames = 0
     future: dict[str, int] = {}
     bus.extra_stats = lambda: {
@@ -70,25 +85,26 @@ def serve(ctx: ServiceContext) -> None:
                 # a frame from ahead would make the oldest-input stamp below look fresh
                 future[r.topic] = future.get(r.topic, 0) + 1
                 continue
-            if r.topic == "sensors/camera_info":
+            if r.topic in by_info:
+                cam = by_info[r.topic]
                 k = (r.msg.width, r.msg.height, tuple(float(v) for v in r.msg.k))
-                if k != cam_key:
+                if k != cam.info_key:
                     try:
-                        cam = CameraModel.from_k(
+                        cam.model = CameraModel.from_k(
                             r.msg.width,
                             r.msg.height,
                             list(r.msg.k),
-                            profile.range_min,
-                            profile.range_max,
-                            profile.mount,
+                            cam.profile.range_min,
+                            cam.profile.range_max,
+                            cam.profile.mount,
                         )
-                        cam_key = k
+                        cam.info_key = k
                     except ValueError as exc:
                         bad_frames += 1
-                        ctx.log.warning("ignoring camera_info: %s", exc)
-            elif r.topic == "sensors/depth":
-                depth = messages.depth_array(r.msg)
-                depth_ns = messages.stamp_ns(r.msg)
+                        ctx.log.warning("ignoring %s: %s", r.topic, exc)
+            elif r.topic in by_image:
+                cam = by_image[r.topic]
+                cam.source.update(messages.depth_array(r.msg), messages.stamp_ns(r.msg), cam.model)
                 fresh = True
             elif r.topic == "sensors/scan":
                 m = r.msg
@@ -100,21 +116,26 @@ def serve(ctx: ServiceContext) -> None:
                     m.range_max,
                     ctx.chair.lidar.mount,
                 )
-                scan_ns = messages.stamp_ns(m)
+                scan_source.update(scan, messages.stamp_ns(m))
                 fresh = True
         need = params.required()
-        if not fresh or ("depth" in need and depth is None) or ("scan" in need and scan is None):
+        sources = ([c.source for c in cameras] if "depth" in need else []) + (
+            [scan_source] if "scan" in need else []
+        )
+        if not fresh or any(s.stamp_ns is None for s in sources):
             continue
-        use_depth = depth if "depth" in need else None
-        use_scan = scan if "scan" in need else None
-        stamps = [t for t, used in ((depth_ns, use_depth), (scan_ns, use_scan)) if used is not None]
         try:
-            layers = core.process(use_depth, cam, use_scan, min(stamps))
+            for s in sources:
+                try:
+                    s.part()
+                except ValueError:
+                    s.clear()
+                    raise
         except ValueError as exc:
             bad_frames += 1
             ctx.log.warning("dropped a frame: %s", exc)
             continue
-        out.put(messages.layers_msg(layers))
+        out.put(messages.layers_msg(core.fuse(sources)))
 
 
 def main(argv: list[str] | None = None) -> int:

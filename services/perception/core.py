@@ -1,12 +1,19 @@
-"""Perception core: a depth frame and a LIDAR scan to the nearest obstacle per layer and bin.
+"""Perception core: depth frames and a LIDAR scan to the nearest obstacle per layer and bin.
 
 The paper (section on 3D collision avoidance) takes every depth point's position, sorts
 it into a height layer by its z, and keeps the nearest obstacle per layer; the legs layer
 is fused with a LIDAR slice. This module does that around f1 in polar bins over 360 deg,
-so that the arbiter decides from `LayeredRanges` alone (`perception/layers`).
+so that the arbiter decides from `LayeredRanges` alone (`perception/layers`; what every
+field means is in shared/msg/LayerRanges.msg and docs/perception.md).
 
-Two kinds of empty are kept apart: `+inf` = a sensor looked along that bearing in that
-band and saw nothing; `NaN` = nothing looked. Pure: no I/O, no clock, no bus.
+Each sensor is a source (`DepthSource` per camera, `ScanSource` for the LIDAR) that
+turns its latest frame into body-frame points, drops the returns on the chair itself
+(shared/body.py), and says what it saw: per layer and bin the nearest obstacle, and the
+range over which its rays crossed the layer's band (`seen_from`, `seen_to`), each ray
+only as far as it went before its return. The fusion is a loop over the sources.
+Two kinds of empty are kept apart: `+inf` = nothing seen, and the band was seen from the
+chair's own outline outwards; `NaN` = nothing seen, and the band next to the chair was
+not (nothing looked there, or only from further out). Pure: no I/O, no clock, no bus.
 
 Frames: body frame f1 (x forward, y left, z up). A mount's rpy follows ROS (roll about
 x, then pitch about y, then yaw about z, fixed axes; positive pitch tilts +x down). The
@@ -23,12 +30,20 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from shared.body import chair_solids, contains, seen_by
 from shared.config import ChairProfile, DepthCameraProfile, LayerProfile, Mount
 from shared.geometry import LINK_FROM_OPTICAL, mount_rotation
+from shared.scenario import Obstacle
 from shared.types import LayeredRanges, LayerRanges
+from shared.visibility import Solids
 
 SCAN_LAYER = "scan"
 SCAN_HALF_BAND = 0.05  # m either side of the LIDAR's height: the 2D method's slice
+SELF_MARGIN = 0.02  # m: a return this close to one of the chair's solids is the chair
+NEAR_GAP = 0.05  # m: +inf needs the band seen from no further than this beyond the chair
+VIS_COLUMNS = 80  # visibility rays across a depth image (0.7 deg apart at 57 deg), edges included
+VIS_ROWS = 60  # and down it (0.7 deg apart at 43 deg)
+OUTLINE_SAMPLES = 8  # bearings per bin sampled for the chair's outline
 
 
 @dataclass(frozen=True)
@@ -117,8 +132,9 @@ def _to_millimetres(depth: np.ndarray) -> np.ndarray:
 
 def _depth_grid(
     depth: np.ndarray, cam: CameraModel, despeckle: int, downsample: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Every kept pixel as body-frame x, y, z (float32) and whether its depth is valid.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every kept pixel as body-frame x, y, z (float32), whether its depth is valid, and
+    the depth (m, optical z) itself.
 
     Invalid pixels stay in the arrays (at the camera) so that the hot path never has to
     compress them out; callers mask them.
@@ -147,7 +163,7 @@ def _depth_grid(
     d = mm.astype(np.float32) * np.float32(0.001)
     dx, dy, dz = cam.rays(n)
     tx, ty, tz = (np.float32(c) for c in cam.mount.xyz)
-    return tx + d * dx, ty + d * dy, tz + d * dz, valid
+    return tx + d * dx, ty + d * dy, tz + d * dz, valid, d
 
 
 def depth_to_points(
@@ -159,7 +175,7 @@ def depth_to_points(
     `despeckle` 3 or 5 is the median aperture (0 or 1 = off), applied before keeping
     every `downsample`-th pixel in each direction.
     """
-    x, y, z, valid = _depth_grid(depth, cam, despeckle, downsample)
+    x, y, z, valid, _ = _depth_grid(depth, cam, despeckle, downsample)
     return np.stack([x[valid], y[valid], z[valid]], axis=1)
 
 
@@ -191,49 +207,76 @@ def scan_to_points(
 
 
 class _Footprint:
-    """The chair's own outline in one band, grown by a margin: points inside are the chair."""
+    """One polygon of the chair, grown by a margin: points inside or near it are the chair."""
 
-    def __init__(self, polygons: Sequence[Sequence[tuple[float, float]]], margin: float) -> None:
+    def __init__(self, poly: Sequence[tuple[float, float]], margin: float) -> None:
         self.margin = float(margin)
-        # per polygon, its edges as float32 columns (x1, y1, x2, y2, dx/dy, 1/|e|^2), (6, E)
-        self.polygons: list[np.ndarray] = []
-        radius = 0.0
-        for poly in polygons:
-            pts = [(float(px), float(py)) for px, py in poly]
-            edges = []
-            for (x1, y1), (x2, y2) in zip(pts, pts[1:] + pts[:1], strict=True):
-                dx, dy = x2 - x1, y2 - y1
-                slope = dx / dy if dy != 0.0 else 0.0
-                inv_len2 = 1.0 / (dx * dx + dy * dy) if (dx or dy) else 0.0
-                edges.append((x1, y1, x2, y2, slope, inv_len2))
-            self.polygons.append(np.array(edges, dtype=np.float32).T.copy())
-            radius = max([radius, *(math.hypot(px, py) for px, py in pts)])
-        self.radius = radius + self.margin if self.polygons else 0.0
+        pts = [(float(px), float(py)) for px, py in poly]
+        edges = []
+        for (x1, y1), (x2, y2) in zip(pts, pts[1:] + pts[:1], strict=True):
+            dx, dy = x2 - x1, y2 - y1
+            slope = dx / dy if dy != 0.0 else 0.0
+            inv_len2 = 1.0 / (dx * dx + dy * dy) if (dx or dy) else 0.0
+            edges.append((x1, y1, x2, y2, slope, inv_len2))
+        # its edges as float32 columns (x1, y1, x2, y2, dx/dy, 1/|e|^2), (6, E)
+        self.edges = np.array(edges, dtype=np.float32).T.copy()
+        self.radius = max(math.hypot(px, py) for px, py in pts) + self.margin
 
     def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Inside a polygon (crossing number) or within `margin` of its outline."""
-        out = np.zeros(x.shape, dtype=bool)
-        m2 = np.float32(self.margin**2)
+        """Inside the polygon (crossing number) or within `margin` of its outline."""
         xs = np.asarray(x, dtype=np.float32)[:, None]
         ys = np.asarray(y, dtype=np.float32)[:, None]
-        for x1, y1, x2, y2, slope, inv_len2 in self.polygons:  # points x edges at once
-            crosses = (y1 > ys) != (y2 > ys)
-            out |= np.logical_xor.reduce(crosses & (xs < x1 + (ys - y1) * slope), axis=1)
-            if m2 > 0.0:
-                ex, ey = x2 - x1, y2 - y1
-                t = np.clip(((xs - x1) * ex + (ys - y1) * ey) * inv_len2, 0.0, 1.0)
-                dx, dy = xs - (x1 + t * ex), ys - (y1 + t * ey)
-                out |= (dx * dx + dy * dy <= m2).any(axis=1)
+        x1, y1, x2, y2, slope, inv_len2 = self.edges  # points x edges at once
+        crosses = (y1 > ys) != (y2 > ys)
+        out = np.logical_xor.reduce(crosses & (xs < x1 + (ys - y1) * slope), axis=1)
+        m2 = np.float32(self.margin**2)
+        if m2 > 0.0:
+            ex, ey = x2 - x1, y2 - y1
+            t = np.clip(((xs - x1) * ex + (ys - y1) * ey) * inv_len2, 0.0, 1.0)
+            dx, dy = xs - (x1 + t * ex), ys - (y1 + t * ey)
+            out |= (dx * dx + dy * dy <= m2).any(axis=1)
         return out
 
-    def mask(self, x: np.ndarray, y: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """`contains`, evaluated only on points near enough to f1 to be the chair."""
+
+class SelfFilter:
+    """The chair's solids grown by a margin in 3D: a return inside one of them is the chair.
+
+    The margin holds in z too, so a return on the top of the footrests that noise puts a
+    millimetre into the band above is still the chair's.
+    """
+
+    def __init__(self, solids: Sequence[Obstacle], margin: float = SELF_MARGIN) -> None:
+        self.margin = float(margin)
+        self._polys: list[tuple[_Footprint, float, float]] = []
+        self._circles: list[tuple[float, float, float, float, float]] = []
+        radius = 0.0
+        for s in solids:
+            z0, z1 = s.z_min - margin, s.z_max + margin
+            if s.kind == "circle":
+                cx, cy = s.center
+                self._circles.append((cx, cy, s.radius + margin, z0, z1))
+                radius = max(radius, math.hypot(cx, cy) + s.radius + margin)
+            else:
+                fp = _Footprint(s.polygon, margin)
+                self._polys.append((fp, z0, z1))
+                radius = max(radius, fp.radius)
+        self.radius = radius
+
+    def mask(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Which points (body frame; r = their range from f1) are the chair."""
         out = np.zeros(x.shape, dtype=bool)
-        if not self.polygons:
-            return out
         near = np.flatnonzero(r <= self.radius)
-        if near.size:
-            out[near] = self.contains(x[near], y[near])
+        if not near.size:
+            return out
+        xn, yn, zn = x[near], y[near], z[near]
+        hit = np.zeros(near.size, dtype=bool)
+        for fp, z0, z1 in self._polys:
+            sel = np.flatnonzero(~hit & (zn >= z0) & (zn <= z1))
+            if sel.size:
+                hit[sel] = fp.contains(xn[sel], yn[sel])
+        for cx, cy, rr, z0, z1 in self._circles:
+            hit |= (zn >= z0) & (zn <= z1) & ((xn - cx) ** 2 + (yn - cy) ** 2 <= rr * rr)
+        out[near] = hit
         return out
 
 
@@ -246,42 +289,401 @@ def _bins_of(x: np.ndarray, y: np.ndarray, bins: int) -> np.ndarray:
     return b
 
 
-class Perception:
-    """Depth frame + LIDAR scan -> `LayeredRanges`, for a given chair profile.
+def chair_outline(solids: Sequence[Obstacle], band: tuple[float, float], bins: int) -> np.ndarray:
+    """Per bin, how far from f1 the chair reaches in a height band (m; 0 where it does not).
 
-    Holds only what is derived from the profile and the last camera model's ray cache;
-    every call is a pure function of its arguments.
+    The farthest crossing of the solids' outlines over OUTLINE_SAMPLES bearings per bin:
+    no obstacle can be nearer than the chair itself.
+    """
+    z0, z1 = band
+    n = bins * OUTLINE_SAMPLES
+    th = -math.pi + (np.arange(n) + 0.5) * (2.0 * math.pi / n)
+    ux, uy = np.cos(th), np.sin(th)
+    far = np.zeros(n)
+    for s in solids:
+        if not (s.z_min < z1 and z0 < s.z_max):
+            continue
+        if s.kind == "circle":
+            cx, cy = s.center
+            b = ux * cx + uy * cy
+            disc = b * b - (cx * cx + cy * cy - s.radius**2)
+            with np.errstate(invalid="ignore"):
+                t = b + np.sqrt(disc)
+            far = np.fmax(far, np.where(disc >= 0.0, t, 0.0))
+            continue
+        p = np.asarray(s.polygon, dtype=float)
+        q = np.roll(p, -1, axis=0)
+        ex, ey = q[:, 0] - p[:, 0], q[:, 1] - p[:, 1]
+        # f1 + t u = p + s e: t = (p x e) / (u x e), s = (p x u) / (u x e)
+        den = ux[:, None] * ey[None, :] - uy[:, None] * ex[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (p[:, 0] * ey - p[:, 1] * ex)[None, :] / den
+            sp = (p[None, :, 0] * uy[:, None] - p[None, :, 1] * ux[:, None]) / den
+        ok = (sp >= 0.0) & (sp <= 1.0) & (t > 0.0)
+        far = np.maximum(far, np.where(ok, t, 0.0).max(axis=1))
+    return far.reshape(bins, OUTLINE_SAMPLES).max(axis=1).astype(np.float32)
+
+
+class RayBands:
+    """Where each ray of one sensor crosses each height band, bin by bin around f1.
+
+    The static half of visibility, built once per sensor geometry. Ray i runs from the
+    sensor's origin c along d (p = c + t d, t in [0, t_max]); in band k it is between
+    t_lo and t_hi, and its horizontal path there sweeps a few bins (its bearing from f1
+    is monotonic along it, its range from f1, rho(t)^2 = A t^2 + 2 B t + C, convex).
+    Each (ray, band, bin) it crosses is a pair, with the part [t0, t1] of the ray inside
+    the bin's wedge, up to where the ray meets the chair itself (`t_stop`: the chair's
+    solids hide what lies beyond). Only what lies beyond the chair's outline counts as seen, so a pair
+    keeps the nearest range beyond the outline along its part (`near`) and how far along
+    the ray that is (`t_need`), and the farthest (`far`, at an end: rho is convex).
+    Per frame, `observe(t_end)` takes how far each ray went (its return; its reach when
+    it saw nothing; -1 when it observed nothing, e.g. a pixel without a return): a pair
+    was seen near when t_end >= t_need, and seen whole when t_end >= t1. A ray that
+    stopped inside a pair's part saw as far as its return; the caller adds the returns
+    (`Perception._returns_seen`).
     """
 
-    def __init__(self, profile: ChairProfile, self_margin: float = 0.02) -> None:
+    def __init__(
+        self,
+        origin: Sequence[float],
+        dirs: np.ndarray,
+        t_max: float,
+        bands: Sequence[tuple[float, float]],
+        outline: np.ndarray,
+        max_range: float,
+        t_stop: np.ndarray | None = None,
+    ) -> None:
+        cx, cy, cz = (float(v) for v in origin)
+        d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        # where each ray meets the chair itself (its reach beyond is never seen)
+        t_stop = np.full(len(d), np.inf) if t_stop is None else np.asarray(t_stop, float)
+        nk, nb = outline.shape
+        self.bands, self.bins, self.rays = len(bands), nb, len(d)
+        inc = 2.0 * math.pi / nb
+        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+        a = dx * dx + dy * dy
+        b = cx * dx + cy * dy
+        c = cx * cx + cy * cy
+        # farthest t with rho <= max_range (the larger root of rho^2 = max_range^2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_r = (-b + np.sqrt(np.maximum(b * b - a * (c - max_range**2), 0.0))) / a
+        t_r = np.where(a > 0.0, t_r, np.inf if c <= max_range**2 else -np.inf)
+        cols: dict[str, list[np.ndarray]] = {k: [] for k in ("ray", "key", "t0", "t1")}
+        for k, (z0, z1) in enumerate(bands):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ta, tb = (z0 - cz) / dz, (z1 - cz) / dz
+            inside = z0 <= cz < z1
+            flat = dz == 0.0
+            lo = np.where(flat, 0.0 if inside else np.inf, np.minimum(ta, tb))
+            hi = np.where(flat, np.inf if inside else -np.inf, np.maximum(ta, tb))
+            lo = np.maximum(lo, 0.0)
+            hi = np.minimum(np.minimum(np.minimum(hi, t_max), t_r), t_stop)
+            ray = np.flatnonzero(hi > lo)
+            if not ray.size:
+                continue
+            lo, hi = lo[ray], hi[ray]
+            ax, ay = cx + lo * dx[ray], cy + lo * dy[ray]
+            bx, by = cx + hi * dx[ray], cy + hi * dy[ray]
+            sweep = np.arctan2(ax * by - ay * bx, ax * bx + ay * by)
+            ua = (np.arctan2(ay, ax) + math.pi) / inc
+            ka = np.floor(ua).astype(np.int64)
+            kb = np.floor(ua + sweep / inc).astype(np.int64)
+            n = np.abs(kb - ka) + 1
+            step = np.sign(kb - ka)
+            own = np.repeat(np.arange(ray.size), n)
+            m = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+            kk = ka[own] + step[own] * m
+            fwd = step[own] >= 0
+            beta_in = -math.pi + inc * np.where(fwd, kk, kk + 1)
+            beta_out = -math.pi + inc * np.where(fwd, kk + 1, kk)
+            r = ray[own]
+
+            def t_at(beta: np.ndarray, r: np.ndarray = r) -> np.ndarray:
+                # the path crosses the line through f1 at bearing beta: u x (c + t d) = 0
+                cb, sb = np.cos(beta), np.sin(beta)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    return -(cb * cy - sb * cx) / (cb * dy[r] - sb * dx[r])
+
+            lo_p, hi_p = lo[own], hi[own]
+            t0 = np.where(m == 0, lo_p, t_at(beta_in))
+            t1 = np.where(m == n[own] - 1, hi_p, t_at(beta_out))
+            t0 = np.clip(np.nan_to_num(t0, nan=0.0), lo_p, hi_p)
+            t1 = np.clip(np.nan_to_num(t1, nan=0.0), t0, hi_p)
+            cols["ray"].append(r)
+            cols["key"].append(k * nb + np.mod(kk, nb))
+            cols["t0"].append(t0)
+            cols["t1"].append(t1)
+        self.pairs = 0
+        if not cols["ray"]:
+            return
+        ray = np.concatenate(cols["ray"])
+        key = np.concatenate(cols["key"])
+        t0, t1 = np.concatenate(cols["t0"]), np.concatenate(cols["t1"])
+        o = outline.reshape(-1)[key].astype(np.float64)
+        ar, br = a[ray], b[ray]
+
+        def rho(t: np.ndarray) -> np.ndarray:
+            return np.sqrt(np.maximum((ar * t + 2.0 * br) * t + c, 0.0))
+
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tn = np.clip(np.where(ar > 0.0, -br / ar, t0), t0, t1)  # least rho on the part
+            # where the path crosses the outline's radius (rho = o), if it does
+            disc = np.sqrt(np.maximum(br * br - ar * (c - o * o), 0.0))
+            t_enter, t_leave = (-br - disc) / ar, (-br + disc) / ar
+        r0, r1, rn = rho(t0), rho(t1), rho(tn)
+        beyond = rn >= o
+        # nearest beyond the outline: rho(tn) if that is beyond, else o where the path
+        # first is beyond it (coming in, at t_enter, or going out, at t_leave)
+        t_need = np.where(beyond, tn, np.where(r0 >= o, np.maximum(t0, t_enter), t_leave))
+        reach = beyond | (r0 >= o) | (r1 >= o)
+        t_need = np.where(reach & np.isfinite(t_need), np.clip(t_need, t0, t1), np.inf)
+        near = np.where(beyond, rn, o)
+        far = np.maximum(r0, r1)
+        keep = np.isfinite(t_need)
+        if not keep.any():
+            return
+        order = np.argsort(key[keep], kind="stable")
+        sel = np.flatnonzero(keep)[order]
+        key = key[sel]
+        f32 = np.float32
+        self._ray = ray[sel].astype(np.intp)
+        self._t_need, self._t1 = t_need[sel].astype(f32), t1[sel].astype(f32)
+        self._near, self._far = near[sel].astype(f32), far[sel].astype(f32)
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        self._starts, self._keys = starts, key[starts]
+        self.pairs = len(sel)
+
+    def observe(self, t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(nearest, farthest) range seen per band and bin, (bands, bins) float32; inf and
+        -inf where the band was not seen there (returns inside a part not counted)."""
+        near = np.full(self.bands * self.bins, np.inf, np.float32)
+        far = np.full(self.bands * self.bins, -np.inf, np.float32)
+        if self.pairs:
+            te = np.asarray(t_end, np.float32)[self._ray]
+            rf = np.where(te >= self._t_need, self._near, np.float32(np.inf))
+            rt = np.where(te >= self._t1, self._far, np.float32(-np.inf))
+            near[self._keys] = np.minimum.reduceat(rf, self._starts)
+            far[self._keys] = np.maximum.reduceat(rt, self._starts)
+        return near.reshape(self.bands, self.bins), far.reshape(self.bands, self.bins)
+
+
+@dataclass
+class Part:
+    """What one source's latest frame says, per band row (layers, then the scan slice)."""
+
+    nearest: np.ndarray  # (rows, bins) float32, inf = no obstacle
+    seen_near: np.ndarray  # (rows, bins) float32, inf = not seen
+    seen_far: np.ndarray  # (rows, bins) float32, -inf = not seen
+    floor_drop: np.ndarray | None = None  # (bins,) float32, NaN = floor not seen
+
+
+class DepthSource:
+    """One depth camera: its frames as body-frame points and what its rays saw of each band.
+
+    `update` hands it a frame (and the camera model, if camera_info changed it); `part`
+    fuses that frame once and keeps the result until the next frame (frames are matched
+    by identity: do not modify an array after passing it in).
+    """
+
+    def __init__(self, perception: Perception, camera: CameraModel, name: str = "depth") -> None:
+        self.name = name
+        self._p = perception
+        self.camera = camera
+        self.stamp_ns: int | None = None
+        self._image: np.ndarray | None = None
+        self._part: Part | None = None
+        self._bands: RayBands | None = None
+        self._vis: np.ndarray | None = None
+
+    def update(self, image: np.ndarray, stamp_ns: int, camera: CameraModel | None = None) -> None:
+        if camera is not None and camera != self.camera:
+            self.camera, self._bands, self._part = camera, None, None
+        if image is not self._image:
+            self._part = None
+        self._image, self.stamp_ns = image, int(stamp_ns)
+
+    def clear(self) -> None:
+        """Forget the frame (one that could not be fused): no frame until the next."""
+        self._image, self._part, self.stamp_ns = None, None, None
+
+    def _ray_bands(self) -> tuple[RayBands, np.ndarray]:
+        if self._bands is None:
+            cam, p = self.camera, self._p.params
+            n = max(1, int(p.downsample))
+            hk, wk = -(-cam.height // n), -(-cam.width // n)
+            rows = np.unique(np.rint(np.linspace(0, hk - 1, min(hk, VIS_ROWS))).astype(int))
+            cols = np.unique(np.rint(np.linspace(0, wk - 1, min(wk, VIS_COLUMNS))).astype(int))
+            vis = (rows[:, None] * wk + cols[None, :]).ravel()
+            dx, dy, dz = cam.rays(n)
+            dirs = np.stack([dx[vis], dy[vis], dz[vis]], axis=1)
+            nl = len(self._p.layers)
+            self._bands = RayBands(
+                cam.mount.xyz,
+                dirs,
+                cam.range_max,
+                self._p.bands[:nl],
+                self._p.outline[:nl],
+                p.max_range,
+                self._p.chair_hit(cam.mount.xyz, dirs),
+            )
+            self._vis = vis
+        assert self._vis is not None
+        return self._bands, self._vis
+
+    def part(self) -> Part | None:
+        if self._image is None:
+            return None
+        if self._part is None:
+            self._part = self._p._fuse_depth(self._image, self.camera, *self._ray_bands())
+        return self._part
+
+
+@dataclass(frozen=True)
+class _Fan:
+    """What a scan's beam geometry fixes: the visibility beams' band crossings and, per
+    beam, the range at which it meets the chair (a return that far is the chair)."""
+
+    geometry: tuple
+    bands: RayBands
+    vis: np.ndarray  # the beams used for visibility (1 deg apart or closer)
+    chair: np.ndarray  # (beams,) float32 range at which each beam meets the chair, inf: never
+    housing: np.ndarray  # (beams,) float32 range at which it leaves the solid it starts in
+    dirs: np.ndarray  # (3, beams) float32 body-frame unit direction of every beam
+
+
+def _leave(solids: Sequence[Obstacle], origin: Sequence[float], dirs: np.ndarray) -> np.ndarray:
+    """Per ray from `origin` (inside each of `solids`), how far it runs before it leaves
+    them all (0 when there are none): the first crossing of an outline or a band edge."""
+    o = np.asarray(origin, dtype=float)
+    d = np.asarray(dirs, dtype=float).reshape(-1, 3)
+    out = np.zeros(len(d))
+    for sol in solids:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tz = np.where(
+                d[:, 2] > 0.0,
+                (sol.z_max - o[2]) / d[:, 2],
+                np.where(d[:, 2] < 0.0, (sol.z_min - o[2]) / d[:, 2], np.inf),
+            )
+        p = np.asarray(sol.polygon, dtype=float)
+        e = np.roll(p, -1, axis=0) - p
+        w = p - o[:2]
+        den = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (w[None, :, 0] * e[None, :, 1] - w[None, :, 1] * e[None, :, 0]) / den
+            u = (w[None, :, 0] * d[:, None, 1] - w[None, :, 1] * d[:, None, 0]) / den
+        ok = (t > 0.0) & (u >= 0.0) & (u <= 1.0)
+        t_xy = np.where(ok, t, np.inf).min(axis=1)
+        out = np.maximum(out, np.minimum(t_xy, tz))
+    return out
+
+
+class ScanSource:
+    """The planar LIDAR: its scans as body-frame points and what its beams saw of each band."""
+
+    def __init__(self, perception: Perception, name: str = "scan") -> None:
+        self.name = name
+        self._p = perception
+        self.stamp_ns: int | None = None
+        self._scan: ScanInput | None = None
+        self._part: Part | None = None
+        self._fan: _Fan | None = None
+
+    def update(self, scan: ScanInput, stamp_ns: int) -> None:
+        if scan is not self._scan:
+            self._part = None
+        self._scan, self.stamp_ns = scan, int(stamp_ns)
+
+    def clear(self) -> None:
+        """Forget the scan (one that could not be fused): no scan until the next."""
+        self._scan, self._part, self.stamp_ns = None, None, None
+
+    def _fan_of(self, scan: ScanInput) -> _Fan:
+        n = int(np.asarray(scan.ranges).size)
+        geom = (float(scan.angle_min), float(scan.angle_increment), n, float(scan.range_max))
+        geom += (scan.mount,)
+        if self._fan is None or self._fan.geometry != geom:
+            a = scan.angle_min + np.arange(n) * scan.angle_increment
+            sensor = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)])
+            dirs = (mount_rotation(scan.mount) @ sensor).T
+            chair = self._p.chair_hit(scan.mount.xyz, dirs)
+            inc_bin = 2.0 * math.pi / self._p.bins
+            step = max(1, int(inc_bin / 2.0 / max(abs(scan.angle_increment), 1e-9)))
+            vis = np.unique(np.r_[np.arange(0, n, step), max(n - 1, 0)])[:n]  # both ends
+            bands = RayBands(
+                scan.mount.xyz,
+                dirs[vis],
+                scan.range_max,
+                self._p.bands,
+                self._p.outline,
+                self._p.params.max_range,
+                chair[vis],
+            )
+            margin = 2.0 * self._p.self_filter.margin  # chair_hit is already one margin past
+            housing = [x for x in self._p.solids if contains(x, scan.mount.xyz)]
+            leave = _leave(housing, scan.mount.xyz, dirs) + self._p.self_filter.margin
+            self._fan = _Fan(
+                geom,
+                bands,
+                vis,
+                (chair - margin).astype(np.float32),
+                leave.astype(np.float32),
+                np.ascontiguousarray(dirs.T, dtype=np.float32),
+            )
+        return self._fan
+
+    def part(self) -> Part | None:
+        if self._scan is None:
+            return None
+        if self._part is None:
+            self._part = self._p._fuse_scan(self._scan, self._fan_of(self._scan))
+        return self._part
+
+
+Source = DepthSource | ScanSource
+
+
+class Perception:
+    """Sensor frames -> `LayeredRanges`, for a given chair profile.
+
+    Holds only what is derived from the profile (the chair's solids, their outline per
+    band, the band rows) and, in its sources, each sensor's latest frame and what it gave.
+    Rows: one per layer, then the scan slice (the 2D method's, the LIDAR alone).
+    """
+
+    def __init__(self, profile: ChairProfile, self_margin: float = SELF_MARGIN) -> None:
         self.profile = profile
         self.params = profile.perception
         self.layers: tuple[LayerProfile, ...] = profile.layers
         self.bins = int(self.params.bins)
         self.angle_min = -math.pi
         self.angle_increment = 2.0 * math.pi / self.bins
-        self._footprints = [_Footprint(lp.footprint, self_margin) for lp in self.layers]
         lz = float(profile.lidar.mount.xyz[2])
         self.scan_band = (lz - SCAN_HALF_BAND, lz + SCAN_HALF_BAND)
-        scan_polys = [
-            p
-            for lp in self.layers
-            if lp.z_min < self.scan_band[1] and lp.z_max > self.scan_band[0]
-            for p in lp.footprint
-        ] or list(self.layers[0].footprint)
-        self._scan_footprint = _Footprint(scan_polys, self_margin)
-        self._cam: CameraModel | None = None
-        # The last input of each sensor and what it gave: a depth frame (30 Hz) and a scan
-        # (20 Hz) arrive apart, so each output re-fuses only the one that is new. Inputs
-        # are matched by identity; callers must not modify an array after passing it in.
-        self._depth_memo: tuple[object, object, tuple[np.ndarray, ...]] | None = None
-        self._scan_memo: tuple[object, tuple[np.ndarray, ...]] | None = None
+        self.bands: tuple[tuple[float, float], ...] = tuple(
+            (lp.z_min, lp.z_max) for lp in self.layers
+        ) + (self.scan_band,)
+        self.solids = chair_solids(profile)
+        self.self_filter = SelfFilter(self.solids, self_margin)
+        self.outline = np.stack(
+            [chair_outline(self.solids, band, self.bins) for band in self.bands]
+        )
+        self._near_limit = self.outline + np.float32(NEAR_GAP)  # +inf needs seen_from within
+        nl = len(self.layers)
+        self._layer_lo = np.asarray([z0 for z0, _ in self.bands[:nl]], np.float32)
+        self._layer_hi = np.asarray([z1 for _, z1 in self.bands[:nl]], np.float32)
+        self._default: tuple[DepthSource, ScanSource] | None = None
 
-    def _camera(self, cam: CameraModel) -> CameraModel:
-        """The same camera as last time keeps its ray cache even if rebuilt per message."""
-        if self._cam is None or self._cam != cam:
-            self._cam = cam
-        return self._cam
+    def chair_hit(self, origin: Sequence[float], dirs: np.ndarray) -> np.ndarray:
+        """Ray parameter at which each ray from a sensor at `origin` meets the chair (inf:
+        never), the solids the sensor sits inside left out; a little past the surface."""
+        solids = Solids(seen_by(self.solids, origin))
+        return solids.first_hit(origin, dirs) + self.self_filter.margin
+
+    def depth_source(self, camera: CameraModel, name: str = "depth") -> DepthSource:
+        return DepthSource(self, camera, name)
+
+    def scan_source(self, name: str = "scan") -> ScanSource:
+        return ScanSource(self, name)
 
     def process(
         self,
@@ -290,87 +692,108 @@ class Perception:
         scan: ScanInput | None,
         stamp_ns: int,
     ) -> LayeredRanges:
-        """Nearest obstacle range per layer and bin; +inf observed and free, NaN unseen."""
-        nl, nb = len(self.layers), self.bins
-        ranges = np.full((nl + 1, nb), np.inf, dtype=np.float32)  # last row: the scan layer
-        observed = np.zeros((nl + 1, nb), dtype=bool)
-        floor_drop = np.full(nb, np.nan, dtype=np.float32)
+        """One camera and the LIDAR (either may be None): `fuse` over two kept sources."""
+        if self._default is None:
+            first = cam or CameraModel.from_profile(self.profile.depth)
+            self._default = (self.depth_source(first), self.scan_source())
+        cam_src, scan_src = self._default
+        sources: list[Source] = []
         if depth is not None and cam is not None:
-            m = self._depth_memo
-            if m is None or m[0] is not depth or m[1] != cam:
-                part = (
-                    np.full((nl + 1, nb), np.inf, dtype=np.float32),
-                    np.zeros((nl + 1, nb), dtype=bool),
-                    np.full(nb, np.nan, np.float32),
-                )
-                self._fuse_depth(depth, self._camera(cam), *part)
-                self._depth_memo = m = (depth, cam, part)
-            np.minimum(ranges, m[2][0], out=ranges)
-            observed |= m[2][1]
-            floor_drop[:] = m[2][2]
+            cam_src.update(depth, stamp_ns, cam)
+            sources.append(cam_src)
         if scan is not None:
-            sm = self._scan_memo
-            if sm is None or sm[0] is not scan:
-                part = (
-                    np.full((nl + 1, nb), np.inf, dtype=np.float32),
-                    np.zeros((nl + 1, nb), dtype=bool),
-                )
-                self._fuse_scan(scan, *part)
-                self._scan_memo = sm = (scan, part)
-            np.minimum(ranges, sm[1][0], out=ranges)
-            observed |= sm[1][1]
-        ranges[~observed] = np.nan
+            scan_src.update(scan, stamp_ns)
+            sources.append(scan_src)
+        return self.fuse(sources, stamp_ns)
+
+    def fuse(self, sources: Sequence[Source], stamp_ns: int | None = None) -> LayeredRanges:
+        """Nearest obstacle per layer and bin over every source's latest frame.
+
+        `stamp_ns` defaults to the oldest source's stamp (a source without a frame is
+        left out). +inf observed and free from the chair out, NaN not (see the module).
+        """
+        nr, nb = len(self.bands), self.bins
+        nearest = np.full((nr, nb), np.inf, np.float32)
+        near = np.full((nr, nb), np.inf, np.float32)
+        far = np.full((nr, nb), -np.inf, np.float32)
+        floor_drop = np.full(nb, np.nan, np.float32)
+        stamps = []
+        for src in sources:
+            part = src.part()
+            if part is None:
+                continue
+            stamps.append(src.stamp_ns)
+            np.minimum(nearest, part.nearest, out=nearest)
+            np.minimum(near, part.seen_near, out=near)
+            np.maximum(far, part.seen_far, out=far)
+            if part.floor_drop is not None:
+                np.fmax(floor_drop, part.floor_drop, out=floor_drop)
+        if stamp_ns is None:
+            stamp_ns = min((s for s in stamps if s is not None), default=0)
+        # an obstacle seen was seen: its own range is inside what its sensor saw
+        hit = nearest < np.inf
+        np.minimum(near, nearest, out=near)
+        np.maximum(far, np.where(hit, nearest, np.float32(-np.inf)), out=far)
+        np.maximum(far, near, out=far)
+        unseen = near == np.inf
+        ranges = np.where(hit | (near <= self._near_limit), nearest, np.float32(np.nan))
+        near[unseen] = np.nan
+        far[unseen] = np.nan
+        seen_from, seen_to = near, far
+        nl = len(self.layers)
         out = [
-            LayerRanges(lp.name, lp.z_min, lp.z_max, ranges[i], floor_drop if i == 0 else None)
+            LayerRanges(
+                lp.name,
+                lp.z_min,
+                lp.z_max,
+                ranges[i],
+                floor_drop if i == 0 else None,
+                seen_from[i],
+                seen_to[i],
+            )
             for i, lp in enumerate(self.layers)
         ]
-        out.append(LayerRanges(SCAN_LAYER, self.scan_band[0], self.scan_band[1], ranges[nl]))
+        out.append(
+            LayerRanges(
+                SCAN_LAYER,
+                self.scan_band[0],
+                self.scan_band[1],
+                ranges[nl],
+                None,
+                seen_from[nl],
+                seen_to[nl],
+            )
+        )
         return LayeredRanges(int(stamp_ns), self.angle_min, self.angle_increment, tuple(out))
 
     def _fuse_depth(
-        self,
-        depth: np.ndarray,
-        cam: CameraModel,
-        ranges: np.ndarray,
-        observed: np.ndarray,
-        floor_drop: np.ndarray,
-    ) -> None:
-        p, nb = self.params, self.bins
-        x, y, z, valid = _depth_grid(depth, cam, p.despeckle, p.downsample)
+        self, depth: np.ndarray, cam: CameraModel, bands: RayBands, vis: np.ndarray
+    ) -> Part:
+        p, nb, nl = self.params, self.bins, len(self.layers)
+        nearest = np.full((nl + 1, nb), np.inf, np.float32)
+        floor_drop = np.full(nb, np.nan, np.float32)
+        x, y, z, valid, d = _depth_grid(depth, cam, p.despeckle, p.downsample)
         r = np.sqrt(x * x + y * y)
         # Bin nb is a sentinel that collects what must not count: invalid pixels and the
         # chair itself; it saves compressing every array on the hot path.
         b = np.where(valid, _bins_of(x, y, nb), nb)
-        # The chair itself (footrests, knees, the user's head) is not an obstacle, and a
-        # ray it stopped observed nothing beyond it.
-        for lp, fp in zip(self.layers, self._footprints, strict=True):
-            if fp.polygons:
-                sel = np.flatnonzero(valid & (r <= fp.radius) & (z >= lp.z_min) & (z < lp.z_max))
-                if sel.size:
-                    b[sel[fp.contains(x[sel], y[sel])]] = nb
-
-        # Observation: a ray from the camera's height to its return crossed a band at
-        # that bearing iff min(zc, z) < z_max and max(zc, z) >= z_min.
-        zc = float(cam.mount.xyz[2])
-        zlo = np.full(nb + 1, np.inf, dtype=np.float32)
-        zhi = np.full(nb + 1, -np.inf, dtype=np.float32)
-        np.minimum.at(zlo, b, z)
-        np.maximum.at(zhi, b, z)
-        zlo, zhi = zlo[:nb], zhi[:nb]
-        for li, lp in enumerate(self.layers):
-            if lp.z_min <= zc < lp.z_max:
-                observed[li] |= np.isfinite(zlo)
-            elif zc >= lp.z_max:
-                observed[li] |= zlo < lp.z_max
-            else:
-                observed[li] |= zhi >= lp.z_min
+        # The chair itself (footrests, knees, the user's head) is not an obstacle.
+        b[self.self_filter.mask(x, y, z, np.where(valid, r, np.inf))] = nb
+        # What the camera saw: each visibility ray up to its return; no return, nothing.
+        vv = valid[vis]
+        near, far = bands.observe(np.where(vv, d[vis], np.float32(-1.0)))
+        seen_near = np.full((nl + 1, nb), np.inf, np.float32)
+        seen_far = np.full((nl + 1, nb), -np.inf, np.float32)
+        seen_near[:nl], seen_far[:nl] = near, far
+        keep = vis[vv]
+        self._returns_seen(seen_far, range(nl), b[keep], r[keep], z[keep])
 
         # Obstacles: in a band, above the floor, within reach; nearest per layer and bin.
         counted = (b < nb) & (r <= p.max_range)
         above_floor = counted & (z >= p.floor_clearance)
         for li, lp in enumerate(self.layers):
             idx = np.flatnonzero(above_floor & (z >= lp.z_min) & (z < lp.z_max))
-            np.minimum.at(ranges[li], b[idx], r[idx])
+            np.minimum.at(nearest[li], b[idx], r[idx])
 
         # Floor: below the clearance it is floor; below -drop_threshold a drop (kerb).
         floor = np.flatnonzero(counted & (z < p.floor_clearance))
@@ -381,33 +804,84 @@ class Perception:
         np.maximum.at(fd, fb[deep], drop[deep])
         floor_seen = np.bincount(fb, minlength=nb) > 0
         np.copyto(floor_drop, fd, where=floor_seen)
+        return Part(nearest, seen_near, seen_far, floor_drop)
 
-    def _fuse_scan(self, scan: ScanInput, ranges: np.ndarray, observed: np.ndarray) -> None:
+    def _fuse_scan(self, scan: ScanInput, fan: _Fan) -> Part:
         p, nb, nl = self.params, self.bins, len(self.layers)
-        pts, free = scan_to_points(
-            scan.ranges,
-            scan.angle_min,
-            scan.angle_increment,
-            scan.range_min,
-            scan.range_max,
-            scan.mount,
-        )
-        x, y, z = (np.ascontiguousarray(pts[:, i]) for i in range(3))
+        nearest = np.full((nl + 1, nb), np.inf, np.float32)
+        r_all = np.asarray(scan.ranges, dtype=np.float32).ravel()
+        with np.errstate(invalid="ignore"):
+            ret = (r_all > 0.0) & (r_all >= scan.range_min) & (r_all < scan.range_max)
+            free = r_all >= scan.range_max
+        # How far each beam saw: to its return, to range_max when free, else nothing.
+        rng_max = np.float32(scan.range_max)
+        t_end = np.where(ret, r_all, np.where(free, rng_max, np.float32(-1.0)))
+        seen_near, seen_far = fan.bands.observe(t_end[fan.vis])
+        # Returns: in the body frame; those as far as the chair along their beam are it.
+        idx = np.flatnonzero(ret)
+        rr = r_all[idx]
+        ox, oy, oz = (np.float32(v) for v in scan.mount.xyz)
+        x, y, z = ox + rr * fan.dirs[0, idx], oy + rr * fan.dirs[1, idx], oz + rr * fan.dirs[2, idx]
         r = np.sqrt(x * x + y * y)
         b = _bins_of(x, y, nb)
-        obstacle_ok = ~free & (z >= p.floor_clearance) & (r <= p.max_range)
-        for row, fp in ((0, self._footprints[0]), (nl, self._scan_footprint)):
-            is_self = ~free & fp.mask(x, y, r)
-            observed[row, b[~is_self]] = True
-            hit = np.flatnonzero(obstacle_ok & ~is_self)
-            np.minimum.at(ranges[row], b[hit], r[hit])
+        # the chair: a return as far as the chair along its beam, or inside the solid the
+        # LIDAR sits in (the footrests it looks out between)
+        ok = (rr < fan.chair[idx]) & (rr > fan.housing[idx])
+        ok &= (z >= p.floor_clearance) & (r <= p.max_range)
+        rows = self._rows_of(z)
+        for row in rows:
+            z0, z1 = self.bands[row]
+            hit = np.flatnonzero(ok & (z >= z0) & (z < z1))
+            np.minimum.at(nearest[row], b[hit], r[hit])
+        self._returns_seen(seen_far, rows, b, r, z)
+        return Part(nearest, seen_near, seen_far)
+
+    def _rows_of(self, z: np.ndarray) -> list[int]:
+        """The band rows that the heights z (any of them) fall into."""
+        if not z.size:
+            return []
+        lo, hi = float(z.min()), float(z.max())
+        return [k for k, (z0, z1) in enumerate(self.bands) if lo < z1 and hi >= z0]
+
+    def _returns_seen(
+        self, far: np.ndarray, rows: Sequence[int], b: np.ndarray, r: np.ndarray, z: np.ndarray
+    ) -> None:
+        """A ray saw the bands its return lies in up to the return (beyond the chair)."""
+        nb, nl = self.bins, len(self.layers)
+        ok = b < nb
+        found = []
+        if any(k < nl for k in rows):
+            # the layers' bands are ordered and disjoint: one search finds each return's
+            k = np.searchsorted(self._layer_lo, z, side="right") - 1
+            np.clip(k, 0, nl - 1, out=k)
+            inband = ok & (z >= self._layer_lo[k]) & (z < self._layer_hi[k])
+            if len(rows) < nl:
+                wanted = np.zeros(nl, bool)
+                wanted[[k for k in rows if k < nl]] = True
+                inband &= wanted[k]
+            found.append(((k * nb + b)[inband], r[inband]))
+        if nl in rows:
+            z0, z1 = self.bands[nl]
+            inband = ok & (z >= z0) & (z < z1)
+            found.append((nl * nb + b[inband], r[inband]))
+        flat = far.reshape(-1)
+        out = self.outline.reshape(-1)
+        for key, rk in found:
+            beyond = rk >= out[key]
+            np.maximum.at(flat, key[beyond], np.minimum(rk[beyond], self.params.max_range))
 
 
 __all__ = [
+    "NEAR_GAP",
     "SCAN_LAYER",
     "CameraModel",
+    "DepthSource",
     "Perception",
+    "RayBands",
     "ScanInput",
+    "ScanSource",
+    "SelfFilter",
+    "chair_outline",
     "depth_to_points",
     "mount_rotation",
     "scan_to_points",

@@ -93,7 +93,7 @@ class McapSink:
         cid = self._channels.get(topic)
         if cid is None:
             assert self._writer is not None
-            typename = messages.TOPICS[topic]
+            typename = messages.msg_type(topic)
             text, type_hash = messages.schema(typename)
             sid = self._writer.register_schema(typename, "ros2msg", text.encode())
             cid = self._writer.register_channel(
@@ -106,7 +106,7 @@ class McapSink:
         return cid
 
     def write(self, topic: str, payload: bytes, attachment: bytes | None, recv_ns: int) -> None:
-        if topic not in messages.TOPICS:
+        if not messages.known_topic(topic):
             self.stats.unknown_topic += 1
             return
         seq, sent_ns = 0, recv_ns

@@ -1,8 +1,11 @@
 """`forcefield sim`: the 2.5D sim world on the bus.
 
-Physics (`SimWorld`) driven by `motor/command`, the depth camera and the LIDAR
-(`Raycaster`), ground truth and events. Publishes `sensors/depth` + `sensors/camera_info`
-(30 Hz), `sensors/scan` (20 Hz), `motor/state` and `sim/truth` (50 Hz) and `sim/events`.
+Physics (`SimWorld`) driven by `motor/command`, the depth cameras and the LIDAR
+(`Raycaster`, the chair rendered into each), ground truth and events. Publishes
+`sensors/depth` + `sensors/camera_info` (the first camera, 30 Hz; a further camera
+<name> on `sensors/depth/<name>` + `sensors/camera_info/<name>`), `sensors/scan` (20 Hz),
+`motor/state` (the drifting odometry) and `sim/truth` (the exact pose, 50 Hz) and
+`sim/events`.
 Like a real chair controller, the sim stops driving the wheels when `motor/command` is
 older than `command_timeout`, so a dead motor driver cannot leave the chair running.
 """
@@ -17,7 +20,7 @@ import numpy as np
 
 from services.sim.events import RunEvent
 from services.sim.physics import SimWorld
-from services.sim.raycast import Raycaster
+from services.sim.raycast import sensor_rig
 from shared import messages
 from shared.config import Params, require
 from shared.freshness import SequenceGuard
@@ -85,22 +88,20 @@ def serve(ctx: ServiceContext) -> None:
     chair = ctx.chair
     scn = load_scenario(params.scenario)
     world = SimWorld(scn, chair, seed=params.seed)
-    ray = Raycaster(scn, chair, scale=params.depth_scale)
+    rig = sensor_rig(scn, chair, scale=params.depth_scale)
+    ray = rig[0]
     rng = np.random.default_rng([params.seed, 7]) if params.noise else None  # as lockstep
-    cam = ray.camera
     a_min, a_inc, _ = ray.scan_angles()
     bus = ctx.bus
     bus.subscribe(["motor/command"])
+    cameras = {
+        f"depth:{r.camera.name}": (r, *messages.depth_topics(i, r.camera.name))
+        for i, r in enumerate(rig)
+    }
+    topics = [t for _, image, info in cameras.values() for t in (image, info)]
     pubs = {
         t: bus.publisher(t)
-        for t in (
-            "sensors/depth",
-            "sensors/camera_info",
-            "sensors/scan",
-            "motor/state",
-            "sim/truth",
-            "sim/events",
-        )
+        for t in (*topics, "sensors/scan", "motor/state", "sim/truth", "sim/events")
     }
     guard = SequenceGuard()
     future = {"motor/command": 0}
@@ -112,14 +113,14 @@ def serve(ctx: ServiceContext) -> None:
         "outcome": world.outcome().as_dict(),
     }
     ctx.log.info(
-        "scenario %s (%s): %d obstacles, depth %dx%d",
+        "scenario %s (%s): %d obstacles, depth %s",
         scn.name,
         scn.source,
         len(scn.obstacles),
-        cam.width,
-        cam.height,
+        ", ".join(f"{r.camera.name} {r.camera.width}x{r.camera.height}" for r in rig),
     )
-    sched = Schedule({"depth": cam.rate_hz, "scan": chair.lidar.rate_hz, "state": params.state_hz})
+    rates = {k: r.camera.rate_hz for k, (r, _, _) in cameras.items()}
+    sched = Schedule({**rates, "scan": chair.lidar.rate_hz, "state": params.state_hz})
     demand = WheelDemand(0.0, 0.0)
     demand_ns = 0
     t0 = time.monotonic()
@@ -162,8 +163,8 @@ def serve(ctx: ServiceContext) -> None:
             stamp = time.time_ns()
             if what == "state":
                 pubs["sim/truth"].put(messages.odometry(stamp, world.pose, world.motion, "world"))
-                odo = world.odometry
-                pubs["motor/state"].put(messages.odometry(stamp, odo, world.motion, "odom"))
+                odo, odo_motion = world.odometry, world.odometry_motion
+                pubs["motor/state"].put(messages.odometry(stamp, odo, odo_motion, "odom"))
             elif what == "scan":
                 pubs["sensors/scan"].put(
                     messages.scan_msg(
@@ -176,12 +177,14 @@ def serve(ctx: ServiceContext) -> None:
                         1.0 / chair.lidar.rate_hz,
                     )
                 )
-            elif what == "depth":
-                img = ray.depth_mm(world.pose, rng)
-                pubs["sensors/depth"].put(messages.depth_image_msg(stamp, img))
-                pubs["sensors/camera_info"].put(
+            elif what in cameras:
+                r, image, info = cameras[what]
+                cam, frame = r.camera, f"{r.camera.name}_optical"
+                img = r.depth_mm(world.pose, rng)
+                pubs[image].put(messages.depth_image_msg(stamp, img, frame))
+                pubs[info].put(
                     messages.camera_info_msg(
-                        stamp, cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy
+                        stamp, cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, frame
                     )
                 )
         lag = time.monotonic() - (t0 + world.t)

@@ -12,10 +12,11 @@ Definitions (the brief's "What a run measures", with the readings adopted here):
 - Where on the chair: the contact point in the body frame is `front` when x is within
   0.1 m of the layer footprint's largest x, `rear` within 0.1 m of its smallest x, else
   `side`.
-- In view: the contact point, at any height in the overlap of the layer's and the
-  obstacle's bands, lies in the depth camera's frustum (horizontal and vertical fov, depth
-  within its range), or in the LIDAR's fov and range at its mount when the obstacle's band
-  contains the LIDAR height.
+- In view: at that moment some sensor could see the contact point (shared/visibility.py):
+  at some height in the overlap of the layer's and the obstacle's bands inside a depth
+  camera's frustum and range, or at the LIDAR's height (when the obstacle's band holds it)
+  inside its fov and range, with nothing of the chair itself nor of the world on the line
+  of sight (its last 3 cm aside: the point lies on the obstacle's surface).
 - Completed: f1 inside the goal circle within the time limit, at rest there (|v| below
   `REST_V`, |w| below `REST_W`) for `SETTLE_S` (0.5 s): a driver "reaches" a desk or a
   door by stopping at it, and the contacts on the way in count. The run's time is when
@@ -41,7 +42,6 @@ import numpy as np
 
 from shared.config import ChairProfile, LayerProfile
 from shared.geometry import (
-    mount_rotation,
     point_segment_distance,
     points_in_polygon,
     polygon_edges,
@@ -50,6 +50,7 @@ from shared.geometry import (
 )
 from shared.scenario import Obstacle, Scenario
 from shared.types import CollisionEvent, Motion, Pose2D
+from shared.visibility import Sight
 
 MERGE_S = 1.0
 NO_PROGRESS_S = 10.0
@@ -57,7 +58,7 @@ PROGRESS_M = 0.1
 PROGRESS_SAMPLE_S = 0.1
 DROP_DEPTH = 0.04
 WHERE_MARGIN = 0.1
-VIEW_HEIGHT_SAMPLES = 5
+VIEW_HEIGHT_SAMPLES = 5  # heights at which a contact point is looked for
 
 
 @dataclass(frozen=True)
@@ -122,40 +123,6 @@ def classify_where(layer: LayerProfile, x_body: float, margin: float = WHERE_MAR
     if x_body < min(xs) + margin:
         return "rear"
     return "side"
-
-
-def camera_sees(chair: ChairProfile, pts_body: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
-    """Per body-frame point (N, 2): is it in the depth camera's frustum at some z in [z_lo, z_hi]?"""
-    cam = chair.depth
-    pts = np.asarray(pts_body, dtype=np.float64).reshape(-1, 2)
-    zs = np.linspace(z_lo, z_hi, VIEW_HEIGHT_SAMPLES)
-    p3 = np.empty((len(pts), len(zs), 3))
-    p3[..., 0] = pts[:, None, 0]
-    p3[..., 1] = pts[:, None, 1]
-    p3[..., 2] = zs[None, :]
-    rel = p3 - np.asarray(cam.mount.xyz)
-    pc = rel @ mount_rotation(cam.mount)  # body -> camera: R^T applied to each row
-    depth = pc[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        h_ok = np.abs(pc[..., 1]) <= depth * math.tan(math.radians(cam.hfov_deg) / 2.0)
-        v_ok = np.abs(pc[..., 2]) <= depth * math.tan(math.radians(cam.vfov_deg) / 2.0)
-    r_ok = (depth >= cam.range_min) & (depth <= cam.range_max)
-    return np.any(h_ok & v_ok & r_ok, axis=1)
-
-
-def lidar_sees(chair: ChairProfile, pts_body: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
-    """Per body-frame point: in the LIDAR's fov and range, with its height inside [z_lo, z_hi]."""
-    lid = chair.lidar
-    pts = np.asarray(pts_body, dtype=np.float64).reshape(-1, 2)
-    h = lid.mount.xyz[2]
-    if not (z_lo <= h <= z_hi):
-        return np.zeros(len(pts), dtype=bool)
-    rel = pts - np.asarray(lid.mount.xyz[:2])
-    rng = np.hypot(rel[:, 0], rel[:, 1])
-    bearing = np.arctan2(rel[:, 1], rel[:, 0]) - math.radians(lid.mount.rpy_deg[2])
-    bearing = (bearing + math.pi) % (2.0 * math.pi) - math.pi
-    in_fov = np.abs(bearing) <= math.radians(lid.fov_deg) / 2.0
-    return in_fov & (rng >= lid.range_min) & (rng <= lid.range_max)
 
 
 class ClearanceGauge:
@@ -275,6 +242,7 @@ class RunMonitor:
         self.no_progress_s = no_progress_s
         self.progress_m = progress_m
         self.gauge = ClearanceGauge(chair, scenario.obstacles)
+        self.sight = Sight(chair, scenario.obstacles)
         self._layers = {lp.name: lp for lp in chair.layers}
         self._obstacles = {o.name: o for o in scenario.obstacles}
         half = chair.drive.track / 2.0
@@ -321,9 +289,12 @@ class RunMonitor:
         pb = np.array([[c * dx + s * dy, -s * dx + c * dy]])
         z_lo = max(lp.z_min, ob.z_min) if ob else lp.z_min
         z_hi = min(lp.z_max, ob.z_max) if ob else lp.z_max
-        in_view = bool(
-            camera_sees(self.chair, pb, z_lo, z_hi)[0]
-            or lidar_sees(self.chair, pb, ob.z_min if ob else z_lo, ob.z_max if ob else z_hi)[0]
+        in_view = self.sight.contact_in_view(
+            pose,
+            (float(pb[0, 0]), float(pb[0, 1])),
+            (z_lo, z_hi),
+            (ob.z_min, ob.z_max) if ob else (z_lo, z_hi),
+            VIEW_HEIGHT_SAMPLES,
         )
         ev = CollisionEvent(
             t=t,
@@ -443,8 +414,6 @@ __all__ = [
     "RunMonitor",
     "RunOutcome",
     "bands_overlap",
-    "camera_sees",
     "classify_where",
-    "lidar_sees",
     "obstacles_in_band",
 ]

@@ -14,9 +14,12 @@ the contact solver, which is hard, pushes back, so nothing passes through an obs
 
 Wheel demands go through the motor model first: a rate limit per wheel (drive.accel when
 the wheel speeds up, drive.decel when it slows down) and a first-order lag
-(drive.motor_lag). `wheel_speeds` are what encoders would read: the rolling speeds the
-chair's actual motion gives (zero when it is pinned against a wall). Odometry integrates
-them; with no noise it matches the truth unless a contact makes the chair slip sideways.
+(drive.motor_lag). `wheel_speeds` are the rolling speeds the chair's actual motion gives
+(zero when it is pinned against a wall). The encoders (`Encoders`, the chair profile's
+`odometry`) read them with a per-wheel scale error, correlated noise and wheel spin;
+odometry (`odometry`, `odometry_motion`: what `motor/state` carries) integrates what the
+encoders read. With all of that zero it matches the truth unless a contact shoves the
+chair sideways. The truth (`pose`, `motion`) stays exact: runs are scored on it.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 import pymunk
 
 from services.sim.events import RunEvent, RunMonitor, RunOutcome, bands_overlap
-from shared.config import ChairProfile
+from shared.config import ChairProfile, OdometryProfile
 from shared.geometry import polygon_area, transform_points, triangulate, wrap_angle
 from shared.scenario import Obstacle, Scenario
 from shared.types import CollisionEvent, Motion, Pose2D, WheelDemand
@@ -85,6 +88,53 @@ class MotorModel:
 
     def stop(self) -> None:
         self.ramp_left = self.ramp_right = self.left = self.right = 0.0
+
+
+class Encoders:
+    """What the wheel encoders read (docs/odometry.md), seeded.
+
+    Per wheel: read = (1 + k) * (rolling + slip * (motor - rolling)) * (1 + n), with k the
+    wheel's radius error drawn once (sd scale_sigma), n a first-order Gauss-Markov noise
+    (sd noise_sigma, correlation time noise_tau: independent of the physics rate), and
+    `slip` the part of the motor's speed beyond the chair's actual motion that shows up
+    (a wheel spinning on the floor when the chair is pinned).
+    """
+
+    BLOCK = 512  # normals drawn at a time
+
+    def __init__(self, profile: OdometryProfile, rng: np.random.Generator) -> None:
+        self.profile = profile
+        self.rng = rng
+        k = rng.normal(0.0, profile.scale_sigma, 2) if profile.scale_sigma > 0.0 else (0.0, 0.0)
+        self.scale_left, self.scale_right = 1.0 + float(k[0]), 1.0 + float(k[1])
+        self.noise_left = self.noise_right = 0.0
+        self._normals = np.zeros(0)
+        self._i = 0
+        self._h = -1.0
+        self._phi = self._gain = 0.0
+
+    def read(self, rolling: WheelDemand, motor: WheelDemand, h: float) -> tuple[float, float]:
+        """(left, right) encoder speeds (m/s) over a substep of h seconds."""
+        p = self.profile
+        left = rolling.left + p.slip * (motor.left - rolling.left)
+        right = rolling.right + p.slip * (motor.right - rolling.right)
+        if p.noise_sigma > 0.0:
+            if h != self._h:
+                self._h = h
+                self._phi = math.exp(-h / p.noise_tau)
+                self._gain = p.noise_sigma * math.sqrt(1.0 - self._phi * self._phi)
+            if self._i + 2 > len(self._normals):
+                self._normals = self.rng.standard_normal(2 * self.BLOCK)
+                self._i = 0
+            n = self._normals
+            i = self._i
+            self.noise_left = self.noise_left * self._phi + self._gain * float(n[i])
+            self.noise_right = self.noise_right * self._phi + self._gain * float(n[i + 1])
+            self._i = i + 2
+        return (
+            self.scale_left * left * (1.0 + self.noise_left),
+            self.scale_right * right * (1.0 + self.noise_right),
+        )
 
 
 def _layer_bit(i: int) -> int:
@@ -190,6 +240,12 @@ class SimWorld:
         self._pair_count: dict[tuple[str, str], int] = {}
         self._halted = False
         self._odom = [float(x0), float(y0), float(yaw0)]
+        self._odom_motion = Motion(0.0, 0.0)
+        self.encoders = (
+            None
+            if chair.odometry.exact
+            else Encoders(chair.odometry, np.random.default_rng([seed, 11]))
+        )
         self.max_penetration = 0.0
         self.penetration = 0.0
         self.events: list[Event] = []
@@ -267,6 +323,11 @@ class SimWorld:
         self.control.angular_velocity = w
         # odometry: pymunk moves the body this step with the velocity it has now
         m = self.motion
+        if self.encoders is not None:
+            half = self._track * m.w / 2.0
+            el, er = self.encoders.read(WheelDemand(m.v - half, m.v + half), WheelDemand(vl, vr), h)
+            m = Motion((er + el) / 2.0, (er - el) / self._track)  # eqs 1-2
+        self._odom_motion = m
         ox, oy, oyaw = self._odom
         self._odom = [ox + m.v * h * math.cos(oyaw), oy + m.v * h * math.sin(oyaw), oyaw + m.w * h]
         self._t_next = self._t + h
@@ -338,8 +399,14 @@ class SimWorld:
 
     @property
     def odometry(self) -> Pose2D:
+        """The pose integrated from the encoders (drifts; `pose` is the truth)."""
         x, y, yaw = self._odom
         return Pose2D(x, y, wrap_angle(yaw))
+
+    @property
+    def odometry_motion(self) -> Motion:
+        """Body speed and turn rate as the encoders read them (what `motor/state` carries)."""
+        return self._odom_motion
 
     @property
     def lateral_speed(self) -> float:
@@ -367,4 +434,4 @@ class SimWorld:
         return [transform_points(pose, p) for p in lp.footprint]
 
 
-__all__ = ["Event", "MotorModel", "SimWorld", "ramp_toward"]
+__all__ = ["Encoders", "Event", "MotorModel", "SimWorld", "ramp_toward"]

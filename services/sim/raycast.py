@@ -13,7 +13,14 @@ box. The floor z = 0 is one affine plane over the image; inside the opening of a
 FloorRegion it is cleared, and the region's floor and inner step walls (all below
 z = 0, so they lose to the nominal floor everywhere else) take over. The LIDAR is an
 exact 2D raycast against the edges facing it and the circles whose z band contains its
-height. The chair itself is not rendered.
+height.
+
+The chair itself (shared/body.py: each layer's footprint over its band, the camera masts)
+is in every frame too. It is fixed in the body frame, and so are the sensors, so its
+image in each sensor never changes: it is rendered once, at construction (a self
+inverse-depth image per camera, a self scan for the LIDAR), and each frame takes the
+nearer of it and the world (one cv2.max / np.minimum), not a second render. A sensor
+inside one of the chair's solids (the LIDAR between the footrests) looks out of it.
 
 Depth values are Z along the optical axis (what a Kinect reports), 0 = no return.
 A Raycaster keeps scratch buffers: one instance is not safe to share between threads.
@@ -27,6 +34,7 @@ import math
 import cv2
 import numpy as np
 
+from shared.body import chair_solids, seen_by
 from shared.config import ChairProfile, DepthCameraProfile, Mount
 from shared.geometry import LINK_FROM_OPTICAL, mount_rotation, rotation_rpy, triangulate
 from shared.scenario import FloorRegion, Obstacle, Scenario
@@ -211,6 +219,68 @@ def _hull_edges(n: int) -> np.ndarray:
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class _Circles:
+    """Vertical cylinders (x, y, r, z0, z1) with their circumscribed prisms and bounding spheres."""
+
+    circ: np.ndarray  # (C, 5)
+    hull: np.ndarray  # (C, 2n, 3)
+    center: np.ndarray  # (C, 3)
+    radius: np.ndarray  # (C,)
+
+    @classmethod
+    def of(cls, obstacles: list[Obstacle]) -> _Circles:
+        circ = np.array(
+            [[o.center[0], o.center[1], o.radius, o.z_min, o.z_max] for o in obstacles], dtype=float
+        ).reshape(-1, 5)
+        return cls(
+            circ,
+            _circle_hulls(circ),
+            np.column_stack([circ[:, 0], circ[:, 1], (circ[:, 3] + circ[:, 4]) / 2]),
+            np.hypot(circ[:, 2], (circ[:, 4] - circ[:, 3]) / 2),
+        )
+
+
+def _scene_faces(obstacles: list[Obstacle], floor: tuple[FloorRegion, ...] = ()) -> _Faces | None:
+    """One face set of the polygon obstacles and the lower floor regions (with their openings)."""
+    rings, normals = _prism_faces([o for o in obstacles if o.kind != "circle"])
+    openings = []
+    for fr in floor:
+        r, n, o = _region_faces(fr)
+        rings += r
+        normals += n
+        openings += o
+    flags = [False] * len(rings) + [True] * len(openings)
+    normals += [np.array([0.0, 0.0, 1.0])] * len(openings)
+    rings += openings
+    return _face_set(rings, normals, flags) if rings else None
+
+
+def _lidar_edges(obstacles: list[Obstacle], lz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Edge starts and vectors (E, 2) of the polygon outlines whose band contains height lz."""
+    seg_a, seg_e = [], []
+    for o in obstacles:
+        if o.kind != "circle" and o.z_min <= lz <= o.z_max:
+            p = np.asarray(o.polygon, dtype=float)
+            seg_a.append(p)
+            seg_e.append(np.roll(p, -1, axis=0) - p)
+    if not seg_a:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.concatenate(seg_a), np.concatenate(seg_e)
+
+
+def _lidar_circles(obstacles: list[Obstacle], lz: float) -> np.ndarray:
+    """(x, y, r) of the circles whose band contains height lz."""
+    return np.array(
+        [
+            [o.center[0], o.center[1], o.radius]
+            for o in obstacles
+            if o.kind == "circle" and o.z_min <= lz <= o.z_max
+        ],
+        dtype=float,
+    ).reshape(-1, 3)
+
+
 def _optical(v: np.ndarray, rot: np.ndarray, t: np.ndarray) -> np.ndarray:
     """World points (..., 3) in the optical frame, q = R^T (v - t).
 
@@ -237,9 +307,11 @@ class _Spans:
 class Raycaster:
     """Depth camera and LIDAR renderer for one scenario and chair; precomputes the world.
 
-    `scale` (or `width`/`height`) sets the depth resolution at the same field of view,
-    e.g. scale=0.25 renders 160x120 for lockstep trials; `camera` is the effective profile
+    `camera` picks one of the chair's depth cameras (default: the first, `chair.depth`);
+    `scale` (or `width`/`height`) sets its resolution at the same field of view, e.g.
+    scale=0.25 renders 160x120 for lockstep trials; `self.camera` is the effective profile
     (fx, fy, cx, cy follow from it), which is what camera_info should report.
+    `self_render=False` leaves the chair out of its own sensors (tests of the world alone).
     """
 
     def __init__(
@@ -250,8 +322,10 @@ class Raycaster:
         scale: float = 1.0,
         width: int | None = None,
         height: int | None = None,
+        camera: DepthCameraProfile | None = None,
+        self_render: bool = True,
     ) -> None:
-        cam = chair.depth
+        cam = camera if camera is not None else chair.depth
         w = width if width is not None else max(1, int(round(cam.width * scale)))
         h = height if height is not None else max(1, int(round(cam.height * scale)))
         self.camera: DepthCameraProfile = dataclasses.replace(cam, width=w, height=h)
@@ -269,30 +343,12 @@ class Raycaster:
         planes = np.array([[1.0, 0.0, tl], [-1.0, 0.0, tr], [0.0, 1.0, tt], [0.0, -1.0, tb]])
         self._frustum = planes / np.linalg.norm(planes, axis=1, keepdims=True)
 
-        polys = [o for o in scenario.obstacles if o.kind != "circle"]
-        circles = [o for o in scenario.obstacles if o.kind == "circle"]
         # One face set, all culled by the same rule (camera on the side the normal points to).
-        rings, normals = _prism_faces(polys)
-        openings = []
-        for fr in scenario.floor:
-            r, n, o = _region_faces(fr)
-            rings += r
-            normals += n
-            openings += o
-        flags = [False] * len(rings) + [True] * len(openings)
-        normals += [np.array([0.0, 0.0, 1.0])] * len(openings)
-        rings += openings
-        self._faces = _face_set(rings, normals, flags) if rings else None
+        obstacles = list(scenario.obstacles)
+        self._faces = _scene_faces(obstacles, scenario.floor)
         # Circles: exact cylinders; a circumscribed prism only bounds their projection.
-        self._circ = np.array(
-            [[o.center[0], o.center[1], o.radius, o.z_min, o.z_max] for o in circles], dtype=float
-        ).reshape(-1, 5)
-        self._circ_hull = _circle_hulls(self._circ)
+        self._circles = _Circles.of([o for o in obstacles if o.kind == "circle"])
         self._hull_edges = _hull_edges(CIRCLE_HULL)
-        self._circ_center = np.column_stack(
-            [self._circ[:, 0], self._circ[:, 1], (self._circ[:, 3] + self._circ[:, 4]) / 2]
-        )
-        self._circ_radius = np.hypot(self._circ[:, 2], (self._circ[:, 4] - self._circ[:, 3]) / 2)
 
         # Scratch buffers (reused every frame).
         self._cols = np.arange(w, dtype=np.float32)
@@ -304,20 +360,45 @@ class Raycaster:
 
         # LIDAR: the edges and circles whose z band contains the mount height.
         lz = self.lidar.mount.xyz[2]
-        seg_a, seg_e = [], []
-        for o in polys:
-            if o.z_min <= lz <= o.z_max:
-                p = np.asarray(o.polygon, dtype=float)
-                seg_a.append(p)
-                seg_e.append(np.roll(p, -1, axis=0) - p)
-        self._seg_a = np.concatenate(seg_a) if seg_a else np.zeros((0, 2))
-        self._seg_e = np.concatenate(seg_e) if seg_e else np.zeros((0, 2))
-        keep = (self._circ[:, 3] <= lz) & (lz <= self._circ[:, 4])
-        self._lidar_circ = self._circ[keep, :3]
+        self._seg_a, self._seg_e = _lidar_edges(obstacles, lz)
+        self._lidar_circ = _lidar_circles(obstacles, lz)
         n = self.lidar.beams
         self._beam_rel = math.radians(-self.lidar.fov_deg / 2.0) + np.arange(n) * math.radians(
             self.lidar.step_deg
         )
+
+        # The chair in its own sensors, rendered once in the body frame.
+        self._live_lo, self._live_hi = np.zeros(2), np.array([w, h], dtype=float)
+        solids = list(chair_solids(chair)) if self_render else []
+        self.self_inverse_depth: np.ndarray | None = None  # (h, w) float32, 0 = no chair
+        cam_solids = list(seen_by(solids, self.camera.mount.xyz))
+        if cam_solids:
+            inv = np.zeros((h, w), np.float32)
+            rot, t = self.camera_pose(Pose2D(0.0, 0.0, 0.0))
+            faces = _scene_faces(cam_solids)
+            if faces is not None:
+                self._render_faces(inv, faces, rot, t)
+            circles = _Circles.of([o for o in cam_solids if o.kind == "circle"])
+            if len(circles.circ):
+                self._render_circles(inv, circles, rot, t)
+            if (inv > 0.0).any():
+                self.self_inverse_depth = inv
+        # Where the chair is nearer than range_min the camera returns nothing whatever lies
+        # beyond (anything in front would be nearer still): rows and columns that are all
+        # such pixels need no world render. The live window [lo, hi) (x, y) holds the rest.
+        if self.self_inverse_depth is not None:
+            live = self.self_inverse_depth <= 1.0 / self.camera.range_min
+            rows, cols = np.flatnonzero(live.any(axis=1)), np.flatnonzero(live.any(axis=0))
+            if rows.size:
+                self._live_lo = np.array([cols[0], rows[0]], dtype=float)
+                self._live_hi = np.array([cols[-1] + 1, rows[-1] + 1], dtype=float)
+        self.self_scan: np.ndarray | None = None  # (beams,) float64, inf = no chair
+        lidar_solids = list(seen_by(solids, self.lidar.mount.xyz))
+        if lidar_solids:
+            a, e = _lidar_edges(lidar_solids, lz)
+            best = self._cast(Pose2D(0.0, 0.0, 0.0), a, e, _lidar_circles(lidar_solids, lz))
+            if np.isfinite(best).any():
+                self.self_scan = best
 
     # ----------------------------------------------------------------------------- camera
 
@@ -329,7 +410,9 @@ class Raycaster:
     def inverse_depth(self, pose: Pose2D) -> np.ndarray:
         """1/Z of the nearest surface per pixel (<= 0 where no surface is in front).
 
-        The returned array is a scratch buffer, overwritten by the next call.
+        Exact inside the live window; outside it the chair is nearer than range_min (and
+        the world is not rendered there), so `depth` reads 0 there either way. The returned
+        array is a scratch buffer, overwritten by the next call.
         """
         rot, t = self.camera_pose(pose)
         inv = self._inv
@@ -342,8 +425,10 @@ class Raycaster:
             np.add(r2[1] * self._vc[:, None] + r2[2], r2[0] * self._uc[None, :], out=inv)
         if self._faces is not None:
             self._render_faces(inv, self._faces, rot, t)
-        if len(self._circ):
-            self._render_circles(inv, rot, t)
+        if len(self._circles.circ):
+            self._render_circles(inv, self._circles, rot, t)
+        if self.self_inverse_depth is not None:
+            cv2.max(inv, self.self_inverse_depth, dst=inv)
         return inv
 
     def depth(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -414,8 +499,7 @@ class Raycaster:
         the top and bottom and bound the rows). Every edge is evaluated from its lower end,
         so two faces sharing an edge compute the same x(v) and leave no crack.
         """
-        lim_lo = np.zeros(2)
-        lim_hi = np.array([self._w, self._h], dtype=float)
+        lim_lo, lim_hi = self._live_lo, self._live_hi
         b0 = np.minimum(np.maximum(np.ceil(p.min(axis=1)), lim_lo), lim_hi).astype(np.int64)
         b1 = np.minimum(np.maximum(np.floor(p.max(axis=1)) + 1.0, lim_lo), lim_hi).astype(np.int64)
         q = np.roll(p, -1, axis=1)  # edge ends
@@ -532,9 +616,11 @@ class Raycaster:
         coef = (g.normal[i] @ rot) / (-side[i])[:, None]
         self._fill_planes(inv, sp, coef, g.opening[i])
 
-    def _circle_boxes(self, idx: np.ndarray, rot: np.ndarray, t: np.ndarray) -> np.ndarray:
+    def _circle_boxes(
+        self, hull: np.ndarray, idx: np.ndarray, rot: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
         """Pixel boxes [x0, y0, x1, y1] bounding the circles idx (from circumscribed prisms)."""
-        q = _optical(self._circ_hull[idx], rot, t)  # (C, 2n, 3)
+        q = _optical(hull[idx], rot, t)  # (C, 2n, 3)
         fx, fy, cx, cy = self._k
         lo = np.zeros((len(idx), 2))
         hi = np.zeros((len(idx), 2))
@@ -558,27 +644,28 @@ class Raycaster:
                 lo[j], hi[j] = uv.min(axis=0), uv.max(axis=0)
             else:
                 lo[j], hi[j] = 1.0, 0.0  # empty
-        size = np.array([self._w, self._h], dtype=float)
-        b0 = np.clip(np.ceil(lo), 0.0, size)
-        b1 = np.clip(np.floor(hi) + 1.0, 0.0, size)
+        b0 = np.clip(np.ceil(lo), self._live_lo, self._live_hi)
+        b1 = np.clip(np.floor(hi) + 1.0, self._live_lo, self._live_hi)
         return np.concatenate([b0, b1], axis=1).astype(np.int64)
 
-    def _render_circles(self, inv: np.ndarray, rot: np.ndarray, t: np.ndarray) -> None:
+    def _render_circles(
+        self, inv: np.ndarray, cs: _Circles, rot: np.ndarray, t: np.ndarray
+    ) -> None:
         """Exact ray / finite vertical cylinder: entry = max(side entry, slab entry).
 
         For the ray t + Z d(u, v) and a circle (centre k, radius r), with o = t_xy - k:
         a Z^2 + 2 b Z + c = 0, b = o . d, c = |o|^2 - r^2, and b^2 - a c = a r^2 - (o x d)^2.
         b, o x d and d_z are affine in (uc, vc) like d itself, and a = (b^2 + (o x d)^2)/|o|^2.
         """
-        idx = np.flatnonzero(self._visible(self._circ_center, self._circ_radius, rot, t))
+        idx = np.flatnonzero(self._visible(cs.center, cs.radius, rot, t))
         if not len(idx):
             return
-        boxes = self._circle_boxes(idx, rot, t)
+        boxes = self._circle_boxes(cs.hull, idx, rot, t)
         ok = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
         idx, boxes = idx[ok], boxes[ok]
         if not len(idx):
             return
-        ccx, ccy, r, z0, z1 = self._circ[idx].T
+        ccx, ccy, r, z0, z1 = cs.circ[idx].T
         ox, oy = t[0] - ccx, t[1] - ccy
         o2 = ox * ox + oy * oy
         # d = R r with r = (uc, vc, 1): per circle, coefficients of b, o x d and d_z on
@@ -641,6 +728,15 @@ class Raycaster:
 
         A return nearer than range_min is -inf (REP 117); a dropped beam is inf.
         """
+        best = self._cast(pose, self._seg_a, self._seg_e, self._lidar_circ)
+        if self.self_scan is not None:
+            np.minimum(best, self.self_scan, out=best)
+        return self._finish_scan(best, rng)
+
+    def _cast(
+        self, pose: Pose2D, seg_a: np.ndarray, seg_e: np.ndarray, circ: np.ndarray
+    ) -> np.ndarray:
+        """Exact range (float64, inf = none) of every beam to the edges and circles given."""
         lid = self.lidar
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         mx, my = lid.mount.xyz[0], lid.mount.xyz[1]
@@ -651,11 +747,11 @@ class Raycaster:
         theta = th0 + inc * np.arange(nb)
         dx, dy = np.cos(theta), np.sin(theta)
         best = np.full(nb, np.inf)
-        if len(self._seg_a):
+        if len(seg_a):
             # Only edges facing the LIDAR, within range, and only the beams between their
             # ends: a front edge a -> b of a ccw outline is seen clockwise, from b to a.
-            w = self._seg_a - o  # edge start relative to the LIDAR
-            e = self._seg_e
+            w = seg_a - o  # edge start relative to the LIDAR
+            e = seg_e
             wb = w + e
             front = w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0] < 0.0  # outward normal . w < 0
             ee = np.maximum((e * e).sum(axis=1), 1e-18)
@@ -678,9 +774,9 @@ class Raycaster:
                         ss = (wx * by - wy * bx) / den
                     ok = (ss >= 0.0) & (ss <= 1.0) & (tt > 0.0)
                     np.minimum.at(best, beam[ok], tt[ok])
-        if len(self._lidar_circ):
-            cc = self._lidar_circ[:, :2] - o  # centres relative to the LIDAR
-            r = self._lidar_circ[:, 2]
+        if len(circ):
+            cc = circ[:, :2] - o  # centres relative to the LIDAR
+            r = circ[:, 2]
             dist = np.hypot(cc[:, 0], cc[:, 1])
             k = np.flatnonzero((dist - r <= lid.range_max) & (dist > r))
             if len(k):
@@ -696,6 +792,10 @@ class Raycaster:
                         tt = along - np.sqrt(r[kk] ** 2 - across**2)  # near root
                     ok = tt > 0.0  # NaN (miss) fails too
                     np.minimum.at(best, beam[ok], tt[ok])
+        return best
+
+    def _finish_scan(self, best: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        lid = self.lidar
         ranges = best.astype(np.float32)
         ranges[ranges > lid.range_max] = np.inf
         if rng is not None:
@@ -707,6 +807,17 @@ class Raycaster:
                 ranges[_dropout_index(rng, len(ranges), lid.dropout)] = np.inf
         ranges[ranges < lid.range_min] = LIDAR_TOO_CLOSE
         return ranges
+
+
+def sensor_rig(
+    scenario: Scenario, chair: ChairProfile, *, scale: float = 1.0, self_render: bool = True
+) -> list[Raycaster]:
+    """One Raycaster per depth camera of the chair, in the profile's order; the first one's
+    LIDAR is the chair's LIDAR (the others could render it too)."""
+    return [
+        Raycaster(scenario, chair, scale=scale, camera=cam, self_render=self_render)
+        for cam in chair.cameras
+    ]
 
 
 def _beam_pairs(
@@ -806,4 +917,4 @@ def _dropout_index(rng: np.random.Generator, n: int, p: float) -> np.ndarray:
     return idx[idx < n]
 
 
-__all__ = ["Raycaster", "mount_in_world", "rotation_rpy"]
+__all__ = ["Raycaster", "mount_in_world", "rotation_rpy", "sensor_rig"]
