@@ -3,6 +3,7 @@ PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+ROS2_STAMP := $(VENV)/.installed-ros2
 
 SCENARIO ?= desk-approach
 DRIVER ?= proficient
@@ -13,7 +14,7 @@ RECORD ?=
 VIEW ?=
 FILE ?=
 
-.PHONY: setup up test bench evaluate fuzz lint format clean
+.PHONY: setup setup-ros2 up test bench evaluate fuzz lint format clean
 
 setup: $(STAMP)
 
@@ -23,6 +24,13 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'
 	@touch $(STAMP)
+
+# The optional ROS 2 extra (`forcefield ros2`, docs/ros2.md): about 270 MB of wheels.
+setup-ros2: $(ROS2_STAMP)
+
+$(ROS2_STAMP): $(STAMP) constraints-ros2.txt
+	$(BIN)/pip install --quiet -c constraints.txt -c constraints-ros2.txt -e '.[dev,ros2]'
+	@touch $(ROS2_STAMP)
 
 up: $(STAMP)
 	$(BIN)/forcefield up --profile $(PROFILE) --scenario $(SCENARIO) --driver $(DRIVER) \

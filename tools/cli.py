@@ -33,6 +33,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "services.sensors.__main__",
         "real sensors (LIDAR, depth camera) instead of the sim",
     ),
+    "ros2": (
+        "services.ros2.__main__",
+        "ROS 2 bridge: the bus on ROS 2, ROS 2 sensors in, a cmd_vel collision monitor",
+    ),
     "trial": ("tools.trial", "runs of one scenario, driver and assistance mode"),
     "evaluate": ("tools.evaluate", "the paper's protocol (Table I), all modes"),
     "bench": ("tools.bench", "benchmarks as JSON"),

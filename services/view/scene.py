@@ -34,6 +34,7 @@ import rerun.blueprint as rrb
 
 from shared import messages
 from shared.config import ChairProfile, DepthCameraProfile
+from shared.palette import LAYER_COLOURS, layer_colour
 from shared.types import QUADRANTS
 
 TIMELINE = "stamp"
@@ -55,15 +56,6 @@ FORCE_SERIES = "series/force"
 MOTION_SERIES = "series/motion"
 MOTOR_SERIES = "series/motor"
 
-# Fig. 7: head blue, body green, legs red; the 2D method's single layer is red as well.
-LAYER_COLOURS: dict[str, tuple[int, int, int]] = {
-    "head": (30, 90, 255),
-    "body": (0, 180, 60),
-    "legs": (230, 30, 30),
-    "chair": (230, 30, 30),
-    "scan": (255, 150, 0),
-}
-OTHER_COLOUR = (160, 160, 160)
 CYLINDER_VERTICALS = 8
 ELLIPSE_POINTS = 72
 PATH_STEP_M = 0.05  # a new track point once the chair has moved this far
@@ -71,10 +63,6 @@ PATH_MAX_POINTS = 5000
 
 _LINE = rr.Radius.ui_points(1.5)
 _THIN = rr.Radius.ui_points(0.75)
-
-
-def layer_colour(name: str) -> tuple[int, int, int]:
-    return LAYER_COLOURS.get(name, OTHER_COLOUR)
 
 
 # --- geometry (pure numpy) ------------------------------------------------------------
