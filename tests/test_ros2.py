@@ -560,3 +560,142 @@ def test_a_second_joystick_source_is_refused(stack: Stack, domain: int) -> None:
         assert "joystick: already published" in log and "by joystick" in log
     finally:
         token.undeclare()
+
+
+@needs_ros
+@pytest.mark.slow
+def test_ros2_sensor_drivers_feed_perception(stack: Stack, peer: Any, domain: int) -> None:
+    """A LIDAR's LaserScan and a depth camera's Image + CameraInfo, published by a ROS 2
+    node as rplidar_ros and realsense2_camera do, are the stack's sensors: perception sees
+    the box room's wall 2.0 m ahead of f1 in the legs layer (depth camera) and the scan
+    layer (LIDAR), and the bus carries the bytes the ROS 2 node sent."""
+    from services.sim.raycast import Raycaster
+    from tests.samples import POSE, box_room
+
+    c = stack.chair_id
+    ray = Raycaster(box_room(), CHAIR, scale=0.25)  # 160x120
+    cam = ray.camera
+    a_min, a_inc, _ = ray.scan_angles()
+    lid = CHAIR.lidar
+    ranges = ray.scan(POSE)
+    depth = ray.depth_mm(POSE)
+    topics = {
+        "scan": f"/{c}/scan",
+        "depth": f"/{c}/camera/camera/depth/image_rect_raw",
+        "camera_info": f"/{c}/camera/camera/depth/camera_info",
+    }
+    stack.start("router")
+    stack.start("ros2", "--set", f"domain_id={domain}", "--set", "to_ros=none",
+                *[a for k, t in topics.items() for a in ("--set", f"{k}={t}")])  # fmt: skip
+    stack.start("perception")
+    tap = BusTap(stack, ["sensors/scan", "sensors/depth", "perception/layers"])
+    stack.wait_alive("ros2", "perception")
+    optical = "camera_depth_optical_frame"
+    peer.pub("scan", topics["scan"], LASERSCAN, to_cdr(messages.scan_msg(
+        1, ranges, a_min, a_inc, lid.range_min, lid.range_max, 1 / lid.rate_hz)), 20, stamp=True)  # fmt: skip
+    peer.pub("depth", topics["depth"], "sensor_msgs/msg/Image",
+             to_cdr(messages.depth_image_msg(1, depth, optical)), 15, stamp=True)  # fmt: skip
+    peer.pub("info", topics["camera_info"], "sensor_msgs/msg/CameraInfo", to_cdr(
+        messages.camera_info_msg(1, cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, optical)),
+        15, stamp=True)  # fmt: skip
+
+    def wall_ahead() -> bool:
+        got = tap.all("perception/layers")
+        if not got:
+            return False
+        lr = messages.layered_ranges(got[-1][0])
+        ahead = int(round((0.0 - lr.angle_min) / lr.angle_increment))
+        legs, scan = lr.layer("legs").ranges[ahead], lr.layer("scan").ranges[ahead]
+        return bool(np.allclose([legs, scan], 2.0, atol=0.05))
+
+    heard = Heard(peer)
+    heard.wait(wall_ahead, "perception sees the wall through ROS 2", stack)
+    scan_msg, env = tap.all("sensors/scan")[-1]
+    assert np.array_equal(scan_msg.ranges, ranges) and scan_msg.header.frame_id == "laser"
+    assert 0 <= env.sent_ns - messages.stamp_ns(scan_msg) < 10**9  # the driver's own stamp
+    img, _ = tap.all("sensors/depth")[-1]
+    assert img.header.frame_id == optical and np.array_equal(messages.depth_array(img), depth)
+    stats = _stats(stack, "ros2")
+    assert all(stats["from_ros"][t] > 0 for t in topics.values())
+    assert stats["topics"]["sensors/scan"]["published"] > 0
+
+
+WALL_AHEAD = """\
+name: wall-ahead
+description: A walled 5 m x 4 m room; the chair 2 m from the east wall, facing it.
+world: {size: [5.0, 4.0], walls: true}
+obstacles: []
+start: [3.0, 0.0, 0.0]
+route: [[3.0, 0.0], [4.9, 0.0]]
+goal: {center: [4.5, 0.0], radius: 0.2}
+time_limit: 600
+"""
+WALL_X = 5.0  # the east wall's inner face
+
+
+@needs_ros
+@pytest.mark.slow
+def test_cmd_vel_toward_a_wall_stops_before_contact_in_the_sim(
+    stack: Stack, peer: Any, domain: int, tmp_path: Path
+) -> None:
+    """`forcefield up --profile ros2-sim`: a ROS 2 node drives /cmd_vel at 0.6 m/s toward
+    a wall; cmd_vel_safe falls to zero and the simulated chair stops short of the wall,
+    with no collision, while cmd_vel still asks for 0.6 m/s."""
+    scenario = tmp_path / "wall-ahead.yaml"
+    scenario.write_text(WALL_AHEAD)
+    c = stack.chair_id
+    cmd_vel, safe = f"/{c}/cmd_vel", f"/{c}/cmd_vel_safe"
+    log = open(tmp_path / "up.log", "ab")  # noqa: SIM115 - closed below
+    stack.procs["up"] = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "up", "--profile", "ros2-sim", "--chair-id", c,
+         "--endpoint", stack.endpoint, "--record", "off", "--view", "off",
+         "--scenario", str(scenario), "--assist", "dlaff3d", "--set", "sim.depth_scale=0.25",
+         "--set", f"ros2.cmd_vel={cmd_vel}", "--set", f"ros2.cmd_vel_safe={safe}",
+         "--duration", "120"],
+        cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+        env=dict(os.environ, ROS_DOMAIN_ID=str(domain)),
+    )  # fmt: skip
+    try:
+        stack.wait_alive("sim", "perception", "arbiter", "motor", "ros2", timeout=60)
+        tap = BusTap(stack, ["sim/events", "sim/truth"])
+        peer.sub(safe, "geometry_msgs/msg/Twist")
+        peer.pub("cmd", cmd_vel, "geometry_msgs/msg/Twist", to_cdr(twist_msg(0.6, 0.0)), 20)
+        heard = Heard(peer)
+
+        def v_safe(since_s: float = 0.0) -> list[float]:
+            t = time.time_ns() - int(since_s * 1e9)
+            return [
+                e["msg"]["linear"]["x"]
+                for e in heard.by_topic.get(safe, [])
+                if not since_s or e["recv_ns"] >= t
+            ]
+
+        def truth(since_s: float) -> list[Any]:
+            t = time.time_ns() - int(since_s * 1e9)
+            return [m for m, _ in tap.all("sim/truth") if messages.stamp_ns(m) >= t]
+
+        heard.wait(lambda: max(v_safe(), default=0.0) > 0.2, "the chair drives on", stack, 40)
+
+        def stopped() -> bool:
+            last = truth(1.0)
+            recent = v_safe(0.5)
+            return (
+                len(last) > 20
+                and max(abs(m.twist.twist.linear.x) for m in last) < 0.005
+                and len(recent) > 5
+                and max(abs(v) for v in recent) < 0.01
+            )
+
+        heard.wait(stopped, "cmd_vel_safe at zero and the chair at rest", stack, 60)
+        x = tap.all("sim/truth")[-1][0].pose.pose.position.x
+        front = max(p[0] for lp in CHAIR.layers for poly in lp.footprint for p in poly)
+        collisions = [m for m, _ in tap.all("sim/events") if m.kind == "collision"]
+        assert not collisions, [(m.layer, m.obstacle, m.where) for m in collisions]
+        assert x + front < WALL_X, f"the front at {x + front:.3f} m, the wall at {WALL_X}"
+        print(
+            f"\nros2-sim: cmd_vel 0.6 m/s toward the wall; stopped {WALL_X - x - front:.3f} m short"
+        )
+    finally:
+        peer.stop("cmd")
+        log.close()
+    assert stack.stop("up", timeout=20) == 0
