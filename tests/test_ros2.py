@@ -699,3 +699,50 @@ def test_cmd_vel_toward_a_wall_stops_before_contact_in_the_sim(
         peer.stop("cmd")
         log.close()
     assert stack.stop("up", timeout=20) == 0
+
+
+@pytest.mark.slow
+def test_the_ros2_identity_puts_what_it_takes_over_and_no_wheel_command(tmp_path: Path) -> None:
+    """The two-host router's access control (deploy/zenoh/secure): `ros2` may put the
+    joystick, the sensors and motor/state, never a wheel command nor the layers."""
+    import zenoh
+
+    from shared.bus import topic_of
+    from tests.faults import secure
+
+    files = secure.provision(tmp_path / "secure")
+    stack = Stack(tmp_path)
+    sessions: list[Any] = []
+    try:
+        stack.start("router", "--zenoh", str(files["router"]))
+        users = files["users"]
+        monitor = zenoh.open(
+            secure.session_config(stack.endpoint, "monitor", secure.password(users, "monitor"))
+        )
+        sessions.append(monitor)
+        got: set[str] = set()
+        lock = threading.Lock()
+
+        def on(s: Any) -> None:
+            with lock:
+                got.add(topic_of(stack.chair_id, str(s.key_expr)))
+
+        sub = monitor.declare_subscriber(stack.key("**"), on)
+        ros2 = zenoh.open(
+            secure.session_config(stack.endpoint, "ros2", secure.password(users, "ros2"))
+        )
+        sessions.append(ros2)
+        topics = ("joystick", "sensors/scan", "sensors/depth", "motor/state",
+                  "arbiter/command", "motor/command", "perception/layers")  # fmt: skip
+        deadline = time.monotonic() + DEADLINE_S
+        while time.monotonic() < deadline and "joystick" not in got:
+            for t in topics:
+                ros2.put(stack.key(t), b"\0")
+            time.sleep(0.05)
+        time.sleep(0.3)
+        sub.undeclare()
+        assert got == {"joystick", "sensors/scan", "sensors/depth", "motor/state"}
+    finally:
+        for s in sessions:
+            s.close()
+        stack.close()
