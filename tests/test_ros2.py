@@ -746,3 +746,22 @@ def test_the_ros2_identity_puts_what_it_takes_over_and_no_wheel_command(tmp_path
         for s in sessions:
             s.close()
         stack.close()
+
+
+@pytest.mark.slow
+def test_bench_puts_ros2_p99_beside_the_bus_p99_of_the_same_run() -> None:
+    from tests.procs import forcefield
+
+    r = forcefield("bench", "--json", "--only", "ros2", "--samples", "40", timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["bus_samples"] >= 36 and out["bus_p99_ms"] > 0  # the baseline ran too
+    if ROS_MISSING is not None:
+        assert "pip install -e '.[ros2]'" in out["ros2_skipped"] and "ros2_p99_ms" not in out
+        return
+    assert out["ros2_samples"] >= 36, out  # nearly every cmd_vel answered on cmd_vel_safe
+    assert 0 < out["ros2_p50_ms"] <= out["ros2_p99_ms"]
+    assert out["ros2_over_bus_p99"] == pytest.approx(
+        out["ros2_p99_ms"] / out["bus_p99_ms"], abs=0.01
+    )
+    assert out["ros2_rmw"] == "rmw_fastrtps_cpp"

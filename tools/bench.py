@@ -7,6 +7,10 @@
 - bus_p50_ms / bus_p99_ms: a joystick sample to the motor demand it causes, through the
   router, the arbiter and the motor driver as real processes; bare_p99_ms: the same two
   hops through two bare relays (tools/relay.py), measured in the same run.
+- ros2_p50_ms / ros2_p99_ms: a geometry_msgs/Twist on cmd_vel from a ROS 2 node to the
+  damped command it causes on cmd_vel_safe, through `forcefield ros2` and the arbiter as
+  real processes (Fast DDS on either side, Zenoh between); beside bus_p99_ms of the same
+  run (ros2_over_bus_p99). Without the ROS 2 extra: ros2_skipped with the reason.
 - recorder_dropped: messages published minus messages in the MCAP file, with 30 Hz
   full-resolution depth plus every other topic at its rate for `--record-s` seconds.
 Medians, not bests. JSON on stdout with --json; a summary on stderr.
@@ -35,6 +39,47 @@ from shared.types import JoystickDemand, Pose2D
 from tools.common import Procs, free_port, open_client, wait_alive
 
 
+class RoundTrips:
+    """Send samples one at a time; the time from each send to the first reply carrying it."""
+
+    def __init__(self, matches: Callable[[bytes, int], bool]) -> None:
+        self.matches = matches
+        self.lock = threading.Lock()
+        self.got: dict[int, float] = {}
+        self.pending: list[int] = []
+
+    def on_reply(self, data: bytes) -> None:
+        """Called on the transport's thread with each reply's bytes."""
+        t = time.perf_counter()
+        with self.lock:
+            p = self.pending
+            if p and p[0] not in self.got and self.matches(data, p[0]):
+                self.got[p[0]] = t
+
+    def run(
+        self,
+        make: Callable[[int], bytes],
+        send: Callable[[int, bytes], None],
+        n: int,
+        period: float,
+    ) -> np.ndarray:
+        sent: dict[int, float] = {}
+        for i in range(n):
+            payload = make(i)
+            with self.lock:
+                self.pending[:] = [i]
+            sent[i] = time.perf_counter()
+            send(i, payload)
+            deadline = time.perf_counter() + 0.2
+            while time.perf_counter() < deadline:
+                with self.lock:
+                    if i in self.got:
+                        break
+                time.sleep(0.0002)
+            time.sleep(max(0.0, period - (time.perf_counter() - sent[i])))
+        return np.asarray([(self.got[i] - sent[i]) * 1e3 for i in sent if i in self.got])
+
+
 def _latency(
     s: zenoh.Session,
     put_key: str,
@@ -45,38 +90,28 @@ def _latency(
     period: float,
 ) -> np.ndarray:
     """Put n samples; the time from each put to the first reply that carries it."""
-    lock = threading.Lock()
-    got: dict[int, float] = {}
-    pending: list[int] = []
-
-    def on_reply(sample: zenoh.Sample) -> None:
-        t = time.perf_counter()
-        data = sample.payload.to_bytes()
-        with lock:
-            if pending and pending[0] not in got and matches(data, pending[0]):
-                got[pending[0]] = t
-
-    sub = s.declare_subscriber(reply_key, on_reply)
+    trips = RoundTrips(matches)
+    sub = s.declare_subscriber(reply_key, lambda sample: trips.on_reply(sample.payload.to_bytes()))
     pub = s.declare_publisher(put_key, express=True)
-    sent: dict[int, float] = {}
     time.sleep(0.5)
-    for i in range(n):
-        payload = make(i)
-        with lock:
-            pending[:] = [i]
-        sent[i] = time.perf_counter()
+
+    def send(i: int, payload: bytes) -> None:
         pub.put(payload, attachment=Envelope(i + 1, time.time_ns(), b"forcefield-bench").pack())
-        deadline = time.perf_counter() + 0.2
-        while time.perf_counter() < deadline:
-            with lock:
-                if i in got:
-                    break
-            time.sleep(0.0002)
-        time.sleep(max(0.0, period - (time.perf_counter() - sent[i])))
+
+    lat = trips.run(make, send, n, period)
     sub.undeclare()
     pub.undeclare()
-    lat = [(got[i] - sent[i]) * 1e3 for i in sent if i in got]
-    return np.asarray(lat)
+    return lat
+
+
+def percentiles(prefix: str, lat: np.ndarray) -> dict[str, Any]:
+    """{prefix_samples, prefix_p50_ms, prefix_p99_ms} of latencies in ms (None if none)."""
+    ok = len(lat) > 0
+    return {
+        f"{prefix}_samples": int(len(lat)),
+        f"{prefix}_p50_ms": round(float(np.percentile(lat, 50)), 3) if ok else None,
+        f"{prefix}_p99_ms": round(float(np.percentile(lat, 99)), 3) if ok else None,
+    }
 
 
 def _speed(i: int) -> float:
@@ -119,9 +154,7 @@ def bench_bus(n: int = 400) -> dict[str, Any]:
                 n,
                 0.02,
             )
-    out["bus_samples"] = int(len(lat))
-    out["bus_p50_ms"] = round(float(np.percentile(lat, 50)), 3) if len(lat) else None
-    out["bus_p99_ms"] = round(float(np.percentile(lat, 99)), 3) if len(lat) else None
+    out.update(percentiles("bus", lat))
     # the bare baseline: the same two hops through relays that only forward bytes
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with Procs("benchbare", endpoint) as procs:
@@ -139,9 +172,7 @@ def bench_bus(n: int = 400) -> dict[str, Any]:
                 n,
                 0.02,
             )
-    out["bare_samples"] = int(len(lat))
-    out["bare_p50_ms"] = round(float(np.percentile(lat, 50)), 3) if len(lat) else None
-    out["bare_p99_ms"] = round(float(np.percentile(lat, 99)), 3) if len(lat) else None
+    out.update(percentiles("bare", lat))
     if out["bus_p99_ms"] and out["bare_p99_ms"]:
         out["bus_over_bare_p99"] = round(out["bus_p99_ms"] / out["bare_p99_ms"], 2)
     return out
@@ -291,7 +322,7 @@ def bench_sim(repeats: int = 3) -> dict[str, Any]:
     }
 
 
-SECTIONS = ("perception", "arbiter", "raycast", "sim", "bus", "recorder")
+SECTIONS = ("perception", "arbiter", "raycast", "sim", "bus", "ros2", "recorder")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -310,6 +341,8 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"forcefield bench: unknown sections {sorted(unknown)}", file=sys.stderr)
         return 2
+    if "ros2" in only:
+        only.add("bus")  # ros2_p99_ms stands beside the bus's, from the same run
     out: dict[str, Any] = {}
     for name in SECTIONS:
         if name not in only:
@@ -332,6 +365,12 @@ def main(argv: list[str] | None = None) -> int:
             out.update(bench_sim())
         elif name == "bus":
             out.update(bench_bus(args.samples))
+        elif name == "ros2":
+            from tools.bench_ros2 import bench_ros2
+
+            out.update(bench_ros2(args.samples))
+            if out.get("ros2_p99_ms") and out.get("bus_p99_ms"):
+                out["ros2_over_bus_p99"] = round(out["ros2_p99_ms"] / out["bus_p99_ms"], 2)
         elif name == "recorder":
             out.update(bench_recorder(args.record_s))
         print(f"bench: {name} done in {time.monotonic() - t0:.1f} s", file=sys.stderr)
