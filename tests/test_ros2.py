@@ -55,7 +55,9 @@ BINS = 180
 INC = 2 * math.pi / BINS
 MS = 1_000_000
 ROS_MISSING = rosnode.missing()
-needs_ros = pytest.mark.skipif(ROS_MISSING is not None, reason=str(ROS_MISSING))
+# CI (.ci/run) installs the extra and sets this: there the ROS 2 tests run, or fail
+REQUIRED = os.environ.get("FORCEFIELD_REQUIRE_ROS2") == "1"
+needs_ros = pytest.mark.skipif(ROS_MISSING is not None and not REQUIRED, reason=str(ROS_MISSING))
 
 
 def sample_layers(stamp: int = 10**18) -> LayeredRanges:
@@ -263,6 +265,39 @@ def test_bad_settings_name_the_file_and_the_key(options: dict, words: list[str])
     with pytest.raises(ConfigError) as exc:
         BridgeSettings.parse(options, "chair0", "x.yaml")
     assert all(w in str(exc.value) for w in words), str(exc.value)
+
+
+@pytest.mark.parametrize("profile", ["ros2-sensors", "ros2-base", "ros2-sim"])
+def test_the_ros2_stack_profiles_give_the_bridge_valid_settings_and_one_owner_per_topic(
+    profile: str,
+) -> None:
+    from shared.config import load_yaml, parse_sets
+    from tools.up import load_stack
+
+    values = dict.fromkeys(("scenario", "driver", "assist", "record", "view_flag", "file"), "")
+    specs = {s.name: s.args for s in load_stack(profile, values)}
+    args = list(specs["ros2"])
+    options: dict[str, Any] = {}
+    if "--config" in args:
+        options.update(load_yaml(REPO / args[args.index("--config") + 1]))
+    options.update(parse_sets([a for i, a in enumerate(args) if i and args[i - 1] == "--set"]))
+    s = BridgeSettings.parse(options, "chair0", profile)
+    # what the bridge publishes on the bus, no other service of the profile publishes
+    others = {"joystick": {"joystick"}, "sensors/scan": {"sim", "sensors"}, "motor/state": {"sim"}}
+    for t in s.bus_outputs():
+        assert not others.get(t, set()) & set(specs), (profile, t)
+    if profile == "ros2-sensors":  # realsense2_camera's and rplidar_ros's default topics
+        assert s.inputs == {
+            "sensors/scan": "/scan",
+            "sensors/depth": "/camera/camera/depth/image_rect_raw",
+            "sensors/camera_info": "/camera/camera/depth/camera_info",
+        }
+        assert "sensors" not in specs and not s.cmd_vel
+    else:
+        assert (s.cmd_vel, s.cmd_vel_safe) == ("/cmd_vel", "/cmd_vel_safe")
+        assert "joystick" not in specs
+    if profile == "ros2-base":
+        assert s.inputs["motor/state"] == "/odom" and not {"sim", "motor"} & set(specs)
 
 
 def test_a_chair_id_that_is_no_ros_name_asks_for_a_namespace() -> None:
@@ -756,7 +791,7 @@ def test_bench_puts_ros2_p99_beside_the_bus_p99_of_the_same_run() -> None:
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["bus_samples"] >= 36 and out["bus_p99_ms"] > 0  # the baseline ran too
-    if ROS_MISSING is not None:
+    if ROS_MISSING is not None and not REQUIRED:
         assert "pip install -e '.[ros2]'" in out["ros2_skipped"] and "ros2_p99_ms" not in out
         return
     assert out["ros2_samples"] >= 36, out  # nearly every cmd_vel answered on cmd_vel_safe
