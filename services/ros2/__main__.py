@@ -246,7 +246,10 @@ def serve(ctx: ServiceContext) -> None:
         to_ros = ToRos(ros, settings, ctx)
         from_ros = FromRos(ros, settings, ctx, params)
         guard = SequenceGuard()
+        unconverted: dict[str, int] = {}
+        warn = RateLimitedLog(ctx.log)
         bus.extra_stats = lambda: {
+            "unconverted": dict(unconverted),
             "namespace": settings.namespace,
             "rmw": ros.rmw,
             "to_ros": dict(to_ros.counts),
@@ -274,8 +277,13 @@ def serve(ctx: ServiceContext) -> None:
             if not ros.alive:
                 raise RuntimeError(f"the ROS 2 executor stopped: {ros.error!r}")
             for r in bus.poll(max(0.0, min(next_tick - time.monotonic(), 0.02))):
-                if guard.accept(r.topic, r.envelope):
+                if not guard.accept(r.topic, r.envelope):
+                    continue
+                try:
                     to_ros.take(r, time.time_ns())
+                except (ArithmeticError, ValueError, TypeError) as exc:  # a sample, not a crash
+                    unconverted[r.topic] = unconverted.get(r.topic, 0) + 1
+                    warn.warning(r.topic, f"{r.topic}: not shown on ROS 2: {exc!r}")
             if to_ros.safe is not None:
                 to_ros.safe.timeout_s = params.command_timeout
             now = time.monotonic()
