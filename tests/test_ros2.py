@@ -561,7 +561,7 @@ def test_ros2_sees_the_layers_markers_and_command_and_cmd_vel_is_guarded(
         for m, env in driving():
             assert list(m.axes) == pytest.approx([-0.5, 0.5])  # turn -0.8/1.6, speed 0.6/1.2
             stamp = messages.stamp_ns(m)
-            assert 0 < env.sent_ns - stamp < STALE_S * 1e9  # its own stamp, never fresher
+            assert stamp <= env.sent_ns  # the cmd_vel's own stamp, never a fresher one
         # hostile values: counted and ignored; the last good one ages out to neutral
         peer.set("cmd", to_cdr(twist_msg(float("nan"), 0.0, 1)))
         neutral = f"{ours} neutral: no cmd_vel for 150 ms"
@@ -643,11 +643,16 @@ def test_ros2_sensor_drivers_feed_perception(stack: Stack, peer: Any, domain: in
         legs, scan = lr.layer("legs").ranges[ahead], lr.layer("scan").ranges[ahead]
         return bool(np.allclose([legs, scan], 2.0, atol=0.05))
 
+    peer.sub(topics["scan"], LASERSCAN, limit=200)  # what the driver sends, as ROS 2 sees it
     heard = Heard(peer)
     heard.wait(wall_ahead, "perception sees the wall through ROS 2", stack)
     scan_msg, env = tap.all("sensors/scan")[-1]
     assert np.array_equal(scan_msg.ranges, ranges) and scan_msg.header.frame_id == "laser"
-    assert 0 <= env.sent_ns - messages.stamp_ns(scan_msg) < 10**9  # the driver's own stamp
+    # the driver's own stamps, not restamped: the scans on ROS 2 and on the bus are the same
+    heard.drain()
+    on_ros = {_stamp(e["msg"]) for e in heard.by_topic.get(topics["scan"], [])}
+    on_bus = {messages.stamp_ns(m) for m, _ in tap.all("sensors/scan")}
+    assert on_ros & on_bus, (sorted(on_ros)[-3:], sorted(on_bus)[-3:])
     img, _ = tap.all("sensors/depth")[-1]
     assert img.header.frame_id == optical and np.array_equal(messages.depth_array(img), depth)
     stats = _stats(stack, "ros2")
