@@ -111,6 +111,14 @@ def test_each_layer_is_a_laserscan_with_its_beams_at_the_bin_centres() -> None:
     assert (legs.header.stamp.sec, legs.header.frame_id) == (10**9, "base_link")
 
 
+def test_layer_names_become_ros_name_tokens() -> None:
+    from services.ros2.core import ros_token
+
+    assert [ros_token(n) for n in ("legs", "upper-body", "2d", "")] == [
+        "legs", "upper_body", "_2d", "_"
+    ]  # fmt: skip
+
+
 def test_field_markers_are_the_ellipses_as_cylinders_in_the_papers_colours() -> None:
     # legs_field: a 0.5, b 0.4, e 0.6, a_out 1.0, b_out 0.5, e_out 0.8, z [0, 0.45];
     # each quadrant: F 0.5, obstacle at 1.0 m, bearing 0.1 rad, r_in 0.8, r_out 1.4

@@ -41,6 +41,7 @@ from services.ros2.core import (
     command_twist,
     field_markers,
     layer_scans,
+    ros_token,
     to_cdr,
     twist_msg,
 )
@@ -145,7 +146,7 @@ class ToRos:
         elif t == "perception/layers" and self.show_layers:
             scans = None
             for lr in r.msg.layers:
-                name = f"layers/{lr.name}"
+                name = f"layers/{ros_token(lr.name)}"
                 if name not in self.pubs:
                     self._pub(name, CONVERTED["perception/layers"])
                 if self.pubs[name].get_subscription_count() > 0:

@@ -98,6 +98,12 @@ def layer_scans(layers: Any, range_max: float) -> list[tuple[str, Any]]:
     return out
 
 
+def ros_token(name: str) -> str:
+    """A layer's name as one ROS 2 name token ("upper-body" -> "upper_body", "2d" -> "_2d")."""
+    token = re.sub(r"[^A-Za-z0-9_]", "_", name) or "_"
+    return f"_{token}" if token[0].isdigit() else token
+
+
 def _rgba(name: str, alpha: float) -> Any:
     r, g, b = layer_colour(name)
     return messages.new("std_msgs/msg/ColorRGBA", r=r / 255, g=g / 255, b=b / 255, a=alpha)
