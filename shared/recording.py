@@ -134,8 +134,9 @@ def restamp(topic: str, payload: bytes, log_ns: int, now_ns: int) -> bytes:
 def select_topics(patterns: Iterable[str] | None) -> tuple[str, ...]:
     """Topics named by comma-separated names or globs ("sensors/*,joystick").
 
-    None or nothing gives DEFAULT_TOPICS; a pattern that names no forcefield topic is a
-    ValueError that lists the known ones.
+    None or nothing gives DEFAULT_TOPICS (the first depth camera only: a further camera's
+    topics, sensors/depth/<name> and sensors/camera_info/<name>, are named in full); a
+    pattern that names no forcefield topic is a ValueError that lists the known ones.
     """
     items = [p.strip() for spec in (patterns or ()) for p in spec.split(",") if p.strip()]
     if not items:
@@ -143,6 +144,8 @@ def select_topics(patterns: Iterable[str] | None) -> tuple[str, ...]:
     out: list[str] = []
     for pat in items:
         hits = [t for t in messages.TOPICS if fnmatch.fnmatchcase(t, pat.lstrip("/"))]
+        if not hits and messages.known_topic(pat.lstrip("/")):
+            hits = [pat.lstrip("/")]  # a further camera's topic: sensors/depth/<name>
         if not hits:
             raise ValueError(f"--topics {pat}: no such topic (known: {', '.join(messages.TOPICS)})")
         out += [t for t in hits if t not in out]

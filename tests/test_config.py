@@ -125,3 +125,42 @@ def test_params_update_is_atomic_and_typed() -> None:
         p.update({"enabled": 1})
     with pytest.raises(ConfigError, match="bogus: unknown parameter"):
         p.update({"bogus": 1})
+
+
+def test_several_depth_cameras_load_in_order_with_their_masts() -> None:
+    wide = load_chair(DEFAULT_CHAIR.parent / "wide-view.yaml")
+    assert [c.name for c in wide.cameras] == ["head", "left", "right"]
+    assert wide.depth is wide.cameras[0] and wide.depth.mast is not None
+    assert wide.depth.mast.z_max < wide.depth.mount.xyz[2]  # under the camera
+    assert load_chair().depth.name == "depth"  # a single mapping keeps the old name
+
+
+def test_bad_camera_entries_name_the_camera_and_the_key() -> None:
+    cams = copy.deepcopy(RAW["sensors"]["depth"])
+    two = [cams, dict(cams, name="depth")]
+    with pytest.raises(ConfigError, match=r"sensors.depth: duplicate camera names"):
+        parse_chair(_with("sensors.depth", two), "test.yaml")
+    with pytest.raises(ConfigError, match=r"sensors.depth\[1\].name: expected a name"):
+        parse_chair(_with("sensors.depth", [cams, dict(cams, name="a/b")]), "test.yaml")
+    with pytest.raises(ConfigError, match=r"sensors.depth\[1\].range: low"):
+        parse_chair(_with("sensors.depth", [cams, dict(cams, name="b", range=[3, 1])]), "test.yaml")
+    with pytest.raises(ConfigError, match=r"sensors.depth.mast: unknown key 'height'"):
+        parse_chair(_with("sensors.depth.mast", {"radius": 0.02, "height": 1}), "test.yaml")
+    with pytest.raises(ConfigError, match=r"sensors.depth.mast.radius: must be > 0"):
+        parse_chair(_with("sensors.depth.mast", {"radius": 0, "z": [0.4, 1.6]}), "test.yaml")
+    with pytest.raises(ConfigError, match=r"sensors.depth: an empty list"):
+        parse_chair(_with("sensors.depth", []), "test.yaml")
+
+
+def test_odometry_noise_is_bounded_and_zero_by_default() -> None:
+    raw = copy.deepcopy(RAW)
+    del raw["odometry"]
+    assert parse_chair(raw, "test.yaml").odometry.exact
+    with pytest.raises(ConfigError, match=r"odometry: unknown key 'drift'"):
+        parse_chair(_with("odometry.drift", 0.1), "test.yaml")
+    with pytest.raises(ConfigError, match=r"odometry.slip: must be in \[0, 1\]"):
+        parse_chair(_with("odometry.slip", 1.5), "test.yaml")
+    with pytest.raises(ConfigError, match=r"odometry.noise_sigma: must be >= 0"):
+        parse_chair(_with("odometry.noise_sigma", -0.1), "test.yaml")
+    with pytest.raises(ConfigError, match=r"odometry: scale_sigma must be <= 0.2"):
+        parse_chair(_with("odometry.scale_sigma", 0.5), "test.yaml")

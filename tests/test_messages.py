@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 
@@ -113,7 +114,9 @@ def layers(draw):
     ):
         r = np.array(draw(st.lists(rng_vals, min_size=n, max_size=n)), np.float32)
         fd = draw(st.one_of(st.none(), st.just(np.zeros(n, np.float32))))
-        out.append(LayerRanges(name, 0.0, 0.5, r, fd))
+        seen = draw(st.one_of(st.none(), st.lists(rng_vals, min_size=n, max_size=n)))
+        seen = None if seen is None else np.array(seen, np.float32)
+        out.append(LayerRanges(name, 0.0, 0.5, r, fd, seen, None if seen is None else seen * 2))
     return messages.layers_msg(LayeredRanges(draw(stamps), -math.pi, 2 * math.pi / n, tuple(out)))
 
 
@@ -261,6 +264,49 @@ def test_values_no_consumer_may_act_on_are_rejected() -> None:
     cmd = messages.wheel_demand_msg(1, np.inf, 0.0, "drive")
     with pytest.raises(DecodeError, match="wheel demand"):
         messages.decode("motor/command", messages.encode("motor/command", cmd))
+
+
+def test_layers_seen_ranges_round_trip_and_are_checked() -> None:
+    n = 36
+    r = np.full(n, np.inf, np.float32)
+    seen_from, seen_to = np.full(n, 0.8, np.float32), np.full(n, 3.0, np.float32)
+    seen_from[:4] = seen_to[:4] = np.nan  # not seen at all
+    lr = LayeredRanges(
+        5, -math.pi, 2 * math.pi / n, (LayerRanges("legs", 0, 0.45, r, None, seen_from, seen_to),)
+    )
+    back = messages.layered_ranges(
+        messages.decode(
+            "perception/layers", messages.encode("perception/layers", messages.layers_msg(lr))
+        )
+    )
+    np.testing.assert_array_equal(back.layers[0].seen_from, seen_from)
+    np.testing.assert_array_equal(back.layers[0].seen_to, seen_to)
+    # an older producer without them: empty on the wire, None here
+    old = dataclasses.replace(lr, layers=(LayerRanges("legs", 0, 0.45, r),))
+    back = messages.layered_ranges(
+        messages.decode(
+            "perception/layers", messages.encode("perception/layers", messages.layers_msg(old))
+        )
+    )
+    assert back.layers[0].seen_from is None and back.layers[0].seen_to is None
+    for bad, why in (
+        (LayerRanges("legs", 0, 0.45, r, None, seen_from[:5], seen_to), "bin count"),
+        (LayerRanges("legs", 0, 0.45, r, None, -seen_from, seen_to), "negative"),
+    ):
+        msg = messages.layers_msg(dataclasses.replace(lr, layers=(bad,)))
+        with pytest.raises(DecodeError, match=why):
+            messages.decode("perception/layers", messages.encode("perception/layers", msg))
+
+
+def test_further_cameras_have_their_own_topics() -> None:
+    assert messages.depth_topics(0, "head") == ("sensors/depth", "sensors/camera_info")
+    assert messages.depth_topics(2, "right") == ("sensors/depth/right", "sensors/camera_info/right")
+    assert messages.msg_type("sensors/depth/right") == "sensor_msgs/msg/Image"
+    assert messages.msg_type("sensors/camera_info/right") == "sensor_msgs/msg/CameraInfo"
+    for topic in ("sensors/depth/", "sensors/depth/a/b", "sensors/depthx"):
+        assert not messages.known_topic(topic)
+    with pytest.raises(messages.UnknownTopic, match="sensors/depth/<camera>"):
+        messages.msg_type("sensors/depth/")
 
 
 def test_envelope_round_trip_and_rejects_wrong_sizes() -> None:

@@ -23,7 +23,10 @@ from services.perception.core import (
     depth_to_points,
     scan_to_points,
 )
-from shared.config import Mount, load_chair
+from services.sim.raycast import sensor_rig
+from shared.config import DEPLOY_DIR, Mount, load_chair
+from shared.scenario import parse_scenario
+from shared.types import Pose2D
 
 CHAIR = load_chair()
 CAM = CameraModel.from_profile(CHAIR.depth)
@@ -377,3 +380,74 @@ def test_fuzz_random_frames_give_only_valid_values(depth, scan, despeckle, downs
     again = Perception(chair).process(metres, SMALL, scan_in, 7)
     for a, b in zip(out.layers, again.layers, strict=True):
         np.testing.assert_array_equal(a.ranges, b.ranges)
+
+
+# ------------------------------------------------------ the chair in its own sensors' view
+ROOM = parse_scenario(
+    {
+        "world": {"size": [6.0, 6.0], "walls": True},  # inner faces 3 m from the centre
+        "start": [3.0, 0.0, 0.0],
+        "route": [[3.0, 0.0], [4.0, 0.0]],
+        "goal": {"center": [4.0, 0.0], "radius": 0.3},
+    },
+    "room",
+)
+WIDE = DEPLOY_DIR / "chairs" / "wide-view.yaml"
+
+
+def _room_frames(chair, yaw: float, seed: int = 3):  # noqa: ANN001, ANN202
+    """Perception of sim frames (the chair rendered in them, noisy) in ROOM, and the sources."""
+    rig = sensor_rig(ROOM, chair, scale=0.25)
+    p = Perception(chair)
+    rng = np.random.default_rng(seed)
+    pose = Pose2D(3.0, 0.0, yaw)
+    sources = []
+    for r in rig:
+        src = p.depth_source(CameraModel.from_profile(r.camera), r.camera.name)
+        src.update(r.depth_mm(pose, rng), 1)
+        sources.append(src)
+    lc = chair.lidar
+    a0, inc, _ = rig[0].scan_angles()
+    scan = p.scan_source()
+    ranges = rig[0].scan(pose, rng)
+    scan.update(ScanInput(ranges, a0, inc, lc.range_min, lc.range_max, lc.mount), 1)
+    return p.fuse([*sources, scan]), rig, ranges
+
+
+@pytest.mark.parametrize("chair_file", [None, WIDE], ids=["default", "wide-view"])
+def test_an_empty_room_with_the_chair_in_view_gives_only_its_walls(chair_file) -> None:  # noqa: ANN001
+    # The sim renders the chair into every frame; the self-filter removes all of it: what
+    # is left are the walls, no nearer than their nearest point in each bin (3 m / cos).
+    chair = load_chair(chair_file)
+    for yaw in (0.0, 0.7, 2.5):
+        out, rig, scan = _room_frames(chair, yaw)
+        # the chair really is in view: LIDAR returns off the base, camera pixels on it
+        assert np.sum(np.isfinite(scan) & (scan < 0.35)) > 50
+        b = EDGES_LO[:, None] + yaw + np.linspace(0.0, INC, 9)[None, :]  # world bearings
+        with np.errstate(divide="ignore"):
+            wall = np.minimum(3.0 / np.abs(np.cos(b)), 3.0 / np.abs(np.sin(b))).min(axis=1)
+        for lr in out.layers:
+            hit = np.isfinite(lr.ranges)
+            # less the noise: the LIDAR's 1 cm sd, the camera's 1.5-2 mm at 1 m, times Z^2
+            tol = 0.03 + 0.005 * wall[hit] ** 2
+            assert np.all(lr.ranges[hit] >= wall[hit] - tol), (lr.name, yaw)
+    wide = [r.self_inverse_depth for r in rig if r.self_inverse_depth is not None]
+    if chair_file is not None:  # the wide view's head camera sees the user at 0.3-1 m
+        z = 1.0 / wide[0][wide[0] > 0.0]
+        assert np.mean((z >= 0.3) & (z <= 3.0)) > 0.9
+
+
+def test_what_perception_sees_matches_the_coverage_oracle() -> None:
+    # Degrees of bearing each layer is seen at 1 and 2 m (bins with seen_from <= R <=
+    # seen_to), from sim frames in a walled room, beside `forcefield coverage`'s oracle
+    # (shared/visibility.py): two computations of the same self-occlusion agree.
+    from tools.coverage import coverage
+
+    out, _, _ = _room_frames(CHAIR, 0.0)
+    oracle = coverage(CHAIR)["layers"]
+    print("\nfield of view left with the chair in view (deg, perception / oracle):")
+    for lr in out.layers[:-1]:
+        for r in (1.0, 2.0):
+            seen = int(np.sum((lr.seen_from <= r) & (lr.seen_to >= r))) * 360 // BINS
+            print(f"  {lr.name:5s} at {r:g} m: {seen:3d} / {oracle[lr.name][f'{r:.1f}']:.0f}")
+            assert abs(seen - oracle[lr.name][f"{r:.1f}"]) <= 6, (lr.name, r)

@@ -186,14 +186,15 @@ def _stop_all(s: Stack, *names: str) -> None:
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """~6 s of the desk approach, driven by the proficient virtual driver, assisted."""
+    """~6 s of the doorway, driven by the proficient virtual driver, assisted (the LIDAR sees
+    the door frame: the field acts; the desk top is hidden from the default chair)."""
     tmp = tmp_path_factory.mktemp("drive")
     out = tmp / "drive.mcap"
     s = Stack(tmp)
     try:
         s.start("router")
         s.start("record", "--out", str(out))
-        s.start("sim", "--set", "depth_scale=0.5", "--set", "scenario=desk-approach")
+        s.start("sim", "--set", "depth_scale=0.5", "--set", "scenario=doorway")
         s.start("perception")
         s.start("arbiter")
         s.start("motor")

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import yaml
 
-from services.sensors.__main__ import device_config
-from services.sensors.depthcam import save_frames
+from services.sensors.__main__ import camera_of, device_config
+from services.sensors.depthcam import DepthDevice, save_frames
 from services.sim.raycast import Raycaster
 from shared import messages
 from shared.config import DEPLOY_DIR, ConfigError, load_chair
@@ -47,9 +47,9 @@ def test_chair_stack_runs_sensors_and_the_serial_bridge() -> None:
     assert specs["motor"] == ("--set", "output=serial:/dev/forcefield-bridge-motor")
     assert specs["joystick"] == ("--set", "source=serial:/dev/forcefield-bridge-joystick")
     assert specs["arbiter"] == ("--set", "mode=dlaff3d")
-    lidar, depth = device_config({"devices": str(DEPLOY_DIR.parent / cfg)})
+    lidar, [depth] = device_config({"devices": str(DEPLOY_DIR.parent / cfg)})
     assert lidar is not None and lidar.port == "/dev/forcefield-lidar"
-    assert depth is not None and (depth.driver, depth.device) == ("v4l2", "/dev/forcefield-depth")
+    assert (depth.driver, depth.device) == ("v4l2", "/dev/forcefield-depth")
     assert depth.fourcc == "Z16 "
     with_all = {
         s.name
@@ -65,13 +65,30 @@ def test_device_config_overrides_and_off(tmp_path: Path) -> None:
     f.write_text(yaml.safe_dump({"lidar": {"port": "/dev/a"}, "depth": {"driver": "file",
                                  "device": "x.npy"}}))  # fmt: skip
     lidar, depth = device_config({"devices": str(f), "lidar": "off"})
-    assert lidar is None and depth is not None and depth.device == "x.npy"
+    assert lidar is None and [d.device for d in depth] == ["x.npy"]
     lidar, depth = device_config({"devices": str(f), "lidar": {"port": "/dev/b"}, "depth": False})
-    assert lidar is not None and lidar.port == "/dev/b" and depth is None
+    assert lidar is not None and lidar.port == "/dev/b" and depth == []
     with pytest.raises(ConfigError, match="neither"):
         device_config({"lidar": None, "depth": "off"})
     with pytest.raises(ConfigError, match="port"):
         device_config({"lidar": {"baud": 9600}})
+
+
+def test_several_depth_devices_pair_with_the_profile_cameras() -> None:
+    wide = load_chair(DEPLOY_DIR / "chairs" / "wide-view.yaml")  # cameras head, left, right
+    dev = {"driver": "file", "device": "x.npy"}
+    _, depth = device_config({"lidar": "off", "depth": [dev, dict(dev, camera="right")]})
+    assert [(k, d.camera) for k, d in camera_of(wide, depth)] == [(0, ""), (2, "right")]
+    with pytest.raises(
+        ConfigError, match=r"depth\[1\].camera: 'rear' is not a camera .* head, left"
+    ):
+        camera_of(wide, [depth[0], DepthDevice(camera="rear")])
+    with pytest.raises(ConfigError, match=r"depth\[1\]: a second device for camera 'head'"):
+        camera_of(wide, [depth[0], DepthDevice(camera="head")])
+    with pytest.raises(ConfigError, match=r"depth\[1\]: the chair profile .* has 1 depth"):
+        camera_of(load_chair(), [depth[0], depth[0]])
+    with pytest.raises(ConfigError, match=r"depth\[0\].camera: expected a name"):
+        device_config({"lidar": "off", "depth": [dict(dev, camera=3)]})
 
 
 # --- the process ---------------------------------------------------------------------------

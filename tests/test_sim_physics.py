@@ -17,14 +17,15 @@ from services.sim.events import (
     bands_overlap,
     classify_where,
 )
-from services.sim.physics import MotorModel, SimWorld, ramp_toward
-from shared.config import load_chair
+from services.sim.physics import Encoders, MotorModel, SimWorld, ramp_toward
+from shared.config import OdometryProfile, load_chair
 from shared.geometry import polygon_distance, transform_points
 from shared.scenario import Goal, load_scenario, parse_scenario
 from shared.types import CollisionEvent, Pose2D, WheelDemand
 from shared.visibility import OCCLUDED, OUTSIDE, SEEN, Sight
 
 CHAIR = load_chair()  # track W = 0.54, accel 1.0, decel 2.0, motor_lag 0.08
+EXACT = dataclasses.replace(CHAIR, odometry=OdometryProfile())  # encoders without error
 FAR_GOAL = Goal((0.5, 1.5), 0.1)
 
 
@@ -79,13 +80,14 @@ def test_straight_drive_distance_by_hand() -> None:
     # covered 0.5 m, then 2 s at 1.0 m/s: 2.0 m; 2.5 m for the ramped demand. The lag
     # (tau dy/dt = u - y) gives integral(y) = integral(u) - tau (y(T) - y(0)) = 2.5 - 0.08.
     # So f1 moves 2.42 m; the speed has settled to 1.0.
-    w = SimWorld(open_world(), CHAIR)
+    w = SimWorld(open_world(), EXACT)
     drive(w, 3.0, 1.0, 1.0)
     assert w.pose.x - 1.0 == pytest.approx(2.42, abs=0.005)
     assert w.pose.y == pytest.approx(0.0, abs=1e-9) and w.pose.yaw == pytest.approx(0.0)
     assert w.motion.v == pytest.approx(1.0, abs=1e-3)
     assert w.wheel_speeds.left == pytest.approx(1.0, abs=1e-3)
-    assert w.odometry.x == pytest.approx(w.pose.x, abs=1e-9)
+    assert w.odometry.x == pytest.approx(w.pose.x, abs=1e-9)  # zero drift: exact odometry
+    assert w.odometry_motion.v == pytest.approx(w.motion.v, abs=1e-9)
     # stopping: decel 2.0 from 1.0 takes 0.5 s and 0.25 m, the lag adds tau * 1.0 = 0.08 m
     x0 = w.pose.x
     drive(w, 2.0, 0.0, 0.0)
@@ -93,9 +95,62 @@ def test_straight_drive_distance_by_hand() -> None:
     assert abs(w.motion.v) < 1e-6
 
 
+# ------------------------------------------------------------------ odometry
+def test_wheel_radius_errors_scale_the_odometry_by_hand() -> None:
+    # Only a radius error per wheel: read = (1 + k) * rolling. Driving straight at v, the
+    # odometry's speed is v (2 + k_l + k_r) / 2 and its turn rate v (k_r - k_l) / W (eqs
+    # 1-4), with k drawn once per run from the seed.
+    odo = OdometryProfile(scale_sigma=0.01)
+    w = SimWorld(open_world(), dataclasses.replace(CHAIR, odometry=odo), seed=4)
+    e = w.encoders
+    assert e is not None and e.scale_left != e.scale_right
+    drive(w, 3.0, 1.0, 1.0)
+    v, track = w.motion.v, CHAIR.drive.track
+    assert w.odometry_motion.v == pytest.approx(v * (e.scale_left + e.scale_right) / 2, rel=1e-9)
+    assert w.odometry_motion.w == pytest.approx(
+        v * (e.scale_right - e.scale_left) / track, rel=1e-6
+    )
+    assert w.pose.yaw == pytest.approx(0.0, abs=1e-9)  # the truth goes straight
+    assert w.odometry.yaw != pytest.approx(0.0, abs=1e-4)  # the odometry thinks it turned
+    same = SimWorld(open_world(), dataclasses.replace(CHAIR, odometry=odo), seed=4)
+    assert same.encoders.scale_left == e.scale_left  # seeded
+
+
+def test_wheel_speed_noise_is_seeded_correlated_and_of_the_stated_size() -> None:
+    # A first-order Gauss-Markov noise: stationary sd = noise_sigma, lag-one correlation
+    # exp(-h / tau) whatever the step h.
+    prof = OdometryProfile(noise_sigma=0.05, noise_tau=0.2)
+    one = WheelDemand(1.0, 1.0)
+    for h in (0.005, 0.02):
+        enc = Encoders(prof, np.random.default_rng(9))
+        reads = np.array([enc.read(one, one, h)[0] for _ in range(int(600 / h**0.5))])
+        n = reads - 1.0
+        assert np.std(n) == pytest.approx(0.05, rel=0.2)
+        assert np.corrcoef(n[:-1], n[1:])[0, 1] == pytest.approx(math.exp(-h / 0.2), abs=0.03)
+    a = Encoders(prof, np.random.default_rng(1)).read(one, one, 0.005)
+    b = Encoders(prof, np.random.default_rng(1)).read(one, one, 0.005)
+    assert a == b
+
+
+def test_a_wheel_spinning_against_a_wall_drifts_the_odometry_not_the_truth() -> None:
+    # Pinned against the east wall (face x = 6) the chair stops; the motors keep turning at
+    # the demand, and with slip 0.5 the encoders read half of it: the odometry runs on at
+    # about 0.5 m/s. The truth, sim/truth and the scoring, stays at the wall.
+    odo = OdometryProfile(slip=0.5)
+    w = SimWorld(
+        open_world(size=(6.0, 4.0), start=(4.7, 0.0, 0.0)), dataclasses.replace(CHAIR, odometry=odo)
+    )
+    drive(w, 2.0, 1.0, 1.0)
+    x_true, x_odo = w.pose.x, w.odometry.x
+    drive(w, 2.0, 1.0, 1.0)
+    assert w.pose.x - x_true == pytest.approx(0.0, abs=0.005)
+    assert w.odometry.x - x_odo == pytest.approx(2.0 * 0.5 * w.motor_speeds.left, rel=0.1)
+    assert w.odometry_motion.v == pytest.approx(0.5, rel=0.1) and abs(w.motion.v) < 0.01
+
+
 def test_turn_on_the_spot_rate_is_wheel_difference_over_track() -> None:
     # v_r = +0.27, v_l = -0.27: w = (v_r - v_l) / W = 0.54 / 0.54 = 1.0 rad/s, v = 0
-    w = SimWorld(open_world(start=(6.0, 0.0, 0.0)), CHAIR)
+    w = SimWorld(open_world(start=(6.0, 0.0, 0.0)), EXACT)
     drive(w, 1.0, -0.27, 0.27)  # ramp 0.27 s, then the lag settles
     assert w.motion.w == pytest.approx(1.0, abs=1e-3)
     assert abs(w.motion.v) < 1e-6
@@ -219,6 +274,30 @@ def test_where_and_in_view_of_a_rear_collision() -> None:
     assert [(c.layer, c.obstacle, c.where, c.in_view) for c in cols][:1] == [
         ("legs", "wall-west", "rear", False)
     ]
+
+
+def test_in_view_needs_a_clear_line_of_sight() -> None:
+    # The chair at (1, 0) facing +x. A contact at the base's side, body (0.45, 0.31): in
+    # the LIDAR's fov (118.7 deg off its axis, 0.35 m away), but the beam to it crosses the
+    # base's front face x = 0.55 at y = 0.31 * 0.07 / 0.17 = 0.128: the chair hides it; the
+    # camera's frustum does not reach that low there (57 deg down, > 51.5). Out of view.
+    # Ahead of the base, at (0.70, 0.20), the beam is clear: in view.
+    posts = [
+        {"name": "side", "circle": {"center": [1.45, 0.36], "radius": 0.05}, "z": [0.0, 1.0]},
+        {"name": "ahead", "circle": {"center": [1.70, 0.25], "radius": 0.05}, "z": [0.0, 1.0]},
+    ]
+    mon = RunMonitor(open_world(obstacles=posts), CHAIR)
+    pose = Pose2D(1.0, 0.0, 0.0)
+    side = mon.contact_begin(1.0, "legs", "side", (1.45, 0.31), pose)
+    ahead = mon.contact_begin(1.0, "legs", "ahead", (1.70, 0.20), pose)
+    assert (side.where, side.in_view) == ("side", False)
+    assert ahead.in_view
+    # and a third post between the LIDAR and the second contact hides it from the world
+    posts.append(
+        {"name": "screen", "box": {"center": [1.66, 0.10], "size": [0.02, 0.05]}, "z": [0.0, 1.0]}
+    )
+    hidden = RunMonitor(open_world(obstacles=posts), CHAIR)
+    assert not hidden.contact_begin(1.0, "legs", "ahead", (1.70, 0.20), pose).in_view
 
 
 def test_goal_completes_the_run_once_the_chair_rests_in_it() -> None:

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from shared.config import load_chair
+from shared.config import DEPLOY_DIR, load_chair
 from shared.scenario import load_scenario
 from tests.procs import forcefield
 from tools.bustrial import run_bus_trial
@@ -25,6 +25,16 @@ def test_lockstep_is_deterministic_for_a_seed_and_seeds_differ() -> None:
     c = _run("doorway", "novice", "dlaff3d", 6)
     assert a == b
     assert a["path"] != c["path"]
+
+
+def test_three_cameras_in_lockstep_are_deterministic_and_all_used() -> None:
+    # deploy/chairs/wide-view.yaml: three cameras rendered and fused every frame
+    wide = load_chair(DEPLOY_DIR / "chairs" / "wide-view.yaml")
+    spec = TrialSpec(load_scenario("desk-approach"), wide, "proficient", "dlaff3d", 1)
+    a, b = run_trial(spec), run_trial(spec)
+    assert a.as_run() == b.as_run()
+    assert abs(a.frames - 3 * a.sim_time_s * 30.0) <= 3  # 30 Hz each
+    assert a.as_run()["path"] != _run("desk-approach", "proficient", "dlaff3d", 1)["path"]
 
 
 def test_desk_top_hidden_by_the_user_is_hit_in_every_mode() -> None:

@@ -114,7 +114,7 @@ def coverage(chair: ChairProfile) -> dict[str, Any]:
 
         def deg(c: np.ndarray, what: int) -> dict[str, float]:
             return {
-                f"{r:g}": round(float((c[i] == what).sum() * STEP_DEG), 1)
+                f"{r:.1f}": round(float((c[i] == what).sum() * STEP_DEG), 1)
                 for i, r in enumerate(RADII)
             }
 

@@ -43,6 +43,7 @@ SELF_MARGIN = 0.02  # m: a return this close to one of the chair's solids is the
 NEAR_GAP = 0.05  # m: +inf needs the band seen from no further than this beyond the chair
 VIS_COLUMNS = 80  # visibility rays across a depth image (0.7 deg apart at 57 deg), edges included
 VIS_ROWS = 60  # and down it (0.7 deg apart at 43 deg)
+PAIR_BUDGET = 16000  # (ray, band, bin) crossings per camera; sparser rays past it
 OUTLINE_SAMPLES = 8  # bearings per bin sampled for the chair's outline
 
 
@@ -221,6 +222,9 @@ class _Footprint:
         # its edges as float32 columns (x1, y1, x2, y2, dx/dy, 1/|e|^2), (6, E)
         self.edges = np.array(edges, dtype=np.float32).T.copy()
         self.radius = max(math.hypot(px, py) for px, py in pts) + self.margin
+        xs, ys = [q[0] for q in pts], [q[1] for q in pts]
+        m = self.margin
+        self.box = (min(xs) - m, max(xs) + m, min(ys) - m, max(ys) + m)
 
     def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Inside the polygon (crossing number) or within `margin` of its outline."""
@@ -271,7 +275,10 @@ class SelfFilter:
         xn, yn, zn = x[near], y[near], z[near]
         hit = np.zeros(near.size, dtype=bool)
         for fp, z0, z1 in self._polys:
-            sel = np.flatnonzero(~hit & (zn >= z0) & (zn <= z1))
+            x0, x1, y0, y1 = fp.box
+            sel = np.flatnonzero(
+                ~hit & (zn >= z0) & (zn <= z1) & (xn >= x0) & (xn <= x1) & (yn >= y0) & (yn <= y1)
+            )
             if sel.size:
                 hit[sel] = fp.contains(xn[sel], yn[sel])
         for cx, cy, rr, z0, z1 in self._circles:
@@ -511,22 +518,28 @@ class DepthSource:
             cam, p = self.camera, self._p.params
             n = max(1, int(p.downsample))
             hk, wk = -(-cam.height // n), -(-cam.width // n)
-            rows = np.unique(np.rint(np.linspace(0, hk - 1, min(hk, VIS_ROWS))).astype(int))
-            cols = np.unique(np.rint(np.linspace(0, wk - 1, min(wk, VIS_COLUMNS))).astype(int))
-            vis = (rows[:, None] * wk + cols[None, :]).ravel()
             dx, dy, dz = cam.rays(n)
-            dirs = np.stack([dx[vis], dy[vis], dz[vis]], axis=1)
             nl = len(self._p.layers)
-            self._bands = RayBands(
-                cam.mount.xyz,
-                dirs,
-                cam.range_max,
-                self._p.bands[:nl],
-                self._p.outline[:nl],
-                p.max_range,
-                self._p.chair_hit(cam.mount.xyz, dirs),
-            )
-            self._vis = vis
+            n_rows, n_cols = VIS_ROWS, VIS_COLUMNS
+            while True:
+                rows = np.unique(np.rint(np.linspace(0, hk - 1, min(hk, n_rows))).astype(int))
+                cols = np.unique(np.rint(np.linspace(0, wk - 1, min(wk, n_cols))).astype(int))
+                vis = (rows[:, None] * wk + cols[None, :]).ravel()
+                dirs = np.stack([dx[vis], dy[vis], dz[vis]], axis=1)
+                bands = RayBands(
+                    cam.mount.xyz,
+                    dirs,
+                    cam.range_max,
+                    self._p.bands[:nl],
+                    self._p.outline[:nl],
+                    p.max_range,
+                    self._p.chair_hit(cam.mount.xyz, dirs),
+                )
+                # a camera beside f1 sweeps many bins per ray: fewer rays say as much
+                if bands.pairs <= PAIR_BUDGET or n_cols <= 20:
+                    break
+                n_rows, n_cols = int(n_rows * 0.75), int(n_cols * 0.75)
+            self._bands, self._vis = bands, vis
         assert self._vis is not None
         return self._bands, self._vis
 
@@ -778,7 +791,9 @@ class Perception:
         # chair itself; it saves compressing every array on the hot path.
         b = np.where(valid, _bins_of(x, y, nb), nb)
         # The chair itself (footrests, knees, the user's head) is not an obstacle.
-        b[self.self_filter.mask(x, y, z, np.where(valid, r, np.inf))] = nb
+        # (Below the floor clearance a return is floor, whoever's it is: not looked at.)
+        lifted = valid & (z >= p.floor_clearance - self.self_filter.margin)
+        b[self.self_filter.mask(x, y, z, np.where(lifted, r, np.inf))] = nb
         # What the camera saw: each visibility ray up to its return; no return, nothing.
         vv = valid[vis]
         near, far = bands.observe(np.where(vv, d[vis], np.float32(-1.0)))

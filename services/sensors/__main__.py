@@ -3,12 +3,15 @@
 Publishes what the sim publishes, so perception and everything after it run unchanged:
 `sensors/scan` (LaserScan, one per LIDAR revolution, on the chair profile's grid unless
 the devices profile sets fov_deg/step_deg), `sensors/depth` (16UC1 mm) and
-`sensors/camera_info`. The devices come from a devices profile
-(`--config deploy/devices/chair.yaml`, or `--set devices=<file>`) with a `lidar:` and a
-`depth:` entry; either may be `off`. Each device runs in its own thread and hands
-finished messages to this thread, which publishes them and answers the bus. A device
-that is unplugged, stalls or streams garbage is reported and reopened; meanwhile its
-topic is silent, so perception's output goes stale and the arbiter stops the chair.
+`sensors/camera_info` for the chair's first depth camera, `sensors/depth/<name>` and
+`sensors/camera_info/<name>` for each further one. The devices come from a devices
+profile (`--config deploy/devices/chair.yaml`, or `--set devices=<file>`) with a
+`lidar:` and a `depth:` entry, the latter one device or a list of them (one per camera
+of the chair profile, in its order, or named by `camera:`); either may be `off`. Each
+device runs in its own thread and hands finished messages to this thread, which
+publishes them and answers the bus. A device that is unplugged, stalls or streams
+garbage is reported and reopened; meanwhile its topic is silent, so perception's output
+goes stale and the arbiter stops the chair.
 """
 
 from __future__ import annotations
@@ -50,8 +53,12 @@ def _off(v: Any) -> bool:
     return v is None or v is False or (isinstance(v, str) and v.lower() in ("off", "none", ""))
 
 
-def device_config(options: Mapping[str, Any]) -> tuple[LidarDevice | None, DepthDevice | None]:
-    """The lidar and depth entries: a `devices` file, overridden by `lidar`/`depth` keys."""
+def device_config(
+    options: Mapping[str, Any],
+) -> tuple[LidarDevice | None, list[DepthDevice]]:
+    """The lidar and depth entries: a `devices` file, overridden by `lidar`/`depth` keys.
+
+    `depth` is one device or a list of them; off gives an empty list."""
     merged: dict[str, Any] = {}
     source = "--config"
     if options.get("devices"):
@@ -63,20 +70,54 @@ def device_config(options: Mapping[str, Any]) -> tuple[LidarDevice | None, Depth
     for k in ("lidar", "depth"):
         if options.get(k) is not None:
             merged[k] = options[k]
-    out: list[Any] = []
-    for k, cls in (("lidar", LidarDevice), ("depth", DepthDevice)):
-        v = merged.get(k)
-        if _off(v):
-            out.append(None)
-        elif isinstance(v, Mapping):
-            out.append(cls.from_mapping(v, f"{source}: {k}"))
-        else:
-            raise ConfigError(f"{source}: {k}: expected a mapping or off, got {v!r}")
-    if out[0] is None and out[1] is None:
+    v = merged.get("lidar")
+    if _off(v):
+        lidar = None
+    elif isinstance(v, Mapping):
+        lidar = LidarDevice.from_mapping(v, f"{source}: lidar")
+    else:
+        raise ConfigError(f"{source}: lidar: expected a mapping or off, got {v!r}")
+    v = merged.get("depth")
+    if _off(v):
+        depths: list[DepthDevice] = []
+    elif isinstance(v, Mapping):
+        depths = [DepthDevice.from_mapping(v, f"{source}: depth")]
+    elif isinstance(v, list) and v and all(isinstance(d, Mapping) for d in v):
+        depths = [DepthDevice.from_mapping(d, f"{source}: depth[{i}]") for i, d in enumerate(v)]
+    else:
+        raise ConfigError(f"{source}: depth: expected a mapping, a list of them or off, got {v!r}")
+    if lidar is None and not depths:
         raise ConfigError(
             f"{source}: neither lidar nor depth is configured (see deploy/devices/chair.yaml)"
         )
-    return out[0], out[1]
+    return lidar, depths
+
+
+def camera_of(chair: ChairProfile, devices: list[DepthDevice]) -> list[tuple[int, DepthDevice]]:
+    """Each depth device with the index of the chair's camera it is: named by `camera`,
+    else by position. Errors name the device and the cameras the profile has."""
+    names = [c.name for c in chair.cameras]
+    out, seen = [], set()
+    for i, dev in enumerate(devices):
+        if dev.camera:
+            if dev.camera not in names:
+                raise ConfigError(
+                    f"depth[{i}].camera: {dev.camera!r} is not a camera of the chair profile"
+                    f" {chair.source} (its cameras: {', '.join(names)})"
+                )
+            k = names.index(dev.camera)
+        elif i < len(names):
+            k = i
+        else:
+            raise ConfigError(
+                f"depth[{i}]: the chair profile {chair.source} has {len(names)} depth"
+                f" camera(s) ({', '.join(names)}); name this one's with camera:"
+            )
+        if k in seen:
+            raise ConfigError(f"depth[{i}]: a second device for camera {names[k]!r}")
+        seen.add(k)
+        out.append((k, dev))
+    return out
 
 
 class Outbox:
@@ -143,12 +184,19 @@ def lidar_loop(
 
 
 def depth_loop(
-    ctx: ServiceContext, dev: DepthDevice, outbox: Outbox, report: Callable[[DepthSource], None]
+    ctx: ServiceContext,
+    dev: DepthDevice,
+    outbox: Outbox,
+    report: Callable[[DepthSource], None],
+    index: int = 0,
 ) -> None:
-    profile = ctx.chair.depth
+    """Camera `index` of the chair profile: its frames on its topics (messages.depth_topics)."""
+    profile = ctx.chair.cameras[index]
+    image_topic, info_topic = messages.depth_topics(index, profile.name)
+    frame_id = dev.frame_id or f"{profile.name}_optical"
     src = open_depth_source(dev, profile)
     report(src)
-    ctx.log.info("depth %s (%s)", src.name, dev.driver)
+    ctx.log.info("depth %s (%s): %s on %s", profile.name, dev.driver, src.name, image_topic)
     intr = None
     try:
         while not ctx.stopping:
@@ -167,28 +215,33 @@ def depth_loop(
                     intr.cx,
                     intr.cy,
                 )
-            img, info = depth_messages(frame, intr, dev.frame_id)
-            outbox.put(("sensors/depth", img), ("sensors/camera_info", info))
+            img, info = depth_messages(frame, intr, frame_id)
+            outbox.put((image_topic, img), (info_topic, info))
     finally:
         src.close()
 
 
 def serve(ctx: ServiceContext) -> None:
-    lidar, depth = device_config(ctx.options)
+    lidar, depths = device_config(ctx.options)
+    cams = camera_of(ctx.chair, depths)
     bus = ctx.bus
     outbox = Outbox()
-    pubs = {t: bus.publisher(t) for t in ("sensors/scan", "sensors/depth", "sensors/camera_info")}
+    topics = ["sensors/scan"] + [
+        t for k, _ in cams for t in messages.depth_topics(k, ctx.chair.cameras[k].name)
+    ]
+    pubs = {t: bus.publisher(t) for t in topics}
     devices: dict[str, Any] = {}
     errors: list[BaseException] = []
+    names = {k: "depth" if k == 0 else f"depth/{ctx.chair.cameras[k].name}" for k, _ in cams}
     bus.extra_stats = lambda: {
         "lidar": devices["lidar"].snapshot() if "lidar" in devices else None,
-        "depth": dict(devices["depth"].counters) if "depth" in devices else None,
+        **{n: dict(devices[n].counters) if n in devices else None for n in names.values()},
     }
 
-    def run(name: str, loop: Callable[..., None], dev: Any) -> threading.Thread:
+    def run(name: str, loop: Callable[..., None], dev: Any, *extra: Any) -> threading.Thread:
         def target() -> None:
             try:
-                loop(ctx, dev, outbox, lambda d: devices.__setitem__(name, d))
+                loop(ctx, dev, outbox, lambda d: devices.__setitem__(name, d), *extra)
             except BaseException as exc:  # noqa: BLE001 - reported on the service thread
                 errors.append(exc)
                 ctx.stop.set()
@@ -200,8 +253,8 @@ def serve(ctx: ServiceContext) -> None:
     threads = []
     if lidar is not None:
         threads.append(run("lidar", lidar_loop, lidar))
-    if depth is not None:
-        threads.append(run("depth", depth_loop, depth))
+    for k, dev in cams:
+        threads.append(run(names[k], depth_loop, dev, k))
     try:
         while not ctx.stopping:
             for topic, msg in outbox.take(0.02):

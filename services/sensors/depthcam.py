@@ -147,7 +147,8 @@ class DepthDevice:
     stale_s: float = 1.0
     reopen_interval: float = 0.5
     reopen_max: float = 5.0
-    frame_id: str = "depth_optical"
+    frame_id: str = ""  # "" = <camera>_optical
+    camera: str = ""  # the chair profile's camera it is ("" = by position)
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any], source: str = "depth") -> DepthDevice:
@@ -188,8 +189,12 @@ class DepthDevice:
             kw[name] = float(v)
         if "loop" in d:
             kw["loop"] = bool(d["loop"])
-        if "frame_id" in d:
-            kw["frame_id"] = str(d["frame_id"])
+        for name in ("frame_id", "camera"):
+            if name in d:
+                v = d[name]
+                if not isinstance(v, str) or not v:
+                    raise ConfigError(f"{source}.{name}: expected a name, got {v!r}")
+                kw[name] = v
         intr = d.get("intrinsics")
         if intr is not None:
             if not isinstance(intr, Mapping):

@@ -43,6 +43,7 @@ CHAIR = "world/chair"
 FOOTPRINT = "world/chair/footprint"
 FIELD = "world/chair/field"
 OBSTACLES = "world/chair/obstacles"
+SEEN = "world/chair/seen"  # per layer, where its band starts to be seen (seen_from)
 ACTING = "world/chair/acting"
 CAMERA = "world/chair/camera"
 DEPTH = "world/chair/camera/depth"
@@ -374,9 +375,19 @@ class Scene:
                 f"{OBSTACLES}/{lr.name}",
                 rr.Points3D(pts, colors=layer_colour(lr.name), radii=rr.Radius.ui_points(3.0)),
             )
+            if len(lr.seen_from) == n:  # nearer than these the layer's band was not seen
+                self._log(
+                    f"{SEEN}/{lr.name}",
+                    rr.Points3D(
+                        polar_points(lr.seen_from, bearings, z),
+                        colors=(*layer_colour(lr.name), 90),
+                        radii=rr.Radius.ui_points(1.5),
+                    ),
+                )
             names.add(lr.name)
         for gone in self._obstacle_layers - names:
             self._log(f"{OBSTACLES}/{gone}", rr.Clear(recursive=True))
+            self._log(f"{SEEN}/{gone}", rr.Clear(recursive=True))
         self._obstacle_layers = names
 
     def on_field(self, msg: Any) -> None:
