@@ -13,6 +13,9 @@ lidar:
   step_deg: 1.0           # published beams: the A1's node spacing (about 1 deg at 5.5 Hz);
                           # fov_deg (default: the chair profile's, 270) crops the full turn
   # range: [0.15, 12.0]   # published range_min/max (default: the chair profile's)
+# depth: one device, or a list of them for a chair profile with several cameras
+# (deploy/chairs/wide-view.yaml): one entry per camera, in the profile's order or named
+# with `camera: <name>`; each publishes on its camera's topics (docs/perception.md).
 depth:
   driver: v4l2            # v4l2 (OpenCV), realsense (needs pyrealsense2), file (recorded frames)
   device: /dev/forcefield-depth
