@@ -431,6 +431,17 @@ def test_an_empty_room_with_the_chair_in_view_gives_only_its_walls(chair_file) -
             # less the noise: the LIDAR's 1 cm sd, the camera's 1.5-2 mm at 1 m, times Z^2
             tol = 0.03 + 0.005 * wall[hit] ** 2
             assert np.all(lr.ranges[hit] >= wall[hit] - tol), (lr.name, yaw)
+    # the LIDAR's returns off the base carry 1 cm of noise: none of 200 scans may leak one
+    lc = chair.lidar
+    a0, inc, _ = rig[0].scan_angles()
+    p, rng = Perception(chair), np.random.default_rng(11)
+    src = p.scan_source()
+    for i in range(200):
+        ranges = rig[0].scan(Pose2D(3.0, 0.0, 0.0), rng)
+        src.update(ScanInput(ranges, a0, inc, lc.range_min, lc.range_max, lc.mount), i)
+        out = p.fuse([src])
+        near = [float(np.nanmin(lr.ranges)) for lr in (out.layer("legs"), out.layer("scan"))]
+        assert min(near) > 2.9, (i, near)  # the walls are 3 m away or more
     wide = [r.self_inverse_depth for r in rig if r.self_inverse_depth is not None]
     if chair_file is not None:  # the wide view's head camera sees the user at 0.3-1 m
         z = 1.0 / wide[0][wide[0] > 0.0]

@@ -54,7 +54,7 @@ class TrialResult:
     override: float  # mean |demand - command| per wheel over the run, / max_speed
     sim_time_s: float
     steps: int
-    frames: int
+    frames: int  # depth frames rendered, every camera counted
     counters: dict[str, int] = field(default_factory=dict)
     path: list[tuple[float, float, float]] = field(default_factory=list)  # x, y, yaw at 5 Hz
 

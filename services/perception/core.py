@@ -40,6 +40,7 @@ from shared.visibility import Solids
 SCAN_LAYER = "scan"
 SCAN_HALF_BAND = 0.05  # m either side of the LIDAR's height: the 2D method's slice
 SELF_MARGIN = 0.02  # m: a return this close to one of the chair's solids is the chair
+SELF_NOISE_SIGMAS = 4.0  # and along a LIDAR beam that meets the chair, this many noise sd more
 NEAR_GAP = 0.05  # m: +inf needs the band seen from no further than this beyond the chair
 VIS_COLUMNS = 80  # visibility rays across a depth image (0.7 deg apart at 57 deg), edges included
 VIS_ROWS = 60  # and down it (0.7 deg apart at 43 deg)
@@ -631,7 +632,9 @@ class ScanSource:
                 self._p.params.max_range,
                 chair[vis],
             )
-            margin = 2.0 * self._p.self_filter.margin  # chair_hit is already one margin past
+            # a return this close to where its beam meets the chair is the chair: the margin
+            # and four of the LIDAR's noise sigmas (chair_hit is already one margin past)
+            margin = 2.0 * self._p.self_filter.margin + SELF_NOISE_SIGMAS * self._p.lidar_sigma
             housing = [x for x in self._p.solids if contains(x, scan.mount.xyz)]
             leave = _leave(housing, scan.mount.xyz, dirs) + self._p.self_filter.margin
             self._fan = _Fan(
@@ -677,6 +680,7 @@ class Perception:
         ) + (self.scan_band,)
         self.solids = chair_solids(profile)
         self.self_filter = SelfFilter(self.solids, self_margin)
+        self.lidar_sigma = float(profile.lidar.noise_sigma)
         self.outline = np.stack(
             [chair_outline(self.solids, band, self.bins) for band in self.bands]
         )
