@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from services.arbiter.dlaff import LayerField, QuadrantObstacle
 from shared.scenario import Scenario, parse_scenario
 from shared.types import QUADRANTS, Pose2D
@@ -26,3 +28,22 @@ def box_room() -> Scenario:
             "goal": {"center": [4.0, 0.0], "radius": 0.3},
         }
     )
+
+
+def hall(tmp: Path, length: float) -> str:
+    """A straight hall with a low box and a shelf edge at body height beside the route:
+    short runs in which the modes differ (a novice unassisted hits them, not with 3D)."""
+    path = tmp / f"hall-{length:g}.yaml"
+    path.write_text(
+        f"""name: hall
+world: {{size: [{length + 1.5}, 3.0], walls: true}}
+obstacles:
+  - {{name: box, box: {{center: [1.9, 0.62], size: [0.3, 0.3], yaw: 0.3}}, z: [0.0, 0.4]}}
+  - {{name: shelf, box: {{center: [2.6, -0.6], size: [0.6, 0.4]}}, z: [0.6, 0.9]}}
+start: [0.8, 0.0, 0.0]
+route: [[0.8, 0.0], [{length}, 0.0]]
+goal: {{center: [{length}, 0.0], radius: 0.3}}
+time_limit: 60
+"""
+    )
+    return str(path)

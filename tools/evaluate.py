@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from shared.config import load_chair
-from shared.scenario import list_scenarios
+from shared.config import ConfigError, load_chair
+from shared.scenario import list_scenarios, load_scenario
 from tools.lockstep import summarize
 from tools.trial import Job, default_workers, run_jobs
 
@@ -234,40 +234,25 @@ def library_table(rows: list[dict[str, Any]]) -> list[list[str]]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="forcefield evaluate",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--runs", type=int, default=4, help="runs per participant (paper: 4)")
-    p.add_argument(
-        "--library-runs", type=int, default=1, help="runs per participant per library scenario"
-    )
-    p.add_argument("--no-library", action="store_true", help="only the paper's course")
-    p.add_argument("--jobs", type=int, default=default_workers())
-    p.add_argument("--chair", help="chair profile (default deploy/chairs/default.yaml)")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--report", type=Path, help="folder for Markdown, CSV and path pictures")
-    args = p.parse_args(argv)
-    if args.runs < 1 or args.library_runs < 0:
-        print("forcefield evaluate: --runs must be >= 1 and --library-runs >= 0", file=sys.stderr)
-        return 2
-    t0 = time.monotonic()
-    scenarios = (
-        []
-        if args.no_library or not args.library_runs
-        else [s for s in list_scenarios() if s != COURSE]
-    )
+def evaluation_jobs(
+    runs: int,
+    library_runs: int,
+    scenarios: list[str],
+    chair: str | None = None,
+    course: str = COURSE,
+    **extra: Any,
+) -> list[Job]:
+    """Every run of one evaluation: the course in each mode per participant, then the
+    library. `extra` goes into each Job (a sweep's `chair_doc`, `arbiter`)."""
     jobs = []
     for pid, (name, driver) in enumerate(PARTICIPANTS):
-        for run in range(1, args.runs + 1):
+        for run in range(1, runs + 1):
             for m in MODES:
                 jobs.append(
-                    Job(COURSE, driver, m, seed_of(pid, run), args.chair, label=f"{name}:{run}")
+                    Job(course, driver, m, seed_of(pid, run), chair, label=f"{name}:{run}", **extra)
                 )
         for scn in scenarios:
-            for run in range(1, args.library_runs + 1):
+            for run in range(1, library_runs + 1):
                 for m in MODES:
                     jobs.append(
                         Job(
@@ -275,47 +260,87 @@ def main(argv: list[str] | None = None) -> int:
                             driver,
                             m,
                             seed_of(pid, 100 + run),
-                            args.chair,
+                            chair,
                             label=f"{name}:{run}",
+                            **extra,
                         )
                     )
-    runs = run_jobs(jobs, args.jobs, "evaluate")
-    elapsed = time.monotonic() - t0
+    return jobs
+
+
+def evaluation_result(
+    runs: list[dict[str, Any]], n_runs: int, scenarios: list[str], course: str = COURSE
+) -> tuple[dict[str, Any], dict, dict]:  # type: ignore[type-arg]
+    """The per-mode figures, the table and the library rows of one evaluation's runs;
+    also the runs by (participant, run, mode) and by (scenario, mode)."""
     by: dict[tuple[str, int, str], dict[str, Any]] = {}
     by_lib: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in runs:
         name, run = r["label"].split(":")
-        if r["scenario"] == COURSE:
+        if r["scenario"] == course:
             by[(name, int(run), r["mode"])] = r
         else:
             by_lib.setdefault((r["scenario"], r["mode"]), []).append(r)
-    course = {
-        m: [by[(n, k, m)] for n, _ in PARTICIPANTS for k in range(1, args.runs + 1)] for m in MODES
+    course_runs = {
+        m: [by[(n, k, m)] for n, _ in PARTICIPANTS for k in range(1, n_runs + 1)] for m in MODES
     }
-    result: dict[str, Any] = {m: mode_stats(course[m]) for m in MODES}
+    result: dict[str, Any] = {m: mode_stats(course_runs[m]) for m in MODES}
     for m in MODES[1:]:
-        compare(course["none"], course[m], result[m], result["none"])
-    rows = table_rows(by, args.runs)
-    lib = library_rows(by_lib, scenarios)
+        compare(course_runs["none"], course_runs[m], result[m], result["none"])
     sim = sum(r["sim_s"] for r in runs)
     wall = sum(r["wall_s"] for r in runs)
     result.update(
         {
-            "course": COURSE,
+            "course": course,
             "participants": [{"id": n, "experience": e} for n, e in PARTICIPANTS],
             "simulated_participants": True,
-            "table": rows,
-            "library": lib,
+            "table": table_rows(by, n_runs),
+            "library": library_rows(by_lib, scenarios),
             "paper": PAPER,
-            "elapsed_s": round(elapsed, 1),
             "runs_total": len(runs),
             "sim_rtf": round(sim / wall, 2) if wall else None,
-            "workers": args.jobs,
         }
     )
+    return result, by, by_lib
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="forcefield evaluate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_evaluation_arguments(p)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--report", type=Path, help="folder for Markdown, CSV and path pictures")
+    args = p.parse_args(argv)
+    try:
+        scenarios = check_evaluation_arguments(args)
+    except ConfigError as exc:
+        print(f"forcefield evaluate: {exc}", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    jobs = evaluation_jobs(args.runs, args.library_runs, scenarios, args.chair, args.course)
+    try:
+        runs = run_jobs(jobs, args.jobs, "evaluate", cluster=args.cluster)
+    except ConfigError as exc:
+        print(f"forcefield evaluate: {exc}", file=sys.stderr)
+        return 2
+    elapsed = time.monotonic() - t0
+    result, by, by_lib = evaluation_result(runs, args.runs, scenarios, args.course)
+    result["elapsed_s"] = round(elapsed, 1)
+    result["workers"] = args.jobs
+    if args.cluster:
+        from tools.cluster import placement
+
+        result["cluster"] = args.cluster
+        result["placement"] = placement(runs)
+        result["workers"] = len(result["placement"]["workers"])
+    rows, lib = result["table"], result["library"]
     cells = render_table(rows)
     print(
-        f"Table I with simulated participants on {COURSE} ({args.runs} runs each):", file=sys.stderr
+        f"Table I with simulated participants on {args.course} ({args.runs} runs each):",
+        file=sys.stderr,
     )
     print(text_table(cells), file=sys.stderr)
     print("", file=sys.stderr)
@@ -327,16 +352,55 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         print(text_table(library_table(lib)), file=sys.stderr)
+    where = f"the cluster at {args.cluster}" if args.cluster else f"{args.jobs} workers"
     print(
-        f"\n{len(runs)} runs in {elapsed:.0f} s on {args.jobs} workers; simulator real-time"
+        f"\n{len(runs)} runs in {elapsed:.0f} s on {where}; simulator real-time"
         f" factor {result['sim_rtf']} per worker",
         file=sys.stderr,
     )
+    if args.cluster:
+        from tools.cluster import placement_text
+
+        print(placement_text(result["placement"]), file=sys.stderr)
     if args.report:
         write_report(args.report, result, cells, lib, by, by_lib, args)
     if args.json:
         print(json.dumps(result))
     return 0
+
+
+def add_evaluation_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of one evaluation (shared with `forcefield sweep`)."""
+    p.add_argument("--runs", type=int, default=4, help="runs per participant (paper: 4)")
+    p.add_argument(
+        "--library-runs", type=int, default=1, help="runs per participant per library scenario"
+    )
+    p.add_argument("--no-library", action="store_true", help="only the course")
+    p.add_argument(
+        "--course", default=COURSE, help=f"the protocol's course (default {COURSE}, the paper's)"
+    )
+    p.add_argument("--jobs", type=int, default=default_workers(), help="local worker processes")
+    p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="run on a Dask cluster: its scheduler's address (tcp://host:8786); needs .[cluster]",
+    )
+    p.add_argument("--chair", help="chair profile (default deploy/chairs/default.yaml)")
+
+
+def check_evaluation_arguments(args: argparse.Namespace) -> list[str]:
+    """Refuse bad options naming them; the library scenarios to run."""
+    if args.runs < 1:
+        raise ConfigError(f"--runs {args.runs}: must be at least 1")
+    if args.library_runs < 0:
+        raise ConfigError(f"--library-runs {args.library_runs}: must be 0 or more")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs {args.jobs}: must be at least 1")
+    load_scenario(args.course)
+    load_chair(args.chair)
+    if args.no_library or not args.library_runs:
+        return []
+    return [s for s in list_scenarios() if s != Path(args.course).stem]
 
 
 def write_report(
@@ -350,13 +414,14 @@ def write_report(
 ) -> None:
     from tools.report import write_side_by_side
 
+    course = result["course"]
     folder.mkdir(parents=True, exist_ok=True)
     md = [
         "# Evaluation (simulated participants)",
         "",
         "Command: `forcefield evaluate --report " + str(folder) + "`",
         "",
-        f"Table I with simulated participants on `{COURSE}`:",
+        f"Table I with simulated participants on `{course}`:",
         "",
         markdown_table(cells),
         "",
@@ -367,6 +432,10 @@ def write_report(
     ]
     if lib:
         md += ["The scenario library:", "", markdown_table(library_table(lib)), ""]
+    if "placement" in result:
+        from tools.cluster import placement_markdown
+
+        md += placement_markdown(result["cluster"], result["placement"])
     (folder / "evaluate.md").write_text("\n".join(md))
     with open(folder / "table.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -381,7 +450,9 @@ def write_report(
     for name, _ in PARTICIPANTS:
         for run in range(1, args.runs + 1):
             write_side_by_side(
-                [by[(name, run, m)] for m in MODES], pics / f"{COURSE}-{name}{run}.png", chair
+                [by[(name, run, m)] for m in MODES],
+                pics / f"{Path(course).stem}-{name}{run}.png",
+                chair,
             )
     for scn in sorted({s for s, _ in by_lib}):
         write_side_by_side([by_lib[(scn, m)][0] for m in MODES], pics / f"{scn}.png", chair)

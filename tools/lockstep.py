@@ -44,6 +44,7 @@ class TrialSpec:
     seed: int
     depth_scale: float = 0.25  # 160x120: the same field of view, a sixteenth of the rays
     noise: bool = True
+    arbiter: tuple[tuple[str, Any], ...] = ()  # arbiter parameters other than the mode
 
 
 @dataclass
@@ -93,6 +94,7 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
     )
     motor = MotorCore(MotorParams.from_chair(chair))
     params = ArbiterParams(mode=spec.mode)
+    params.update(dict(spec.arbiter))
     a_min, a_inc, _ = ray.scan_angles()
     lidar = chair.lidar
 

@@ -10,6 +10,7 @@ A progress line goes to stderr.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -21,14 +22,19 @@ from typing import Any
 
 from services.arbiter.dlaff import MODES
 from services.joystick.virtual import PROFILES
-from shared.config import ConfigError, load_chair
-from shared.scenario import list_scenarios, load_scenario
+from shared.config import DEFAULT_CHAIR, ConfigError, load_chair, load_yaml, parse_chair
+from shared.scenario import SCENARIO_DIR, list_scenarios, load_scenario, parse_scenario
 from tools.lockstep import TrialSpec, run_trial, summarize
 
 
 @dataclass(frozen=True)
 class Job:
-    """One run, as plain data so it can cross to a worker process."""
+    """One run, as plain data so it can cross to a worker process or another machine.
+
+    `scenario` and `chair` name files on the machine that made the job; `pack` puts
+    their parsed YAML into `scenario_doc` and `chair_doc`, and a packed job is run from
+    those alone, so a worker never reads the files. `arbiter` sets arbiter parameters.
+    """
 
     scenario: str
     driver: str
@@ -37,18 +43,65 @@ class Job:
     chair: str | None = None
     depth_scale: float = 0.25
     label: str = ""
+    arbiter: tuple[tuple[str, Any], ...] = ()
+    scenario_doc: Any = None
+    chair_doc: Any = None
 
 
-def run_job(job: Job) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    spec = TrialSpec(
-        load_scenario(job.scenario),
-        load_chair(job.chair),
+def scenario_path(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    return SCENARIO_DIR / f"{name_or_path}.yaml" if not p.suffix else p
+
+
+def pack(jobs: list[Job]) -> list[Job]:
+    """The jobs with their scenario and chair profile as data (each file read once)."""
+    docs: dict[Path, Any] = {}
+
+    def doc(path: Path) -> Any:
+        if path not in docs:
+            docs[path] = load_yaml(path)
+        return docs[path]
+
+    return [
+        dataclasses.replace(
+            j,
+            scenario_doc=doc(scenario_path(j.scenario))
+            if j.scenario_doc is None
+            else j.scenario_doc,
+            chair_doc=doc(Path(j.chair) if j.chair else DEFAULT_CHAIR)
+            if j.chair_doc is None
+            else j.chair_doc,
+        )
+        for j in jobs
+    ]
+
+
+def job_spec(job: Job) -> TrialSpec:
+    """The trial a job describes, from its data when packed, else from its files."""
+    scenario = (
+        parse_scenario(job.scenario_doc, str(scenario_path(job.scenario)))
+        if job.scenario_doc is not None
+        else load_scenario(job.scenario)
+    )
+    chair = (
+        parse_chair(job.chair_doc, job.chair or str(DEFAULT_CHAIR))
+        if job.chair_doc is not None
+        else load_chair(job.chair)
+    )
+    return TrialSpec(
+        scenario,
+        chair,
         job.driver,
         job.mode,
         job.seed,
         depth_scale=job.depth_scale,
+        arbiter=job.arbiter,
     )
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    spec = job_spec(job)
     res = run_trial(spec)
     wall = time.perf_counter() - t0
     run = res.as_run()
@@ -66,23 +119,44 @@ def run_job(job: Job) -> dict[str, Any]:
     return run
 
 
-def run_jobs(jobs: list[Job], workers: int, what: str = "runs") -> list[dict[str, Any]]:
-    """Run jobs (in parallel when workers > 1), in order, with a progress line on stderr."""
+class Progress:
+    """`what: done/total done, elapsed, ~to go` on stderr: in place on a terminal, a line
+    every 10 s in a log."""
+
+    def __init__(self, total: int, what: str) -> None:
+        self.total, self.what = total, what
+        self.t0 = time.monotonic()
+        self.tty = sys.stderr.isatty()
+        self.last = 0.0
+
+    def __call__(self, done: int, note: str = "", force: bool = False) -> None:
+        el = time.monotonic() - self.t0
+        if not (self.tty or force) and done < self.total and el - self.last < 10.0:
+            return
+        self.last = el
+        eta = el / done * (self.total - done) if done else 0.0
+        line = f"{self.what}: {done}/{self.total} done, {el:.0f} s elapsed, ~{eta:.0f} s to go"
+        line += f" ({note})" if note else ""
+        end = "" if self.tty else "\n"
+        print(("\r" + line) if self.tty else line, end=end, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=sys.stderr)
+
+
+def run_jobs(
+    jobs: list[Job], workers: int, what: str = "runs", cluster: str | None = None
+) -> list[dict[str, Any]]:
+    """Run jobs (in parallel when workers > 1, on a Dask cluster when `cluster` is its
+    scheduler's address), results in the jobs' order, with a progress line on stderr."""
+    jobs = pack(jobs)
+    if cluster:
+        from tools.cluster import run_jobs_on_cluster
+
+        return run_jobs_on_cluster(jobs, cluster, what)
     out: list[dict[str, Any] | None] = [None] * len(jobs)
-    t0 = time.monotonic()
-    tty = sys.stderr.isatty()
-
-    last = [0.0]
-
-    def progress(done: int) -> None:
-        el = time.monotonic() - t0
-        if not tty and done < len(jobs) and el - last[0] < 10.0:
-            return  # in a log, a line every 10 s is enough
-        last[0] = el
-        eta = el / done * (len(jobs) - done) if done else 0.0
-        line = f"{what}: {done}/{len(jobs)} done, {el:.0f} s elapsed, ~{eta:.0f} s to go"
-        print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
-
+    progress = Progress(len(jobs), what)
     if workers <= 1 or len(jobs) == 1:
         for i, job in enumerate(jobs):
             out[i] = run_job(job)
@@ -93,8 +167,7 @@ def run_jobs(jobs: list[Job], workers: int, what: str = "runs") -> list[dict[str
             for done, fut in enumerate(as_completed(futures), start=1):
                 out[futures[fut]] = fut.result()
                 progress(done)
-    if tty:
-        print(file=sys.stderr)
+    progress.close()
     return [r for r in out if r is not None]
 
 
@@ -123,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--jobs", type=int, default=default_workers(), help="worker processes")
     p.add_argument("--bus", action="store_true", help="run through the real processes")
+    p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="run on a Dask cluster: its scheduler's address (tcp://host:8786); needs .[cluster]",
+    )
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--report", type=Path, help="write path pictures (PNG) into this folder")
     args = p.parse_args(argv)
@@ -131,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
         validate_choice(args.assist, MODES, "assist")
         if args.runs < 1:
             raise ConfigError(f"--runs {args.runs}: must be at least 1")
+        if args.bus and args.cluster:
+            raise ConfigError("--bus and --cluster: a trial over the bus runs on this machine")
         if not Path(args.scenario).suffix:
             validate_choice(args.scenario, list_scenarios(), "scenario")
         load_scenario(args.scenario)
@@ -149,7 +229,11 @@ def main(argv: list[str] | None = None) -> int:
             )
             for i in range(args.runs)
         ]
-        runs = run_jobs(jobs, args.jobs)
+        try:
+            runs = run_jobs(jobs, args.jobs, cluster=args.cluster)
+        except ConfigError as exc:
+            print(f"forcefield trial: {exc}", file=sys.stderr)
+            return 2
     sim = sum(r["sim_s"] for r in runs)
     wall = sum(r["wall_s"] for r in runs)
     result = {
@@ -160,11 +244,17 @@ def main(argv: list[str] | None = None) -> int:
             "runs": args.runs,
             "seed": args.seed,
             "bus": args.bus,
+            "cluster": args.cluster,
         },
         "runs": runs,
         "summary": summarize(runs),
         "sim_rtf": round(sim / wall, 2) if wall else None,
     }
+    if args.cluster:
+        from tools.cluster import placement, placement_text
+
+        result["placement"] = placement(runs)
+        print(placement_text(result["placement"]), file=sys.stderr)
     if args.report:
         from tools.report import draw_trials
 
