@@ -83,42 +83,60 @@ def _speed(i: int) -> float:
     return 0.2 + 0.05 * (i % 10)  # distinct from the previous sample every time
 
 
-def bench_bus(n: int = 400) -> dict[str, Any]:
+def stack_latency(s: zenoh.Session, chair_id: str, n: int) -> np.ndarray:
+    """Joystick sample -> the motor demand it causes, ms, through a running arbiter (mode
+    none) and motor driver of `chair_id`."""
     chair = load_chair()
+
+    def make(i: int) -> bytes:
+        return messages.encode(
+            "joystick",
+            messages.joy(JoystickDemand(_speed(i), 0.0, (), "bench"), time.time_ns()),
+        )
+
+    def matches(data: bytes, i: int) -> bool:
+        try:
+            m = messages.decode("motor/command", data)
+        except messages.DecodeError:
+            return False
+        return abs(m.left - _speed(i) * chair.drive.max_speed) < 1e-4
+
+    return _latency(
+        s, key(chair_id, "joystick"), key(chair_id, "motor/command"), make, matches, n, 0.02
+    )
+
+
+def bare_latency(s: zenoh.Session, prefix: str, n: int) -> np.ndarray:
+    """The same two hops through two bare relays `prefix/in -> mid -> out`, ms."""
+    return _latency(
+        s,
+        f"{prefix}/in",
+        f"{prefix}/out",
+        lambda i: i.to_bytes(4, "little") + b"\0" * 60,
+        lambda data, i: data[:4] == i.to_bytes(4, "little"),
+        n,
+        0.02,
+    )
+
+
+def start_bus_path(procs: Procs) -> None:
+    """The stack's path of the bus benchmark: joystick -> arbiter (mode none) -> motor
+    (its ramps out of the way)."""
+    procs.service("arbiter", "--set", "mode=none")
+    procs.service(
+        "motor", "--set", "accel=1000", "--set", "decel=1000", "--set", "max_wheel_speed=10"
+    )
+
+
+def bench_bus(n: int = 400) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    # the stack's path: joystick -> arbiter (mode none) -> motor (ramps out of the way)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with Procs("benchbus", endpoint) as procs:
         procs.service("router")
-        procs.service("arbiter", "--set", "mode=none")
-        procs.service(
-            "motor", "--set", "accel=1000", "--set", "decel=1000", "--set", "max_wheel_speed=10"
-        )
+        start_bus_path(procs)
         with open_client(endpoint) as s:
             wait_alive(s, "benchbus", {"arbiter", "motor"})
-
-            def make(i: int) -> bytes:
-                return messages.encode(
-                    "joystick",
-                    messages.joy(JoystickDemand(_speed(i), 0.0, (), "bench"), time.time_ns()),
-                )
-
-            def matches(data: bytes, i: int) -> bool:
-                try:
-                    m = messages.decode("motor/command", data)
-                except messages.DecodeError:
-                    return False
-                return abs(m.left - _speed(i) * chair.drive.max_speed) < 1e-4
-
-            lat = _latency(
-                s,
-                key("benchbus", "joystick"),
-                key("benchbus", "motor/command"),
-                make,
-                matches,
-                n,
-                0.02,
-            )
+            lat = stack_latency(s, "benchbus", n)
     out["bus_samples"] = int(len(lat))
     out["bus_p50_ms"] = round(float(np.percentile(lat, 50)), 3) if len(lat) else None
     out["bus_p99_ms"] = round(float(np.percentile(lat, 99)), 3) if len(lat) else None
@@ -130,15 +148,7 @@ def bench_bus(n: int = 400) -> dict[str, Any]:
         procs.relay("bench/bare/mid", "bench/bare/out")
         with open_client(endpoint) as s:
             time.sleep(1.5)
-            lat = _latency(
-                s,
-                "bench/bare/in",
-                "bench/bare/out",
-                lambda i: i.to_bytes(4, "little") + b"\0" * 60,
-                lambda data, i: data[:4] == i.to_bytes(4, "little"),
-                n,
-                0.02,
-            )
+            lat = bare_latency(s, "bench/bare", n)
     out["bare_samples"] = int(len(lat))
     out["bare_p50_ms"] = round(float(np.percentile(lat, 50)), 3) if len(lat) else None
     out["bare_p99_ms"] = round(float(np.percentile(lat, 99)), 3) if len(lat) else None
@@ -304,7 +314,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", help=f"comma-separated sections of {', '.join(SECTIONS)}")
     p.add_argument("--record-s", type=float, default=10.0)
     p.add_argument("--samples", type=int, default=400, help="bus latency samples")
+    p.add_argument(
+        "--scaling",
+        action="store_true",
+        help="instead: cost curves (raycast, perception, arbiter, bus) as JSON and a PNG;"
+        " about 10 minutes",
+    )
+    p.add_argument(
+        "--quick", action="store_true", help="with --scaling: a tiny grid (a smoke test)"
+    )
+    p.add_argument(
+        "--plot",
+        type=Path,
+        default=Path("reports/scaling.png"),
+        help="with --scaling: the picture (its JSON beside it); default reports/scaling.png",
+    )
     args = p.parse_args(argv)
+    if args.scaling:
+        return scaling_main(args)
     only = set(args.only.split(",")) if args.only else set(SECTIONS)
     unknown = only - set(SECTIONS)
     if unknown:
@@ -341,6 +368,25 @@ def main(argv: list[str] | None = None) -> int:
     print(summary, file=sys.stderr)
     if args.json:
         print(json.dumps(out))
+    return 0
+
+
+def scaling_main(args: argparse.Namespace) -> int:
+    from tools import bench_scaling as sc
+
+    only = set(args.only.split(",")) if args.only else set(sc.SECTIONS)
+    unknown = only - set(sc.SECTIONS)
+    if unknown:
+        print(
+            f"forcefield bench --scaling: unknown sections {sorted(unknown)}"
+            f" (known: {', '.join(sc.SECTIONS)})",
+            file=sys.stderr,
+        )
+        return 2
+    result = sc.run_scaling(only, sc.QUICK if args.quick else sc.Grid(), args.plot)
+    print(sc.summary(result), file=sys.stderr)
+    if args.json:
+        print(json.dumps(result))
     return 0
 
 

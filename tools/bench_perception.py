@@ -78,13 +78,13 @@ def render_scan(profile: ChairProfile, beams: int = 720) -> ScanInput:
     )
 
 
-def bench_perception(repeats: int = 50) -> dict:
-    """Median time of `Perception.process` on one frame and scan, beside the frame period."""
-    profile = load_chair()
+def time_perception(profile: ChairProfile, beams: int = 720, repeats: int = 50) -> list[float]:
+    """Wall times (ms) of `Perception.process` on one frame of the profile's camera and a
+    scan of `beams` beams."""
     cam = CameraModel.from_profile(profile.depth)
     rng = np.random.default_rng(7)
     depth = render_depth(cam, rng)
-    scan = render_scan(profile)
+    scan = render_scan(profile, beams)
     perception = Perception(profile)
     # two copies of each input, alternated: Perception re-fuses only an input it has not
     # just seen (by identity), and every frame of the benchmark must be fused in full
@@ -97,12 +97,19 @@ def bench_perception(repeats: int = 50) -> dict:
         t0 = time.perf_counter()
         perception.process(depths[i % 2], cam, scans[i % 2], i)
         times.append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
+def bench_perception(repeats: int = 50) -> dict:
+    """Median time of `Perception.process` on one frame and scan, beside the frame period."""
+    profile = load_chair()
+    times = time_perception(profile, 720, repeats)
     return {
         "perception_ms": statistics.median(times),
         "perception_p90_ms": float(np.percentile(times, 90)),
         "frame_period_ms": 1000.0 / 30.0,
-        "perception_pixels": int(depth.size),
-        "perception_beams": int(scan.ranges.size),
+        "perception_pixels": int(profile.depth.width * profile.depth.height),
+        "perception_beams": 720,
     }
 
 

@@ -83,7 +83,8 @@ class Procs:
         self.chair_id, self.endpoint = chair_id, endpoint
         self.procs: list[subprocess.Popen] = []
 
-    def service(self, name: str, *args: str) -> None:
+    def service(self, name: str, *args: str, chair_id: str | None = None) -> None:
+        """A forcefield service under this run's chair id (or `chair_id`)."""
         where = ["--listen" if name == "router" else "--connect", self.endpoint]
         self.procs.append(
             subprocess.Popen(
@@ -93,7 +94,7 @@ class Procs:
                     "tools.cli",
                     name,
                     "--chair-id",
-                    self.chair_id,
+                    chair_id or self.chair_id,
                     *where,
                     "--log-level",
                     "WARNING",
@@ -107,21 +108,15 @@ class Procs:
         )
 
     def relay(self, source: str, target: str) -> None:
-        self.procs.append(
-            subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "tools.relay",
-                    source,
-                    target,
-                    "--connect",
-                    self.endpoint,
-                ],
-                cwd=REPO_ROOT,
-                start_new_session=True,
-            )
+        self.module("tools.relay", source, target, "--connect", self.endpoint)
+
+    def module(self, module: str, *args: str) -> subprocess.Popen:
+        """`python -m module args` (a tool's helper process), stopped with the others."""
+        proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args], cwd=REPO_ROOT, start_new_session=True
         )
+        self.procs.append(proc)
+        return proc
 
     def close(self) -> None:
         terminate(reversed(self.procs), timeout=5.0)
