@@ -8,9 +8,11 @@ a real structured-light sensor. Rendered once, outside the timed loop.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -78,9 +80,9 @@ def render_scan(profile: ChairProfile, beams: int = 720) -> ScanInput:
     )
 
 
-def time_perception(profile: ChairProfile, beams: int = 720, repeats: int = 50) -> list[float]:
-    """Wall times (ms) of `Perception.process` on one frame of the profile's camera and a
-    scan of `beams` beams."""
+def perception_call(profile: ChairProfile, beams: int = 720) -> Callable[[], object]:
+    """One `Perception.process` of a frame of the profile's camera and a `beams` scan, as a
+    call to time (the first five, made here, warm the ray cache and the allocator)."""
     cam = CameraModel.from_profile(profile.depth)
     rng = np.random.default_rng(7)
     depth = render_depth(cam, rng)
@@ -90,12 +92,24 @@ def time_perception(profile: ChairProfile, beams: int = 720, repeats: int = 50) 
     # just seen (by identity), and every frame of the benchmark must be fused in full
     depths = (depth, depth.copy())
     scans = (scan, dataclasses.replace(scan, ranges=scan.ranges.copy()))
-    for i in range(5):  # warm the ray cache and the allocator
-        perception.process(depths[i % 2], cam, scans[i % 2], 0)
+    count = itertools.count()
+
+    def call() -> object:
+        i = next(count)
+        return perception.process(depths[i % 2], cam, scans[i % 2], i)
+
+    for _ in range(5):
+        call()
+    return call
+
+
+def time_perception(profile: ChairProfile, beams: int = 720, repeats: int = 50) -> list[float]:
+    """Wall times (ms) of `repeats` calls of `perception_call`."""
+    call = perception_call(profile, beams)
     times = []
-    for i in range(max(1, repeats)):
+    for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
-        perception.process(depths[i % 2], cam, scans[i % 2], i)
+        call()
         times.append((time.perf_counter() - t0) * 1e3)
     return times
 

@@ -1,6 +1,8 @@
 """`forcefield bench --scaling`: how each stage's cost grows, as JSON and a picture.
 
-Curves (medians per point, each beside the budgets of the brief):
+Curves (medians per point, each beside the budgets of the brief; the in-process ones are
+measured in rounds that visit every point in turn, so that a change in the load of the
+shared machine hits every point alike):
 - raycast: a depth frame (640x480 and the lockstep's 160x120) and a LIDAR scan against the
   number of obstacles in the 8 x 5 m room (10 to 1,000, seeded random clutter); a depth
   frame of the cluttered room (39 obstacles) against resolution (160x120 to 1280x720);
@@ -20,6 +22,7 @@ points, or by the affine fit past the last one ("extrapolated").
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -63,10 +66,13 @@ class Grid:
     layers: tuple[int, ...] = (1, 2, 3, 4, 6, 8)
     chairs: tuple[int, ...] = (1, 4, 16)
     full_stacks: tuple[int, ...] = (4,)  # chair counts also run as whole stacks
-    raycast_repeats: int = 3  # per pose, 10 poses
-    perception_repeats: int = 30
-    arbiter_repeats: int = 1000
+    # rounds over every point of a curve: a lap of 10 poses per raycast point, 5 calls per
+    # perception point, 50 per arbiter point
+    raycast_rounds: int = 3
+    perception_rounds: int = 10
+    arbiter_rounds: int = 20
     bus_samples: int = 300
+    bus_rounds: int = 2  # the whole chair plan twice, interleaved; medians of the rounds
 
 
 QUICK = Grid(  # a smoke test's grid: every curve, two points each, no processes
@@ -77,10 +83,11 @@ QUICK = Grid(  # a smoke test's grid: every curve, two points each, no processes
     layers=(1, 3),
     chairs=(1, 2),
     full_stacks=(),
-    raycast_repeats=1,
-    perception_repeats=3,
-    arbiter_repeats=20,
+    raycast_rounds=1,
+    perception_rounds=1,
+    arbiter_rounds=1,
     bus_samples=40,
+    bus_rounds=1,
 )
 
 
@@ -218,19 +225,29 @@ def clutter(n: int, seed: int = 0) -> Scenario:
     )
 
 
-def _frame_ms(fn: Callable[[Any], Any], repeats: int) -> float:
+def interleaved(points: list[list[Callable[[], Any]]], rounds: int, what: str) -> list[float]:
+    """Median ms of each point's calls, measured in rounds that visit every point in turn,
+    so that a change in the machine's load (it is shared) hits every point alike."""
+    for calls in points:  # warm-up
+        for call in calls:
+            call()
+    times: list[list[float]] = [[] for _ in points]
+    clock = time.perf_counter
+    for r in range(rounds):
+        say(f"{what}, round {r + 1}/{rounds}")
+        for i, calls in enumerate(points):
+            for call in calls:
+                t0 = clock()
+                call()
+                times[i].append(clock() - t0)
+    return [statistics.median(t) * 1e3 for t in times]
+
+
+def _lap(fn: Callable[[Any], Any]) -> list[Callable[[], Any]]:
+    """`fn(pose)` for each pose of the raycast benchmark's lap round the room."""
     from tools.bench_raycast import bench_poses
 
-    poses = bench_poses()
-    for pose in poses:
-        fn(pose)  # warm up
-    times = []
-    for _ in range(repeats):
-        for pose in poses:
-            t0 = time.perf_counter()
-            fn(pose)
-            times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
+    return [lambda pose=pose: fn(pose) for pose in bench_poses()]
 
 
 def scaling_raycast(grid: Grid) -> list[dict[str, Any]]:
@@ -238,44 +255,44 @@ def scaling_raycast(grid: Grid) -> list[dict[str, Any]]:
     from tools.bench_raycast import cluttered_room
 
     chair = load_chair()
-    depth, small, scan = [], [], []
+    w, h = chair.depth.width, chair.depth.height
+    points: list[list[Callable[[], Any]]] = []
     for i, n in enumerate(grid.obstacles):
-        say(f"raycast, {n} obstacles ({i + 1}/{len(grid.obstacles)})")
+        say(f"raycast, building the room with {n} obstacles ({i + 1}/{len(grid.obstacles)})")
         scene = clutter(n)
         full = Raycaster(scene, chair)
-        lock = Raycaster(scene, chair, scale=0.25)
-        depth.append(_frame_ms(full.depth, grid.raycast_repeats))
-        small.append(_frame_ms(lock.depth, grid.raycast_repeats))
-        scan.append(_frame_ms(full.scan, grid.raycast_repeats))
-    w, h = chair.depth.width, chair.depth.height
+        points += [
+            _lap(full.depth),
+            _lap(Raycaster(scene, chair, scale=0.25).depth),
+            _lap(full.scan),
+        ]
+    room = cluttered_room()
+    points += [
+        _lap(Raycaster(room, chair, width=rw, height=rh).depth) for rw, rh in grid.resolutions
+    ]
+    ms = interleaved(points, grid.raycast_rounds, "raycast")
+    k = 3 * len(grid.obstacles)
     by_obstacles = curve(
         "raycast_obstacles",
         "Raycast against scene size (8 x 5 m room)",
         "obstacles in the room",
         grid.obstacles,
         {
-            f"depth {w}x{h}": depth,
-            f"depth {w // 4}x{h // 4} (lockstep)": small,
-            f"LIDAR scan, {chair.lidar.beams} beams": scan,
+            f"depth {w}x{h}": ms[0:k:3],
+            f"depth {w // 4}x{h // 4} (lockstep)": ms[1:k:3],
+            f"LIDAR scan, {chair.lidar.beams} beams": ms[2:k:3],
         },
         "obstacle",
         [(f"frame period {FRAME_MS:.1f} ms", FRAME_MS), GOALS["raycast"]],
         y_label="ms per frame or scan",
     )
-    room = cluttered_room()
-    res_ms = []
-    for i, (rw, rh) in enumerate(grid.resolutions):
-        say(f"raycast, {rw}x{rh} ({i + 1}/{len(grid.resolutions)})")
-        res_ms.append(
-            _frame_ms(Raycaster(room, chair, width=rw, height=rh).depth, grid.raycast_repeats)
-        )
     pixels = [rw * rh for rw, rh in grid.resolutions]
     by_resolution = curve(
         "raycast_resolution",
         f"Raycast against resolution ({len(room.obstacles)} obstacles)",
         "pixels per depth frame",
         pixels,
-        {"depth frame": res_ms},
+        {"depth frame": ms[k:]},
         "megapixel",
         [(f"frame period {FRAME_MS:.1f} ms", FRAME_MS), GOALS["raycast"]],
         fit_x=[px / 1e6 for px in pixels],
@@ -289,20 +306,25 @@ def scaling_raycast(grid: Grid) -> list[dict[str, Any]]:
 
 
 def scaling_perception(grid: Grid) -> list[dict[str, Any]]:
-    from tools.bench_perception import time_perception
+    from tools.bench_perception import perception_call
 
     chair = load_chair()
-    res_ms = []
-    for i, (rw, rh) in enumerate(grid.resolutions):
-        say(f"perception, {rw}x{rh} ({i + 1}/{len(grid.resolutions)})")
-        prof = dataclasses.replace(
-            chair, depth=dataclasses.replace(chair.depth, width=rw, height=rh)
-        )
-        res_ms.append(statistics.median(time_perception(prof, 720, grid.perception_repeats)))
-    beam_ms = []
-    for i, b in enumerate(grid.beams):
-        say(f"perception, {b} beams ({i + 1}/{len(grid.beams)})")
-        beam_ms.append(statistics.median(time_perception(chair, b, grid.perception_repeats)))
+    say("perception, rendering the inputs")
+    points = [
+        [
+            perception_call(
+                dataclasses.replace(
+                    chair, depth=dataclasses.replace(chair.depth, width=rw, height=rh)
+                ),
+                720,
+            )
+        ]
+        * 5
+        for rw, rh in grid.resolutions
+    ]
+    points += [[perception_call(chair, b)] * 5 for b in grid.beams]
+    ms = interleaved(points, grid.perception_rounds, "perception")
+    k = len(grid.resolutions)
     pixels = [rw * rh for rw, rh in grid.resolutions]
     budgets = [(f"frame period {FRAME_MS:.1f} ms", FRAME_MS), GOALS["perception"]]
     return [
@@ -311,7 +333,7 @@ def scaling_perception(grid: Grid) -> list[dict[str, Any]]:
             "Perception against resolution (+ a 720-beam scan)",
             "pixels per depth frame",
             pixels,
-            {"depth frame + scan": res_ms},
+            {"depth frame + scan": ms[:k]},
             "megapixel",
             budgets,
             fit_x=[px / 1e6 for px in pixels],
@@ -323,7 +345,7 @@ def scaling_perception(grid: Grid) -> list[dict[str, Any]]:
             "Perception against LIDAR beams (+ a 640x480 frame)",
             "beams per scan",
             grid.beams,
-            {"depth frame + scan": beam_ms},
+            {"depth frame + scan": ms[k:]},
             "beam",
             budgets,
             y_label="ms per frame and scan",
@@ -369,23 +391,22 @@ def layered_ranges(chair: ChairProfile, layered: ChairProfile, bins: int) -> Lay
 
 def scaling_arbiter(grid: Grid) -> list[dict[str, Any]]:
     from services.arbiter.dlaff import arbitrate
-    from tools.bench_arbiter import _time
 
     chair = load_chair()
     demand, motion = JoystickDemand(speed=0.6, turn=0.2), Motion(v=0.55, w=0.25)
-    series: dict[str, list[float | None]] = {}
+    points = []
     for n in grid.layers:
-        say(f"arbiter, {n} layers x {', '.join(map(str, grid.bins))} bins")
         lc = layered_chair(chair, n)
-        row = []
         for b in grid.bins:
             lr = layered_ranges(chair, lc, b)
-            ms = _time(
-                lambda lr=lr, lc=lc: arbitrate(demand, lr, motion, lc, "dlaff3d"),
-                grid.arbiter_repeats,
-            )
-            row.append(float(np.median(ms)))
-        series[f"{n} layer{'s' if n > 1 else ''}"] = row
+            call = functools.partial(arbitrate, demand, lr, motion, lc, "dlaff3d")
+            points.append([call] * 50)
+    ms = interleaved(points, grid.arbiter_rounds, "arbiter")
+    nb = len(grid.bins)
+    series: dict[str, list[float | None]] = {
+        f"{n} layer{'s' if n > 1 else ''}": list(ms[i * nb : (i + 1) * nb])
+        for i, n in enumerate(grid.layers)
+    }
     by_bins = curve(
         "arbiter_bins",
         "Arbiter step against polar bins, per layer count",
@@ -397,12 +418,9 @@ def scaling_arbiter(grid: Grid) -> list[dict[str, Any]]:
         y_label="ms per step",
     )
     # the whole grid against bins x layers, for one growth figure
-    cells = [
-        (n * b, series[k][j])
-        for (n, k) in zip(grid.layers, series, strict=True)
-        for j, b in enumerate(grid.bins)
-    ]
-    cells.sort()
+    cells = sorted(
+        (n * b, ms[i * nb + j]) for i, n in enumerate(grid.layers) for j, b in enumerate(grid.bins)
+    )
     by_bins["product_fit"] = fit([c for c, _ in cells], [v for _, v in cells], "bin-layer")
     return [by_bins]
 
@@ -471,16 +489,30 @@ def _bus_point(chairs: int, full: bool, samples: int, tmp: Path) -> dict[str, An
     return out
 
 
+def _median_of(rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    """One bus point from its rounds: the median of each figure, every round kept."""
+    out = dict(rounds[0])
+    for k, v in rounds[0].items():
+        vals = [r[k] for r in rounds if isinstance(r.get(k), int | float)]
+        if isinstance(v, float) and vals:
+            out[k] = round(float(np.median(vals)), 3)
+    out["rounds"] = rounds
+    return out
+
+
 def scaling_bus(grid: Grid) -> list[dict[str, Any]]:
-    points = []
     plan = [(n, False) for n in grid.chairs] + [(n, True) for n in grid.full_stacks]
+    rounds: list[list[dict[str, Any]]] = [[] for _ in plan]
     with tempfile.TemporaryDirectory() as tmp:
-        for i, (n, full) in enumerate(plan):
-            say(
-                f"bus, {n} chair{'s' if n > 1 else ''} on one router"
-                f" ({'full stacks' if full else 'message load'}) ({i + 1}/{len(plan)})"
-            )
-            points.append(_bus_point(n, full, grid.bus_samples, Path(tmp)))
+        for r in range(grid.bus_rounds):
+            for i, (n, full) in enumerate(plan):
+                say(
+                    f"bus, {n} chair{'s' if n > 1 else ''} on one router"
+                    f" ({'full stacks' if full else 'message load'}), round {r + 1}/"
+                    f"{grid.bus_rounds} ({i + 1}/{len(plan)})"
+                )
+                rounds[i].append(_bus_point(n, full, grid.bus_samples, Path(tmp)))
+    points = [_median_of(rs) for rs in rounds]
     load = [p for p in points if p["others_as"] == "message load"]
     full_pts = {p["chairs"]: p for p in points if p["others_as"] == "full stacks"}
     series: dict[str, list[float | None]] = {
