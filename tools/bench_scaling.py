@@ -515,27 +515,29 @@ def scaling_bus(grid: Grid) -> list[dict[str, Any]]:
     points = [_median_of(rs) for rs in rounds]
     load = [p for p in points if p["others_as"] == "message load"]
     full_pts = {p["chairs"]: p for p in points if p["others_as"] == "full stacks"}
-    series: dict[str, list[float | None]] = {
-        "stack p99, others as message load": [p["p99_ms"] for p in load],
-        "bare relay p99, same load": [p["bare_p99_ms"] for p in load],
-    }
-    if full_pts:
-        # one chair alone is the same in both variants
-        series["stack p99, others as full stacks"] = [
-            full_pts[n]["p99_ms"] if n in full_pts else (p["p99_ms"] if n == 1 else None)
-            for n, p in zip(grid.chairs, load, strict=True)
-        ]
+    for pt in points:
+        if pt["p99_ms"] and pt["bare_p99_ms"]:
+            pt["over_bare_p99"] = round(pt["p99_ms"] / pt["bare_p99_ms"], 2)
+    series: dict[str, list[float | None]] = {}
+    for q in ("p99", "p50"):
+        series[f"stack {q}, others as message load"] = [p[f"{q}_ms"] for p in load]
+        series[f"bare relay {q}, same load"] = [p[f"bare_{q}_ms"] for p in load]
+        if full_pts:  # one chair alone is the same in both variants
+            series[f"stack {q}, others as full stacks"] = [
+                full_pts[n][f"{q}_ms"] if n in full_pts else (p[f"{q}_ms"] if n == 1 else None)
+                for n, p in zip(grid.chairs, load, strict=True)
+            ]
     return [
         curve(
             "bus_chairs",
-            "Joystick -> motor command p99, chairs sharing one router",
+            "Joystick -> motor command, chairs sharing one router",
             "chairs on the router",
             grid.chairs,
             series,
             "chair",
             [GOALS["bus"]],
             points=points,
-            y_label="p99 latency, ms",
+            y_label="latency p99 and p50, ms",
         )
     ]
 
@@ -557,9 +559,13 @@ def draw(curves: list[dict[str, Any]], path: Path, note: str) -> None:
     budget_style = [("tab:red", "--"), ("tab:orange", ":")]
     for ax, c in zip(axes.flat, curves, strict=False):
         x = np.asarray(c["x"], float)
+        colours: dict[str, str] = {}  # a series' p50 and p99 in one colour
         for label, s in c["series"].items():
+            kind = label.replace(" p99", "").replace(" p50", "")
+            colour = colours.setdefault(kind, f"C{len(colours)}")
             y = np.asarray([np.nan if v is None else v for v in s["ms"]], float)
-            (line,) = ax.plot(x, y, marker="o", lw=1.6, label=label)
+            ls = "--" if " p50" in label else "-"
+            (line,) = ax.plot(x, y, marker="o", lw=1.6, ls=ls, color=colour, label=label)
             exp = s["fit"].get("exponent")
             if exp is not None:
                 line.set_label(f"{label} (exponent {exp:.2f})")
