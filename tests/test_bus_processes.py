@@ -228,6 +228,7 @@ def test_a_command_that_does_not_exist_says_so() -> None:
         "sensors",
         "trial",
         "evaluate",
+        "sweep",
         "bench",
         "status",
         "params",

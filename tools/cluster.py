@@ -149,9 +149,10 @@ def _gather(client, futures, jobs: list[Job], progress: Progress, workers: dict[
                 fut = pending.pop(i)
                 if fut.status != "finished":
                     j = jobs[i]
+                    why = repr(fut.exception()) if fut.status == "error" else fut.status
                     raise RuntimeError(
                         f"run {j.scenario}/{j.driver}/{j.mode} seed {j.seed}"
-                        f" {j.label} failed on the cluster: {fut.exception()!r}"
+                        f" {j.label} failed on the cluster: {why}"
                     )
                 out[i] = fut.result()
                 futures[i] = None
@@ -244,9 +245,5 @@ def placement_markdown(address: str, place: dict[str, Any]) -> list[str]:
             for x in place["retried"]
         ]
         md.append("")
-    md += [
-        "Each run's worker is in `evaluate.json` (`table` rows link to the runs by"
-        " participant and run; `placement.runs` lists them per worker).",
-        "",
-    ]
+    md += ["`placement.runs` in the JSON beside this file lists the runs of each worker.", ""]
     return md

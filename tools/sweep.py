@@ -171,7 +171,7 @@ def make_point(
     where = " ".join(f"{k}={v}" for k, v in values.items())
     new = apply_overrides(doc, chair_sets, source)
     try:
-        parse_chair(new, f"{source} with {where}")
+        parse_chair(new, source)
         ArbiterParams().update(arb)
     except ConfigError as exc:
         raise ConfigError(f"grid point {where}: {exc}") from None
@@ -383,10 +383,11 @@ def main(argv: list[str] | None = None) -> int:
     }
     result["pareto"] = {m: pareto(out_points, m) for m in MODES if m != "none"}
     if args.cluster:
-        from tools.cluster import placement
+        from tools.cluster import placement, placement_text
 
         result["cluster"] = args.cluster
         result["placement"] = placement(runs)
+        print(placement_text(result["placement"]), file=sys.stderr)
     cells = sweep_table(result)
     print(f"\nSweep on {args.course} (* = the current tuning):", file=sys.stderr)
     print(text_table(cells), file=sys.stderr)
@@ -418,6 +419,10 @@ def write_report(folder: Path, result: dict[str, Any], cells: list[list[str]]) -
         f"Pareto front, {m}: points {', '.join(map(str, f)) or '-'}"
         for m, f in result["pareto"].items()
     ]
+    if "placement" in result:
+        from tools.cluster import placement_markdown
+
+        md += ["", *placement_markdown(result["cluster"], result["placement"])]
     (folder / "sweep.md").write_text("\n".join(md) + "\n")
     with open(folder / "sweep.csv", "w", newline="") as f:
         csv.writer(f).writerows(cells)
