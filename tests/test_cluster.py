@@ -93,7 +93,7 @@ def comparable(result: dict, drop: set[str] = WALL_CLOCK | WHERE) -> object:
 
 
 def test_evaluate_on_the_cluster_gives_the_local_results(cluster: Cluster, tmp_path: Path) -> None:
-    course = hall(tmp_path, 3.0)
+    course = hall(tmp_path, 2.2)
     args = ("evaluate", "--course", course, "--runs", "1", "--no-library", "--json")
     remote = forcefield(
         *args, "--cluster", cluster.address, "--report", str(tmp_path / "r"), timeout=240
@@ -161,7 +161,7 @@ def test_a_cluster_that_is_not_there_is_named() -> None:
 
 def test_a_packed_job_runs_from_its_data_alone(tmp_path: Path) -> None:
     """What travels to a worker is the scenario and chair as data: the files may be gone."""
-    scn, chair = Path(hall(tmp_path, 3.0)), tmp_path / "chair.yaml"
+    scn, chair = Path(hall(tmp_path, 2.2)), tmp_path / "chair.yaml"
     chair.write_text((REPO / "deploy" / "chairs" / "default.yaml").read_text())
     job = Job(str(scn), "novice", "dlaff3d", 3, str(chair))
     packed = pack([job])[0]
@@ -170,5 +170,5 @@ def test_a_packed_job_runs_from_its_data_alone(tmp_path: Path) -> None:
     chair.unlink()
     got = run_job(packed)
     assert comparable(got) == comparable(want)
-    with pytest.raises(ConfigError, match="hall-3.yaml"):
+    with pytest.raises(ConfigError, match="hall-2.2.yaml"):
         run_job(job)  # unpacked, the same job needs the files

@@ -48,7 +48,7 @@ def test_pareto_keeps_the_points_no_other_beats_on_both() -> None:
 def test_a_small_sweep_runs_every_point_and_draws_the_trade_off(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    course = hall(tmp_path, 3.0)
+    course = hall(tmp_path, 2.2)
     report = tmp_path / "report"
     args = ["legs.k_f=0.12,0.3", "--course", course, "--runs", "1", "--no-library"]
     assert main([*args, "--jobs", "2", "--json", "--report", str(report)]) == 0
