@@ -11,6 +11,10 @@ puts one object on stdout with one key per mode (`collisions`, `completion_rate`
 `mean_time_s`, and for assisted modes `collision_reduction_pct` and `time_overhead_pct`
 against `none`), plus the per-run table and the library rows. `--report DIR` writes the
 table as Markdown and CSV and the path pictures.
+
+The runs go to a local process pool (`--jobs`), or with `--cluster ADDRESS` to a Dask
+cluster (tools/cluster.py), with the same results for the same seeds; `--course` runs the
+protocol on another scenario.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """`forcefield trial`: N runs of one scenario, driver profile and assistance mode.
 
-In-process in lockstep by default (fast, deterministic for a seed); `--bus` runs the
+In-process in lockstep by default (fast, deterministic for a seed), on a local process
+pool (`--jobs`) or a Dask cluster (`--cluster ADDRESS`, tools/cluster.py); `--bus` runs the
 same trial through the real processes instead. JSON on stdout (`--json`):
 `{"runs": [...], "summary": {...}}`, each run with `completed`, `time_s`, `collisions`
 (`layer`, `obstacle`, `where`, `in_view`), `min_clearance` per layer and `override`.
