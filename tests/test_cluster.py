@@ -172,3 +172,23 @@ def test_a_packed_job_runs_from_its_data_alone(tmp_path: Path) -> None:
     assert comparable(got) == comparable(want)
     with pytest.raises(ConfigError, match="hall-2.2.yaml"):
         run_job(job)  # unpacked, the same job needs the files
+
+
+def test_without_dask_the_local_pool_runs_and_cluster_says_what_to_install(
+    tmp_path: Path,
+) -> None:
+    """The default needs no Dask: with dask and distributed made unimportable, a trial runs;
+    `--cluster` then names the extra to install."""
+    course = hall(tmp_path, 2.2)
+    code = (
+        "import sys; sys.modules['dask'] = sys.modules['distributed'] = None;"
+        " from tools.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    base = [sys.executable, "-c", code, "trial", "--scenario", course, "--json"]
+    r = subprocess.run(base, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["summary"]["runs"] == 1
+    r = subprocess.run(
+        [*base, "--cluster", "tcp://127.0.0.1:1"], cwd=REPO, capture_output=True, text=True
+    )
+    assert r.returncode == 2 and "pip install -e '.[cluster]'" in r.stderr, r.stderr
