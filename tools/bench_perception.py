@@ -8,9 +8,11 @@ a real structured-light sensor. Rendered once, outside the timed loop.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -78,31 +80,50 @@ def render_scan(profile: ChairProfile, beams: int = 720) -> ScanInput:
     )
 
 
-def bench_perception(repeats: int = 50) -> dict:
-    """Median time of `Perception.process` on one frame and scan, beside the frame period."""
-    profile = load_chair()
+def perception_call(profile: ChairProfile, beams: int = 720) -> Callable[[], object]:
+    """One `Perception.process` of a frame of the profile's camera and a `beams` scan, as a
+    call to time (the first five, made here, warm the ray cache and the allocator)."""
     cam = CameraModel.from_profile(profile.depth)
     rng = np.random.default_rng(7)
     depth = render_depth(cam, rng)
-    scan = render_scan(profile)
+    scan = render_scan(profile, beams)
     perception = Perception(profile)
     # two copies of each input, alternated: Perception re-fuses only an input it has not
     # just seen (by identity), and every frame of the benchmark must be fused in full
     depths = (depth, depth.copy())
     scans = (scan, dataclasses.replace(scan, ranges=scan.ranges.copy()))
-    for i in range(5):  # warm the ray cache and the allocator
-        perception.process(depths[i % 2], cam, scans[i % 2], 0)
+    count = itertools.count()
+
+    def call() -> object:
+        i = next(count)
+        return perception.process(depths[i % 2], cam, scans[i % 2], i)
+
+    for _ in range(5):
+        call()
+    return call
+
+
+def time_perception(profile: ChairProfile, beams: int = 720, repeats: int = 50) -> list[float]:
+    """Wall times (ms) of `repeats` calls of `perception_call`."""
+    call = perception_call(profile, beams)
     times = []
-    for i in range(max(1, repeats)):
+    for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
-        perception.process(depths[i % 2], cam, scans[i % 2], i)
+        call()
         times.append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
+def bench_perception(repeats: int = 50) -> dict:
+    """Median time of `Perception.process` on one frame and scan, beside the frame period."""
+    profile = load_chair()
+    times = time_perception(profile, 720, repeats)
     return {
         "perception_ms": statistics.median(times),
         "perception_p90_ms": float(np.percentile(times, 90)),
         "frame_period_ms": 1000.0 / 30.0,
-        "perception_pixels": int(depth.size),
-        "perception_beams": int(scan.ranges.size),
+        "perception_pixels": int(profile.depth.width * profile.depth.height),
+        "perception_beams": 720,
     }
 
 

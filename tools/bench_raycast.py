@@ -1,4 +1,5 @@
-"""Benchmark of the sensor renderer in a cluttered room (~30 obstacles and a kerb)."""
+"""Benchmark of the sensor renderer in a cluttered room (~30 obstacles and a kerb), the chair
+rendered into its own camera as the sim does (`raycast_world_ms`: the world alone)."""
 
 from __future__ import annotations
 
@@ -141,8 +142,9 @@ def bench_raycast(repeats: int = 30) -> dict:
     chair = load_chair()
     scene = cluttered_room()
     poses = bench_poses()
-    full = Raycaster(scene, chair)
+    full = Raycaster(scene, chair)  # the chair in its own view, as the sim renders
     small = Raycaster(scene, chair, scale=0.25)
+    world = Raycaster(scene, chair, self_render=False)  # the world alone, every row
     for pose in poses:  # warm up
         full.depth(pose)
         small.depth(pose)
@@ -150,6 +152,7 @@ def bench_raycast(repeats: int = 30) -> dict:
     rng = np.random.default_rng(0)
     return {
         "raycast_ms": _median_ms(full.depth, poses, repeats),
+        "raycast_world_ms": _median_ms(world.depth, poses, repeats),
         "raycast_small_ms": _median_ms(small.depth, poses, repeats),
         "raycast_noisy_ms": _median_ms(lambda p: full.depth(p, rng), poses, repeats),
         "raycast_mm_ms": _median_ms(full.depth_mm, poses, repeats),
