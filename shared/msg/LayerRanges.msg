@@ -20,6 +20,8 @@ float32[] floor_drop
 # range from f1 (m) at which some sensor's rays crossed the band in bin i, beyond the
 # chair's own outline, each ray only as far as it went before its return; NaN in both =
 # the band was not seen at all in that bin. In between, rays stopped by an obstacle
-# leave gaps: it is the hull of what was seen.
+# leave gaps: it is the hull of what was seen. "Seen" means crossed at some height of
+# the band: an obstacle filling the band's height there would have been seen, one that
+# fills only part of it (a low box under the LIDAR's plane) may not.
 float32[] seen_from
 float32[] seen_to
