@@ -15,6 +15,8 @@ import contextlib
 import json
 import logging
 import os
+import re
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -35,6 +37,26 @@ ROUTER_ZENOH_CONFIG = DEPLOY_DIR / "zenoh" / "router.json5"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 INBOX_LIMIT = 2000
 LOG_EVERY_S = 5.0
+OPEN_TRY_S = 0.5  # one bounded connection attempt: a signal waits at most this long
+UNREACHABLE_SAY_S = 1.5  # then the service names the endpoint it cannot reach (within 3 s)
+UNREACHABLE_REPEAT_S = 30.0
+CLAIM_SETTLE_S = 0.3  # two owners that start together see each other's claim by then
+
+_RUST_WHERE = re.compile(r"\s*\bat\s+\S+\.rs:\d+\.?")
+
+
+def zenoh_error_text(exc: BaseException) -> str:
+    """A Zenoh error for people: without the library's Rust source path
+    ("Timeout! at /root/.cargo/.../orchestrator.rs:388." -> "Timeout!")."""
+    return _RUST_WHERE.sub("", str(exc)).strip() or type(exc).__name__
+
+
+class Stopped(Exception):
+    """The stop event was set while waiting to join the bus."""
+
+
+class OwnershipError(Exception):
+    """Another live process owns what this one would drive (the motors, a port)."""
 
 
 def key(chair_id: str, topic: str) -> str:
@@ -81,6 +103,64 @@ class BusConfig:
             if eps and (what == "connect" or mode != "client"):
                 parts.append(f"{what} " + ",".join(eps))
         return "; ".join(parts)
+
+    def connect_endpoints(self) -> list[str]:
+        return connect_endpoints(self.zenoh())
+
+
+def connect_endpoints(conf: zenoh.Config) -> list[str]:
+    mode = json.loads(conf.get_json("mode") or '"peer"')
+    eps = json.loads(conf.get_json("connect/endpoints") or "[]")
+    return list(eps.get(mode, []) if isinstance(eps, dict) else eps)
+
+
+def _connect_timeout_ms(conf: zenoh.Config) -> int | None:
+    mode = json.loads(conf.get_json("mode") or '"peer"')
+    raw = conf.get_json("connect/timeout_ms")
+    value = json.loads(raw) if raw else None
+    if isinstance(value, dict):
+        value = value.get(mode)
+    return int(value) if isinstance(value, int | float) else None
+
+
+def open_session(
+    conf: zenoh.Config,
+    stop: threading.Event | None = None,
+    log: logging.Logger | None = None,
+    give_up_s: float | None = None,
+) -> zenoh.Session:
+    """`zenoh.open`, honouring `stop` while the router cannot be reached.
+
+    A config that waits for its router (`connect/timeout_ms` -1, the services' default)
+    would block in `zenoh.open` where no signal handler runs. Instead each attempt is
+    bounded to OPEN_TRY_S and `stop` is checked between attempts (raises `Stopped`);
+    after UNREACHABLE_SAY_S the endpoint is named on the log, and again every 30 s.
+    `give_up_s` ends the wait with the last error. A bounded config opens as it is.
+    """
+    endpoints = connect_endpoints(conf)
+    mode = json.loads(conf.get_json("mode") or '"peer"')
+    if not endpoints or mode == "router" or _connect_timeout_ms(conf) != -1:
+        return zenoh.open(conf)
+    conf.insert_json5("connect/timeout_ms", json.dumps(int(OPEN_TRY_S * 1000)))
+    t0 = time.monotonic()
+    say_at = t0 + UNREACHABLE_SAY_S
+    while True:
+        if stop is not None and stop.is_set():
+            raise Stopped
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError as exc:
+            now = time.monotonic()
+            if give_up_s is not None and now - t0 >= give_up_s:
+                raise
+            if now >= say_at and log is not None and not (stop is not None and stop.is_set()):
+                log.warning(
+                    "cannot reach the router at %s after %.0f s (%s); still trying",
+                    ", ".join(endpoints),
+                    now - t0,
+                    zenoh_error_text(exc),
+                )
+                say_at = now + UNREACHABLE_REPEAT_S
 
 
 @dataclass
@@ -144,8 +224,10 @@ class Bus:
         params: Params | None = None,
         log: logging.Logger | None = None,
         on_params: Callable[[Params], None] | None = None,
+        stop: threading.Event | None = None,
     ) -> None:
         self.service = service
+        self.stop = stop
         self.config = config or BusConfig()
         self.params = params
         self.on_params = on_params
@@ -160,10 +242,70 @@ class Bus:
         self._declared: list[Any] = []
         self.extra_stats: Callable[[], dict[str, Any]] | None = None
         self._alive = False
+        self._claims: dict[str, str] = {}  # resource -> our claim's key chunk
+        self._rival: str | None = None  # an older owner seen after we claimed
+
+    # --- one owner per actuator and port (the brief's safety contract) ------------
+    def claim(self, resource: str, what: str | None = None) -> None:
+        """Refuse to run beside another live owner of `resource` on this chair.
+
+        Each owner holds a liveliness token `forcefield/<chair>/owner/<resource>/<since>-
+        <pid>@<host>`. A claim is refused (`OwnershipError`) when another token is there
+        already, or, for two that start together, when after CLAIM_SETTLE_S an older one
+        shows up (the older keeps running). Later, an older owner that appears (two buses
+        joined) makes `poll()` raise `OwnershipError`.
+        """
+        assert self.session is not None, "Bus used outside its with-block"
+        what = what or resource
+        prefix = self.key(f"owner/{resource}")
+        rivals = self._owners(prefix)
+        if rivals:
+            raise OwnershipError(self._rival_text(what, rivals[0]))
+        mine = f"{time.time_ns():020d}-{os.getpid()}@{_key_safe(socket.gethostname())}"
+        self._claims[resource] = mine
+        self._declared.append(self.session.liveliness().declare_token(f"{prefix}/{mine}"))
+        if self.stop is not None:
+            self.stop.wait(CLAIM_SETTLE_S)
+        else:
+            time.sleep(CLAIM_SETTLE_S)
+        older = [r for r in self._owners(prefix) if r < mine]
+        if older:
+            raise OwnershipError(self._rival_text(what, older[0]))
+
+        def on_owner(sample: zenoh.Sample) -> None:
+            chunk = str(sample.key_expr).rsplit("/", 1)[-1]
+            if sample.kind == zenoh.SampleKind.PUT and chunk < mine:
+                with self._cond:
+                    self._rival = self._rival_text(what, chunk)
+                    self._cond.notify()
+
+        self._declared.append(self.session.liveliness().declare_subscriber(f"{prefix}/*", on_owner))
+
+    def _owners(self, prefix: str) -> list[str]:
+        assert self.session is not None
+        mine = set(self._claims.values())
+        chunks = [
+            str(r.ok.key_expr).rsplit("/", 1)[-1]
+            for r in self.session.liveliness().get(f"{prefix}/*", timeout=1.0)
+            if r.ok is not None
+        ]
+        return sorted(c for c in chunks if c not in mine)
+
+    def _rival_text(self, what: str, chunk: str) -> str:
+        since, _, who = chunk.partition("-")
+        pid, _, host = who.partition("@")
+        try:
+            when = time.strftime("%H:%M:%S", time.localtime(int(since) / 1e9))
+        except ValueError:
+            when = "?"
+        return (
+            f"another {what} is live on chair {self.config.chair_id} (pid {pid} on {host},"
+            f" since {when}); refusing to run beside it"
+        )
 
     # --- life cycle ---------------------------------------------------------------
     def __enter__(self) -> Bus:
-        self.session = zenoh.open(self.config.zenoh())
+        self.session = open_session(self.config.zenoh(), self.stop, self.log)
         try:
             chair = self.config.chair_id
             self._declared.append(
@@ -289,6 +431,8 @@ class Bus:
         The first call declares the liveliness token: a service is alive once its loop
         runs, with its subscriptions in place, so what is put after that reaches it.
         """
+        if self._rival is not None:
+            raise OwnershipError(self._rival)
         if not self._alive:
             assert self.session is not None, "Bus used outside its with-block"
             self._declared.append(
@@ -371,6 +515,11 @@ class Bus:
             query.reply(query.key_expr, json.dumps(self.params.as_dict()))
         finally:
             query.drop()
+
+
+def _key_safe(text: str) -> str:
+    """A key chunk: no '/', no Zenoh wildcard or verbatim characters."""
+    return re.sub(r"[/*$?#@\s]", "_", text) or "_"
 
 
 def liveliness_key(chair_id: str, service: str = "*") -> str:

@@ -20,7 +20,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from shared.bus import DEFAULT_CHAIR_ID, DEFAULT_ZENOH_CONFIG, Bus, BusConfig
+import zenoh
+
+from shared.bus import (
+    DEFAULT_CHAIR_ID,
+    DEFAULT_ZENOH_CONFIG,
+    Bus,
+    BusConfig,
+    OwnershipError,
+    Stopped,
+    zenoh_error_text,
+)
 from shared.config import (
     DEFAULT_CHAIR,
     REPO_ROOT,
@@ -173,7 +183,7 @@ def resolve(
     return Settings(str(chair_id), chair, bus, options, param_sets), params
 
 
-STOP_GRACE_S = 5.0
+STOP_GRACE_S = 1.5  # every process ends within 2 s of SIGINT/SIGTERM, whatever hangs
 
 
 def _force_exit(name: str) -> None:
@@ -222,7 +232,7 @@ def run_service(
         log.error("bad configuration: %s", exc)
         return 2
     log = logging.getLogger(f"{name}[{settings.chair_id}]")
-    bus = Bus(name, settings.bus, params, log)
+    bus = Bus(name, settings.bus, params, log, stop=stop)
     log.info(
         "%s starting: chair %s, profile %s (%s), zenoh %s",
         name,
@@ -249,6 +259,15 @@ def run_service(
     except ConfigError as exc:
         log.error("bad configuration: %s", exc)
         return 2
+    except OwnershipError as exc:
+        log.error("%s", exc)
+        return 3
+    except zenoh.ZError as exc:
+        log.error("zenoh: %s (%s)", zenoh_error_text(exc), settings.bus.endpoints())
+        return 1
+    except Stopped:
+        log.info("%s stopped before it reached the router", name)
+        return 0
     except KeyboardInterrupt:
         pass
     log.info("%s stopped after %.1f s", name, time.monotonic() - t0)

@@ -70,7 +70,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"forcefield {cmd}: not implemented yet", file=sys.stderr)
             return 3
         raise
-    return int(module.main(rest) or 0)
+    import zenoh
+
+    from shared.bus import zenoh_error_text
+
+    try:
+        return int(module.main(rest) or 0)
+    except zenoh.ZError as exc:  # a library's message, without its source paths
+        print(f"forcefield {cmd}: zenoh: {zenoh_error_text(exc)}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import subprocess
 import sys
@@ -13,7 +12,14 @@ from pathlib import Path
 
 import zenoh
 
-from shared.bus import DEFAULT_CHAIR_ID, DEFAULT_ZENOH_CONFIG, BusConfig, key
+from shared.bus import (
+    DEFAULT_CHAIR_ID,
+    DEFAULT_ZENOH_CONFIG,
+    BusConfig,
+    key,
+    open_session,
+    zenoh_error_text,
+)
 from shared.config import REPO_ROOT
 
 
@@ -33,11 +39,21 @@ def bus_config(args: argparse.Namespace) -> BusConfig:
     return BusConfig(chair_id=args.chair_id, zenoh_config=args.zenoh, connect=tuple(args.connect))
 
 
-def tool_zenoh_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    """A client config that fails fast instead of waiting for a router that is not there."""
+TOOL_CONNECT_S = 3.0
+
+
+def tool_session(args: argparse.Namespace) -> zenoh.Session:
+    """A client session that gives up after TOOL_CONNECT_S instead of waiting for a router
+    that is not there, in bounded attempts so that Ctrl-C is honoured at once."""
     conf = bus_config(args).zenoh()
-    conf.insert_json5("connect/timeout_ms", json.dumps(3000))
-    return conf
+    conf.insert_json5("connect/timeout_ms", "-1")
+    return open_session(conf, give_up_s=TOOL_CONNECT_S)
+
+
+def unreachable(args: argparse.Namespace, exc: BaseException) -> str:
+    """ "cannot reach the router at <endpoint>: <why>", without the library's source paths."""
+    where = ", ".join(bus_config(args).connect_endpoints()) or "the configured endpoint"
+    return f"cannot reach the router at {where}: {zenoh_error_text(exc)}"
 
 
 def free_port() -> int:

@@ -15,7 +15,7 @@ import zenoh
 
 from shared.bus import key
 from shared.config import ConfigError, parse_sets
-from tools.common import add_bus_arguments, tool_zenoh_config
+from tools.common import add_bus_arguments, tool_session, unreachable
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,9 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     payload = json.dumps(changes) if changes else None
     k = key(args.chair_id, f"params/{args.service}")
     try:
-        session = zenoh.open(tool_zenoh_config(args))
+        session = tool_session(args)
     except zenoh.ZError as exc:
-        print(f"forcefield params: cannot reach the router: {exc}", file=sys.stderr)
+        print(f"forcefield params: {unreachable(args, exc)}", file=sys.stderr)
         return 1
     with session:
         replies = list(session.get(k, payload=payload, timeout=args.timeout))

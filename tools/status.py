@@ -16,7 +16,7 @@ from collections import defaultdict
 import zenoh
 
 from shared.bus import key, topic_of
-from tools.common import add_bus_arguments, ask_all, tool_zenoh_config
+from tools.common import add_bus_arguments, ask_all, tool_session, unreachable
 
 
 def snapshot(session: zenoh.Session, chair_id: str, window: float) -> dict:
@@ -100,9 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     add_bus_arguments(p)
     args = p.parse_args(argv)
     try:
-        session = zenoh.open(tool_zenoh_config(args))
+        session = tool_session(args)
     except zenoh.ZError as exc:
-        print(f"forcefield status: cannot reach the router: {exc}", file=sys.stderr)
+        print(f"forcefield status: {unreachable(args, exc)}", file=sys.stderr)
         return 1
     with session:
         try:
