@@ -7,19 +7,144 @@ HEARTBEAT frames out) and the single-port bridge, which owns the module's one po
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import logging
 import os
 import select
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 
 import serial
 
 from shared.bridge import Frame, FrameParser, HeartbeatFrame, MotorDemandFrame, encode
 
-log = logging.getLogger("forcefield.joystick")
+log = logging.getLogger("forcefield.serial")
 
 REOPEN_INTERVAL_S = 0.2
+
+
+class DeviceBusy(Exception):
+    """Another process holds the device (an exclusive lock): refuse to run beside it."""
+
+
+@dataclass(frozen=True)
+class DeviceIdentity:
+    """What a device path names, to tell on a reopen whether it is still the same device.
+
+    `node` and `born_ns` are the device node's (a pty number or a /dev/ttyUSB0 reused by
+    another device is a node made anew: another ctime); `hardware` the USB adapter's
+    vendor, product, serial number and interface, which a replug of the same adapter keeps;
+    `link` the path's own inode and ctime when it is a symlink (a stable name that its
+    keeper, udev or `forcefield bridge`, re-made for a new device).
+    """
+
+    path: str
+    node: tuple[int, int, int]
+    born_ns: int
+    hardware: tuple[str, ...] | None = None
+    link: tuple[int, int] | None = None
+
+    def describe(self) -> str:
+        if self.hardware:
+            return "USB " + ":".join(p for p in self.hardware[:3] if p)
+        return f"device {os.major(self.node[2])}:{os.minor(self.node[2])}"
+
+
+def _usb_identity(rdev: int) -> tuple[str, ...] | None:
+    """Vendor, product, serial and interface of the USB device behind a char device."""
+    try:
+        d = Path(f"/sys/dev/char/{os.major(rdev)}:{os.minor(rdev)}").resolve(strict=True)
+    except OSError:
+        return None
+    iface = ""
+    for p in (d, *d.parents):
+        if not iface and (p / "bInterfaceNumber").is_file():
+            iface = (p / "bInterfaceNumber").read_text().strip()
+        if (p / "idVendor").is_file():
+
+            def attr(name: str, p: Path = p) -> str:
+                with contextlib.suppress(OSError):
+                    return (p / name).read_text().strip()
+                return ""
+
+            return (attr("idVendor"), attr("idProduct"), attr("serial"), iface)
+    return None
+
+
+def identify(path: str) -> DeviceIdentity:
+    """The identity of what `path` names now (OSError when it names nothing)."""
+    st = os.stat(path)
+    lst = os.lstat(path)
+    link = (lst.st_ino, lst.st_ctime_ns) if os.path.islink(path) else None
+    return DeviceIdentity(
+        path, device_identity(st), st.st_ctime_ns, _usb_identity(st.st_rdev), link
+    )
+
+
+def same_device(old: DeviceIdentity, new: DeviceIdentity) -> bool:
+    """May a driver that had `old` open write to `new`? A USB adapter must be the same
+    adapter; a device without one the same node, unless its stable name was re-made."""
+    if old.hardware or new.hardware:
+        return old.hardware == new.hardware
+    if old.node == new.node and old.born_ns == new.born_ns:
+        return True
+    return new.link is not None and new.link != old.link
+
+
+class DeviceGuard:
+    """One driver's memory of its device: on every reopen, the path must still name it.
+
+    `check()` before opening (None, or why not to open: the path now names another
+    device, say a terminal given the same /dev/pts number); `opened(fd)` after, which
+    also catches a path swapped between the check and the open.
+    """
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.known: DeviceIdentity | None = None
+        self._pending: DeviceIdentity | None = None
+        self.refused = 0
+
+    def check(self) -> str | None:
+        new = identify(self.path)
+        if self.known is not None and not same_device(self.known, new):
+            self.refused += 1
+            return (
+                f"{self.path} now names another device ({new.describe()}, born"
+                f" {time.strftime('%H:%M:%S', time.localtime(new.born_ns / 1e9))}; was"
+                f" {self.known.describe()}): not opening it"
+            )
+        self._pending = new
+        return None
+
+    def opened(self, fd: int) -> str | None:
+        pending, self._pending = self._pending, None
+        if pending is None or device_identity(os.fstat(fd)) != pending.node:
+            self.refused += 1
+            return f"{self.path} changed while it was being opened: not using it"
+        self.known = pending
+        return None
+
+
+def lock_device(fd: int, path: str) -> None:
+    """An exclusive lock on an open device (as pyserial's exclusive=True takes): a second
+    owner on this host gets `DeviceBusy` instead of sharing the device."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+            raise DeviceBusy(f"{path} is held by another process; refusing to share it") from None
+        raise
+
+
+def is_busy(exc: BaseException) -> bool:
+    """pyserial's error for a port another process has locked (exclusive=True)."""
+    return getattr(exc, "errno", None) in (errno.EWOULDBLOCK, errno.EAGAIN) or (
+        "exclusively lock" in str(exc)
+    )
 
 
 class SerialBridge:
@@ -38,7 +163,9 @@ class SerialBridge:
         reopen_interval: float = REOPEN_INTERVAL_S,
         write_timeout: float = 0.02,
         clock: Callable[[], float] = time.monotonic,
+        logger: logging.Logger | None = None,
     ) -> None:
+        self.log = logger or log
         self.port = port
         self.baud = baud
         self.name = f"serial:{port}"
@@ -48,6 +175,8 @@ class SerialBridge:
         self._clock = clock
         self._ser: serial.Serial | None = None
         self._ident: tuple[int, int, int] | None = None
+        self.guard = DeviceGuard(port)
+        self.detail = "not opened yet"  # why it is not connected, for the stats and status
         self._next_open = 0.0
         self._next_check = 0.0
         self._outage_logged = False
@@ -55,6 +184,7 @@ class SerialBridge:
         self._link = dict.fromkeys(
             ("opens", "open_failures", "disconnects", "write_errors", "bytes_in", "sent"), 0
         )
+        self._refused_logged = False
         self._try_open()
 
     @property
@@ -68,20 +198,52 @@ class SerialBridge:
     @property
     def counters(self) -> dict[str, int]:
         """Link counters (opens, disconnects, ...) and the parser's error counters."""
-        return {**self._link, **self.parser.counters}
+        return {**self._link, "wrong_device": self.guard.refused, **self.parser.counters}
+
+    def device(self) -> dict[str, object]:
+        """The device's state for the service's stats: path, connected, why not."""
+        return {"path": self.port, "connected": self.connected, "detail": self.detail}
 
     def _try_open(self) -> None:
         now = self._clock()
         if now < self._next_open:
             return
+        ser = None
         try:
-            ser = serial.Serial(self.port, self.baud, timeout=0, write_timeout=self.write_timeout)
+            refused = self.guard.check()
+            if refused is None:
+                ser = serial.Serial(
+                    self.port,
+                    self.baud,
+                    timeout=0,
+                    write_timeout=self.write_timeout,
+                    exclusive=True,
+                )
+                refused = self.guard.opened(ser.fileno())
+            if refused is not None:
+                if ser is not None:
+                    ser.close()
+                self._link["open_failures"] += 1
+                self._next_open = now + self.reopen_interval
+                self.detail = refused
+                if not self._refused_logged:
+                    self.log.warning("%s: %s; waiting for the device", self.name, refused)
+                    self._refused_logged = True
+                return
             self._ident = device_identity(os.fstat(ser.fileno()))
         except (OSError, serial.SerialException, ValueError) as exc:
+            if ser is not None:
+                with contextlib.suppress(OSError, serial.SerialException):
+                    ser.close()
+            if isinstance(exc, serial.SerialException) and is_busy(exc):
+                raise DeviceBusy(
+                    f"{self.port} is held by another process; refusing to share it"
+                ) from None
             self._link["open_failures"] += 1
             self._next_open = now + self.reopen_interval
+            self.detail = f"cannot open: {exc}"
             if not self._outage_logged:
-                log.warning(
+                self.log.warning(
                     "%s: cannot open (%s); retrying every %.1f s",
                     self.name,
                     exc,
@@ -90,10 +252,12 @@ class SerialBridge:
                 self._outage_logged = True
             return
         self._ser = ser
+        self.detail = ""
+        self._refused_logged = False
         self._link["opens"] += 1
         self._next_check = now + 0.5
         if self._outage_logged:
-            log.warning("%s: reconnected", self.name)
+            self.log.warning("%s: reconnected", self.name)
         self._outage_logged = False
         self._on_connect()
 
@@ -108,8 +272,9 @@ class SerialBridge:
         self.parser.reset()
         self._link["disconnects"] += 1
         self._next_open = self._clock() + self.reopen_interval
+        self.detail = f"lost: {reason}"
         if not self._outage_logged:
-            log.warning(
+            self.log.warning(
                 "%s: lost (%s); reopening every %.1f s", self.name, reason, self.reopen_interval
             )
             self._outage_logged = True

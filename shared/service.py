@@ -41,6 +41,7 @@ from shared.config import (
     load_yaml,
     parse_sets,
 )
+from shared.serial_link import DeviceBusy
 
 LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s"
 LOG_DATEFMT = "%Y-%m-%dT%H:%M:%S"
@@ -259,7 +260,7 @@ def run_service(
     except ConfigError as exc:
         log.error("bad configuration: %s", exc)
         return 2
-    except OwnershipError as exc:
+    except (OwnershipError, DeviceBusy) as exc:
         log.error("%s", exc)
         return 3
     except zenoh.ZError as exc:

@@ -244,8 +244,9 @@ def test_v4l2_camera_refuses_a_non_depth_format(tmp_path: Path) -> None:
 
 
 def test_v4l2_camera_reopens_after_going_silent_or_away(tmp_path: Path, frames: np.ndarray) -> None:
-    dev = tmp_path / "video0"
-    dev.touch()
+    dev = tmp_path / "video0"  # the udev link, to a node that a replug makes anew
+    (tmp_path / "node1").touch()
+    dev.symlink_to(tmp_path / "node1")
     clock = Clock()
     feed = [[frames[0]], [frames[1]]]  # first open: one frame; second open: another
     FakeCapture.instances.clear()
@@ -267,7 +268,8 @@ def test_v4l2_camera_reopens_after_going_silent_or_away(tmp_path: Path, frames: 
     dev.unlink()  # unplugged: the udev link is gone
     clock.t += 1.0
     assert cam.read(0.0) is None and cam.counters["open_failures"] == 1
-    dev.touch()  # plugged in again
+    (tmp_path / "node2").touch()
+    dev.symlink_to(tmp_path / "node2")  # plugged in again: udev makes the link anew
     clock.t += 2.0
     f = cam.read(0.0)
     assert f is not None and np.array_equal(f.depth, frames[1])

@@ -181,7 +181,9 @@ def test_replay_profile_without_a_file_says_what_is_missing() -> None:
 
 @pytest.mark.parametrize("profile", sorted(p.stem for p in STACK_DIR.glob("*.yaml")))
 def test_every_stack_profile_loads_and_names_only_known_services(profile: str) -> None:
-    values = dict.fromkeys(("scenario", "driver", "assist", "record", "view_flag", "file"), "x")
+    values = dict.fromkeys(
+        ("scenario", "driver", "assist", "record", "view_flag", "file", "interactive"), "x"
+    )
     specs = load_stack(profile, values)
     assert specs
     unknown = [s.name for s in specs if s.name not in COMMANDS]

@@ -1,11 +1,24 @@
 """`forcefield up` (what `make up` runs): start the router and every service, in order.
 
-Each service runs in its own process; a one-line status on stderr shows the services
-alive, the message rate per topic, the chair's speed, the assistance mode and the
-collisions so far. `--duration N` stops cleanly after N s; Ctrl-C (or SIGTERM) stops
-cleanly; a service that dies is named with its exit code, the stack is stopped and the
-exit code is 1. Children get SIGTERM when this process dies (PR_SET_PDEATHSIG), so no
-process is left behind even if `up` itself is killed.
+Each service runs in its own process; a status line at the bottom of the terminal shows
+the services alive, the message rate per topic, the chair's speed, the assistance mode,
+what the field is doing (the acting quadrant, its force F, the layer and range that set
+it) or why the chair is stopped, and the collisions so far; a silent source or a missing
+device is marked in red with the reason. The services' log lines scroll above it.
+
+Before starting anything, `up` refuses when a stack for the same chair id is alive at
+its endpoint (or another router holds the endpoint). `--duration N` stops cleanly after
+N s; Ctrl-C (or SIGTERM) stops cleanly. With a virtual driver the stack stops at the end
+of the run (goal or not) unless `--stay`; with a person driving it stays up.
+
+Supervision, per stack-profile entry (`on_exit`, deploy/stacks/*.yaml, docs/safety.md):
+`stop` (the default): its death is reported, the chair and the stack are stopped and
+the exit code is 1; `respawn`: it is restarted with back-off (0.5 s doubling to 8 s; after
+5 deaths in a row within 10 s of their start, up gives up on it). Off the control path
+(the recorder, the viewer) the chair drives on meanwhile; on it, the chair stops until
+the service is back (stale data stops it: the arbiter's and the motor driver's timeouts).
+Children get SIGTERM when this process dies (PR_SET_PDEATHSIG), so no process is left
+behind even if `up` itself is killed.
 """
 
 from __future__ import annotations
@@ -14,28 +27,49 @@ import argparse
 import contextlib
 import ctypes
 import datetime
+import errno
 import json
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from shared import messages
-from shared.bus import DEFAULT_ENDPOINT, DEFAULT_ZENOH_CONFIG, BusConfig, key, topic_of
+from shared.bus import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_ZENOH_CONFIG,
+    BusConfig,
+    Stopped,
+    key,
+    open_session,
+    topic_of,
+    zenoh_error_text,
+)
 from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError, load_yaml
 
 STACK_DIR = DEPLOY_DIR / "stacks"
 START_TIMEOUT_S = 20.0
-STOP_TIMEOUT_S = 3.0
+STOP_TIMEOUT_S = 1.6  # each stage; a service's own grace is 1.5 s (shared/service.py)
 MONITOR_CONNECT_S = 10.0
+PROBE_S = 1.0
 PR_SET_PDEATHSIG = 1
+ON_EXIT = ("stop", "respawn")
+OFF_CONTROL_PATH = frozenset({"record", "view"})  # nothing the wheels do depends on them
+RESPAWN_FIRST_S = 0.5
+RESPAWN_MAX_S = 8.0
+RESPAWN_QUICK_S = 10.0  # a death this soon after a start counts towards giving up
+RESPAWN_LIMIT = 5
+RUN_END_KINDS = frozenset({"goal", "time_limit", "drop", "no_progress"})
+INTERACTIVE = ("keyboard", "joystick", "js:", "serial:")
+SILENT_S = 1.0  # a source with nothing for this long is marked silent
 
 
 @dataclass(frozen=True)
@@ -43,10 +77,21 @@ class ServiceSpec:
     name: str
     args: tuple[str, ...]
     ends_run: bool = False  # its clean exit (code 0) is the end of the run, not a failure
+    on_exit: str = "stop"  # stop: its death stops the chair and the stack; respawn: restarted
+    template: tuple[str, ...] = ()  # args before the fields were filled, for a restart
+
+    @property
+    def control(self) -> bool:
+        """On the control path: while it is down the chair stops (stale data)."""
+        return self.name not in OFF_CONTROL_PATH
+
+
+def stack_path(profile: str) -> Path:
+    return Path(profile) if profile.endswith(".yaml") else STACK_DIR / f"{profile}.yaml"
 
 
 def load_stack(profile: str, values: dict[str, str]) -> list[ServiceSpec]:
-    path = Path(profile) if profile.endswith(".yaml") else STACK_DIR / f"{profile}.yaml"
+    path = stack_path(profile)
     if not path.exists():
         known = sorted(p.stem for p in STACK_DIR.glob("*.yaml"))
         raise ConfigError(f"PROFILE={profile}: no stack profile {path} (known: {', '.join(known)})")
@@ -66,20 +111,29 @@ def load_stack(profile: str, values: dict[str, str]) -> list[ServiceSpec]:
                 f"PROFILE={profile}: {entry['name']} needs {need.upper()}=..."
                 f" (forcefield up --{need} ...)"
             )
+        on_exit = entry.get("on_exit", "stop")
+        if on_exit not in ON_EXIT:
+            raise ConfigError(
+                f"{path}: services[{i}] ({entry['name']}): on_exit: expected one of"
+                f" {', '.join(ON_EXIT)}, got {on_exit!r}"
+            )
+        template = tuple(str(a) for a in entry.get("args", []))
         try:
-            args = tuple(str(a).format(**values) for a in entry.get("args", []))
+            args = tuple(a.format(**values) for a in template)
         except KeyError as exc:
             raise ConfigError(
                 f"{path}: services[{i}] ({entry['name']}): unknown field {exc}"
             ) from None
-        specs.append(ServiceSpec(entry["name"], args, bool(entry.get("ends_run", False))))
+        specs.append(
+            ServiceSpec(entry["name"], args, bool(entry.get("ends_run", False)), on_exit, template)
+        )
     return specs
 
 
 def monitor_zenoh(profile: str) -> Path:
     """The Zenoh config of `up`'s own status session: the profile's `monitor_zenoh`
     (an identity the secure router admits, read-only by its ACL) or the default client."""
-    path = Path(profile) if profile.endswith(".yaml") else STACK_DIR / f"{profile}.yaml"
+    path = stack_path(profile)
     data = load_yaml(path) if path.exists() else {}
     conf = data.get("monitor_zenoh") if isinstance(data, dict) else None
     return REPO_ROOT / conf if conf else DEFAULT_ZENOH_CONFIG
@@ -90,25 +144,87 @@ def _pdeathsig() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+def numbered(path: str, n: int) -> str:
+    """The file of the n-th restart: run.mcap, run-2.mcap, run-3.mcap, ... (never the same)."""
+    if n == 0 or not path:
+        return path
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}-{n + 1}{p.suffix}"))
+
+
+def view_flag(view: str) -> str:
+    """The view service's one flag: --live, --live=URL (a remote viewer), --web, --out=FILE."""
+    if view == "off":
+        return ""
+    if view == "live":
+        return "--live"
+    if view == "web" or view.startswith("web:"):
+        return "--web" + (f"={view[4:]}" if view.startswith("web:") else "")
+    if "://" in view:
+        return f"--live={view}"
+    return f"--out={view}"
+
+
+# --- watching the bus -----------------------------------------------------------------
+
+
+@dataclass
+class Acting:
+    """What the field did last: the quadrant with the largest F and what set it."""
+
+    quadrant: str = ""
+    force: float = 0.0
+    layer: str = ""
+    range_m: float = float("nan")
+
+
+QUADRANTS = ("FL", "FR", "RL", "RR")
+
+
+def acting_of(field_msg: Any) -> Acting:
+    forces = [float(f) for f in field_msg.force]
+    q = max(range(4), key=lambda i: forces[i])
+    if forces[q] <= 0.0:
+        return Acting()
+    best = None
+    for layer in field_msg.layers:
+        ob = layer.quadrants[q]
+        if best is None or ob.force > best[0]:
+            best = (float(ob.force), layer.name, float(ob.range))
+    _, name, rng = best if best is not None else (0.0, "", float("nan"))
+    return Acting(QUADRANTS[q], forces[q], name, rng)
+
+
 class Monitor:
     """Counts samples per topic and keeps the few values the status line shows."""
+
+    DECODED = ("motor/state", "arbiter/command", "arbiter/field", "joystick")
 
     def __init__(self, chair_id: str) -> None:
         self.chair_id = chair_id
         self.lock = threading.Lock()
         self.counts: dict[str, int] = defaultdict(int)
-        self.pending: list[tuple[str, bytes]] = []
+        self.last_seen: dict[str, float] = {}
+        self.latest: dict[str, bytes] = {}
+        self.events: list[bytes] = []
         self.speed = 0.0
         self.mode = "-"
+        self.reason = ""
+        self.acting = Acting()
+        self.joy_neutral = ""
         self.collisions = 0
+        self.run_end: Any = None
         self.alive: set[str] = set()
 
     def on_sample(self, s: zenoh.Sample) -> None:
         t = topic_of(self.chair_id, str(s.key_expr))
         with self.lock:
             self.counts[t] += 1
-            if t in ("motor/state", "arbiter/command", "sim/events"):
-                self.pending.append((t, s.payload.to_bytes()))
+            self.last_seen[t] = time.monotonic()
+            if t in self.DECODED:
+                self.latest[t] = s.payload.to_bytes()
+            elif t == "sim/events":
+                self.events.append(s.payload.to_bytes())
 
     def on_token(self, s: zenoh.Sample) -> None:
         name = str(s.key_expr).rsplit("/", 1)[-1]
@@ -120,9 +236,10 @@ class Monitor:
 
     def digest(self) -> dict[str, int]:
         with self.lock:
-            pending, self.pending = self.pending, []
+            latest, self.latest = self.latest, {}
+            events, self.events = self.events, []
             counts, self.counts = dict(self.counts), defaultdict(int)
-        for topic, payload in pending:
+        for topic, payload in latest.items():
             try:
                 msg = messages.decode(topic, payload)
             except messages.DecodeError:
@@ -131,27 +248,235 @@ class Monitor:
                 self.speed = msg.twist.twist.linear.x
             elif topic == "arbiter/command":
                 self.mode = msg.mode
-            elif topic == "sim/events" and msg.kind == "collision":
+                self.reason = msg.reason
+            elif topic == "arbiter/field":
+                self.acting = acting_of(msg)
+            elif topic == "joystick":
+                src = msg.header.frame_id
+                self.joy_neutral = src.partition(" neutral: ")[2] if " neutral: " in src else ""
+        for payload in events:
+            try:
+                msg = messages.decode("sim/events", payload)
+            except messages.DecodeError:
+                continue
+            if msg.kind == "collision":
                 self.collisions += 1
+            elif msg.kind in RUN_END_KINDS and self.run_end is None:
+                self.run_end = msg
         return counts
 
+    def silent(self, topic: str) -> float | None:
+        """Seconds since the last sample of `topic` when over SILENT_S (inf: never seen)."""
+        with self.lock:
+            seen = self.last_seen.get(topic)
+        age = float("inf") if seen is None else time.monotonic() - seen
+        return age if age > SILENT_S else None
 
-def status_line(mon: Monitor, counts: dict[str, int], dt: float, expected: list[str]) -> str:
+
+SHORT = {
+    "sensors/depth": "depth",
+    "sensors/scan": "scan",
+    "perception/layers": "layers",
+    "arbiter/command": "arb",
+    "motor/command": "mot",
+    "joystick": "joy",
+}
+
+
+def status_line(
+    mon: Monitor,
+    counts: dict[str, int],
+    dt: float,
+    expected: list[str],
+    sources: dict[str, str] | None = None,
+    devices: dict[str, str] | None = None,
+) -> tuple[str, list[tuple[str, str]]]:
+    """The status line as (plain text, its parts with a rich style each).
+
+    `sources`: topic -> the service that should be producing it (a silent one is red);
+    `devices`: a device not connected -> why (red)."""
     with mon.lock:
         alive = len([s for s in expected if s in mon.alive])
-    short = {
-        "sensors/depth": "depth",
-        "sensors/scan": "scan",
-        "perception/layers": "layers",
-        "arbiter/command": "arb",
-        "motor/command": "mot",
-        "joystick": "joy",
-    }
-    rates = " ".join(f"{v}={counts.get(k, 0) / dt:.0f}" for k, v in short.items())
-    return (
-        f"[{datetime.datetime.now():%H:%M:%S}] alive {alive}/{len(expected)} | {rates} Hz |"
-        f" v={mon.speed:+.2f} m/s | {mon.mode} | collisions {mon.collisions}"
-    )
+    parts: list[tuple[str, str]] = [
+        (f"[{datetime.datetime.now():%H:%M:%S}] ", "dim"),
+        (f"alive {alive}/{len(expected)}", "" if alive == len(expected) else "bold red"),
+        (" | ", "dim"),
+    ]
+    for topic, short in SHORT.items():
+        rate = counts.get(topic, 0) / dt
+        style = ""
+        if sources and topic in sources and mon.silent(topic) is not None:
+            style = "bold red"
+        parts.append((f"{short}={rate:.0f} ", style))
+    parts.append(("Hz", ""))
+    for topic, who in (sources or {}).items():
+        age = mon.silent(topic)
+        if age is not None:
+            since = "never" if age == float("inf") else f"for {age:.0f} s"
+            parts.append((f" | {SHORT.get(topic, topic)} silent {since} ({who})", "bold red"))
+    if mon.joy_neutral:
+        let_go = "the run ended" in mon.joy_neutral  # the virtual driver, by design
+        parts.append((f" | joy neutral: {mon.joy_neutral}", "dim" if let_go else "bold red"))
+    for dev, why in (devices or {}).items():
+        parts.append((f" | {dev}: {why}", "bold red"))
+    parts.append((f" | v={mon.speed:+.2f} m/s | {mon.mode}", ""))
+    a = mon.acting
+    if mon.reason:
+        parts.append((f" | stop: {mon.reason}", "bold yellow"))
+    elif a.quadrant:
+        rng = f" {a.range_m:.2f} m" if a.range_m == a.range_m else ""
+        parts.append((f" | {a.quadrant} F={a.force:.2f} {a.layer}{rng}", "yellow"))
+    else:
+        parts.append((" | field clear", "green"))
+    parts.append((f" | collisions {mon.collisions}", "bold red" if mon.collisions else ""))
+    return "".join(p for p, _ in parts), parts
+
+
+# --- before starting anything: one stack per chair -----------------------------------------
+
+
+def _tcp(endpoint: str) -> tuple[str, int] | None:
+    if not endpoint.startswith("tcp/"):
+        return None
+    host, _, port = endpoint[4:].rpartition(":")
+    try:
+        return host.strip("[]"), int(port)
+    except ValueError:
+        return None
+
+
+def port_taken(endpoint: str) -> bool:
+    """Whether something listens on a tcp/ endpoint (a router that is already there)."""
+    where = _tcp(endpoint)
+    if where is None:
+        return False
+    family = socket.AF_INET6 if ":" in where[0] else socket.AF_INET
+    with socket.socket(family) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is not a router
+        try:
+            s.bind(where)
+        except OSError as exc:
+            return exc.errno == errno.EADDRINUSE
+    return False
+
+
+def alive_at(endpoint: str, zenoh_config: Path) -> dict[str, list[str]] | None:
+    """chair id -> live services, from a router at `endpoint`; None if none answers."""
+    conf = BusConfig(zenoh_config=zenoh_config, connect=(endpoint,)).zenoh()
+    conf.insert_json5("connect/timeout_ms", json.dumps(int(PROBE_S * 1000)))
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError:
+        return None
+    out: dict[str, list[str]] = defaultdict(list)
+    with session:
+        for r in session.liveliness().get("forcefield/*/alive/*", timeout=PROBE_S):
+            if r.ok is not None:
+                parts = str(r.ok.key_expr).split("/")
+                out[parts[1]].append(parts[-1])
+    return {k: sorted(v) for k, v in out.items()}
+
+
+def refuse_second_stack(
+    endpoint: str, chair_id: str, specs: list[ServiceSpec], zenoh_config: Path
+) -> str | None:
+    """Why this stack must not start (another one for the chair, or the endpoint taken)."""
+    has_router = any(s.name == "router" for s in specs)
+    if has_router and not port_taken(endpoint):
+        return None
+    alive = alive_at(endpoint, zenoh_config)
+    if alive is None:
+        return (
+            f"{endpoint} is in use by another program (not a Zenoh router this stack can"
+            " join); choose another --endpoint"
+            if has_router
+            else None
+        )
+    mine = alive.get(chair_id, [])
+    if mine and (has_router or set(mine) & {s.name for s in specs}):
+        return (
+            f"a stack for chair {chair_id} is already running at {endpoint}"
+            f" ({', '.join(mine)}); stop it first (forcefield status --connect {endpoint}"
+            f" --chair-id {chair_id} shows it), or start this one with another --chair-id"
+            " and --endpoint"
+        )
+    if has_router:
+        others = "; ".join(f"chair {c}: {', '.join(v)}" for c, v in sorted(alive.items()))
+        return (
+            f"another router already listens at {endpoint} ({others or 'no services'});"
+            " choose another --endpoint"
+        )
+    return None
+
+
+# --- the launcher --------------------------------------------------------------------
+
+
+@dataclass
+class Child:
+    """One entry of the profile and its current process."""
+
+    spec: ServiceSpec
+    proc: subprocess.Popen
+    started: float
+    starts: int = 1
+    quick_deaths: int = 0
+    restart_at: float | None = None  # waiting to be restarted (respawn)
+    given_up: bool = False
+    log_thread: threading.Thread | None = field(default=None, repr=False)
+
+    @property
+    def running(self) -> bool:
+        return self.restart_at is None and not self.given_up and self.proc.poll() is None
+
+
+class Console:
+    """stderr: rich's live status line at the bottom of a terminal, log lines above it;
+    plain lines when stderr is not a terminal (a file, a pipe, CI)."""
+
+    def __init__(self) -> None:
+        self.tty = sys.stderr.isatty()
+        self.live = None
+        if self.tty:
+            from rich.console import Console as RichConsole
+            from rich.live import Live
+            from rich.text import Text
+
+            self._text = Text
+            self.rich = RichConsole(stderr=True, highlight=False, soft_wrap=True)
+            self.live = Live(
+                Text(""), console=self.rich, auto_refresh=False, transient=False,
+                redirect_stdout=False, redirect_stderr=False,
+            )  # fmt: skip
+            self.live.start()
+
+    def say(self, line: str, style: str = "") -> None:
+        """A log line: above the status line on a terminal."""
+        if self.live is not None:
+            self.rich.print(self._text(line.rstrip("\n"), style=style))
+        else:
+            print(line.rstrip("\n"), file=sys.stderr, flush=True)
+
+    def status(self, plain: str, parts: list[tuple[str, str]]) -> None:
+        if self.live is not None:
+            text = self._text()
+            for p, style in parts:
+                text.append(p, style=style or None)
+            self.live.update(text, refresh=True)
+        else:
+            print(plain, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
+
+
+def _forward(stream: Any, console: Console) -> None:
+    for line in iter(stream.readline, ""):
+        style = "red" if " ERROR " in line else "yellow" if " WARNING " in line else ""
+        console.say(line, style)
+    stream.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,12 +491,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--assist", default="dlaff3d")
     p.add_argument("--duration", type=float, help="stop cleanly after this many seconds")
     p.add_argument(
+        "--stay",
+        action="store_true",
+        help="with a virtual driver, stay up after the run ended (default: stop then)",
+    )
+    p.add_argument(
         "--record", help="MCAP path (default recordings/<time>.mcap); 'off' to not record"
     )
     p.add_argument(
         "--view",
         help="Rerun: a path for an .rrd file (default recordings/<time>.rrd), 'live' for a"
-        " viewer here, a viewer's URL, 'off'",
+        " viewer here, 'web' (or web:HOST:PORT) for the web viewer served to a browser,"
+        " a viewer's URL, 'off'",
     )
     p.add_argument("--file", default="", help="the recording to replay (PROFILE=replay)")
     p.add_argument("--chair-id", default="chair0")
@@ -191,24 +522,17 @@ def main(argv: list[str] | None = None) -> int:
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     record = args.record or f"recordings/{stamp}.mcap"
     view = args.view or f"recordings/{stamp}.rrd"
+    interactive = args.driver.startswith(INTERACTIVE)
     values = {
         "scenario": args.scenario,
         "driver": args.driver,
         "assist": args.assist,
         "record": "" if record == "off" else record,
         "view": "" if view == "off" else view,
-        # the view service's one flag: --live, --live=URL (a remote viewer) or --out=FILE
-        "view_flag": (
-            ""
-            if view == "off"
-            else "--live"
-            if view == "live"
-            else f"--live={view}"
-            if "://" in view
-            else f"--out={view}"
-        ),
+        "view_flag": view_flag(view),
         "file": args.file,
         "chair_id": args.chair_id,
+        "interactive": "true" if interactive else "false",
     }
     try:
         specs = load_stack(args.profile, values)
@@ -222,16 +546,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"forcefield up: unknown services in the profile: {missing}", file=sys.stderr)
         return 2
 
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    procs: list[tuple[ServiceSpec, subprocess.Popen]] = []
-    failed: list[str] = []
-    mon = Monitor(args.chair_id)
-    tty = sys.stderr.isatty()
-    session = None
-    t_start = time.monotonic()
-
     sets: dict[str, list[str]] = defaultdict(list)
     for item in args.set:
         svc, dot, rest = item.partition(".")
@@ -240,8 +554,31 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         sets[svc] += ["--set", rest]
 
-    def launch(spec: ServiceSpec) -> subprocess.Popen:
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+    refusal = refuse_second_stack(args.endpoint, args.chair_id, specs, monitor_zenoh(args.profile))
+    if refusal:
+        print(f"forcefield up: {refusal}; nothing started", file=sys.stderr)
+        return 2
+
+    console = Console()
+    children: list[Child] = []
+    failed: list[str] = []
+    mon = Monitor(args.chair_id)
+    session = None
+    t_start = time.monotonic()
+    virtual = any(s.name == "joystick" for s in specs) and not interactive
+
+    def launch(spec: ServiceSpec, n: int = 0) -> subprocess.Popen:
         where = ["--listen" if spec.name == "router" else "--connect", args.endpoint]
+        restart_values = dict(values)
+        if n:
+            restart_values["record"] = numbered(values["record"], n)
+            if values["view_flag"].startswith("--out="):
+                restart_values["view_flag"] = "--out=" + numbered(values["view"], n)
+        spec_args = [a.format(**restart_values) for a in spec.template] if n else spec.args
         cmd = [
             sys.executable,
             "-m",
@@ -250,123 +587,254 @@ def main(argv: list[str] | None = None) -> int:
             "--chair-id",
             args.chair_id,
             *where,
-            *spec.args,
+            *spec_args,
             *sets.get(spec.name, []),
         ]
-        return subprocess.Popen(cmd, cwd=REPO_ROOT, preexec_fn=_pdeathsig, start_new_session=True)
+        pr = subprocess.Popen(
+            cmd,
+            cwd=REPO_ROOT,
+            preexec_fn=_pdeathsig,
+            start_new_session=True,
+            stderr=subprocess.PIPE if console.tty else None,
+            text=True,
+        )
+        if pr.stderr is not None:
+            threading.Thread(target=_forward, args=(pr.stderr, console), daemon=True).start()
+        return pr
 
-    def dead() -> list[str]:
-        return [
-            f"{s.name} exited with code {pr.returncode}"
-            for s, pr in procs
-            if pr.poll() is not None and not (s.ends_run and pr.returncode == 0)
-        ]
+    def supervise() -> list[str]:
+        """Deaths: respawn what may be, the rest are failures (returned)."""
+        out = []
+        now = time.monotonic()
+        for c in children:
+            if c.given_up:
+                continue
+            if c.restart_at is not None:
+                if now >= c.restart_at and not stop.is_set():
+                    c.proc = launch(c.spec, c.starts)
+                    c.starts += 1
+                    c.started = now
+                    c.restart_at = None
+                    console.say(f"forcefield up: {c.spec.name} restarted (start {c.starts})")
+                continue
+            code = c.proc.poll()
+            if code is None or (c.spec.ends_run and code == 0):
+                continue
+            what = f"{c.spec.name} exited with code {code}"
+            if c.spec.on_exit != "respawn":
+                out.append(what)
+                continue
+            c.quick_deaths = c.quick_deaths + 1 if now - c.started < RESPAWN_QUICK_S else 1
+            chair = (
+                "the chair drives on" if not c.spec.control else "the chair stops until it is back"
+            )
+            if c.quick_deaths > RESPAWN_LIMIT:
+                if c.spec.control:
+                    out.append(f"{what}, {RESPAWN_LIMIT} times in a row; giving up")
+                    continue
+                c.given_up = True
+                console.say(
+                    f"forcefield up: {what}, {RESPAWN_LIMIT} times in a row; not restarting"
+                    f" it again ({chair})",
+                    "bold red",
+                )
+                continue
+            delay = min(RESPAWN_MAX_S, RESPAWN_FIRST_S * 2 ** (c.quick_deaths - 1))
+            c.restart_at = now + delay
+            console.say(
+                f"forcefield up: {what}; {chair}; restarting it in {delay:.1f} s (on_exit:"
+                " respawn)",
+                "bold red",
+            )
+        return out
 
     def finished() -> list[str]:
-        return [s.name for s, pr in procs if s.ends_run and pr.poll() == 0]
+        return [c.spec.name for c in children if c.spec.ends_run and c.proc.poll() == 0]
+
+    def open_monitor() -> zenoh.Session:
+        conf = BusConfig(
+            chair_id=args.chair_id,
+            zenoh_config=monitor_zenoh(args.profile),
+            connect=(args.endpoint,),
+        ).zenoh()
+        conf.insert_json5("connect/timeout_ms", "-1")
+        try:
+            s = open_session(conf, stop, give_up_s=MONITOR_CONNECT_S)
+        except zenoh.ZError as exc:
+            raise ConfigError(
+                f"cannot reach the router at {args.endpoint}: {zenoh_error_text(exc)}"
+            ) from None
+        s.declare_subscriber(key(args.chair_id, "**"), mon.on_sample)
+        s.liveliness().declare_subscriber(key(args.chair_id, "alive/*"), mon.on_token, history=True)
+        return s
 
     has_router = any(s.name == "router" for s in specs)
+    producers = {
+        "sensors/depth": ("sim", "sensors", "replay"),
+        "sensors/scan": ("sim", "sensors", "replay"),
+        "joystick": ("joystick", "replay"),
+    }
+    sources = {
+        t: next(s.name for s in specs if s.name in who)
+        for t, who in producers.items()
+        if any(s.name in who for s in specs)
+    }
+    devices: dict[str, str] = {}
     try:
-        if not has_router:  # the router is another host's: watch it before starting anything
-            try:
-                session = open_monitor(args, mon)
-            except ConfigError as exc:
-                failed = [str(exc)]
-        for spec in specs:
-            if stop.is_set() or failed:
-                break
-            print(f"forcefield up: starting {spec.name}", file=sys.stderr)
-            procs.append((spec, launch(spec)))
-            if spec.name == "router":
-                try:
-                    session = open_monitor(args, mon)
-                except ConfigError as exc:
-                    failed = [str(exc)]
+        try:
+            if not has_router:  # the router is another host's: watch it before starting
+                session = open_monitor()
+            for spec in specs:
+                if stop.is_set() or failed:
                     break
-            deadline = time.monotonic() + START_TIMEOUT_S
-            while spec.name != "router" and not stop.is_set():
-                with mon.lock:
-                    if spec.name in mon.alive:
+                console.say(f"forcefield up: starting {spec.name}")
+                children.append(Child(spec, launch(spec), time.monotonic()))
+                if spec.name == "router":
+                    session = open_monitor()
+                    continue
+                deadline = time.monotonic() + START_TIMEOUT_S
+                while not stop.is_set():
+                    with mon.lock:
+                        if spec.name in mon.alive:
+                            break
+                    failed = [f"{c.spec.name} exited with code {c.proc.returncode}"
+                              for c in children if c.proc.poll() is not None]  # fmt: skip
+                    if failed:
                         break
-                failed = dead()
-                if failed:
-                    break
-                if time.monotonic() > deadline:
-                    failed = [f"{spec.name} did not come up within {START_TIMEOUT_S:.0f} s"]
-                    break
-                time.sleep(0.02)
-            if failed:
-                break
+                    if time.monotonic() > deadline:
+                        failed = [f"{spec.name} did not come up within {START_TIMEOUT_S:.0f} s"]
+                        break
+                    time.sleep(0.02)
+        except ConfigError as exc:
+            failed = [str(exc)]
+        except Stopped:
+            pass
         if not failed and not stop.is_set():
-            print(
-                f"forcefield up: all {len(procs)} services up in"
-                f" {time.monotonic() - t_start:.1f} s"
-                + (f"; stopping after {args.duration:g} s" if args.duration else "; Ctrl-C stops"),
-                file=sys.stderr,
+            web = view_flag(view).startswith("--web")
+            then = (f"stopping after {args.duration:g} s" if args.duration else "Ctrl-C stops") + (
+                "; the stack stops at the end of the run (--stay keeps it up)"
+                if virtual and not args.stay
+                else ""
             )
+            console.say(
+                f"forcefield up: all {len(children)} services up in"
+                f" {time.monotonic() - t_start:.1f} s; {then}"
+                + (f"; live view: {web_address(view)}" if web else ""),
+                "bold",
+            )
+            if session is not None:
+                devices = device_report(session, args.chair_id, wait_s=0.5)
+                for dev, why in devices.items():
+                    console.say(
+                        f"forcefield up: device missing: {dev}: {why}; its data stays silent"
+                        " and the chair does not move until it is back",
+                        "bold red",
+                    )
         t_run = time.monotonic()
         last = time.monotonic()
+        last_devices = time.monotonic()
         while not failed and not stop.is_set():
             stop.wait(0.2)
-            failed = dead()
+            failed = supervise()
             done = finished()
             if done and not failed:
-                print(
-                    f"\nforcefield up: {', '.join(done)} finished; stopping the stack",
-                    file=sys.stderr,
-                )
+                console.say(f"forcefield up: {', '.join(done)} finished; stopping the stack")
                 break
             now = time.monotonic()
             if now - last >= 1.0 or stop.is_set() or failed:
-                line = status_line(mon, mon.digest(), now - last, [s.name for s, _ in procs])
+                counts = mon.digest()
+                if session is not None and now - last_devices >= 2.0:
+                    devices = device_report(session, args.chair_id, wait_s=0.0)
+                    last_devices = now
+                expected = [c.spec.name for c in children if not c.given_up]
+                plain, parts = status_line(mon, counts, now - last, expected, sources, devices)
+                console.status(plain, parts)
                 last = now
-                print(
-                    ("\r" + line + "  ") if tty else line,
-                    end="" if tty else "\n",
-                    file=sys.stderr,
-                    flush=True,
-                )
+                end = mon.run_end
+                if end is not None:
+                    mon.run_end = None
+                    if announce_run_end(console, end, mon, virtual, args.stay):
+                        break
             if args.duration and now - t_run >= args.duration:
                 break
-        if tty:
-            print(file=sys.stderr)
     finally:
         for f in failed:
-            print(f"forcefield up: {f}; stopping the chair and the stack", file=sys.stderr)
+            console.say(f"forcefield up: {f}; stopping the chair and the stack", "bold red")
         if session is not None:
             session.close()
-        shutdown(procs)
+        shutdown([(c.spec, c.proc) for c in children], console.say)
+        console.close()
     return 1 if failed else 0
 
 
-def open_monitor(args: argparse.Namespace, mon: Monitor) -> zenoh.Session:
-    conf = BusConfig(
-        chair_id=args.chair_id, zenoh_config=monitor_zenoh(args.profile), connect=(args.endpoint,)
-    ).zenoh()
-    conf.insert_json5("connect/timeout_ms", json.dumps(int(MONITOR_CONNECT_S * 1000)))
-    try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as exc:
-        raise ConfigError(f"cannot reach the router at {args.endpoint}: {exc}") from None
-    session.declare_subscriber(key(args.chair_id, "**"), mon.on_sample)
-    session.liveliness().declare_subscriber(
-        key(args.chair_id, "alive/*"), mon.on_token, history=True
+def announce_run_end(console: Console, end: Any, mon: Monitor, virtual: bool, stay: bool) -> bool:
+    """Say that the run ended and what happens next; True when the stack stops now."""
+    what = "goal reached" if end.kind == "goal" else f"not completed ({end.kind})"
+    n = mon.collisions
+    head = (
+        f"forcefield up: run ended at {end.t:.1f} s: {what}, {n} collision{'s' if n != 1 else ''}"
     )
-    return session
+    if virtual and not stay:
+        console.say(f"{head}; the virtual driver let go of the stick; stopping the stack", "bold")
+        return True
+    if virtual:
+        console.say(
+            f"{head}; the virtual driver let go of the stick; staying up (--stay), Ctrl-C stops",
+            "bold",
+        )
+    else:
+        console.say(f"{head}; drive on, Ctrl-C stops (collisions still counted)", "bold")
+    return False
 
 
-def shutdown(procs: list[tuple[Any, subprocess.Popen]]) -> None:
-    """SIGTERM in reverse start order (the joystick first, the router last), then SIGKILL."""
-    for spec, pr in reversed(procs):
-        if pr.poll() is None:
-            pr.send_signal(signal.SIGTERM)
+def device_report(session: zenoh.Session, chair_id: str, wait_s: float) -> dict[str, str]:
+    """Devices the services report as not connected (their stats' `devices`): name -> why."""
+    from tools.common import ask_all
+
+    if wait_s:
+        time.sleep(wait_s)  # the first open attempts of the device threads
+    out: dict[str, str] = {}
+    for r in ask_all(session, key(chair_id, "stats/*"), timeout=0.5):
+        if r.ok is None:
+            continue
+        with contextlib.suppress(ValueError, AttributeError, TypeError):
+            body = json.loads(r.ok.payload.to_bytes())
+            for dev in body.get("devices") or []:
+                if not dev.get("connected"):
+                    name = f"{body.get('service', '?')} {dev.get('role', '')} {dev.get('path')}"
+                    out[" ".join(name.split())] = str(dev.get("detail") or "not connected")
+    return out
+
+
+def web_address(view: str) -> str:
+    from services.view.web import parse_web, web_url
+
+    try:
+        return web_url(*parse_web(view[4:] if view.startswith("web:") else None))
+    except ValueError as exc:
+        return str(exc)
+
+
+def shutdown(procs: list[tuple[Any, subprocess.Popen]], say: Any = None) -> None:
+    """SIGTERM to every service at once but the router, then the router; SIGKILL whatever
+    has not ended within STOP_TIMEOUT_S of its signal. Each stage is bounded, so `up`
+    itself ends within about 2 s of its own SIGTERM."""
+    say = say or (lambda line, *_: print(line, file=sys.stderr))
+    stages = [
+        [(s, pr) for s, pr in procs if s.name != "router"],
+        [(s, pr) for s, pr in procs if s.name == "router"],
+    ]
+    for stage in stages:
+        for _, pr in stage:
+            if pr.poll() is None:
+                pr.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for spec, pr in stage:
             try:
-                pr.wait(STOP_TIMEOUT_S)
+                pr.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                print(
-                    f"forcefield up: {spec.name} did not stop in {STOP_TIMEOUT_S:.0f} s;"
-                    " killing it",
-                    file=sys.stderr,
+                say(
+                    f"forcefield up: {spec.name} did not stop in {STOP_TIMEOUT_S:.1f} s; killing it"
                 )
                 pr.kill()
                 pr.wait()

@@ -6,11 +6,11 @@
 name: chair-one-port
 services:
   - {name: router}
-  - {name: record, args: ["--out", "{record}"], when: record}
+  - {name: record, args: ["--out", "{record}"], when: record, on_exit: respawn}
   - {name: bridge, args: ["--set", "port=/dev/forcefield-bridge"]}
   - {name: sensors, args: ["--config", "deploy/devices/chair.yaml"]}
   - {name: perception}
   - {name: arbiter, args: ["--set", "mode={assist}"]}
   - {name: motor, args: ["--set", "output=serial:/run/forcefield/bridge-motor"]}
   - {name: joystick, args: ["--set", "source=serial:/run/forcefield/bridge-joystick"]}
-  - {name: view, args: ["{view_flag}"], when: view_flag}
+  - {name: view, args: ["{view_flag}"], when: view_flag, on_exit: respawn}

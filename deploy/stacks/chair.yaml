@@ -8,10 +8,10 @@
 name: chair
 services:
   - {name: router}
-  - {name: record, args: ["--out", "{record}"], when: record}
+  - {name: record, args: ["--out", "{record}"], when: record, on_exit: respawn}
   - {name: sensors, args: ["--config", "deploy/devices/chair.yaml"]}
   - {name: perception}
   - {name: arbiter, args: ["--set", "mode={assist}"]}
   - {name: motor, args: ["--set", "output=serial:/dev/forcefield-bridge-motor"]}
   - {name: joystick, args: ["--set", "source=serial:/dev/forcefield-bridge-joystick"]}
-  - {name: view, args: ["{view_flag}"], when: view_flag}
+  - {name: view, args: ["{view_flag}"], when: view_flag, on_exit: respawn}

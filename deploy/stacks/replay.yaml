@@ -10,9 +10,9 @@
 name: replay
 services:
   - {name: router}
-  - {name: record, args: ["--out", "{record}"], when: record}
+  - {name: record, args: ["--out", "{record}"], when: record, on_exit: respawn}
   - {name: perception}
   - {name: arbiter, args: ["--set", "mode={assist}"]}
   - {name: motor, args: ["--set", "output=sim"]}
-  - {name: view, args: ["{view_flag}"], when: view_flag}
+  - {name: view, args: ["{view_flag}"], when: view_flag, on_exit: respawn}
   - {name: replay, args: ["{file}"], needs: file, ends_run: true}

@@ -10,7 +10,7 @@ name: two-host-chair
 monitor_zenoh: deploy/zenoh/secure/monitor.json5  # `up`'s own status session
 services:
   - {name: router, args: ["--zenoh", "deploy/zenoh/secure/router.json5"]}
-  - {name: record, args: ["--zenoh", "deploy/zenoh/secure/record.json5", "--out", "{record}"], when: record}
+  - {name: record, args: ["--zenoh", "deploy/zenoh/secure/record.json5", "--out", "{record}"], when: record, on_exit: respawn}
   - {name: perception, args: ["--zenoh", "deploy/zenoh/secure/perception.json5"]}
   - {name: arbiter, args: ["--zenoh", "deploy/zenoh/secure/arbiter.json5", "--set", "mode={assist}"]}
   - {name: motor, args: ["--zenoh", "deploy/zenoh/secure/motor.json5", "--set", "output=sim"]}

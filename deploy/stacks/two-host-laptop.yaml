@@ -8,6 +8,6 @@
 name: two-host-laptop
 monitor_zenoh: deploy/zenoh/secure/monitor.json5  # `up`'s own status session
 services:
-  - {name: sim, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--set", "scenario={scenario}"]}
+  - {name: sim, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--set", "scenario={scenario}", "--set", "interactive={interactive}"]}
   - {name: joystick, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--set", "source={driver}", "--set", "scenario={scenario}"]}
-  - {name: view, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "{view_flag}"], when: view_flag}
+  - {name: view, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "{view_flag}"], when: view_flag, on_exit: respawn}

@@ -128,6 +128,7 @@ def serve(ctx: ServiceContext) -> None:
     from shared.serial_link import SerialBridge
 
     p: BridgeParams = ctx.params  # type: ignore[assignment]
+    ctx.bus.claim("bridge", "bridge service")  # before its links replace another's
     routing = Routing()
     links: dict[str, PtyLink] = {}
     for name, path in ((JOYSTICK_LINK, p.joystick_link), (MOTOR_LINK, p.motor_link)):
@@ -137,13 +138,14 @@ def serve(ctx: ServiceContext) -> None:
             for link in links.values():
                 link.close()
             raise ConfigError(f"{name}_link: cannot make the link {path}: {exc}") from None
-    port = SerialBridge(p.port, p.baud, reopen_interval=p.reopen_interval)
+    port = SerialBridge(p.port, p.baud, reopen_interval=p.reopen_interval, logger=ctx.log)
     ctx.log.info(
         "bridge %s: joystick link %s, motor link %s", p.port, p.joystick_link, p.motor_link
     )
     ctx.bus.extra_stats = lambda: {
         "connected": port.connected,
         "port": port.counters,
+        "devices": [{"role": "bridge port", **port.device()}],
         "routing": dict(routing.counters),
         "links": {name: dict(link.counters) for name, link in links.items()},
     }

@@ -29,6 +29,7 @@ from shared.service import ServiceContext, run_service
 from shared.types import JoystickDemand, Pose2D
 
 POSE_TIMEOUT_S = 0.2
+RUN_END_KINDS = frozenset({"goal", "time_limit", "drop", "no_progress"})
 REASON_LOG_S = 5.0
 
 
@@ -70,7 +71,8 @@ class VirtualSource:
         self.motion = None
         self.pose_ns = 0
         self.t0_ns: int | None = None
-        ctx.bus.subscribe(["sim/truth"])
+        self.run_ended = ""  # the run's end (goal, time_limit, ...): the stick is let go
+        ctx.bus.subscribe(["sim/truth", "sim/events"])
 
     def take(self, msg) -> None:  # noqa: ANN001
         self.pose = messages.odometry_pose(msg)
@@ -79,12 +81,28 @@ class VirtualSource:
         if self.t0_ns is None:
             self.t0_ns = self.pose_ns
 
+    def on_event(self, msg) -> None:  # noqa: ANN001
+        if msg.kind in RUN_END_KINDS and not self.run_ended:
+            self.run_ended = msg.kind
+
     def demand(self, now_ns: int) -> tuple[JoystickDemand, str | None]:
+        if self.run_ended:
+            return neutral(self.name), f"virtual: the run ended ({self.run_ended}); stick let go"
         if self.pose is None or self.t0_ns is None:
             return neutral(self.name), "virtual: no pose from sim/truth yet"
         if now_ns - self.pose_ns > POSE_TIMEOUT_S * 1e9:
             return neutral(self.name), "virtual: sim/truth is stale"
         return self.driver.step((self.pose_ns - self.t0_ns) / 1e9, self.pose, self.motion), None
+
+
+def device_state(device, name: str) -> dict:  # noqa: ANN001
+    """The source's device for the stats' `devices` (what `up` marks when missing)."""
+    return {
+        "role": "joystick",
+        "path": name,
+        "connected": bool(device.connected),
+        "detail": getattr(device, "detail", "") or ("" if device.connected else "not connected"),
+    }
 
 
 def serve(ctx: ServiceContext) -> None:
@@ -101,6 +119,8 @@ def serve(ctx: ServiceContext) -> None:
         virtual = VirtualSource(ctx, params)
         name = virtual.name
     else:
+        if not params.source.startswith("keyboard"):
+            bus.claim("joystick", "joystick gateway on a device")
         device = open_source(params.source)
         name = params.source
     neutral_count = {"neutral": 0}
@@ -108,6 +128,7 @@ def serve(ctx: ServiceContext) -> None:
         "source": name,
         "neutral_published": neutral_count["neutral"],
         "device": dict(getattr(device, "counters", {}) or {}),
+        "devices": [device_state(device, name)] if hasattr(device, "connected") else [],
     }
     ctx.log.info("joystick source %s at %.0f Hz", name, params.rate_hz)
     last: JoystickDemand | None = None
@@ -125,8 +146,12 @@ def serve(ctx: ServiceContext) -> None:
                 bus.poll(0)  # parameter and stats queries
             else:
                 for r in bus.poll(wait):
-                    if r.topic == "sim/truth" and guard.accept(r.topic, r.envelope):
+                    if not guard.accept(r.topic, r.envelope):
+                        continue
+                    if r.topic == "sim/truth":
                         virtual.take(r.msg)
+                    elif r.topic == "sim/events":
+                        virtual.on_event(r.msg)
             if time.monotonic() < next_tick:
                 continue
             next_tick += period

@@ -105,13 +105,19 @@ class SerialJoystick(SerialBridge):
         reopen_interval: float = REOPEN_INTERVAL_S,
         write_timeout: float = 0.02,
         clock: Callable[[], float] = time.monotonic,
+        logger: logging.Logger | None = None,
     ) -> None:
         self._queue: collections.deque[JoystickDemand] = collections.deque(maxlen=64)
         self.other_frames: collections.deque[Frame] = collections.deque(maxlen=256)
         self._rx_seq: int | None = None
         self._js = {"samples": 0, "lost": 0, "reordered": 0, "dropped": 0}
         super().__init__(
-            port, baud, reopen_interval=reopen_interval, write_timeout=write_timeout, clock=clock
+            port,
+            baud,
+            reopen_interval=reopen_interval,
+            write_timeout=write_timeout,
+            clock=clock,
+            logger=logger or log,
         )
 
     @property

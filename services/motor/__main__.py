@@ -69,6 +69,7 @@ class Odometry:
 def serve(ctx: ServiceContext) -> None:
     params: MotorServiceParams = ctx.params  # type: ignore[assignment]
     bus = ctx.bus
+    bus.claim("motor", "motor driver")  # before anything reaches the wheels
     core = MotorCore(params)
     bus.subscribe(["arbiter/command"])
     pub = bus.publisher("motor/command")
@@ -78,7 +79,7 @@ def serve(ctx: ServiceContext) -> None:
     if params.output.startswith("serial:"):
         from shared.serial_link import SerialBridge
 
-        bridge = SerialBridge(params.output[len("serial:") :])
+        bridge = SerialBridge(params.output[len("serial:") :], logger=ctx.log)
         state_pub = bus.publisher("motor/state")
     guard = SequenceGuard()  # per source: a replay of an old number never counts as a restart
     bus.extra_stats = lambda: {
@@ -86,6 +87,7 @@ def serve(ctx: ServiceContext) -> None:
         "rejected": guard.counts(),
         "state": core.state,
         "output": list(core.output),
+        "devices": [{"role": "motor link", **bridge.device()}] if bridge is not None else [],
     }
     period = 1.0 / params.rate_hz
     next_tick = time.monotonic()

@@ -31,6 +31,7 @@ from services.sensors.depthcam import (
 from services.sensors.rplidar import LidarDevice, RplidarDriver, revolution_ranges
 from shared import messages
 from shared.config import ChairProfile, ConfigError, Params, load_yaml, require
+from shared.serial_link import DeviceBusy
 from shared.service import ServiceContext, run_service
 
 OPTIONS: dict[str, Any] = {"devices": "", "lidar": None, "depth": None}
@@ -176,13 +177,33 @@ def depth_loop(
 def serve(ctx: ServiceContext) -> None:
     lidar, depth = device_config(ctx.options)
     bus = ctx.bus
+    bus.claim("sensors", "sensors service")  # one owner of the chair's devices
     outbox = Outbox()
     pubs = {t: bus.publisher(t) for t in ("sensors/scan", "sensors/depth", "sensors/camera_info")}
     devices: dict[str, Any] = {}
     errors: list[BaseException] = []
+
+    def device_states() -> list[dict[str, Any]]:
+        out = []
+        for role, dev in (("lidar", lidar), ("depth", depth)):
+            if dev is None:
+                continue
+            drv = devices.get(role)
+            out.append(
+                {
+                    "role": role,
+                    "path": getattr(dev, "port", None) or getattr(dev, "device", ""),
+                    "connected": bool(drv is not None and drv.connected),
+                    "detail": (getattr(drv, "detail", "") or getattr(getattr(drv, "status", None),
+                               "detail", "")) if drv is not None else "not opened yet",
+                }
+            )  # fmt: skip
+        return out
+
     bus.extra_stats = lambda: {
         "lidar": devices["lidar"].snapshot() if "lidar" in devices else None,
         "depth": dict(devices["depth"].counters) if "depth" in devices else None,
+        "devices": device_states(),
     }
 
     def run(name: str, loop: Callable[..., None], dev: Any) -> threading.Thread:
@@ -213,7 +234,7 @@ def serve(ctx: ServiceContext) -> None:
             t.join(3.0)
     if errors:
         exc = errors[0]
-        if isinstance(exc, ConfigError):
+        if isinstance(exc, ConfigError | DeviceBusy):
             raise exc
         ctx.log.error("a device thread failed: %s: %s", type(exc).__name__, exc)
         raise SystemExit(1)

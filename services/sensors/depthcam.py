@@ -37,6 +37,7 @@ import numpy as np
 
 from shared import messages
 from shared.config import ConfigError, DepthCameraProfile
+from shared.serial_link import DeviceGuard, lock_device
 
 log = logging.getLogger("forcefield.depthcam")
 
@@ -381,10 +382,13 @@ class V4L2DepthCamera:
         self._clock = clock
         self._wall_ns = wall_ns
         self._cap: Any = None
+        self.guard = DeviceGuard(self.device) if isinstance(self.device, str) else None
+        self._hold: int | None = None  # our own fd on the node, exclusively locked
         self._delay = 0.0
         self._next_open = 0.0
         self._last_frame = 0.0
         self._outage_logged = False
+        self.detail = "not opened yet"
         self.counters = dict.fromkeys(
             ("opens", "open_failures", "disconnects", "frames", "read_failures", "bad_frames"), 0
         )
@@ -394,6 +398,7 @@ class V4L2DepthCamera:
         return self._cap is not None
 
     def _fail_open(self, now: float, why: str) -> None:
+        self.detail = f"cannot open: {why}"
         self.counters["open_failures"] += 1
         self._delay = (
             self.reopen_interval if not self._delay else min(self.reopen_max, 2 * self._delay)
@@ -409,12 +414,16 @@ class V4L2DepthCamera:
         if isinstance(self.device, str) and not os.path.exists(self.device):
             self._fail_open(now, "no such device")
             return False
+        if not self._hold_device(now):
+            return False
         try:
             cap = self._factory(self.device, cv2.CAP_V4L2)
         except (cv2.error, OSError) as exc:
+            self._release_hold()
             self._fail_open(now, str(exc))
             return False
         if not cap.isOpened():
+            self._release_hold()
             self._fail_open(now, "VideoCapture did not open")
             return False
         w, h, fps = self.want
@@ -429,11 +438,13 @@ class V4L2DepthCamera:
         got = _fourcc_str(cap.get(cv2.CAP_PROP_FOURCC))
         if got not in FOURCCS_16BIT and got != "\0\0\0\0":
             cap.release()
+            self._release_hold()
             self._fail_open(now, f"it streams {got!r}, not a 16-bit depth format {FOURCCS_16BIT}")
             return False
         self.width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or w
         self.height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) or h
         self._cap = cap
+        self.detail = ""
         self._delay = 0.0
         self._last_frame = now
         self.counters["opens"] += 1
@@ -445,14 +456,48 @@ class V4L2DepthCamera:
         self._outage_logged = False
         return True
 
+    def _hold_device(self, now: float) -> bool:
+        """Open and lock the node ourselves (a second owner gets DeviceBusy) after checking
+        that the path still names the camera we had (a reused /dev/video number does not)."""
+        if self.guard is None:
+            return True
+        try:
+            refused = self.guard.check()
+            if refused is None:
+                fd = os.open(self.device, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+                try:
+                    lock_device(fd, str(self.device))
+                    refused = self.guard.opened(fd)
+                except BaseException:
+                    os.close(fd)
+                    raise
+                if refused is not None:
+                    os.close(fd)
+                else:
+                    self._hold = fd
+        except OSError as exc:
+            refused = str(exc)
+        if refused is not None:
+            self._fail_open(now, refused)
+            return False
+        return True
+
+    def _release_hold(self) -> None:
+        fd, self._hold = self._hold, None
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
     def _drop(self, why: str) -> None:
         cap, self._cap = self._cap, None
+        self._release_hold()
         if cap is not None:
             with contextlib.suppress(cv2.error):
                 cap.release()
             self.counters["disconnects"] += 1
         self._delay = self.reopen_interval
         self._next_open = self._clock() + self._delay
+        self.detail = f"lost: {why}"
         if not self._outage_logged:
             log.warning("%s: lost (%s); reopening", self.name, why)
             self._outage_logged = True
@@ -492,6 +537,7 @@ class V4L2DepthCamera:
         cap, self._cap = self._cap, None
         if cap is not None:
             cap.release()
+        self._release_hold()
 
 
 class RealSenseDepth:

@@ -47,7 +47,7 @@ import numpy as np
 import serial
 
 from shared.config import ConfigError, LidarProfile
-from shared.serial_link import device_identity
+from shared.serial_link import DeviceBusy, DeviceGuard, device_identity, is_busy
 
 log = logging.getLogger("forcefield.rplidar")
 
@@ -703,6 +703,7 @@ class RplidarDriver:
         self._wall_ns = wall_ns
         self._ser: serial.Serial | None = None
         self._ident: tuple[int, int, int] | None = None
+        self.guard = DeviceGuard(dev.port)
         self._reopen = _Timer(dev.reopen_interval, dev.reopen_max)
         self._next_check = 0.0
         self._last_rev = 0.0
@@ -789,14 +790,28 @@ class RplidarDriver:
     def _connect(self, now: float) -> bool:
         if now < self._reopen.next_at:
             return False
+        ser = None
         try:
-            ser = serial.Serial(
-                self.dev.port, self.dev.baud, timeout=0, write_timeout=0.1, exclusive=True
-            )
+            refused = self.guard.check()  # a reused path is never written to
+            if refused is None:
+                ser = serial.Serial(
+                    self.dev.port, self.dev.baud, timeout=0, write_timeout=0.1, exclusive=True
+                )
+                refused = self.guard.opened(ser.fileno())
+            if refused is not None:
+                raise OSError(refused)
             self._ident = device_identity(os.fstat(ser.fileno()))
         except (OSError, serial.SerialException, ValueError) as exc:
+            if ser is not None:
+                with contextlib.suppress(OSError, serial.SerialException):
+                    ser.close()
+            if isinstance(exc, serial.SerialException) and is_busy(exc):
+                raise DeviceBusy(
+                    f"{self.dev.port} is held by another process; refusing to share it"
+                ) from None
             self.status.counters["open_failures"] += 1
             delay = self._reopen.fail(now)
+            self._set_state("disconnected", f"cannot open: {exc}")
             self._log_outage(f"cannot open ({exc}); retrying in {delay:.1f} s")
             return False
         self._ser = ser

@@ -9,6 +9,7 @@ older than `command_timeout`, so a dead motor driver cannot leave the chair runn
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -37,6 +38,7 @@ class SimParams(Params):
     noise: bool = True
     command_timeout: float = 0.15
     state_hz: float = 50.0
+    interactive: bool = False  # a person drives: the run never ends for lack of progress
 
     def validate(self) -> None:
         require(
@@ -85,6 +87,8 @@ def serve(ctx: ServiceContext) -> None:
     chair = ctx.chair
     scn = load_scenario(params.scenario)
     world = SimWorld(scn, chair, seed=params.seed)
+    if params.interactive:
+        world.monitor.no_progress_s = math.inf
     ray = Raycaster(scn, chair, scale=params.depth_scale)
     rng = np.random.default_rng([params.seed, 7]) if params.noise else None  # as lockstep
     cam = ray.camera

@@ -305,13 +305,15 @@ class RunMonitor:
     def contact_begin(
         self, t: float, layer: str, obstacle: str, point: tuple[float, float], pose: Pose2D
     ) -> CollisionEvent | None:
-        """A layer started touching an obstacle at world `point`: a new collision, or merged."""
+        """A layer started touching an obstacle at world `point`: a new collision, or merged.
+
+        After the run ended the collision is still returned (the session's: the stack's
+        status counts it) but the run's outcome no longer changes."""
         touching = self._touching.setdefault(obstacle, set())
         merged = bool(touching) or t - self._last_end.get(obstacle, -math.inf) < self.merge_s
         touching.add(layer)
-        if self.ended:
-            return None
-        self._min_clearance[layer] = 0.0
+        if not self.ended:  # after the run: still a collision of the session, not of the run
+            self._min_clearance[layer] = 0.0
         if merged:
             return None
         lp = self._layers[layer]
@@ -333,7 +335,8 @@ class RunMonitor:
             in_view=in_view,
             point=(float(point[0]), float(point[1])),
         )
-        self._collisions.append(ev)
+        if not self.ended:
+            self._collisions.append(ev)
         return ev
 
     def contact_end(self, t: float, layer: str, obstacle: str) -> None:
@@ -399,6 +402,8 @@ class RunMonitor:
         return self._check_progress(t, pose)
 
     def _check_progress(self, t: float, pose: Pose2D) -> RunEvent | None:
+        if not math.isfinite(self.no_progress_s):
+            return None  # a person drives: standing still is theirs to choose
         s = self._samples
         if s and t < s[-1][0] + PROGRESS_SAMPLE_S - 1e-9:
             return None

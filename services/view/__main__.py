@@ -3,7 +3,8 @@
 `--out FILE.rrd` records the scene to a file (the default, recordings/<time>.rrd);
 `--live` spawns a local viewer (or joins one already running), `--live URL` streams to
 a viewer elsewhere (e.g. rerun+http://laptop:9876/proxy). Without a screen `--live`
-says so and records to the file instead. The scene itself is `scene.Scene`; this shell
+says so and records to the file instead. `--web[=[HOST:]PORT]` serves Rerun's web viewer
+to a browser (loopback, port 9090, unless told; services/view/web.py). The scene itself is `scene.Scene`; this shell
 only subscribes, hands it the decoded samples and, on SIGTERM, flushes the file whole.
 """
 
@@ -20,7 +21,7 @@ from pathlib import Path
 import rerun as rr
 
 from services.view.scene import Scene, blueprint
-from shared.config import Params, require
+from shared.config import ConfigError, Params, require
 from shared.service import ServiceContext, run_service
 
 # time series and events: every sample; the 3D scene and the depth image: the newest
@@ -56,6 +57,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="URL",
         help="show in a viewer: spawn one here (needs a screen) or stream to URL",
     )
+    g.add_argument(
+        "--web",
+        nargs="?",
+        const="web",
+        metavar="[HOST:]PORT",
+        help="serve Rerun's web viewer to a browser (default 127.0.0.1:9090)",
+    )
 
 
 def default_out() -> str:
@@ -70,6 +78,17 @@ def open_sink(ctx: ServiceContext, rec: rr.RecordingStream) -> str:
     """Attach the recording to a viewer or a file; returns where it goes."""
     args = ctx.args
     bp = blueprint()
+    if args.web:
+        from services.view.web import WebViewer, parse_web
+
+        try:
+            host, port = parse_web(args.web)
+            ctx.web = WebViewer(host, port)  # type: ignore[attr-defined]
+        except (ValueError, OSError) as exc:
+            raise ConfigError(f"--web: {exc}") from None
+        rec.connect_grpc(ctx.web.proxy, default_blueprint=bp)  # type: ignore[attr-defined]
+        ctx.log.info("web viewer: open %s in a browser", ctx.web.url)  # type: ignore[attr-defined]
+        return f"the web viewer at {ctx.web.url}"  # type: ignore[attr-defined]
     if args.live and args.live != "spawn":
         rec.connect_grpc(args.live, default_blueprint=bp)
         return f"viewer at {args.live}"
@@ -95,7 +114,7 @@ def serve(ctx: ServiceContext) -> None:
     # repeated in the file and a smaller chunk index held in memory until the footer
     batching = (
         rr.ChunkBatcherConfig(flush_tick=FILE_BATCH_S, flush_num_bytes=FILE_BATCH_BYTES)
-        if not ctx.args.live or (ctx.args.live == "spawn" and not has_screen())
+        if not (ctx.args.live or ctx.args.web) or (ctx.args.live == "spawn" and not has_screen())
         else None
     )
     rec = rr.RecordingStream(
@@ -134,6 +153,8 @@ def serve(ctx: ServiceContext) -> None:
         scene.flush()
         rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         rec.disconnect()
+        if getattr(ctx, "web", None) is not None:
+            ctx.web.close()  # type: ignore[attr-defined]
         ctx.log.info(
             "showed %d messages in %d log calls to %s (%d errors)",
             received,
