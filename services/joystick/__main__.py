@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import sys
 import time
 from dataclasses import dataclass
@@ -165,7 +166,8 @@ def serve(ctx: ServiceContext) -> None:
             if reason:
                 neutral_count["neutral"] += 1
             if reason and time.monotonic() - reason_logged.get(reason, -1e9) > REASON_LOG_S:
-                ctx.log.warning("neutral: %s", reason)
+                level = logging.INFO if virtual is not None and virtual.run_ended else logging.WARNING
+                ctx.log.log(level, "neutral: %s", reason)
                 reason_logged[reason] = time.monotonic()
             if reason:  # the reason travels with the sample (header.frame_id) and is recorded
                 out = dataclasses.replace(out, source=f"{name} neutral: {reason}")
