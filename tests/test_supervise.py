@@ -1,0 +1,180 @@
+"""`up` supervises: a recorder that dies is restarted while the chair drives on; a service
+on the control path whose profile entry says `respawn` stops the chair while it is down
+and is restarted. Real processes, SIGKILLed; restart times printed and bounded by the
+back-off's first delay plus a start."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from shared import messages
+from shared.bus import BusConfig, key
+from tests.procs import REPO, free_port
+from tools.up import RESPAWN_FIRST_S
+
+RESTART_WITHIN_S = RESPAWN_FIRST_S + 10.0  # the first back-off, then a Python start-up
+
+
+def _pid_of(tag: str, service: str) -> int:
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if tag.encode() in cmd and service.encode() in cmd and b"up" not in cmd:
+                return int(d.name)
+    raise AssertionError(f"no {service} process")
+
+
+class Watch:
+    """Liveliness of every service and the wheel demands, from a client of the stack."""
+
+    def __init__(self, endpoint: str, tag: str) -> None:
+        self.session = zenoh.open(BusConfig(chair_id=tag, connect=(endpoint,)).zenoh())
+        self.lock = threading.Lock()
+        self.alive: dict[str, float] = {}  # service -> when its token last appeared
+        self.gone: dict[str, float] = {}
+        self.wheels: list[tuple[float, float]] = []  # (monotonic, |left| + |right|)
+
+        def on_token(s: zenoh.Sample) -> None:
+            name = str(s.key_expr).rsplit("/", 1)[-1]
+            with self.lock:
+                book = self.alive if s.kind == zenoh.SampleKind.PUT else self.gone
+                book[name] = time.monotonic()
+
+        def on_wheels(s: zenoh.Sample) -> None:
+            m = messages.decode("motor/command", s.payload.to_bytes())
+            with self.lock:
+                self.wheels.append((time.monotonic(), abs(m.left) + abs(m.right)))
+
+        self.subs = [
+            self.session.liveliness().declare_subscriber(
+                key(tag, "alive/*"), on_token, history=True
+            ),
+            self.session.declare_subscriber(key(tag, "motor/command"), on_wheels),
+        ]
+
+    def wait(self, cond, timeout: float, what: str) -> None:  # noqa: ANN001
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                if cond():
+                    return
+            time.sleep(0.05)
+        raise AssertionError(f"timed out waiting for {what}")
+
+    def moving_after(self, t: float) -> bool:
+        return any(ts > t and w > 0.05 for ts, w in self.wheels)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def _up(tmp: Path, tag: str, endpoint: str, *extra: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "tools.cli", "up", "--chair-id", tag, "--endpoint", endpoint,
+           "--view", "off", "--stay", "--scenario", "corridor", "--set", "sim.depth_scale=0.25",
+           *extra]  # fmt: skip
+    return subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+    )  # fmt: skip
+
+
+def _lines(proc: subprocess.Popen, into: list[str]) -> threading.Thread:
+    t = threading.Thread(target=lambda: into.extend(iter(proc.stderr.readline, "")), daemon=True)
+    t.start()
+    return t
+
+
+@pytest.mark.flaky(reruns=2)  # a whole stack on a loaded 2-core machine
+def test_a_dead_recorder_is_restarted_while_the_chair_drives_on(tmp_path: Path) -> None:
+    tag, endpoint = f"sup{os.getpid()}r", f"tcp/127.0.0.1:{free_port()}"
+    proc = _up(tmp_path, tag, endpoint, "--record", str(tmp_path / "run.mcap"))
+    out: list[str] = []
+    _lines(proc, out)
+    watch = None
+    try:
+        end = time.monotonic() + 60
+        while not any("services up" in ln for ln in out):
+            assert proc.poll() is None and time.monotonic() < end, "".join(out)
+            time.sleep(0.1)
+        watch = Watch(endpoint, tag)
+        watch.wait(lambda: watch.moving_after(0), 30, "the chair to move")
+        os.kill(_pid_of(tag, "record"), signal.SIGKILL)
+        t_kill = time.monotonic()
+        watch.wait(lambda: watch.alive.get("record", 0) > t_kill, RESTART_WITHIN_S, "record back")
+        back = watch.alive["record"] - t_kill
+        watch.wait(lambda: watch.moving_after(t_kill + 0.2), 10, "the chair driving on")
+        print(f"recorder back {back:.2f} s after SIGKILL; the chair drove on")
+        assert proc.poll() is None, "up stopped on the recorder's death"
+        text = "".join(out)
+        assert "record exited with code -9; the chair drives on; restarting it in 0.5 s" in text
+        assert "stopping the chair" not in text
+        end = time.monotonic() + 10
+        while not (tmp_path / "run-2.mcap").exists():  # a new file: the first one is kept
+            assert time.monotonic() < end, "the restarted recorder wrote no run-2.mcap"
+            time.sleep(0.1)
+        assert (tmp_path / "run.mcap").stat().st_size > 0
+    finally:
+        if watch is not None:
+            watch.close()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+    assert proc.returncode == 0, "".join(out[-20:])
+
+
+@pytest.mark.flaky(reruns=2)
+def test_a_control_path_service_that_says_respawn_stops_the_chair_and_comes_back(
+    tmp_path: Path,
+) -> None:
+    tag, endpoint = f"sup{os.getpid()}a", f"tcp/127.0.0.1:{free_port()}"
+    profile = tmp_path / "respawn.yaml"
+    text = (REPO / "deploy/stacks/sim.yaml").read_text()
+    profile.write_text(
+        text.replace('{name: arbiter, args: ["--set", "mode={assist}"]}',
+                     '{name: arbiter, args: ["--set", "mode={assist}"], on_exit: respawn}')
+    )  # fmt: skip
+    assert "on_exit: respawn}" in profile.read_text().split("arbiter")[1]
+    proc = _up(tmp_path, tag, endpoint, "--record", "off", "--profile", str(profile))
+    out: list[str] = []
+    _lines(proc, out)
+    watch = None
+    try:
+        end = time.monotonic() + 60
+        while not any("services up" in ln for ln in out):
+            assert proc.poll() is None and time.monotonic() < end, "".join(out)
+            time.sleep(0.1)
+        watch = Watch(endpoint, tag)
+        watch.wait(lambda: watch.moving_after(0), 30, "the chair to move")
+        os.kill(_pid_of(tag, "arbiter"), signal.SIGKILL)
+        t_kill = time.monotonic()
+        # stopped while it is down: the motor driver's 150 ms watchdog, then its ramp
+        watch.wait(
+            lambda: any(ts > t_kill and w == 0.0 for ts, w in watch.wheels), 5, "wheels at zero"
+        )
+        stopped = next(ts for ts, w in watch.wheels if ts > t_kill and w == 0.0) - t_kill
+        watch.wait(lambda: watch.alive.get("arbiter", 0) > t_kill, RESTART_WITHIN_S, "arbiter")
+        back = watch.alive["arbiter"] - t_kill
+        watch.wait(lambda: watch.moving_after(watch.alive["arbiter"]), 15, "moving again")
+        print(f"wheels at zero {stopped:.2f} s after the arbiter's SIGKILL; back in {back:.2f} s")
+        down = [w for ts, w in watch.wheels if t_kill + 0.5 < ts < t_kill + back]
+        assert down and max(down) == 0.0, "the wheels turned while the arbiter was down"
+        log = "".join(out)
+        assert "arbiter exited with code -9; the chair stops until it is back" in log, log
+        assert proc.poll() is None
+    finally:
+        if watch is not None:
+            watch.close()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+    assert proc.returncode == 0
