@@ -74,13 +74,13 @@ def test_status_line_gives_the_stop_reason_and_marks_silent_sources_red() -> Non
         1.0,
         [],
         sources={"sensors/depth": "sensors", "sensors/scan": "sensors"},
-        devices={"sensors lidar /dev/forcefield-lidar": "cannot open: no such file"},
+        devices={"lidar /dev/forcefield-lidar": "cannot open: [Errno 2] No such file or d"},
     )
     assert "stop: perception stale" in plain
     red = " ".join(p for p, style in parts if "red" in style)
     assert "scan silent never (sensors)" in red and "depth silent" not in red
     assert "joy neutral: serial: no frame for 100 ms" in red
-    assert "sensors lidar /dev/forcefield-lidar: cannot open: no such file" in red
+    assert "lidar: not found" in red
 
 
 @pytest.mark.skipif(shutil.which("tmux") is None, reason="needs tmux (.ci/run installs it)")

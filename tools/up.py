@@ -283,6 +283,18 @@ SHORT = {
 }
 
 
+def short_reason(detail: str) -> str:
+    """A device's state in a few words, for the status line (the log has it in full)."""
+    low = detail.lower()
+    if "no such file" in low or "no such device" in low:
+        return "not found"
+    if "another device" in low:
+        return "path names another device"
+    if "permission" in low:
+        return "no permission"
+    return detail.split(":", 1)[0] if ":" in detail else detail
+
+
 def status_line(
     mon: Monitor,
     counts: dict[str, int],
@@ -317,8 +329,11 @@ def status_line(
     if mon.joy_neutral:
         let_go = "the run ended" in mon.joy_neutral  # the virtual driver, by design
         parts.append((f" | joy neutral: {mon.joy_neutral}", "dim" if let_go else "bold red"))
+    by_reason: dict[str, list[str]] = defaultdict(list)
     for dev, why in (devices or {}).items():
-        parts.append((f" | {dev}: {why}", "bold red"))
+        by_reason[short_reason(why)].append(dev.split(" /", 1)[0].split(" serial:", 1)[0])
+    for why, devs in by_reason.items():
+        parts.append((f" | {', '.join(devs)}: {why}", "bold red"))
     parts.append((f" | v={mon.speed:+.2f} m/s | {mon.mode}", ""))
     a = mon.acting
     if mon.reason:
@@ -569,7 +584,9 @@ def main(argv: list[str] | None = None) -> int:
     mon = Monitor(args.chair_id)
     session = None
     t_start = time.monotonic()
-    virtual = any(s.name == "joystick" for s in specs) and not interactive
+    virtual = not interactive and any(  # the joystick is the virtual DRIVER, not a device
+        s.name == "joystick" and f"source={args.driver}" in s.args for s in specs
+    )
 
     def launch(spec: ServiceSpec, n: int = 0) -> subprocess.Popen:
         where = ["--listen" if spec.name == "router" else "--connect", args.endpoint]
@@ -801,7 +818,7 @@ def device_report(session: zenoh.Session, chair_id: str, wait_s: float) -> dict[
             body = json.loads(r.ok.payload.to_bytes())
             for dev in body.get("devices") or []:
                 if not dev.get("connected"):
-                    name = f"{body.get('service', '?')} {dev.get('role', '')} {dev.get('path')}"
+                    name = f"{dev.get('role') or body.get('service', '?')} {dev.get('path')}"
                     out[" ".join(name.split())] = str(dev.get("detail") or "not connected")
     return out
 

@@ -122,7 +122,7 @@ def serve(ctx: ServiceContext) -> None:
     else:
         if not params.source.startswith("keyboard"):
             bus.claim("joystick", "joystick gateway on a device")
-        device = open_source(params.source)
+        device = open_source(params.source, ctx.log)
         name = params.source
     neutral_count = {"neutral": 0}
     bus.extra_stats = lambda: {
@@ -166,7 +166,9 @@ def serve(ctx: ServiceContext) -> None:
             if reason:
                 neutral_count["neutral"] += 1
             if reason and time.monotonic() - reason_logged.get(reason, -1e9) > REASON_LOG_S:
-                level = logging.INFO if virtual is not None and virtual.run_ended else logging.WARNING
+                level = (
+                    logging.INFO if virtual is not None and virtual.run_ended else logging.WARNING
+                )
                 ctx.log.log(level, "neutral: %s", reason)
                 reason_logged[reason] = time.monotonic()
             if reason:  # the reason travels with the sample (header.frame_id) and is recorded

@@ -73,10 +73,11 @@ def neutral_on_silence(
     return last, None
 
 
-def open_source(spec: str) -> JoystickSource:
-    """A source from a DRIVER spec: serial:<port>, js:<path>, joystick, keyboard."""
+def open_source(spec: str, logger: logging.Logger | None = None) -> JoystickSource:
+    """A source from a DRIVER spec: serial:<port>, js:<path>, joystick, keyboard.
+    `logger`: the owner's, for the serial link's lines (default forcefield.joystick)."""
     if spec.startswith("serial:") and len(spec) > len("serial:"):
-        return SerialJoystick(spec[len("serial:") :])
+        return SerialJoystick(spec[len("serial:") :], logger=logger)
     if spec.startswith("js:") and len(spec) > len("js:"):
         return LinuxJoystick(spec[len("js:") :])
     if spec == "joystick":
