@@ -12,6 +12,7 @@ DURATION ?=
 RECORD ?=
 VIEW ?=
 FILE ?=
+STAY ?=
 
 .PHONY: setup up test bench evaluate fuzz lint format clean
 
@@ -27,7 +28,7 @@ $(STAMP): pyproject.toml constraints.txt
 up: $(STAMP)
 	$(BIN)/forcefield up --profile $(PROFILE) --scenario $(SCENARIO) --driver $(DRIVER) \
 	  --assist $(ASSIST) $(if $(DURATION),--duration $(DURATION)) $(if $(RECORD),--record $(RECORD)) \
-	  $(if $(VIEW),--view $(VIEW)) $(if $(FILE),--file $(FILE))
+	  $(if $(VIEW),--view $(VIEW)) $(if $(FILE),--file $(FILE)) $(if $(STAY),--stay)
 
 test: $(STAMP)
 	$(BIN)/ruff check .

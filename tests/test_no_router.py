@@ -53,7 +53,10 @@ def test_every_service_says_it_cannot_reach_its_router_and_stops_at_once(tmp_pat
         "record": ["--out", str(tmp_path / "out.mcap")],
         "view": ["--out", str(tmp_path / "out.rrd")],
         "replay": [str(rec)],
-    }
+        "bridge": ["--set", f"port={tmp_path}/no-port", "--set",
+                   f"joystick_link={tmp_path}/j", "--set", f"motor_link={tmp_path}/m"],
+        "sensors": ["--config", "deploy/devices/chair.yaml"],
+    }  # fmt: skip
     procs = {}
     for i, (name, extra) in enumerate(services.items()):
         procs[name] = subprocess.Popen(
@@ -120,3 +123,17 @@ def test_zenoh_error_text_drops_the_rust_source_location() -> None:
         "Unable to connect to any of [Single(tcp/127.0.0.1:1)]. Timeout!"
     )
     assert zenoh_error_text(Exception("plain")) == "plain"
+
+
+@pytest.mark.flaky(reruns=2)
+def test_a_service_whose_router_died_still_stops_at_once(stack) -> None:  # noqa: ANN001
+    stack.start("router")
+    stack.start("arbiter")
+    stack.wait_alive("router", "arbiter")
+    stack.stop("router", signal.SIGKILL)
+    time.sleep(1.5)  # the session notices its router is gone (lease 1 s)
+    t0 = time.monotonic()
+    assert stack.stop("arbiter", signal.SIGTERM, timeout=10) == 0
+    took = time.monotonic() - t0
+    print(f"arbiter ended {took:.2f} s after SIGTERM, its router dead")
+    assert took <= EXIT_WITHIN_S
