@@ -140,11 +140,35 @@ def lock_device(fd: int, path: str) -> None:
         raise
 
 
-def is_busy(exc: BaseException) -> bool:
-    """pyserial's error for a port another process has locked (exclusive=True)."""
-    return getattr(exc, "errno", None) in (errno.EWOULDBLOCK, errno.EAGAIN) or (
-        "exclusively lock" in str(exc)
-    )
+class WrongDevice(OSError):
+    """The path now names another device than the one the driver had: not opened."""
+
+
+def open_port(guard: DeviceGuard, baud: int, **kwargs: object) -> serial.Serial:
+    """Open `guard.path` (exclusively locked) only if it still names the guard's device.
+
+    Raises `WrongDevice` (nothing opened, nothing written), `DeviceBusy` (another process
+    holds it) or the open's own error (OSError, SerialException: absent, no permission).
+    """
+    refused = guard.check()
+    if refused is not None:
+        raise WrongDevice(refused)
+    try:
+        ser = serial.Serial(guard.path, baud, exclusive=True, **kwargs)
+    except serial.SerialException as exc:
+        if getattr(exc, "errno", None) in (errno.EWOULDBLOCK, errno.EAGAIN) or (
+            "exclusively lock" in str(exc)
+        ):
+            raise DeviceBusy(
+                f"{guard.path} is held by another process; refusing to share it"
+            ) from None
+        raise
+    refused = guard.opened(ser.fileno())
+    if refused is not None:
+        with contextlib.suppress(OSError, serial.SerialException):
+            ser.close()
+        raise WrongDevice(refused)
+    return ser
 
 
 class SerialBridge:
@@ -208,37 +232,18 @@ class SerialBridge:
         now = self._clock()
         if now < self._next_open:
             return
-        ser = None
         try:
-            refused = self.guard.check()
-            if refused is None:
-                ser = serial.Serial(
-                    self.port,
-                    self.baud,
-                    timeout=0,
-                    write_timeout=self.write_timeout,
-                    exclusive=True,
-                )
-                refused = self.guard.opened(ser.fileno())
-            if refused is not None:
-                if ser is not None:
-                    ser.close()
-                self._link["open_failures"] += 1
-                self._next_open = now + self.reopen_interval
-                self.detail = refused
-                if not self._refused_logged:
-                    self.log.warning("%s: %s; waiting for the device", self.name, refused)
-                    self._refused_logged = True
-                return
+            ser = open_port(self.guard, self.baud, timeout=0, write_timeout=self.write_timeout)
             self._ident = device_identity(os.fstat(ser.fileno()))
+        except WrongDevice as exc:
+            self._link["open_failures"] += 1
+            self._next_open = now + self.reopen_interval
+            self.detail = str(exc)
+            if not self._refused_logged:
+                self.log.warning("%s: %s; waiting for the device", self.name, exc)
+                self._refused_logged = True
+            return
         except (OSError, serial.SerialException, ValueError) as exc:
-            if ser is not None:
-                with contextlib.suppress(OSError, serial.SerialException):
-                    ser.close()
-            if isinstance(exc, serial.SerialException) and is_busy(exc):
-                raise DeviceBusy(
-                    f"{self.port} is held by another process; refusing to share it"
-                ) from None
             self._link["open_failures"] += 1
             self._next_open = now + self.reopen_interval
             self.detail = f"cannot open: {exc}"

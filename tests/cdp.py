@@ -13,6 +13,8 @@ import tempfile
 import time
 from typing import Any
 
+from tools.common import terminate
+
 FLAGS = (
     "--headless",
     "--no-sandbox",
@@ -93,10 +95,7 @@ class Browser:
         return base64.b64decode(data)
 
     def close(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(5)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        terminate([self.proc], timeout=5.0)
+        os.close(self._w)
+        os.close(self._r)
         shutil.rmtree(self.profile, ignore_errors=True)

@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -118,3 +119,45 @@ class Stack:
             self.session.close()
             self.session = None
         terminate(self.procs.values())
+
+
+class UpRun:
+    """`forcefield up <args>` in the background, its stderr lines collected as they come."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", "up", *args],
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        self.lines: list[str] = []
+        self._reader = threading.Thread(
+            target=lambda: self.lines.extend(iter(self.proc.stderr.readline, "")), daemon=True
+        )
+        self._reader.start()
+
+    @property
+    def text(self) -> str:
+        return "".join(self.lines)
+
+    def wait_for(self, needle: str, timeout: float = 60.0) -> str:
+        """The first stderr line holding `needle`; fails if up ends or time runs out."""
+        end = time.monotonic() + timeout
+        while True:
+            for line in list(self.lines):
+                if needle in line:
+                    return line
+            assert self.proc.poll() is None, f"up ended ({self.proc.returncode}):\n{self.text}"
+            assert time.monotonic() < end, f"no {needle!r} within {timeout} s:\n{self.text}"
+            time.sleep(0.1)
+
+    def stop(self, timeout: float = 30.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout)
+        finally:
+            self._reader.join(5)

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from shared.bus import Envelope
-from tests.procs import REPO, forcefield, free_port
+from tests.procs import REPO, UpRun, forcefield, free_port
 
 
 def _exits(p: subprocess.Popen, timeout: float = 15.0) -> int:
@@ -95,17 +95,10 @@ def test_up_refuses_a_second_stack_for_a_live_chair_before_starting_anything(tmp
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     tag = f"own{os.getpid()}"
     profile = _mini_profile(tmp_path)
-    first = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "up", "--profile", str(profile), "--chair-id", tag,
-         "--endpoint", endpoint, "--record", "off", "--view", "off"],
-        cwd=REPO, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )  # fmt: skip
+    first = UpRun("--profile", str(profile), "--chair-id", tag, "--endpoint", endpoint,
+                  "--record", "off", "--view", "off")  # fmt: skip
     try:
-        lines = []
-        while not any("services up" in ln for ln in lines):
-            line = first.stderr.readline()
-            assert line, "".join(lines)
-            lines.append(line)
+        first.wait_for("services up")
         t0 = time.monotonic()
         r = forcefield("up", "--chair-id", tag, "--endpoint", endpoint, "--record", "off",
                        "--view", "off")  # fmt: skip
@@ -119,7 +112,6 @@ def test_up_refuses_a_second_stack_for_a_live_chair_before_starting_anything(tmp
                            "off", "--view", "off")  # fmt: skip
         assert other.returncode == 2
         assert f"another router already listens at {endpoint}" in other.stderr, other.stderr
-        assert first.poll() is None, "the first stack stopped"
+        assert first.proc.poll() is None, "the first stack stopped"
     finally:
-        first.terminate()
-        first.wait(10)
+        first.stop()

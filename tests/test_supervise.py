@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -18,7 +16,7 @@ import zenoh
 
 from shared import messages
 from shared.bus import BusConfig, key
-from tests.procs import REPO, free_port
+from tests.procs import REPO, UpRun, free_port
 from tools.up import RESPAWN_FIRST_S
 
 RESTART_WITHIN_S = RESPAWN_FIRST_S + 10.0  # the first back-off, then a Python start-up
@@ -80,34 +78,18 @@ class Watch:
         self.session.close()
 
 
-def _up(tmp: Path, tag: str, endpoint: str, *extra: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "tools.cli", "up", "--chair-id", tag, "--endpoint", endpoint,
-           "--view", "off", "--stay", "--scenario", "corridor", "--set", "sim.depth_scale=0.25",
-           *extra]  # fmt: skip
-    return subprocess.Popen(
-        cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        start_new_session=True,
-    )  # fmt: skip
-
-
-def _lines(proc: subprocess.Popen, into: list[str]) -> threading.Thread:
-    t = threading.Thread(target=lambda: into.extend(iter(proc.stderr.readline, "")), daemon=True)
-    t.start()
-    return t
+def _up(tag: str, endpoint: str, *extra: str) -> UpRun:
+    return UpRun("--chair-id", tag, "--endpoint", endpoint, "--view", "off", "--stay",
+                 "--scenario", "corridor", "--set", "sim.depth_scale=0.25", *extra)  # fmt: skip
 
 
 @pytest.mark.flaky(reruns=2)  # a whole stack on a loaded 2-core machine
 def test_a_dead_recorder_is_restarted_while_the_chair_drives_on(tmp_path: Path) -> None:
     tag, endpoint = f"sup{os.getpid()}r", f"tcp/127.0.0.1:{free_port()}"
-    proc = _up(tmp_path, tag, endpoint, "--record", str(tmp_path / "run.mcap"))
-    out: list[str] = []
-    _lines(proc, out)
+    up = _up(tag, endpoint, "--record", str(tmp_path / "run.mcap"))
     watch = None
     try:
-        end = time.monotonic() + 60
-        while not any("services up" in ln for ln in out):
-            assert proc.poll() is None and time.monotonic() < end, "".join(out)
-            time.sleep(0.1)
+        up.wait_for("services up")
         watch = Watch(endpoint, tag)
         watch.wait(lambda: watch.moving_after(0), 30, "the chair to move")
         os.kill(_pid_of(tag, "record"), signal.SIGKILL)
@@ -116,8 +98,8 @@ def test_a_dead_recorder_is_restarted_while_the_chair_drives_on(tmp_path: Path) 
         back = watch.alive["record"] - t_kill
         watch.wait(lambda: watch.moving_after(t_kill + 0.2), 10, "the chair driving on")
         print(f"recorder back {back:.2f} s after SIGKILL; the chair drove on")
-        assert proc.poll() is None, "up stopped on the recorder's death"
-        text = "".join(out)
+        assert up.proc.poll() is None, "up stopped on the recorder's death"
+        text = up.text
         assert "record exited with code -9; the chair drives on; restarting it in 0.5 s" in text
         assert "stopping the chair" not in text
         end = time.monotonic() + 10
@@ -128,9 +110,8 @@ def test_a_dead_recorder_is_restarted_while_the_chair_drives_on(tmp_path: Path) 
     finally:
         if watch is not None:
             watch.close()
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(30)
-    assert proc.returncode == 0, "".join(out[-20:])
+        code = up.stop()
+    assert code == 0, up.text[-3000:]
 
 
 @pytest.mark.flaky(reruns=2)
@@ -145,15 +126,10 @@ def test_a_control_path_service_that_says_respawn_stops_the_chair_and_comes_back
                      '{name: arbiter, args: ["--set", "mode={assist}"], on_exit: respawn}')
     )  # fmt: skip
     assert "on_exit: respawn}" in profile.read_text().split("arbiter")[1]
-    proc = _up(tmp_path, tag, endpoint, "--record", "off", "--profile", str(profile))
-    out: list[str] = []
-    _lines(proc, out)
+    up = _up(tag, endpoint, "--record", "off", "--profile", str(profile))
     watch = None
     try:
-        end = time.monotonic() + 60
-        while not any("services up" in ln for ln in out):
-            assert proc.poll() is None and time.monotonic() < end, "".join(out)
-            time.sleep(0.1)
+        up.wait_for("services up")
         watch = Watch(endpoint, tag)
         watch.wait(lambda: watch.moving_after(0), 30, "the chair to move")
         os.kill(_pid_of(tag, "arbiter"), signal.SIGKILL)
@@ -169,12 +145,11 @@ def test_a_control_path_service_that_says_respawn_stops_the_chair_and_comes_back
         print(f"wheels at zero {stopped:.2f} s after the arbiter's SIGKILL; back in {back:.2f} s")
         down = [w for ts, w in watch.wheels if t_kill + 0.5 < ts < t_kill + back]
         assert down and max(down) == 0.0, "the wheels turned while the arbiter was down"
-        log = "".join(out)
+        log = up.text
         assert "arbiter exited with code -9; the chair stops until it is back" in log, log
-        assert proc.poll() is None
+        assert up.proc.poll() is None
     finally:
         if watch is not None:
             watch.close()
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(30)
-    assert proc.returncode == 0
+        code = up.stop()
+    assert code == 0, up.text[-3000:]

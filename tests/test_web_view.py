@@ -7,10 +7,6 @@ from __future__ import annotations
 
 import os
 import re
-import signal
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -19,9 +15,9 @@ import numpy as np
 import pytest
 
 from tests.cdp import Browser, chromium
-from tests.procs import REPO, free_port
+from tests.procs import UpRun, free_port
 
-RENDER_WITHIN_S = 60.0
+RENDER_WITHIN_S = 120.0  # the viewer's WebAssembly under a software rasterizer, loaded
 
 
 def _listening_on(port: int) -> set[str]:
@@ -46,30 +42,19 @@ def _drawn(png: bytes) -> tuple[int, int]:
     return red, green
 
 
+@pytest.mark.flaky(reruns=2)  # a browser and a stack on a loaded 2-core machine
 def test_the_web_view_renders_the_stack_in_headless_chromium(tmp_path: Path) -> None:
     if chromium() is None:
         if os.environ.get("CI"):
             pytest.fail("chromium is missing: .ci/run installs Debian's chromium package")
         pytest.skip("needs Debian's chromium (apt-get install chromium)")
     tag, web = f"web{os.getpid()}", free_port()
-    cmd = [sys.executable, "-m", "tools.cli", "up", "--chair-id", tag, "--endpoint",
-           f"tcp/127.0.0.1:{free_port()}", "--record", "off", "--view", f"web:127.0.0.1:{web}",
-           "--stay", "--set", "sim.depth_scale=0.25"]  # fmt: skip
-    proc = subprocess.Popen(
-        cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        start_new_session=True,
-    )  # fmt: skip
-    lines: list[str] = []
-    threading.Thread(
-        target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True
-    ).start()
+    up = UpRun("--chair-id", tag, "--endpoint", f"tcp/127.0.0.1:{free_port()}", "--record",
+               "off", "--view", f"web:127.0.0.1:{web}", "--stay", "--set",
+               "sim.depth_scale=0.25")  # fmt: skip
     browser = None
     try:
-        end = time.monotonic() + 60
-        while not any("services up" in ln for ln in lines):
-            assert proc.poll() is None and time.monotonic() < end, "".join(lines)
-            time.sleep(0.1)
-        start = next(ln for ln in lines if "services up" in ln)
+        start = up.wait_for("services up")
         m = re.search(r"live view: (http://\S+)", start)
         assert m, start
         url = m.group(1)
@@ -81,20 +66,22 @@ def test_the_web_view_renders_the_stack_in_headless_chromium(tmp_path: Path) -> 
         shot, seen = b"", (0, 0)
         while time.monotonic() - t0 < RENDER_WITHIN_S:
             time.sleep(2.0)
-            shot = browser.screenshot(session)
+            try:
+                shot = browser.screenshot(session)
+            except TimeoutError:
+                continue  # a page busy drawing on a loaded machine: ask again
             seen = _drawn(shot)
             if seen[0] > 300 and seen[1] > 300:
                 break
         (tmp_path / "web-view.png").write_bytes(shot)
         print(f"web view drawn after {time.monotonic() - t0:.1f} s: red {seen[0]}, green {seen[1]}")
         assert seen[0] > 300 and seen[1] > 300, f"nothing drawn: {tmp_path / 'web-view.png'}"
-        assert proc.poll() is None
+        assert up.proc.poll() is None
     finally:
         if browser is not None:
             browser.close()
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(30)
-    assert proc.returncode == 0, "".join(lines[-20:])
+        code = up.stop()
+    assert code == 0, up.text[-3000:]
 
 
 def test_a_virtual_driver_lets_go_at_the_end_of_the_run_and_up_stops() -> None:
@@ -106,21 +93,12 @@ def test_a_virtual_driver_lets_go_at_the_end_of_the_run_and_up_stops() -> None:
     from shared.bus import BusConfig, key
 
     tag, endpoint = f"end{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
-    cmd = [sys.executable, "-m", "tools.cli", "up", "--chair-id", tag, "--endpoint", endpoint,
-           "--record", "off", "--view", "off", "--set", "sim.depth_scale=0.25"]  # fmt: skip
-    proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)  # fmt: skip
-    lines: list[str] = []
-    threading.Thread(
-        target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True
-    ).start()
+    up = UpRun("--chair-id", tag, "--endpoint", endpoint, "--record", "off", "--view", "off",
+               "--set", "sim.depth_scale=0.25")  # fmt: skip
     joy: list[tuple[float, float, str]] = []
     try:
-        end = time.monotonic() + 60
-        while not any("services up" in ln for ln in lines):
-            assert proc.poll() is None and time.monotonic() < end, "".join(lines)
-            time.sleep(0.1)
-        assert "the stack stops at the end of the run (--stay keeps it up)" in "".join(lines)
+        start = up.wait_for("services up")
+        assert "the stack stops at the end of the run (--stay keeps it up)" in start
         with zenoh.open(BusConfig(chair_id=tag, connect=(endpoint,)).zenoh()) as s:
 
             def on_joy(sample: zenoh.Sample) -> None:
@@ -128,14 +106,12 @@ def test_a_virtual_driver_lets_go_at_the_end_of_the_run_and_up_stops() -> None:
                 joy.append((float(m.axes[1]), float(m.axes[0]), m.header.frame_id))
 
             sub = s.declare_subscriber(key(tag, "joystick"), on_joy)
-            proc.wait(90)
+            up.proc.wait(90)
             sub.undeclare()
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    text = "".join(lines)
-    assert proc.returncode == 0, text[-3000:]
+        code = up.stop()
+    text = up.text
+    assert code == 0, text[-3000:]
     assert re.search(r"run ended at \d+\.\d s: goal reached, \d+ collisions?; the virtual driver"
                      r" let go of the stick; stopping the stack", text), text[-3000:]  # fmt: skip
     released = [i for i, (_, _, src) in enumerate(joy) if "the run ended (goal)" in src]

@@ -658,9 +658,13 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             delay = min(RESPAWN_MAX_S, RESPAWN_FIRST_S * 2 ** (c.quick_deaths - 1))
             c.restart_at = now + delay
+            mend = ""
+            if c.spec.name == "record" and values["record"] and code < 0:
+                cut = numbered(values["record"], c.starts - 1)
+                mend = f"; its file {cut} may be cut off: forcefield record --recover {cut}"
             console.say(
                 f"forcefield up: {what}; {chair}; restarting it in {delay:.1f} s (on_exit:"
-                " respawn)",
+                f" respawn){mend}",
                 "bold red",
             )
         return out

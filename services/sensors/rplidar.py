@@ -47,7 +47,7 @@ import numpy as np
 import serial
 
 from shared.config import ConfigError, LidarProfile
-from shared.serial_link import DeviceBusy, DeviceGuard, device_identity, is_busy
+from shared.serial_link import DeviceGuard, device_identity, open_port
 
 log = logging.getLogger("forcefield.rplidar")
 
@@ -790,25 +790,10 @@ class RplidarDriver:
     def _connect(self, now: float) -> bool:
         if now < self._reopen.next_at:
             return False
-        ser = None
-        try:
-            refused = self.guard.check()  # a reused path is never written to
-            if refused is None:
-                ser = serial.Serial(
-                    self.dev.port, self.dev.baud, timeout=0, write_timeout=0.1, exclusive=True
-                )
-                refused = self.guard.opened(ser.fileno())
-            if refused is not None:
-                raise OSError(refused)
+        try:  # a path reused by another device is never opened nor written to
+            ser = open_port(self.guard, self.dev.baud, timeout=0, write_timeout=0.1)
             self._ident = device_identity(os.fstat(ser.fileno()))
         except (OSError, serial.SerialException, ValueError) as exc:
-            if ser is not None:
-                with contextlib.suppress(OSError, serial.SerialException):
-                    ser.close()
-            if isinstance(exc, serial.SerialException) and is_busy(exc):
-                raise DeviceBusy(
-                    f"{self.dev.port} is held by another process; refusing to share it"
-                ) from None
             self.status.counters["open_failures"] += 1
             delay = self._reopen.fail(now)
             self._set_state("disconnected", f"cannot open: {exc}")
