@@ -18,6 +18,7 @@ import pytest
 
 from shared.bus import Envelope
 from tests.procs import REPO, UpRun, forcefield, free_port
+from tools.common import terminate
 
 
 def _exits(p: subprocess.Popen, timeout: float = 15.0) -> int:
@@ -115,3 +116,35 @@ def test_up_refuses_a_second_stack_for_a_live_chair_before_starting_anything(tmp
         assert first.proc.poll() is None, "the first stack stopped"
     finally:
         first.stop()
+
+
+@pytest.mark.flaky(reruns=2)
+def test_when_two_buses_join_the_later_motor_driver_stops(tmp_path: Path) -> None:
+    """Each motor driver alone on its own router; a third router then links the two: the
+    driver that started later sees the older claim and stops (exit 3)."""
+    tag = f"join{os.getpid()}"
+    a, b = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    procs = []
+
+    def run(*args: str) -> subprocess.Popen:
+        log = open(tmp_path / f"{len(procs)}.log", "wb")  # noqa: SIM115 - closed with the test
+        p = subprocess.Popen([sys.executable, "-m", "tools.cli", *args, "--chair-id", tag],
+                             cwd=REPO, stderr=log, stdout=log)  # fmt: skip
+        procs.append(p)
+        return p
+
+    try:
+        run("router", "--listen", a)
+        run("router", "--listen", b)
+        older = run("motor", "--connect", a)
+        time.sleep(3.0)  # older's claim is made before the newer starts
+        newer = run("motor", "--connect", b)
+        time.sleep(3.0)
+        assert older.poll() is None and newer.poll() is None, "each alone runs"
+        run("router", "--listen", f"tcp/127.0.0.1:{free_port()}", "--connect", a, "--connect", b)
+        assert _exits(newer, 20) == 3
+        log = (tmp_path / "3.log").read_text()
+        assert f"another motor driver is live on chair {tag} (pid {older.pid}" in log, log
+        assert older.poll() is None, "the older driver stopped"
+    finally:
+        terminate(reversed(procs))
