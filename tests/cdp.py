@@ -25,7 +25,7 @@ FLAGS = (
     "--disable-component-update",
     "--disable-sync",
     "--enable-unsafe-swiftshader",  # software WebGL for the Rerun viewer
-    "--window-size=1280,800",
+    "--window-size=960,600",
 )
 
 

@@ -17,7 +17,7 @@ import pytest
 from tests.cdp import Browser, chromium
 from tests.procs import UpRun, free_port
 
-RENDER_WITHIN_S = 120.0  # the viewer's WebAssembly under a software rasterizer, loaded
+RENDER_WITHIN_S = 75.0  # 12-40 s seen: the viewer's WebAssembly on a software rasterizer
 
 
 def _listening_on(port: int) -> set[str]:
@@ -42,7 +42,7 @@ def _drawn(png: bytes) -> tuple[int, int]:
     return red, green
 
 
-@pytest.mark.flaky(reruns=2)  # a browser and a stack on a loaded 2-core machine
+@pytest.mark.flaky(reruns=1)  # a browser and a stack on a loaded 2-core machine
 def test_the_web_view_renders_the_stack_in_headless_chromium(tmp_path: Path) -> None:
     if chromium() is None:
         if os.environ.get("CI"):

@@ -193,7 +193,7 @@ def serve(ctx: ServiceContext) -> None:
                 {
                     "role": role,
                     "path": getattr(dev, "port", None) or getattr(dev, "device", ""),
-                    "connected": bool(drv is not None and drv.connected),
+                    "connected": bool(drv is not None and getattr(drv, "connected", True)),
                     "detail": (getattr(drv, "detail", "") or getattr(getattr(drv, "status", None),
                                "detail", "")) if drv is not None else "not opened yet",
                 }
