@@ -84,17 +84,29 @@ def test_the_web_view_renders_the_stack_in_headless_chromium(tmp_path: Path) -> 
     assert code == 0, up.text[-3000:]
 
 
-def test_a_virtual_driver_lets_go_at_the_end_of_the_run_and_up_stops() -> None:
-    """DRIVER=proficient on desk-approach, no --duration: the run ends at the goal, the
-    stick is let go, `up` says so and stops by itself with exit 0."""
+SHORT_RUN = """
+name: short-run
+world: {size: [6.0, 4.0], walls: true}
+start: [1.0, 0.0, 0.0]
+route: [[1.0, 0.0], [2.6, 0.0]]
+goal: {center: [2.2, 0.0], radius: 0.3}
+time_limit: 30
+"""
+
+
+def test_a_virtual_driver_lets_go_at_the_end_of_the_run_and_up_stops(tmp_path: Path) -> None:
+    """DRIVER=proficient, no --duration: the run ends at the goal, the stick is let go,
+    `up` says so and stops by itself with exit 0."""
     import zenoh
 
     from shared import messages
     from shared.bus import BusConfig, key
 
     tag, endpoint = f"end{os.getpid()}", f"tcp/127.0.0.1:{free_port()}"
+    scenario = tmp_path / "short-run.yaml"
+    scenario.write_text(SHORT_RUN)
     up = UpRun("--chair-id", tag, "--endpoint", endpoint, "--record", "off", "--view", "off",
-               "--set", "sim.depth_scale=0.25")  # fmt: skip
+               "--scenario", str(scenario), "--set", "sim.depth_scale=0.25")  # fmt: skip
     joy: list[tuple[float, float, str]] = []
     try:
         start = up.wait_for("services up")
