@@ -691,9 +691,9 @@ def main(argv: list[str] | None = None) -> int:
 
     has_router = any(s.name == "router" for s in specs)
     producers = {
-        "sensors/depth": ("sim", "sensors", "replay"),
-        "sensors/scan": ("sim", "sensors", "replay"),
-        "joystick": ("joystick", "replay"),
+        "sensors/depth": ("sim", "sensors", "replay", "ros2"),
+        "sensors/scan": ("sim", "sensors", "replay", "ros2"),
+        "joystick": ("joystick", "replay", "ros2"),
     }
     sources = {
         t: next(s.name for s in specs if s.name in who)

@@ -12,9 +12,9 @@
 name: ros2-base
 services:
   - {name: router}
-  - {name: record, args: ["--out", "{record}"], when: record}
+  - {name: record, args: ["--out", "{record}"], when: record, on_exit: respawn}
   - {name: ros2, args: ["--config", "deploy/devices/ros2.yaml", "--set", "odom=/odom",
                         "--set", "cmd_vel=/cmd_vel", "--set", "cmd_vel_safe=/cmd_vel_safe"]}
   - {name: perception}
   - {name: arbiter, args: ["--set", "mode={assist}"]}
-  - {name: view, args: ["{view_flag}"], when: view_flag}
+  - {name: view, args: ["{view_flag}"], when: view_flag, on_exit: respawn}

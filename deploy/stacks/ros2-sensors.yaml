@@ -8,10 +8,10 @@
 name: ros2-sensors
 services:
   - {name: router}
-  - {name: record, args: ["--out", "{record}"], when: record}
+  - {name: record, args: ["--out", "{record}"], when: record, on_exit: respawn}
   - {name: ros2, args: ["--config", "deploy/devices/ros2.yaml"]}
   - {name: perception}
   - {name: arbiter, args: ["--set", "mode={assist}"]}
   - {name: motor, args: ["--set", "output=serial:/dev/forcefield-bridge-motor"]}
   - {name: joystick, args: ["--set", "source=serial:/dev/forcefield-bridge-joystick"]}
-  - {name: view, args: ["{view_flag}"], when: view_flag}
+  - {name: view, args: ["{view_flag}"], when: view_flag, on_exit: respawn}

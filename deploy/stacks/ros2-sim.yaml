@@ -6,10 +6,10 @@
 name: ros2-sim
 services:
   - {name: router}
-  - {name: record, args: ["--out", "{record}"], when: record}
-  - {name: sim, args: ["--set", "scenario={scenario}"]}
+  - {name: record, args: ["--out", "{record}"], when: record, on_exit: respawn}
+  - {name: sim, args: ["--set", "scenario={scenario}", "--set", "interactive=true"]}  # a person drives (teleop)
   - {name: perception}
   - {name: arbiter, args: ["--set", "mode={assist}"]}
   - {name: motor, args: ["--set", "output=sim"]}
   - {name: ros2, args: ["--set", "cmd_vel=/cmd_vel", "--set", "cmd_vel_safe=/cmd_vel_safe"]}
-  - {name: view, args: ["{view_flag}"], when: view_flag}
+  - {name: view, args: ["{view_flag}"], when: view_flag, on_exit: respawn}
