@@ -38,7 +38,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 INBOX_LIMIT = 2000
 LOG_EVERY_S = 5.0
 OPEN_TRY_S = 0.5  # one bounded connection attempt: a signal waits at most this long
-UNREACHABLE_SAY_S = 1.5  # then the service names the endpoint it cannot reach (within 3 s)
+UNREACHABLE_SAY_S = 1.0  # then the service names the endpoint it cannot reach (within 3 s)
 UNREACHABLE_REPEAT_S = 30.0
 CLAIM_SETTLE_S = 0.3  # two owners that start together see each other's claim by then
 
@@ -155,7 +155,7 @@ def open_session(
                 raise
             if now >= say_at and log is not None and not (stop is not None and stop.is_set()):
                 log.warning(
-                    "cannot reach the router at %s after %.0f s (%s); still trying",
+                    "cannot reach the router at %s after %.1f s (%s); still trying",
                     ", ".join(endpoints),
                     now - t0,
                     zenoh_error_text(exc),
