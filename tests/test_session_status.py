@@ -83,11 +83,14 @@ def test_status_line_gives_the_stop_reason_and_marks_silent_sources_red() -> Non
     assert "lidar: not found" in red
 
 
-@pytest.mark.skipif(shutil.which("tmux") is None, reason="needs tmux (.ci/run installs it)")
 @pytest.mark.flaky(reruns=2)
 def test_on_a_terminal_the_status_line_stays_at_the_bottom_under_the_logs() -> None:
     """`up` in a real terminal (tmux): the services' log lines scroll above the status
     line; none is glued onto it."""
+    if shutil.which("tmux") is None:
+        if os.environ.get("CI"):
+            pytest.fail("tmux is missing: .ci/run installs Debian's tmux package")
+        pytest.skip("needs tmux (apt-get install tmux)")
     tag = f"tty{os.getpid()}"
     sock = f"ff{os.getpid()}"
     cmd = (

@@ -15,6 +15,7 @@ import datetime
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,8 +75,11 @@ def has_screen() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def open_sink(ctx: ServiceContext, rec: rr.RecordingStream) -> str:
-    """Attach the recording to a viewer or a file; returns where it goes."""
+def open_sink(
+    ctx: ServiceContext, rec: rr.RecordingStream
+) -> tuple[str, Callable[[], None] | None]:
+    """Attach the recording to a viewer or a file; returns where it goes and what to
+    close at the end (the web viewer's server), if anything."""
     args = ctx.args
     bp = blueprint()
     if args.web:
@@ -83,15 +87,15 @@ def open_sink(ctx: ServiceContext, rec: rr.RecordingStream) -> str:
 
         try:
             host, port = parse_web(args.web)
-            ctx.web = WebViewer(host, port)  # type: ignore[attr-defined]
+            web = WebViewer(host, port)
         except (ValueError, OSError) as exc:
             raise ConfigError(f"--web: {exc}") from None
-        rec.connect_grpc(ctx.web.proxy, default_blueprint=bp)  # type: ignore[attr-defined]
-        ctx.log.info("web viewer: open %s in a browser", ctx.web.url)  # type: ignore[attr-defined]
-        return f"the web viewer at {ctx.web.url}"  # type: ignore[attr-defined]
+        rec.connect_grpc(web.proxy, default_blueprint=bp)
+        ctx.log.info("web viewer: open %s in a browser", web.url)
+        return f"the web viewer at {web.url}", web.close
     if args.live and args.live != "spawn":
         rec.connect_grpc(args.live, default_blueprint=bp)
-        return f"viewer at {args.live}"
+        return f"viewer at {args.live}", None
     if args.live == "spawn":
         if has_screen():
             exe = Path(sys.executable).parent / "rerun"
@@ -100,12 +104,12 @@ def open_sink(ctx: ServiceContext, rec: rr.RecordingStream) -> str:
                 default_blueprint=bp,
                 executable_path=str(exe) if exe.exists() else None,
             )
-            return "a local viewer"
+            return "a local viewer", None
         ctx.log.warning("--live: no screen (DISPLAY is not set); recording to a file instead")
     out = Path(args.out or default_out())
     out.parent.mkdir(parents=True, exist_ok=True)
     rec.save(out, default_blueprint=bp)
-    return str(out)
+    return str(out), None
 
 
 def serve(ctx: ServiceContext) -> None:
@@ -120,7 +124,7 @@ def serve(ctx: ServiceContext) -> None:
     rec = rr.RecordingStream(
         "forcefield", recording_id=f"{ctx.chair_id}-{time.time_ns()}", batcher_config=batching
     )
-    where = open_sink(ctx, rec)
+    where, close_sink = open_sink(ctx, rec)
     scene = Scene(rec, ctx.chair, params.scene_hz, params.depth_hz, params.depth_step)
     scene.setup()
     bus = ctx.bus
@@ -153,8 +157,8 @@ def serve(ctx: ServiceContext) -> None:
         scene.flush()
         rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         rec.disconnect()
-        if getattr(ctx, "web", None) is not None:
-            ctx.web.close()  # type: ignore[attr-defined]
+        if close_sink is not None:
+            close_sink()
         ctx.log.info(
             "showed %d messages in %d log calls to %s (%d errors)",
             received,
