@@ -40,6 +40,7 @@ def bus_config(args: argparse.Namespace) -> BusConfig:
 
 
 TOOL_CONNECT_S = 3.0
+START_WAIT_S = 30.0
 
 
 def tool_session(args: argparse.Namespace) -> zenoh.Session:
@@ -150,7 +151,9 @@ class Procs:
 
 
 def open_client(endpoint: str) -> zenoh.Session:
-    return zenoh.open(BusConfig(connect=(endpoint,)).zenoh())
+    """A client of the tool's own router: waits for it (it is starting), in bounded
+    attempts so that Ctrl-C is honoured at once; gives up after START_WAIT_S."""
+    return open_session(BusConfig(connect=(endpoint,)).zenoh(), give_up_s=START_WAIT_S)
 
 
 def wait_alive(s: zenoh.Session, chair_id: str, names: set[str], timeout: float = 20) -> None:
