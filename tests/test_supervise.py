@@ -17,6 +17,7 @@ import zenoh
 from shared import messages
 from shared.bus import BusConfig, key
 from tests.procs import REPO, UpRun, free_port
+from tests.test_web_view import web_servers
 from tools.up import RESPAWN_FIRST_S
 
 RESTART_WITHIN_S = RESPAWN_FIRST_S + 10.0  # the first back-off, then a Python start-up
@@ -79,14 +80,17 @@ class Watch:
 
 
 def _up(tag: str, endpoint: str, *extra: str) -> UpRun:
-    return UpRun("--chair-id", tag, "--endpoint", endpoint, "--view", "off", "--stay",
-                 "--scenario", "corridor", "--set", "sim.depth_scale=0.25", *extra)  # fmt: skip
+    return UpRun("--chair-id", tag, "--endpoint", endpoint, "--stay", "--scenario", "corridor",
+                 "--set", "sim.depth_scale=0.25", *extra)  # fmt: skip
 
 
 @pytest.mark.flaky(reruns=2)  # a whole stack on a loaded 2-core machine
 def test_a_dead_recorder_is_restarted_while_the_chair_drives_on(tmp_path: Path) -> None:
     tag, endpoint = f"sup{os.getpid()}r", f"tcp/127.0.0.1:{free_port()}"
-    up = _up(tag, endpoint, "--record", str(tmp_path / "run.mcap"))
+    web = free_port()
+    up = _up(
+        tag, endpoint, "--record", str(tmp_path / "run.mcap"), "--view", f"web:127.0.0.1:{web}"
+    )
     watch = None
     try:
         up.wait_for("services up")
@@ -107,11 +111,21 @@ def test_a_dead_recorder_is_restarted_while_the_chair_drives_on(tmp_path: Path) 
             assert time.monotonic() < end, "the restarted recorder wrote no run-2.mcap"
             time.sleep(0.1)
         assert (tmp_path / "run.mcap").stat().st_size > 0
+        # the viewer too: its web server goes with it and a new one serves the same port
+        old_server = web_servers(web)
+        os.kill(_pid_of(tag, "view"), signal.SIGKILL)
+        t_kill = time.monotonic()
+        watch.wait(lambda: watch.alive.get("view", 0) > t_kill, RESTART_WITHIN_S, "view back")
+        new_server = web_servers(web)
+        assert len(new_server) == 1 and new_server != old_server, (old_server, new_server)
+        print(f"viewer back {watch.alive['view'] - t_kill:.2f} s after SIGKILL")
+        assert "view exited with code -9; the chair drives on" in up.text
     finally:
         if watch is not None:
             watch.close()
         code = up.stop()
     assert code == 0, up.text[-3000:]
+    assert not web_servers(web), "a web viewer's server outlived the stack"
 
 
 @pytest.mark.flaky(reruns=2)
@@ -126,7 +140,7 @@ def test_a_control_path_service_that_says_respawn_stops_the_chair_and_comes_back
                      '{name: arbiter, args: ["--set", "mode={assist}"], on_exit: respawn}')
     )  # fmt: skip
     assert "on_exit: respawn}" in profile.read_text().split("arbiter")[1]
-    up = _up(tag, endpoint, "--record", "off", "--profile", str(profile))
+    up = _up(tag, endpoint, "--record", "off", "--view", "off", "--profile", str(profile))
     watch = None
     try:
         up.wait_for("services up")

@@ -32,6 +32,18 @@ def _listening_on(port: int) -> set[str]:
     return out
 
 
+def web_servers(port: int) -> list[int]:
+    """Pids of `rerun --serve-web` processes serving the web viewer on `port`."""
+    pids = []
+    for p in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            if f"--web-viewer-port\0{port}\0".encode() in p.read_bytes():
+                pids.append(int(p.parent.name))
+        except OSError:
+            continue
+    return pids
+
+
 def _drawn(png: bytes) -> tuple[int, int]:
     """Pixels of the layers' saturated red and of the depth image's green: none on the
     viewer's own pages (welcome, loading), plenty once the stack's data is drawn."""
@@ -82,6 +94,7 @@ def test_the_web_view_renders_the_stack_in_headless_chromium(tmp_path: Path) -> 
             browser.close()
         code = up.stop()
     assert code == 0, up.text[-3000:]
+    assert not web_servers(web), "the web viewer's server outlived the stack"
 
 
 SHORT_RUN = """

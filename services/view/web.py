@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import os
+import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
 import urllib.parse
 from pathlib import Path
@@ -22,6 +23,7 @@ from pathlib import Path
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_WEB_PORT = 9090
 START_S = 15.0
+FREE_WAIT_S = 3.0
 PR_SET_PDEATHSIG = 1
 
 
@@ -59,14 +61,37 @@ def _listening(host: str, port: int) -> bool:
         return s.connect_ex(("127.0.0.1" if host in ("0.0.0.0", "::") else host, port)) == 0
 
 
+def rerun_binary() -> str:
+    """The viewer binary itself: `.venv/bin/rerun` is a Python wrapper that runs it as its
+    own child, which a signal to the wrapper (or the wrapper's death) would leave behind."""
+    if os.environ.get("RERUN_CLI_PATH"):
+        return os.environ["RERUN_CLI_PATH"]
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.exists():
+            return str(exe)
+    except ImportError:
+        pass
+    return shutil.which("rerun") or "rerun"
+
+
 class WebViewer:
     """The `rerun --serve-web` child; `proxy` is the URI the recording connects to."""
 
     def __init__(self, host: str, web_port: int, memory_limit: str = "25%") -> None:
         self.host, self.web_port = host, web_port
         self.grpc_port = grpc_port_for(web_port)
-        exe = Path(sys.executable).parent / "rerun"
-        cmd = [str(exe) if exe.exists() else "rerun", "--serve-web", "--bind", host]
+        deadline = time.monotonic() + FREE_WAIT_S  # a previous viewer's server on its way out
+        while _listening(host, web_port) or _listening(host, self.grpc_port):
+            if time.monotonic() > deadline:
+                raise OSError(
+                    f"port {web_port} or {self.grpc_port} on {host} is in use (another web"
+                    " viewer?); choose another with web:HOST:PORT"
+                )
+            time.sleep(0.1)
+        cmd = [rerun_binary(), "--serve-web", "--bind", host]
         cmd += ["--port", str(self.grpc_port), "--web-viewer-port", str(web_port)]
         cmd += ["--server-memory-limit", memory_limit]
         self.proc = subprocess.Popen(
@@ -78,7 +103,7 @@ class WebViewer:
         )
         deadline = time.monotonic() + START_S
         while not (_listening(host, self.grpc_port) and _listening(host, web_port)):
-            if self.proc.poll() is not None:
+            if self.proc.poll() is not None:  # it could not bind, or failed otherwise
                 err = self.proc.stderr.read().decode(errors="replace") if self.proc.stderr else ""
                 last = [ln for ln in err.splitlines() if ln.strip()][-1:] or ["no output"]
                 raise OSError(f"the web viewer did not start: {last[0]}")
