@@ -458,7 +458,7 @@ class Console:
             from rich.text import Text
 
             self._text = Text
-            self.rich = RichConsole(stderr=True, highlight=False, soft_wrap=True)
+            self.rich = RichConsole(stderr=True, highlight=False)
             self.live = Live(
                 Text(""), console=self.rich, auto_refresh=False, transient=False,
                 redirect_stdout=False, redirect_stderr=False,
