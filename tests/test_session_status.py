@@ -109,13 +109,12 @@ def test_on_a_terminal_the_status_line_stays_at_the_bottom_under_the_logs() -> N
                 [*tmux, "capture-pane", "-p"], capture_output=True, text=True
             ).stdout
             screens.append(screen)
-            if "stopping after" in screen and "alive 6/6" in screen:
-                rows = [r for r in screen.splitlines() if r.strip()]
-                if " INFO " in "".join(rows[:-1]) and "alive 6/6" in rows[-1]:
-                    break
+            if "stopping after" in screen and "alive 6/6" in screen and " INFO " in screen:
+                break
         rows = [r for r in screens[-1].splitlines() if r.strip()]
-        assert "alive 6/6" in rows[-1], screens[-1]
-        assert " INFO " in "\n".join(rows[:-1]), "no service log lines above the status line"
+        status = max(i for i, r in enumerate(rows) if "] alive " in r)  # may wrap below
+        logs = [i for i, r in enumerate(rows) if " INFO " in r or " WARNING " in r]
+        assert logs and max(logs) < status, f"a log line below the status line:\n{screens[-1]}"
         glued = [r for s in screens for r in s.splitlines() if "alive " in r and " INFO " in r]
         assert not glued, glued
     finally:
