@@ -34,6 +34,7 @@ from services.sensors.depthcam import (
 from services.sensors.rplidar import LidarDevice, RplidarDriver, revolution_ranges
 from shared import messages
 from shared.config import ChairProfile, ConfigError, Params, load_yaml, require
+from shared.serial_link import DeviceBusy
 from shared.service import ServiceContext, run_service
 
 OPTIONS: dict[str, Any] = {"devices": "", "lidar": None, "depth": None}
@@ -225,6 +226,7 @@ def serve(ctx: ServiceContext) -> None:
     lidar, depths = device_config(ctx.options)
     cams = camera_of(ctx.chair, depths)
     bus = ctx.bus
+    bus.claim("sensors", "sensors service")  # one owner of the chair's devices
     outbox = Outbox()
     topics = ["sensors/scan"] + [
         t for k, _ in cams for t in messages.depth_topics(k, ctx.chair.cameras[k].name)
@@ -233,9 +235,29 @@ def serve(ctx: ServiceContext) -> None:
     devices: dict[str, Any] = {}
     errors: list[BaseException] = []
     names = {k: "depth" if k == 0 else f"depth/{ctx.chair.cameras[k].name}" for k, _ in cams}
+    roles = [("lidar", lidar)] + [(names[k], dev) for k, dev in cams]
+
+    def device_states() -> list[dict[str, Any]]:
+        out = []
+        for role, dev in roles:
+            if dev is None:
+                continue
+            drv = devices.get(role)
+            out.append(
+                {
+                    "role": role,
+                    "path": getattr(dev, "port", None) or getattr(dev, "device", ""),
+                    "connected": bool(drv is not None and getattr(drv, "connected", True)),
+                    "detail": (getattr(drv, "detail", "") or getattr(getattr(drv, "status", None),
+                               "detail", "")) if drv is not None else "not opened yet",
+                }
+            )  # fmt: skip
+        return out
+
     bus.extra_stats = lambda: {
         "lidar": devices["lidar"].snapshot() if "lidar" in devices else None,
         **{n: dict(devices[n].counters) if n in devices else None for n in names.values()},
+        "devices": device_states(),
     }
 
     def run(name: str, loop: Callable[..., None], dev: Any, *extra: Any) -> threading.Thread:
@@ -266,7 +288,7 @@ def serve(ctx: ServiceContext) -> None:
             t.join(3.0)
     if errors:
         exc = errors[0]
-        if isinstance(exc, ConfigError):
+        if isinstance(exc, ConfigError | DeviceBusy):
             raise exc
         ctx.log.error("a device thread failed: %s: %s", type(exc).__name__, exc)
         raise SystemExit(1)

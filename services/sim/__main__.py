@@ -12,6 +12,7 @@ older than `command_timeout`, so a dead motor driver cannot leave the chair runn
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ class SimParams(Params):
     noise: bool = True
     command_timeout: float = 0.15
     state_hz: float = 50.0
+    interactive: bool = False  # a person drives: the run never ends for lack of progress
 
     def validate(self) -> None:
         require(
@@ -88,6 +90,8 @@ def serve(ctx: ServiceContext) -> None:
     chair = ctx.chair
     scn = load_scenario(params.scenario)
     world = SimWorld(scn, chair, seed=params.seed)
+    if params.interactive:
+        world.monitor.no_progress_s = math.inf
     rig = sensor_rig(scn, chair, scale=params.depth_scale)
     ray = rig[0]
     rng = np.random.default_rng([params.seed, 7]) if params.noise else None  # as lockstep
