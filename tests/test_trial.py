@@ -99,17 +99,35 @@ def test_trial_cli_names_a_bad_argument() -> None:
     assert r.returncode == 2 and "--assist 'warp'" in r.stderr
 
 
+WALL_AHEAD = """\
+name: wall-ahead
+description: A walled 6 m x 3 m room; the chair drives at the east wall; the field stops it.
+world: {size: [6.0, 3.0], walls: true}
+obstacles: []
+start: [1.0, 0.0, 0.0]
+route: [[1.0, 0.0], [5.9, 0.0]]
+goal: {center: [5.0, 0.0], radius: 0.3}
+time_limit: 40
+"""
+
+
 @pytest.mark.slow
-def test_the_bus_gives_the_lockstep_run_within_tolerance() -> None:
-    """Tolerance: same completion and collisions, time within 10 %, the body's minimum
-    clearance at the desk within 3 cm, the mean override within 0.05. The bus adds a few
-    ms of latency per hop and real-time scheduling; nothing else differs."""
-    lock = _run("desk-approach", "proficient", "dlaff3d", 3)
-    bus = run_bus_trial("desk-approach", "proficient", "dlaff3d", 3, 0.25, None, 120.0)
+def test_the_bus_gives_the_lockstep_run_within_tolerance(tmp_path) -> None:  # noqa: ANN001
+    """Tolerance: same completion and collisions, time within 10 %, the legs' minimum
+    clearance within 3 cm, the mean override within 0.05. The bus adds a few ms of latency
+    per hop and real-time scheduling; nothing else differs. The chair drives at a wall
+    the LIDAR sees and the field stops it some 7 cm short (unassisted it hits the wall);
+    the desk, whose top the chair's sensors cannot see near it, ends in a contact, chaotic
+    to time, and the library's doorway passes within 4 cm of its frame."""
+    scenario = tmp_path / "wall-ahead.yaml"
+    scenario.write_text(WALL_AHEAD)
+    spec = TrialSpec(load_scenario(scenario), CHAIR, "proficient", "dlaff3d", 3)
+    lock = run_trial(spec).as_run()
+    bus = run_bus_trial(str(scenario), "proficient", "dlaff3d", 3, 0.25, None, 60.0)
     assert bus["completed"] == lock["completed"] is True
-    assert [c["obstacle"] for c in bus["collisions"]] == [c["obstacle"] for c in lock["collisions"]]
+    assert len(bus["collisions"]) == len(lock["collisions"]) == 0
     assert abs(bus["time_s"] - lock["time_s"]) <= 0.10 * lock["time_s"]
-    assert abs(bus["min_clearance"]["body"] - lock["min_clearance"]["body"]) <= 0.03
+    assert abs(bus["min_clearance"]["legs"] - lock["min_clearance"]["legs"]) <= 0.03
     assert abs(bus["override"] - lock["override"]) <= 0.05
 
 
