@@ -6,10 +6,11 @@ so that a set-up person can fix a profile without reading the code.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -405,8 +406,6 @@ def parse_sets(items: list[str] | None) -> dict[str, Any]:
 
 def apply_overrides(data: Any, overrides: Mapping[str, Any], source: str) -> Any:
     """Set dotted keys (`drive.max_speed`, `layers.0.a`) in a parsed document."""
-    import copy
-
     data = copy.deepcopy(data)
     for dotted, value in overrides.items():
         node = data
@@ -435,12 +434,104 @@ def apply_overrides(data: Any, overrides: Mapping[str, Any], source: str) -> Any
     return data
 
 
+@dataclass(frozen=True)
+class Limit:
+    """One end of a parameter's range: a number, or a value read from the chair profile,
+    with where it comes from (named in a refusal)."""
+
+    value: float | Callable[[ChairProfile], float]
+    source: str
+
+    def resolve(self, chair: ChairProfile | None) -> float | None:
+        """The number, or None for a chair value while no chair profile is bound."""
+        if callable(self.value):
+            return None if chair is None else float(self.value(chair))
+        return float(self.value)
+
+
+def contract_limit(value: float, what: str) -> Limit:
+    """A figure of the safety contract (`shared.contract`)."""
+    return Limit(value, f"the safety contract's {what}")
+
+
+def chair_limit(path: str, fn: Callable[[ChairProfile], float] | None = None) -> Limit:
+    """A value of the chair profile, `path` like 'drive.accel' (or `fn` computing it)."""
+
+    def read(chair: ChairProfile) -> float:
+        node: Any = chair
+        for part in path.split("."):
+            node = getattr(node, part)
+        return float(node)
+
+    return Limit(fn or read, f"the chair profile's {path}")
+
+
+LimitLike = Limit | float | None
+
+
+@dataclass(frozen=True)
+class Bound:
+    """A parameter's range, in pydantic's terms (gt, ge, le, lt), so that a schema of the
+    user files can carry the same bounds as the run-time mechanism."""
+
+    gt: LimitLike = None
+    ge: LimitLike = None
+    le: LimitLike = None
+    lt: LimitLike = None
+
+    def check(self, key: str, value: float, chair: ChairProfile | None) -> None:
+        for op, lim in (("gt", self.gt), ("ge", self.ge), ("le", self.le), ("lt", self.lt)):
+            if lim is None:
+                continue
+            limit = lim if isinstance(lim, Limit) else Limit(float(lim), "")
+            bound = limit.resolve(chair)
+            if bound is None:
+                continue
+            ok = {
+                "gt": value > bound,
+                "ge": value >= bound,
+                "le": value <= bound,
+                "lt": value < bound,
+            }[op]
+            if not ok:
+                rel = {"gt": "must be >", "ge": "must be >=", "le": "may not exceed",
+                       "lt": "must be <"}[op]  # fmt: skip
+                why = f" ({limit.source})" if limit.source else ""
+                raise ConfigError(f"{key}: {value:g} refused: {rel} {bound:g}{why}")
+
+    def resolved(self, chair: ChairProfile | None) -> dict[str, float]:
+        """{'gt': 0.0, 'le': 0.15, ...}: the ends that apply with this chair."""
+        out = {}
+        for op in ("gt", "ge", "le", "lt"):
+            lim = getattr(self, op)
+            if lim is None:
+                continue
+            v = lim.resolve(chair) if isinstance(lim, Limit) else float(lim)
+            if v is not None:
+                out[op] = v
+        return out
+
+
+def bounded(
+    default: float,
+    *,
+    gt: LimitLike = None,
+    ge: LimitLike = None,
+    le: LimitLike = None,
+    lt: LimitLike = None,
+) -> Any:
+    """A numeric parameter field with a declared range (checked by `Params.update`)."""
+    return dataclasses.field(default=default, metadata={"bound": Bound(gt, ge, le, lt)})
+
+
 @dataclass
 class Params:
     """Run-time parameters of a service: typed fields, set by name with validation.
 
-    Subclasses declare dataclass fields with defaults; `validate` may add cross-field
-    checks. `update` applies a dict atomically: either every key is accepted or none.
+    Subclasses declare dataclass fields with defaults (`bounded(...)` for a declared
+    range); `validate` may add cross-field checks. `update` applies a dict atomically:
+    either every key is accepted or none. Once bound to a chair profile (`bind`, which
+    the service shell does), ranges read from the profile apply too.
     """
 
     def as_dict(self) -> dict[str, Any]:
@@ -449,14 +540,33 @@ class Params:
     def validate(self) -> None:  # pragma: no cover - overridden where needed
         return None
 
+    def bind(self, chair: ChairProfile) -> None:
+        """Check every later change against this chair profile's limits too."""
+        self.__dict__["_chair"] = chair
+
+    @property
+    def chair(self) -> ChairProfile | None:
+        return self.__dict__.get("_chair")
+
+    @classmethod
+    def bounds(cls) -> dict[str, Bound]:
+        return {
+            f.name: f.metadata["bound"] for f in dataclasses.fields(cls) if "bound" in f.metadata
+        }
+
+    def check_bounds(self) -> None:
+        for key, bound in self.bounds().items():
+            bound.check(key, float(getattr(self, key)), self.chair)
+
     def update(self, changes: Mapping[str, Any]) -> None:
         fields = {f.name: f for f in dataclasses.fields(self)}
-        trial = dataclasses.replace(self)
+        trial = copy.copy(self)
         for key, value in changes.items():
             if key not in fields:
                 raise ConfigError(f"{key}: unknown parameter (known: {', '.join(sorted(fields))})")
             current = getattr(self, key)
             setattr(trial, key, _coerce(key, value, current))
+        trial.check_bounds()
         trial.validate()
         for key in changes:
             setattr(self, key, getattr(trial, key))
@@ -489,16 +599,21 @@ def require(cond: bool, key: str, message: str) -> None:
 
 
 __all__ = [
+    "Bound",
     "ChairProfile",
     "ConfigError",
     "DepthCameraProfile",
     "DriveProfile",
     "LayerProfile",
     "LidarProfile",
+    "Limit",
     "Mount",
     "Params",
     "PerceptionProfile",
     "apply_overrides",
+    "bounded",
+    "chair_limit",
+    "contract_limit",
     "load_chair",
     "load_yaml",
     "parse_chair",

@@ -140,6 +140,7 @@ def resolve(
     param_sets: dict[str, Any] = dict(file_cfg.get("params") or {})
     chair = load_chair(args.chair or file_cfg.get("chair"), chair_sets)
     params = params_source if isinstance(params_source, Params) else params_source(chair)
+    params.bind(chair)  # the chair profile's limits apply to every later change too
     fields = set(params.as_dict())
     for k, v in file_cfg.items():
         if k not in ("params", "chair_id", "chair", "zenoh", "connect", "listen"):

@@ -65,7 +65,7 @@ def test_bad_bridge_params_name_the_key() -> None:
     with pytest.raises(ConfigError, match="motor_link"):
         BridgeParams(joystick_link="/tmp/x", motor_link="/tmp/x").validate()
     with pytest.raises(ConfigError, match="stale_s"):
-        BridgeParams(stale_s=0.0).validate()
+        BridgeParams().update({"stale_s": 0.0})
 
 
 # ----------------------------------------------------------------- real processes

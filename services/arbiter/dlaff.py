@@ -15,7 +15,17 @@ from functools import lru_cache
 
 import numpy as np
 
-from shared.config import ChairProfile, ConfigError, DriveProfile, LayerProfile, Params, require
+from shared import contract
+from shared.config import (
+    ChairProfile,
+    ConfigError,
+    DriveProfile,
+    LayerProfile,
+    Params,
+    bounded,
+    contract_limit,
+    require,
+)
 from shared.types import QUADRANTS, JoystickDemand, LayeredRanges, Motion, WheelDemand
 
 MODES = ("none", "dlaff2d", "dlaff3d")
@@ -156,11 +166,33 @@ def damp(demand: WheelDemand, force_q: tuple[float, float, float, float]) -> Whe
 
 @dataclass
 class ArbiterParams(Params):
+    """Timeouts may be lowered, never raised past the safety contract's."""
+
     mode: str = "dlaff3d"
-    joystick_timeout: float = 0.15  # s, older joystick -> zero
-    perception_timeout: float = 0.2  # s, older layers -> zero (assisted modes)
-    state_timeout: float = 0.2  # s, older motor state -> use the command instead
-    future_tolerance: float = 0.05  # s, a stamp further ahead than this is not trusted
+    # s, older joystick -> zero
+    joystick_timeout: float = bounded(
+        contract.JOYSTICK_TIMEOUT_S,
+        gt=0.0,
+        le=contract_limit(contract.JOYSTICK_TIMEOUT_S, "joystick timeout"),
+    )
+    # s, older layers -> zero (assisted modes)
+    perception_timeout: float = bounded(
+        contract.PERCEPTION_TIMEOUT_S,
+        gt=0.0,
+        le=contract_limit(contract.PERCEPTION_TIMEOUT_S, "perception timeout"),
+    )
+    # s, older motor state -> use the command instead
+    state_timeout: float = bounded(
+        contract.PERCEPTION_TIMEOUT_S,
+        gt=0.0,
+        le=contract_limit(contract.PERCEPTION_TIMEOUT_S, "perception timeout"),
+    )
+    # s, a stamp further ahead than this is not trusted
+    future_tolerance: float = bounded(
+        contract.FUTURE_TOLERANCE_S,
+        gt=0.0,
+        le=contract_limit(contract.FUTURE_TOLERANCE_S, "future tolerance"),
+    )
 
     def validate(self) -> None:
         require(
@@ -168,9 +200,6 @@ class ArbiterParams(Params):
             "mode",
             f"unknown mode {self.mode!r} (allowed: {', '.join(MODES)})",
         )
-        for key in ("joystick_timeout", "perception_timeout", "state_timeout", "future_tolerance"):
-            v = getattr(self, key)
-            require(v > 0, key, f"must be > 0 s, got {v}")
 
 
 @dataclass(frozen=True)

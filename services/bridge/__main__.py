@@ -26,8 +26,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from services.bridge.core import JOYSTICK_LINK, LINKS, MOTOR_LINK, Backlog, Routing
+from shared import contract
 from shared.bridge import Frame, FrameParser, encode
-from shared.config import ConfigError, Params, require
+from shared.config import ConfigError, Params, bounded, contract_limit, require
 from shared.service import ServiceContext, run_service
 
 LOOP_S = 0.01
@@ -39,7 +40,10 @@ class BridgeParams(Params):
     baud: int = 115200
     joystick_link: str = "/run/forcefield/bridge-joystick"
     motor_link: str = "/run/forcefield/bridge-motor"
-    stale_s: float = 0.1
+    # s: bytes left unread longer are flushed, never read later as a new stick position
+    stale_s: float = bounded(
+        0.1, gt=0.0, le=contract_limit(contract.JOYSTICK_TIMEOUT_S, "joystick timeout")
+    )
     reopen_interval: float = 0.2
 
     def validate(self) -> None:
@@ -52,7 +56,6 @@ class BridgeParams(Params):
             "motor_link",
             f"must differ from joystick_link ({self.joystick_link})",
         )
-        require(self.stale_s > 0, "stale_s", f"must be > 0 s, got {self.stale_s}")
         require(
             self.reopen_interval > 0,
             "reopen_interval",

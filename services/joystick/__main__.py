@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 from services.joystick.sources import neutral, neutral_on_silence, open_source
 from services.joystick.virtual import PROFILES, VirtualDriver, profile_for
-from shared import messages
+from shared import contract, messages
 from shared.bus import Publisher
-from shared.config import ConfigError, Params, require
+from shared.config import ConfigError, Params, bounded, contract_limit, require
 from shared.freshness import SequenceGuard
 from shared.scenario import load_scenario
 from shared.service import ServiceContext, run_service
@@ -37,12 +37,14 @@ class JoystickParams(Params):
     source: str = "proficient"
     scenario: str = "desk-approach"  # the route a virtual driver follows
     seed: int = 0
-    rate_hz: float = 50.0
-    silence_s: float = 0.1
+    rate_hz: float = bounded(50.0, gt=0.0, le=1000.0)
+    # s of a silent device before neutral: a stick position is never passed on older than
+    # the arbiter would accept the sample that carries it
+    silence_s: float = bounded(
+        0.1, gt=0.0, le=contract_limit(contract.JOYSTICK_TIMEOUT_S, "joystick timeout")
+    )
 
     def validate(self) -> None:
-        require(self.rate_hz > 0, "rate_hz", f"must be > 0, got {self.rate_hz}")
-        require(self.silence_s > 0, "silence_s", f"must be > 0, got {self.silence_s}")
         kinds = ("serial:", "js:", "joystick", "keyboard", "virtual:", "replay:")
         require(
             self.source in PROFILES or self.source.startswith(kinds),

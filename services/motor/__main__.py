@@ -16,9 +16,9 @@ import time
 from dataclasses import dataclass
 
 from services.motor.core import MotorCore, MotorParams
-from shared import messages
+from shared import contract, messages
 from shared.bridge import FLAG_STOP, FLAG_WATCHDOG, MotorStateFrame
-from shared.config import ChairProfile, require
+from shared.config import ChairProfile, bounded, contract_limit, require
 from shared.freshness import SequenceGuard
 from shared.service import ServiceContext, run_service
 from shared.types import Motion, Pose2D
@@ -27,7 +27,11 @@ from shared.types import Motion, Pose2D
 @dataclass
 class MotorServiceParams(MotorParams):
     output: str = "sim"
-    rate_hz: float = 50.0
+    # Hz of the loop that ramps and runs the watchdog between commands: at least every
+    # 50 ms, so the output stops following within the command timeout plus one period
+    rate_hz: float = bounded(
+        50.0, ge=contract_limit(contract.MIN_LOOP_HZ, "slowest watchdog loop"), le=1000.0
+    )
 
     def validate(self) -> None:
         super().validate()
@@ -36,12 +40,13 @@ class MotorServiceParams(MotorParams):
             "output",
             f"expected sim or serial:<port>, got {self.output!r}",
         )
-        require(self.rate_hz > 0, "rate_hz", f"must be > 0, got {self.rate_hz}")
 
 
 def make_params(chair: ChairProfile) -> MotorServiceParams:
     base = MotorParams.from_chair(chair)
-    return MotorServiceParams(**base.as_dict())
+    p = MotorServiceParams(**base.as_dict())
+    p.bind(chair)
+    return p
 
 
 class Odometry:

@@ -15,58 +15,81 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from shared.config import ChairProfile, Params, require
+from shared import contract
+from shared.config import ChairProfile, Params, bounded, chair_limit, contract_limit, require
 
 DRIVE = "drive"  # following a fresh command
 WATCHDOG = "watchdog"  # no fresh command: ramping to a stop
 STOPPED = "stopped"  # no fresh command and both wheels at rest
 
 
+def wheel_limit(chair: ChairProfile) -> float:
+    """The fastest wheel demand the chair's joystick can give: full speed with full turn
+    through eqs 3-4, drive.max_speed + track * max_turn / 2 (1.632 m/s, default chair)."""
+    d = chair.drive
+    return d.max_speed + d.track * d.max_turn / 2.0
+
+
+WHEEL_LIMIT = chair_limit("drive.max_speed + track * max_turn / 2", wheel_limit)
+
+
 @dataclass
 class MotorParams(Params):
     """Run-time parameters of the motor driver (defaults: the default chair profile).
 
-    max_wheel_speed defaults to drive.max_speed + track * max_turn / 2 (1.632 m/s for
-    the default chair): the fastest wheel demand that full speed with full turn gives
-    through eqs 3-4, so the clamp catches faults without bending valid commands.
+    max_wheel_speed defaults to the chair's `wheel_limit`, so the clamp catches faults
+    without bending valid commands. Bounds (once bound to a chair profile): timeouts at
+    most the contract's, accel and the wheel limit at most the profile's, and decel the
+    profile's (the contract's stop ramp: gentler would stop later, harder than the chair).
     """
 
-    command_timeout: float = 0.15  # s, the watchdog
-    future_tolerance: float = 0.05  # s, how far ahead of now a stamp may be (clock skew)
-    accel: float = 1.0  # m/s^2 per wheel, speed growing
-    decel: float = 2.0  # m/s^2 per wheel, speed falling or reversing, and the watchdog stop
-    max_wheel_speed: float = 1.632  # m/s, |wheel demand| limit
-    max_dt: float = 0.1  # s, the longest step one update may accelerate over
+    # s, the watchdog
+    command_timeout: float = bounded(
+        contract.COMMAND_TIMEOUT_S,
+        gt=0.0,
+        le=contract_limit(contract.COMMAND_TIMEOUT_S, "command timeout"),
+    )
+    # s, how far ahead of now a stamp may be (clock skew)
+    future_tolerance: float = bounded(
+        contract.FUTURE_TOLERANCE_S,
+        ge=0.0,
+        le=contract_limit(contract.FUTURE_TOLERANCE_S, "future tolerance"),
+    )
+    # m/s^2 per wheel, speed growing
+    accel: float = bounded(1.0, gt=0.0, le=chair_limit("drive.accel"))
+    # m/s^2 per wheel, speed falling or reversing, and the watchdog stop
+    decel: float = bounded(
+        2.0, gt=0.0, ge=chair_limit("drive.decel"), le=chair_limit("drive.decel")
+    )
+    # m/s, |wheel demand| limit
+    max_wheel_speed: float = bounded(1.632, gt=0.0, le=WHEEL_LIMIT)
+    # s, the longest step one update may accelerate over
+    max_dt: float = bounded(
+        contract.MAX_STEP_S, gt=0.0, le=contract_limit(contract.MAX_STEP_S, "longest motor step")
+    )
     # m/s^2 of the watchdog's stop; 0 = `decel` (the brief's contract: ramp at the
     # configured deceleration). An emergency-stop policy sets it higher, at the price of
-    # a harder stop for the person in the chair (docs/safety.md).
-    watchdog_decel: float = 0.0
+    # a harder stop for the person in the chair (docs/safety.md); never gentler than decel.
+    watchdog_decel: float = bounded(
+        0.0,
+        ge=0.0,
+        le=contract_limit(contract.MAX_EMERGENCY_DECEL, "hardest emergency stop (2.5 g)"),
+    )
 
     @classmethod
     def from_chair(cls, chair: ChairProfile, **overrides: float) -> MotorParams:
         d = chair.drive
-        p = cls(
-            accel=d.accel,
-            decel=d.decel,
-            max_wheel_speed=d.max_speed + d.track * d.max_turn / 2.0,  # eqs 3-4
-        )
-        if overrides:
-            p.update(overrides)
-        p.validate()
+        p = cls(accel=d.accel, decel=d.decel, max_wheel_speed=wheel_limit(chair))
+        p.bind(chair)
+        p.update(overrides)
         return p
 
     def validate(self) -> None:
-        for key in ("command_timeout", "accel", "decel", "max_wheel_speed", "max_dt"):
-            require(getattr(self, key) > 0, key, f"must be > 0, got {getattr(self, key)}")
         require(
-            self.watchdog_decel >= 0,
+            self.watchdog_decel == 0 or self.watchdog_decel >= self.decel,
             "watchdog_decel",
-            f"must be >= 0 (0 = decel), got {self.watchdog_decel}",
-        )
-        require(
-            self.future_tolerance >= 0,
-            "future_tolerance",
-            f"must be >= 0, got {self.future_tolerance}",
+            f"{self.watchdog_decel:g} refused: 0 (= decel) or at least decel"
+            f" {self.decel:g} m/s^2 (a watchdog stop may not be gentler than decel)",
         )
 
 
@@ -134,14 +157,19 @@ class MotorCore:
     def command(self, now_ns: int, stamp_ns: int, seq: int, left: float, right: float) -> bool:
         """Offer a wheel command (m/s); True if it was fresh and is now the target.
 
+        NaN, inf and (with a chair profile bound) demands past the chair's wheel limit are
+        invalid and ignored; demands between `max_wheel_speed` and that limit are clamped.
+
         A sequence number not above the last is accepted only once the last command has
         timed out (the publisher restarted, counted as seq_restart); the stamp must still
         be newer than the last accepted one.
         """
         p = self.params
         c = self.counters
-        if not (math.isfinite(left) and math.isfinite(right)):
-            c["invalid"] += 1
+        if not (math.isfinite(left) and math.isfinite(right)) or (
+            p.chair is not None and max(abs(left), abs(right)) > wheel_limit(p.chair) + 1e-6
+        ):
+            c["invalid"] += 1  # beyond what the chair's joystick can ever ask: not a command
             return False
         timed_out = self._stamp_ns is None or (now_ns - self._stamp_ns) > p.command_timeout * 1e9
         if self._seq is not None:
@@ -201,4 +229,4 @@ class MotorCore:
         return self._out[0], self._out[1], state
 
 
-__all__ = ["DRIVE", "STOPPED", "WATCHDOG", "MotorCore", "MotorParams", "ramp"]
+__all__ = ["DRIVE", "STOPPED", "WATCHDOG", "MotorCore", "MotorParams", "ramp", "wheel_limit"]

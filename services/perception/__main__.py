@@ -15,13 +15,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.perception.core import CameraModel, Perception, ScanInput
-from shared import messages
+from shared import contract, messages
 from shared.config import Params, require
 from shared.freshness import SequenceGuard
 from shared.service import ServiceContext, run_service
 
 SOURCES = ("depth", "scan")
-FUTURE_TOLERANCE_S = 0.05  # a frame stamped further ahead is ignored (and counted)
+FUTURE_TOLERANCE_S = contract.FUTURE_TOLERANCE_S  # a frame stamped further ahead: ignored
 
 
 @dataclass

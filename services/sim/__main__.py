@@ -18,15 +18,15 @@ import numpy as np
 from services.sim.events import RunEvent
 from services.sim.physics import SimWorld
 from services.sim.raycast import Raycaster
-from shared import messages
-from shared.config import Params, require
+from shared import contract, messages
+from shared.config import Params, bounded, contract_limit, require
 from shared.freshness import SequenceGuard
 from shared.scenario import load_scenario
 from shared.service import ServiceContext, run_service
 from shared.types import CollisionEvent, WheelDemand
 
 STEP_S = 0.01
-FUTURE_TOLERANCE_S = 0.05  # a command stamped further ahead is ignored, as the motor driver does
+FUTURE_TOLERANCE_S = contract.FUTURE_TOLERANCE_S  # further ahead: ignored, as the motor does
 
 
 @dataclass
@@ -35,7 +35,12 @@ class SimParams(Params):
     seed: int = 0
     depth_scale: float = 1.0  # 0.25 renders 160x120 at the same field of view
     noise: bool = True
-    command_timeout: float = 0.15
+    # s: like the chair's own controller, no wheel demand older than the contract's
+    command_timeout: float = bounded(
+        contract.COMMAND_TIMEOUT_S,
+        gt=0.0,
+        le=contract_limit(contract.COMMAND_TIMEOUT_S, "command timeout"),
+    )
     state_hz: float = 50.0
 
     def validate(self) -> None:
@@ -44,7 +49,6 @@ class SimParams(Params):
             "depth_scale",
             f"must be in [0.05, 1], got {self.depth_scale}",
         )
-        require(self.command_timeout > 0, "command_timeout", "must be > 0")
         require(self.state_hz > 0, "state_hz", "must be > 0")
 
 
