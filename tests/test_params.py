@@ -224,7 +224,7 @@ def hostile_values(current: Any) -> st.SearchStrategy[Any]:
         st.integers(-(10**6), 10**6),
         st.sampled_from([current * f for f in near] if isinstance(current, int | float) else near),
     )
-    return st.one_of(numbers, st.booleans(), st.text(max_size=5), st.none())
+    return st.one_of(numbers, st.just(current), st.booleans(), st.text(max_size=5), st.none())
 
 
 @pytest.mark.parametrize("service", sorted(SOURCES))
