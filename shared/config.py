@@ -127,6 +127,12 @@ class DriveProfile:
     motor_lag: float
     mass: float
 
+    @property
+    def wheel_limit(self) -> float:
+        """The fastest wheel demand the joystick can give: full speed with full turn
+        through eqs 3-4, max_speed + track * max_turn / 2 (m/s)."""
+        return self.max_speed + self.track * self.max_turn / 2.0
+
 
 @dataclass(frozen=True)
 class Mount:

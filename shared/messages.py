@@ -139,6 +139,20 @@ def schema(typename: str) -> tuple[str, str]:
 
 
 # --- validation: values that no consumer may act on are rejected at the bus ------------
+#
+# Every field a service uses is checked here, once, for every subscriber: NaN and inf
+# where a number is needed, zero and negative sizes, counts that disagree, and values no
+# wheelchair, sensor or clock can produce (PLAUSIBLE). What depends on a service's own
+# configuration (the chair's wheel limit, the camera a depth image must match) is checked
+# by that service, and counted there too.
+
+PLAUSIBLE_SPEED = 50.0  # m/s: no wheel, body or measured speed of a wheelchair is faster
+PLAUSIBLE_TURN = 50.0  # rad/s
+PLAUSIBLE_POSITION = 1e6  # m from the odometry origin or the world's
+MAX_IMAGE_SIDE = 16384  # pixels
+MAX_BEAMS = 100_000
+MAX_BINS = 36_000
+MAX_LAYERS = 64
 
 
 def _finite(topic: str, name: str, *values: float) -> None:
@@ -147,7 +161,21 @@ def _finite(topic: str, name: str, *values: float) -> None:
             raise DecodeError(topic, f"{name} is not finite ({v})")
 
 
+def _within(topic: str, name: str, limit: float, *values: float) -> None:
+    _finite(topic, name, *values)
+    for v in values:
+        if abs(v) > limit:
+            raise DecodeError(topic, f"{name} {v:g} is beyond any wheelchair's (|x| <= {limit:g})")
+
+
+def _stamp(topic: str, msg: Any) -> None:
+    header = getattr(msg, "header", None)
+    if header is not None and not 0 <= header.stamp.nanosec < 1_000_000_000:
+        raise DecodeError(topic, f"stamp nanosec {header.stamp.nanosec} is not below 1e9")
+
+
 def _validate(topic: str, typename: str, msg: Any) -> None:
+    _stamp(topic, msg)
     if typename == "sensor_msgs/msg/Joy":
         if len(msg.axes) < 2:
             raise DecodeError(topic, f"Joy needs 2 axes (turn, speed), got {len(msg.axes)}")
@@ -158,6 +186,10 @@ def _validate(topic: str, typename: str, msg: Any) -> None:
         bpp = {"16UC1": 2, "mono16": 2, "32FC1": 4}.get(msg.encoding)
         if bpp is None:
             raise DecodeError(topic, f"depth encoding {msg.encoding!r} (expected 16UC1 or 32FC1)")
+        if not (0 < msg.width <= MAX_IMAGE_SIDE and 0 < msg.height <= MAX_IMAGE_SIDE):
+            raise DecodeError(topic, f"image size {msg.width}x{msg.height} (1 to {MAX_IMAGE_SIDE})")
+        if msg.is_bigendian not in (0, 1):
+            raise DecodeError(topic, f"is_bigendian {msg.is_bigendian} (0 or 1)")
         if msg.step < msg.width * bpp or msg.height * msg.step > MAX_IMAGE_BYTES:
             raise DecodeError(topic, f"step {msg.step} does not fit width {msg.width}")
         if len(msg.data) != msg.height * msg.step:
@@ -165,39 +197,76 @@ def _validate(topic: str, typename: str, msg: Any) -> None:
                 topic,
                 f"data is {len(msg.data)} bytes, expected height*step = {msg.height * msg.step}",
             )
+    elif typename == "sensor_msgs/msg/CameraInfo":
+        _camera_info(topic, msg)
     elif typename == "sensor_msgs/msg/LaserScan":
         _finite(
             topic, "scan angles", msg.angle_min, msg.angle_increment, msg.range_min, msg.range_max
         )
-        if msg.angle_increment == 0 or len(msg.ranges) == 0:
+        n = len(msg.ranges)
+        if msg.angle_increment == 0 or n == 0:
             raise DecodeError(topic, "scan has no beams or zero angle_increment")
+        if n > MAX_BEAMS:
+            raise DecodeError(topic, f"{n} beams (at most {MAX_BEAMS})")
+        if abs(msg.angle_min) > 2 * math.pi or (n - 1) * abs(msg.angle_increment) > 2 * math.pi:
+            raise DecodeError(
+                topic,
+                f"scan angles: {n} beams of {msg.angle_increment:g} rad from"
+                f" {msg.angle_min:g} rad are more than one turn",
+            )
+        if not 0.0 <= msg.range_min < msg.range_max:
+            raise DecodeError(
+                topic,
+                f"range_min {msg.range_min:g}, range_max {msg.range_max:g}: need 0 <= min < max",
+            )
     elif typename == "nav_msgs/msg/Odometry":
         t = msg.twist.twist
         p = msg.pose.pose
-        _finite(
-            topic,
-            "odometry",
-            t.linear.x,
-            t.angular.z,
-            p.position.x,
-            p.position.y,
-            p.orientation.z,
-            p.orientation.w,
-        )
+        q = p.orientation
+        _within(topic, "odometry speed", PLAUSIBLE_SPEED, t.linear.x)
+        _within(topic, "odometry turn rate", PLAUSIBLE_TURN, t.angular.z)
+        _within(topic, "odometry position", PLAUSIBLE_POSITION, p.position.x, p.position.y)
+        _finite(topic, "odometry orientation", q.z, q.w)
+        if not 0.5 < math.hypot(q.x, q.y, q.z, q.w) < 1.5:
+            raise DecodeError(topic, f"odometry orientation is not a unit quaternion: {q}")
     elif typename.endswith("/WheelCommand") or typename.endswith("/WheelDemand"):
-        _finite(topic, "wheel demand", msg.left, msg.right)
+        _within(topic, "wheel demand", PLAUSIBLE_SPEED, msg.left, msg.right)
     elif typename.endswith("/Layers"):
         _finite(topic, "bins", msg.angle_min, msg.angle_increment)
-        if not msg.layers:
-            raise DecodeError(topic, "no layers")
+        if not msg.layers or len(msg.layers) > MAX_LAYERS:
+            raise DecodeError(topic, f"{len(msg.layers)} layers (1 to {MAX_LAYERS})")
+        if abs(msg.angle_min) > 2 * math.pi:
+            raise DecodeError(topic, f"angle_min {msg.angle_min:g} rad is more than one turn")
         n = len(msg.layers[0].ranges)
-        if n == 0 or abs(n * msg.angle_increment - 2 * math.pi) > 1e-3:
+        if n == 0 or n > MAX_BINS or abs(n * msg.angle_increment - 2 * math.pi) > 1e-3:
             raise DecodeError(topic, f"{n} bins of {msg.angle_increment} rad do not cover 360 deg")
         for lr in msg.layers:
             if len(lr.ranges) != n or len(lr.floor_drop) not in (0, n):
                 raise DecodeError(topic, f"layer {lr.name!r}: bin count differs from {n}")
-            if np.any(lr.ranges < 0):
+            _finite(topic, f"layer {lr.name!r} z band", lr.z_min, lr.z_max)
+            if np.any(lr.ranges < 0):  # -inf too; NaN (not observed) and +inf (free) stay
                 raise DecodeError(topic, f"layer {lr.name!r}: negative range")
+            if np.any(np.isinf(lr.floor_drop)):
+                raise DecodeError(topic, f"layer {lr.name!r}: infinite floor drop")
+
+
+def _camera_info(topic: str, msg: Any) -> None:
+    """The pinhole intrinsics perception projects with: a focal length and a principal
+    point that a real camera of this size can have (the point inside the image, a field
+    of view between 1 and 179 degrees)."""
+    w, h = int(msg.width), int(msg.height)
+    if not (0 < w <= MAX_IMAGE_SIDE and 0 < h <= MAX_IMAGE_SIDE):
+        raise DecodeError(topic, f"camera size {w}x{h} (1 to {MAX_IMAGE_SIDE})")
+    if len(msg.k) != 9:
+        raise DecodeError(topic, f"k has {len(msg.k)} numbers, expected 9")
+    fx, cx, fy, cy = (float(msg.k[i]) for i in (0, 2, 4, 5))
+    _finite(topic, "camera intrinsics k", fx, fy, cx, cy)
+    for name, f, side in (("fx", fx, w), ("fy", fy, h)):
+        if not f > 0 or not 1.0 < math.degrees(2 * math.atan(side / (2 * f))) < 179.0:
+            raise DecodeError(topic, f"{name} {f:g} gives no field of view of 1 to 179 deg")
+    for name, c, side in (("cx", cx, w), ("cy", cy, h)):
+        if not -0.5 <= c <= side - 0.5:
+            raise DecodeError(topic, f"{name} {c:g} is outside the {w}x{h} image")
 
 
 # --- stamps and conversions between messages and the cores' value types ---------------

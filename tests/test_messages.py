@@ -19,6 +19,7 @@ from tests.samples import legs_field
 FUZZ = int(os.environ.get("FORCEFIELD_FUZZ_EXAMPLES", "10000"))
 unit = st.floats(-1.0, 1.0, allow_nan=False, width=32)
 finite = st.floats(-1e3, 1e3, allow_nan=False, width=32)
+speed = st.floats(-messages.PLAUSIBLE_SPEED, messages.PLAUSIBLE_SPEED, width=32)  # m/s, rad/s
 stamps = st.integers(0, 2**31 * 10**9 - 1)  # builtin_interfaces/Time.sec is int32
 
 
@@ -61,7 +62,20 @@ def camera_info(draw):
         width=640,
         distortion_model="plumb_bob",
         d=np.array(draw(st.lists(finite, min_size=5, max_size=5)), np.float64),
-        k=np.array(draw(st.lists(finite, min_size=9, max_size=9)), np.float64),
+        k=np.array(  # a field of view of 1 to 179 deg, the principal point in the image
+            [
+                draw(st.floats(10.0, 5000.0)),
+                0.0,
+                draw(st.floats(0.0, 639.0)),
+                0.0,
+                draw(st.floats(10.0, 5000.0)),
+                draw(st.floats(0.0, 479.0)),
+                0.0,
+                0.0,
+                1.0,
+            ],
+            np.float64,
+        ),
         r=np.eye(3).ravel(),
         p=np.zeros(12),
         binning_x=0,
@@ -80,7 +94,7 @@ def scan(draw):
         header=messages.header(draw(stamps), "laser"),
         angle_min=-2.35,
         angle_max=2.35,
-        angle_increment=draw(st.floats(0.001, 0.1)),
+        angle_increment=draw(st.floats(0.001, 0.09)),  # 64 of them: under one turn
         time_increment=0.0,
         scan_time=0.05,
         range_min=0.08,
@@ -97,7 +111,7 @@ def odometry(draw):
     return messages.odometry(
         draw(stamps),
         Pose2D(draw(finite), draw(finite), draw(st.floats(-3.1, 3.1))),
-        Motion(draw(finite), draw(finite)),
+        Motion(draw(speed), draw(speed)),
     )
 
 
@@ -125,8 +139,8 @@ def wheel_command(draw):
         JoystickDemand(draw(unit), draw(unit)),
         draw(finite),
         draw(finite),
-        draw(finite),
-        draw(finite),
+        draw(speed),
+        draw(speed),
         tuple(draw(st.lists(unit, min_size=4, max_size=4))),
         draw(st.text(max_size=30)),
     )
@@ -136,8 +150,8 @@ def wheel_command(draw):
 def wheel_demand(draw):
     return messages.wheel_demand_msg(
         draw(stamps),
-        draw(finite),
-        draw(finite),
+        draw(speed),
+        draw(speed),
         draw(st.sampled_from(["drive", "watchdog", "stopped"])),
     )
 

@@ -112,7 +112,12 @@ def test_every_services_parameters_are_covered() -> None:
             1000,
             "accel: 1000 refused: may not exceed 1 (the chair profile's drive.accel)",
         ),
-        ("motor", "decel", 0.5, "decel: 0.5 refused: must be >= 2 (the chair profile's drive.decel)"),
+        (
+            "motor",
+            "decel",
+            0.5,
+            "decel: 0.5 refused: must be >= 2 (the chair profile's drive.decel)",
+        ),
         ("motor", "decel", 50, "decel: 50 refused: may not exceed 2"),
         ("motor", "watchdog_decel", 0.5, "watchdog_decel: 0.5 refused: 0 (= decel) or at least"),
         ("motor", "watchdog_decel", 100, "may not exceed 24.5 (the safety contract's hardest"),

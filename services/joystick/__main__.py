@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from services.joystick.sources import neutral, neutral_on_silence, open_source
 from services.joystick.virtual import PROFILES, VirtualDriver, profile_for
 from shared import contract, messages
 from shared.bus import Publisher
-from shared.config import ConfigError, Params, bounded, contract_limit, require
+from shared.config import ChairProfile, ConfigError, Params, bounded, contract_limit, require
 from shared.freshness import SequenceGuard
 from shared.scenario import load_scenario
 from shared.service import ServiceContext, run_service
@@ -57,9 +58,9 @@ class JoystickParams(Params):
 class VirtualSource:
     """A virtual driver fed with the sim's ground-truth pose (what a person sees)."""
 
-    def __init__(self, ctx: ServiceContext, params: JoystickParams) -> None:
+    def __init__(self, chair: ChairProfile, params: JoystickParams) -> None:
         scn = load_scenario(params.scenario)
-        d = ctx.chair.drive
+        d = chair.drive
         self.driver = VirtualDriver(
             scn.route,
             profile_for(params.source),
@@ -72,7 +73,6 @@ class VirtualSource:
         self.motion = None
         self.pose_ns = 0
         self.t0_ns: int | None = None
-        ctx.bus.subscribe(["sim/truth"])
 
     def take(self, msg) -> None:  # noqa: ANN001
         self.pose = messages.odometry_pose(msg)
@@ -86,7 +86,10 @@ class VirtualSource:
             return neutral(self.name), "virtual: no pose from sim/truth yet"
         if now_ns - self.pose_ns > POSE_TIMEOUT_S * 1e9:
             return neutral(self.name), "virtual: sim/truth is stale"
-        return self.driver.step((self.pose_ns - self.t0_ns) / 1e9, self.pose, self.motion), None
+        d = self.driver.step((self.pose_ns - self.t0_ns) / 1e9, self.pose, self.motion)
+        if not (math.isfinite(d.speed) and math.isfinite(d.turn)):
+            return neutral(self.name), "virtual: no finite demand for this pose"
+        return d, None
 
 
 def serve(ctx: ServiceContext) -> None:
@@ -100,7 +103,8 @@ def serve(ctx: ServiceContext) -> None:
     virtual = None
     device = None
     if params.source in PROFILES or params.source.startswith("virtual:"):
-        virtual = VirtualSource(ctx, params)
+        virtual = VirtualSource(ctx.chair, params)
+        bus.subscribe(["sim/truth"])
         name = virtual.name
     else:
         device = open_source(params.source)

@@ -24,10 +24,8 @@ STOPPED = "stopped"  # no fresh command and both wheels at rest
 
 
 def wheel_limit(chair: ChairProfile) -> float:
-    """The fastest wheel demand the chair's joystick can give: full speed with full turn
-    through eqs 3-4, drive.max_speed + track * max_turn / 2 (1.632 m/s, default chair)."""
-    d = chair.drive
-    return d.max_speed + d.track * d.max_turn / 2.0
+    """The chair's `drive.wheel_limit` (1.632 m/s for the default chair)."""
+    return chair.drive.wheel_limit
 
 
 WHEEL_LIMIT = chair_limit("drive.max_speed + track * max_turn / 2", wheel_limit)

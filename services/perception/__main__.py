@@ -11,14 +11,17 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from services.perception.core import CameraModel, Perception, ScanInput
 from shared import contract, messages
-from shared.config import Params, require
+from shared.bus import LOG_EVERY_S
+from shared.config import ChairProfile, Params, require
 from shared.freshness import SequenceGuard
 from shared.service import ServiceContext, run_service
+from shared.types import LayeredRanges
 
 SOURCES = ("depth", "scan")
 FUTURE_TOLERANCE_S = contract.FUTURE_TOLERANCE_S  # a frame stamped further ahead: ignored
@@ -40,6 +43,95 @@ class PerceptionParams(Params):
         return {s for s in self.sources.split(",") if s}
 
 
+class Inputs:
+    """The newest usable frame of each sensor and the camera model of the depth frames.
+
+    A frame that cannot be used (intrinsics no camera has, a depth image whose size is
+    not the camera's, a frame stamped ahead) is counted by reason and ignored: the last
+    good frame stays, growing older, so the layers go stale and the arbiter stops the chair
+    rather than acting on it.
+    """
+
+    def __init__(self, chair: ChairProfile) -> None:
+        self.chair = chair
+        self.cam = CameraModel.from_profile(chair.depth)
+        self._cam_key: tuple = ()
+        self.depth: np.ndarray | None = None
+        self.depth_ns = 0
+        self.scan: ScanInput | None = None
+        self.scan_ns = 0
+        self.bad: dict[str, int] = {}  # reason -> frames ignored
+        self.future: dict[str, int] = {}
+        self.last_bad = ""
+
+    def _refuse(self, reason: str, detail: str) -> bool:
+        self.bad[reason] = self.bad.get(reason, 0) + 1
+        self.last_bad = f"{reason}: {detail}"
+        return False
+
+    def take(self, topic: str, msg: Any, now_ns: int) -> bool:
+        """Keep `msg` if it can be used; True when it is a new depth frame or scan."""
+        stamp = messages.stamp_ns(msg)
+        if stamp - now_ns > FUTURE_TOLERANCE_S * 1e9:
+            # a frame from ahead would make the oldest-input stamp of the layers look fresh
+            self.future[topic] = self.future.get(topic, 0) + 1
+            return False
+        if topic == "sensors/camera_info":
+            key = (msg.width, msg.height, tuple(float(v) for v in msg.k))
+            if key != self._cam_key:
+                p = self.chair.depth
+                try:
+                    self.cam = CameraModel.from_k(
+                        msg.width, msg.height, list(msg.k), p.range_min, p.range_max, p.mount
+                    )
+                except ValueError as exc:
+                    return self._refuse("camera_info", str(exc))
+                self._cam_key = key
+            return False
+        if topic == "sensors/depth":
+            img = messages.depth_array(msg)
+            if img.shape != (self.cam.height, self.cam.width):
+                return self._refuse(
+                    "depth_size",
+                    f"{img.shape[1]}x{img.shape[0]} image, camera_info says"
+                    f" {self.cam.width}x{self.cam.height}",
+                )
+            self.depth, self.depth_ns = img, stamp
+            return True
+        if topic == "sensors/scan":
+            self.scan = ScanInput(
+                msg.ranges,
+                msg.angle_min,
+                msg.angle_increment,
+                msg.range_min,
+                msg.range_max,
+                self.chair.lidar.mount,
+            )
+            self.scan_ns = stamp
+            return True
+        return False
+
+    def layers(self, core: Perception, need: set[str]) -> LayeredRanges | None:
+        """The fused layers, stamped with the oldest input; None until every source needed
+        has been seen, or when the frame cannot be fused (counted)."""
+        if ("depth" in need and self.depth is None) or ("scan" in need and self.scan is None):
+            return None
+        depth = self.depth if "depth" in need else None
+        scan = self.scan if "scan" in need else None
+        stamps = [
+            t for t, used in ((self.depth_ns, depth), (self.scan_ns, scan)) if used is not None
+        ]
+        try:
+            return core.process(depth, self.cam, scan, min(stamps))
+        except Exception as exc:  # noqa: BLE001 - one bad frame must not end perception
+            self._refuse("frame", f"{type(exc).__name__}: {exc}")
+            return None
+
+    @property
+    def bad_frames(self) -> int:
+        return sum(self.bad.values())
+
+
 def serve(ctx: ServiceContext) -> None:
     params: PerceptionParams = ctx.params  # type: ignore[assignment]
     bus = ctx.bus
@@ -47,74 +139,29 @@ def serve(ctx: ServiceContext) -> None:
     out = bus.publisher("perception/layers")
     guard = SequenceGuard()
     core = Perception(ctx.chair)
-    profile = ctx.chair.depth
-    cam = CameraModel.from_profile(profile)
-    cam_key: tuple = ()
-    depth: np.ndarray | None = None
-    depth_ns = 0
-    scan: ScanInput | None = None
-    scan_ns = 0
-    bad_frames = 0
-    future: dict[str, int] = {}
+    inputs = Inputs(ctx.chair)
     bus.extra_stats = lambda: {
         "rejected": guard.counts(),
-        "future": dict(future),
-        "bad_frames": bad_frames,
+        "future": dict(inputs.future),
+        "bad_frames": inputs.bad_frames,
+        "bad": dict(inputs.bad),
+        "last_bad": inputs.last_bad,
     }
+    logged_at = 0.0
     while not ctx.stopping:
         fresh = False
+        bad_before = inputs.bad_frames
         for r in bus.poll(0.05):
-            if not guard.accept(r.topic, r.envelope):
-                continue
-            if messages.stamp_ns(r.msg) - time.time_ns() > FUTURE_TOLERANCE_S * 1e9:
-                # a frame from ahead would make the oldest-input stamp below look fresh
-                future[r.topic] = future.get(r.topic, 0) + 1
-                continue
-            if r.topic == "sensors/camera_info":
-                k = (r.msg.width, r.msg.height, tuple(float(v) for v in r.msg.k))
-                if k != cam_key:
-                    try:
-                        cam = CameraModel.from_k(
-                            r.msg.width,
-                            r.msg.height,
-                            list(r.msg.k),
-                            profile.range_min,
-                            profile.range_max,
-                            profile.mount,
-                        )
-                        cam_key = k
-                    except ValueError as exc:
-                        bad_frames += 1
-                        ctx.log.warning("ignoring camera_info: %s", exc)
-            elif r.topic == "sensors/depth":
-                depth = messages.depth_array(r.msg)
-                depth_ns = messages.stamp_ns(r.msg)
-                fresh = True
-            elif r.topic == "sensors/scan":
-                m = r.msg
-                scan = ScanInput(
-                    m.ranges,
-                    m.angle_min,
-                    m.angle_increment,
-                    m.range_min,
-                    m.range_max,
-                    ctx.chair.lidar.mount,
-                )
-                scan_ns = messages.stamp_ns(m)
-                fresh = True
-        need = params.required()
-        if not fresh or ("depth" in need and depth is None) or ("scan" in need and scan is None):
-            continue
-        use_depth = depth if "depth" in need else None
-        use_scan = scan if "scan" in need else None
-        stamps = [t for t, used in ((depth_ns, use_depth), (scan_ns, use_scan)) if used is not None]
-        try:
-            layers = core.process(use_depth, cam, use_scan, min(stamps))
-        except ValueError as exc:
-            bad_frames += 1
-            ctx.log.warning("dropped a frame: %s", exc)
-            continue
-        out.put(messages.layers_msg(layers))
+            if guard.accept(r.topic, r.envelope):
+                fresh |= inputs.take(r.topic, r.msg, time.time_ns())
+        layers = inputs.layers(core, params.required()) if fresh else None
+        if inputs.bad_frames > bad_before and time.monotonic() - logged_at >= LOG_EVERY_S:
+            ctx.log.warning(
+                "ignored %d frame(s) so far; last: %s", inputs.bad_frames, inputs.last_bad
+            )
+            logged_at = time.monotonic()
+        if layers is not None:
+            out.put(messages.layers_msg(layers))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -55,6 +55,18 @@ class CameraModel:
                 raise ValueError(f"CameraModel.{name}: must be a finite number > 0, got {v}")
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"CameraModel: size must be positive, got {self.width}x{self.height}")
+        # the principal point inside the image: a NaN or a far-off one would send every
+        # ray elsewhere (a NaN once crashed the binning, a far one blinds the field)
+        for name, side in (("cx", self.width), ("cy", self.height)):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and -0.5 <= v <= side - 0.5):
+                raise ValueError(
+                    f"CameraModel.{name}: {v} is outside the {self.width}x{self.height} image"
+                )
+        if not (math.isfinite(self.range_min) and 0 <= self.range_min < self.range_max):
+            raise ValueError(
+                f"CameraModel: range [{self.range_min}, {self.range_max}] needs 0 <= min < max"
+            )
 
     @classmethod
     def from_profile(cls, p: DepthCameraProfile) -> CameraModel:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -19,7 +20,7 @@ from services.sim.events import RunEvent
 from services.sim.physics import SimWorld
 from services.sim.raycast import Raycaster
 from shared import contract, messages
-from shared.config import Params, bounded, contract_limit, require
+from shared.config import ChairProfile, Params, bounded, contract_limit, require
 from shared.freshness import SequenceGuard
 from shared.scenario import load_scenario
 from shared.service import ServiceContext, run_service
@@ -84,6 +85,15 @@ def event_msg(stamp: int, ev: CollisionEvent | RunEvent):  # type: ignore[no-unt
     )
 
 
+def wheel_demand(msg: Any, chair: ChairProfile) -> WheelDemand | None:
+    """The wheel demand of a `motor/command`, or None past the chair's wheel limit (the
+    chair's controller refuses what its own joystick could never ask for)."""
+    left, right = float(msg.left), float(msg.right)
+    if max(abs(left), abs(right)) > chair.drive.wheel_limit + 1e-6:
+        return None
+    return WheelDemand(left, right)
+
+
 def serve(ctx: ServiceContext) -> None:
     params: SimParams = ctx.params  # type: ignore[assignment]
     chair = ctx.chair
@@ -108,9 +118,11 @@ def serve(ctx: ServiceContext) -> None:
     }
     guard = SequenceGuard()
     future = {"motor/command": 0}
+    invalid = {"motor/command": 0}
     bus.extra_stats = lambda: {
         "rejected": guard.counts(),
         "future": dict(future),
+        "invalid": dict(invalid),
         "scenario": scn.name,
         "t": round(world.t, 3),
         "outcome": world.outcome().as_dict(),
@@ -135,8 +147,10 @@ def serve(ctx: ServiceContext) -> None:
                 continue
             if messages.stamp_ns(r.msg) - time.time_ns() > FUTURE_TOLERANCE_S * 1e9:
                 future[r.topic] += 1  # else it would keep the watchdog below fresh for that long
+            elif (d := wheel_demand(r.msg, chair)) is None:
+                invalid[r.topic] += 1  # past the chair's wheel limit: no drive would follow it
             else:
-                demand = WheelDemand(float(r.msg.left), float(r.msg.right))
+                demand = d
                 demand_ns = messages.stamp_ns(r.msg)
         if time.monotonic() < t0 + world.t + STEP_S:
             continue
