@@ -3,7 +3,8 @@
 Services never build key strings or JSON5 by hand: `Bus` opens a session from a config in
 `deploy/zenoh/`, names every key `forcefield/<chair>/<topic>`, declares the liveliness
 token `forcefield/<chair>/alive/<service>` and serves `forcefield/<chair>/params/<service>`
-and `forcefield/<chair>/stats/<service>`. Zenoh's callbacks only copy bytes into an inbox;
+and `forcefield/<chair>/stats/<service>`, and says which session it is with a second token,
+`alive/<service>/<zid>` (`identity_key`). Zenoh's callbacks only copy bytes into an inbox;
 decoding, parameter changes and query replies happen on the service's own thread in
 `Bus.poll()`, so no Zenoh call is ever made inside a Zenoh callback.
 """
@@ -98,10 +99,13 @@ class TopicStats:
     decode_errors: int = 0
     dropped_overflow: int = 0
     superseded: int = 0  # keep-latest topics: older samples replaced before they were read
+    oversized: int = 0  # payload or attachment past the topic's limit: dropped uncopied
     published: int = 0
     last_error: str = ""
     _logged_at: float = field(default=0.0, repr=False)
     _unlogged: int = field(default=0, repr=False)
+    _oversized_logged: int = field(default=0, repr=False)
+    _oversized_logged_at: float = field(default=-LOG_EVERY_S, repr=False)
 
     def as_dict(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
@@ -235,20 +239,37 @@ class Bus:
         `callback` runs on Zenoh's thread and must only copy and hand over.
         """
         assert self.session is not None
-        self._declared.append(
-            self.session.declare_subscriber(
-                key_expr,
-                lambda s: callback(
-                    str(s.key_expr),
-                    s.payload.to_bytes(),
-                    s.attachment.to_bytes() if s.attachment else None,
-                    time.time_ns(),
-                ),
+
+        def on_sample(s: zenoh.Sample) -> None:
+            k = str(s.key_expr)
+            topic = topic_of(self.config.chair_id, k)
+            if self._oversized(topic, s):
+                return
+            callback(
+                k,
+                s.payload.to_bytes(),
+                s.attachment.to_bytes() if s.attachment else None,
+                time.time_ns(),
             )
-        )
+
+        self._declared.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def _oversized(self, topic: str, sample: zenoh.Sample) -> bool:
+        """Past the topic's size limit (`messages.MAX_PAYLOAD`): counted, never copied."""
+        att = sample.attachment
+        if len(sample.payload) <= messages.max_payload(topic) and (
+            att is None or len(att) <= messages.MAX_ATTACHMENT
+        ):
+            return False
+        with self._cond:
+            self.stats(topic).oversized += 1
+            self._cond.notify()
+        return True
 
     def _make_callback(self, topic: str, keep_latest: bool) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
+            if self._oversized(topic, sample):
+                return
             att = sample.attachment
             item = (
                 topic,
@@ -291,9 +312,13 @@ class Bus:
         """
         if not self._alive:
             assert self.session is not None, "Bus used outside its with-block"
+            liveliness = self.session.liveliness()
             self._declared.append(
-                self.session.liveliness().declare_token(self.key(f"alive/{self.service}"))
+                liveliness.declare_token(
+                    identity_key(self.config.chair_id, self.service, str(self.session.zid()))
+                )
             )
+            self._declared.append(liveliness.declare_token(self.key(f"alive/{self.service}")))
             self._alive = True
         with self._cond:
             if not (self._queue or self._latest or self._queries):
@@ -306,6 +331,7 @@ class Bus:
             self._queries.clear()
         for kind, q in queries:
             self._answer(kind, q)
+        self._log_oversized()
         out = []
         for topic, payload, att, recv_ns in raw:
             st = self.stats(topic)
@@ -335,6 +361,20 @@ class Bus:
             st._logged_at = now
             st._unlogged = 0
 
+    def _log_oversized(self) -> None:
+        now = time.monotonic()
+        for topic, st in list(self._stats.items()):
+            new = st.oversized - st._oversized_logged
+            if new and now - st._oversized_logged_at >= LOG_EVERY_S:
+                self.log.warning(
+                    "dropped %d oversized sample(s) on %s (%d in all; limit %d bytes)",
+                    new,
+                    topic,
+                    st.oversized,
+                    messages.max_payload(topic),
+                )
+                st._oversized_logged, st._oversized_logged_at = st.oversized, now
+
     def _answer(self, kind: str, query: Any) -> None:
         try:
             if kind == "stats":
@@ -344,14 +384,19 @@ class Bus:
                 }
                 if self.extra_stats is not None:
                     body.update(self.extra_stats())
-                query.reply(query.key_expr, json.dumps(body))
+                query.reply(self.key(f"{kind}/{self.service}"), json.dumps(body))
+                return
+            if query.payload is not None and len(query.payload) > messages.MAX_QUERY_PAYLOAD:
+                query.reply_err(
+                    json.dumps({"error": f"more than {messages.MAX_QUERY_PAYLOAD} bytes"})
+                )
                 return
             payload = query.payload.to_bytes() if query.payload is not None else b""
             if self.params is None:
                 if payload:
                     query.reply_err(json.dumps({"error": f"{self.service} has no parameters"}))
                 else:
-                    query.reply(query.key_expr, "{}")
+                    query.reply(self.key(f"{kind}/{self.service}"), "{}")
                 return
             if payload:
                 try:
@@ -368,10 +413,17 @@ class Bus:
                 self.log.info("parameters set: %s", json.dumps(changes))
                 if self.on_params is not None:
                     self.on_params(self.params)
-            query.reply(query.key_expr, json.dumps(self.params.as_dict()))
+            query.reply(self.key(f"{kind}/{self.service}"), json.dumps(self.params.as_dict()))
         finally:
             query.drop()
 
 
 def liveliness_key(chair_id: str, service: str = "*") -> str:
     return key(chair_id, f"alive/{service}")
+
+
+def identity_key(chair_id: str, service: str = "*", zid: str = "*") -> str:
+    """`alive/<service>/<zid>`: which session is `service`. Only the service's own identity
+    may declare it (the secure routers' access control), so a tool can check that a reply
+    on `params/<service>` or `stats/<service>` comes from that session (`replier_id`)."""
+    return key(chair_id, f"alive/{service}/{zid}")

@@ -51,7 +51,38 @@ TOPICS: dict[str, str] = {
 }
 
 ATTACHMENT = struct.Struct("<Qq16s")
-MAX_IMAGE_BYTES = 4096 * 4096 * 4
+MAX_IMAGE_BYTES = 16 * 2**20  # 2048 x 2048 32FC1, 1920 x 1080 at either depth encoding
+MAX_BEAMS = 100_000
+MAX_BINS = 3_600
+MAX_LAYERS = 16
+
+KIB, MIB = 2**10, 2**20
+# The largest payload of each topic (bytes, the CDR of the largest message that passes
+# validation, with room for its strings): the router drops bigger ones (low_pass_filter in
+# deploy/zenoh/*router*.json5) and the bus layer drops and counts what still arrives, before
+# copying it (`Bus`, stats `oversized`). Keys that are no topic get MAX_OTHER_PAYLOAD.
+MAX_PAYLOAD: dict[str, int] = {
+    "joystick": 4 * KIB,
+    "sensors/depth": MAX_IMAGE_BYTES + 4 * KIB,
+    "sensors/camera_info": 64 * KIB,
+    "sensors/scan": 2 * 4 * MAX_BEAMS + 4 * KIB,
+    "motor/state": 4 * KIB,
+    "motor/command": 4 * KIB,
+    "sim/truth": 4 * KIB,
+    "sim/events": 4 * KIB,
+    "perception/layers": MAX_LAYERS * 2 * 4 * MAX_BINS + 64 * KIB,
+    "arbiter/command": 4 * KIB,
+    "arbiter/field": 64 * KIB,
+    "clock": 4 * KIB,
+}
+MAX_QUERY_PAYLOAD = 64 * KIB  # a parameter change
+MAX_REPLY_PAYLOAD = 1 * MIB  # parameters, stats
+MAX_OTHER_PAYLOAD = 1 * MIB  # anything else under forcefield/** (what the recorder takes)
+MAX_ATTACHMENT = 64  # the envelope is ATTACHMENT.size (32) bytes
+
+
+def max_payload(topic: str) -> int:
+    return MAX_PAYLOAD.get(topic, MAX_OTHER_PAYLOAD)
 
 
 class DecodeError(ValueError):
@@ -150,9 +181,6 @@ PLAUSIBLE_SPEED = 50.0  # m/s: no wheel, body or measured speed of a wheelchair 
 PLAUSIBLE_TURN = 50.0  # rad/s
 PLAUSIBLE_POSITION = 1e6  # m from the odometry origin or the world's
 MAX_IMAGE_SIDE = 16384  # pixels
-MAX_BEAMS = 100_000
-MAX_BINS = 36_000
-MAX_LAYERS = 64
 
 
 def _finite(topic: str, name: str, *values: float) -> None:

@@ -92,9 +92,7 @@ def bench_bus(n: int = 400) -> dict[str, Any]:
         procs.service("router")
         procs.service("arbiter", "--set", "mode=none")
         # a chair that ramps at 1000 m/s^2: the motor's output follows each command at once
-        procs.service(
-            "motor", "--set", "chair.drive.accel=1000", "--set", "chair.drive.decel=1000"
-        )
+        procs.service("motor", "--set", "chair.drive.accel=1000", "--set", "chair.drive.decel=1000")
         with open_client(endpoint) as s:
             wait_alive(s, "benchbus", {"arbiter", "motor"})
 

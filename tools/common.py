@@ -13,7 +13,7 @@ from pathlib import Path
 
 import zenoh
 
-from shared.bus import DEFAULT_CHAIR_ID, DEFAULT_ZENOH_CONFIG, BusConfig, key
+from shared.bus import DEFAULT_CHAIR_ID, DEFAULT_ZENOH_CONFIG, BusConfig, identity_key, key
 from shared.config import REPO_ROOT
 
 
@@ -48,17 +48,92 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def ask_all(session: zenoh.Session, key_expr: str, timeout: float) -> list[zenoh.Reply]:
+def ask_all(
+    session: zenoh.Session, key_expr: str, timeout: float, payload: str | None = None
+) -> list[zenoh.Reply]:
     """A query every matching queryable answers (a default, best-matching query may reach
     only one of several), with no reply merged away."""
     return list(
         session.get(
             key_expr,
+            payload=payload,
             target=zenoh.QueryTarget.ALL,
             consolidation=zenoh.ConsolidationMode.NONE,
             timeout=timeout,
         )
     )
+
+
+class ReplyRefused(Exception):
+    """A reply on a service's params or stats key that cannot be trusted; says why."""
+
+
+def replier(reply: zenoh.Reply) -> str:
+    """The session (Zenoh id) that sent `reply`, '' when Zenoh does not say."""
+    rid = reply.replier_id
+    return str(rid.zid) if rid is not None else ""
+
+
+def identities(session: zenoh.Session, chair_id: str, timeout: float = 1.0) -> dict[str, set[str]]:
+    """{service: the sessions holding its identity token alive/<service>/<zid>}."""
+    out: dict[str, set[str]] = {}
+    for r in session.liveliness().get(identity_key(chair_id), timeout=timeout):
+        if r.ok is not None:
+            service, zid = str(r.ok.key_expr).split("/")[-2:]
+            out.setdefault(service, set()).add(zid)
+    return out
+
+
+def the_one_holder(service: str, holders: set[str]) -> str:
+    """The session that is `service`; ReplyRefused unless exactly one claims it."""
+    if not holders:
+        raise ReplyRefused(
+            f"no session holds {service}'s identity token (alive/{service}/<zid>):"
+            f" {service} is not running, or what answers is not {service}"
+        )
+    if len(holders) > 1:
+        raise ReplyRefused(
+            f"{len(holders)} sessions claim to be {service} ({', '.join(sorted(holders))}):"
+            " a second stack with this chair id, or a spoof; refusing to talk to either"
+        )
+    return next(iter(holders))
+
+
+def check_replies(service: str, kind: str, replies: list[zenoh.Reply], owner: str) -> zenoh.Reply:
+    """The one reply from `owner`; ReplyRefused when several sessions answered or the
+    answer comes from a session other than the one holding the service's identity."""
+    senders = sorted({replier(r) for r in replies})
+    if len(senders) > 1:
+        raise ReplyRefused(
+            f"{len(senders)} sessions answered on {kind}/{service} ({', '.join(senders)});"
+            f" only {service} itself may: refusing every answer"
+        )
+    if senders != [owner]:
+        who = senders[0] or "a session Zenoh does not name (no replier_id)"
+        raise ReplyRefused(
+            f"the answer on {kind}/{service} comes from {who}, not from the session that"
+            f" holds {service}'s identity token ({owner}): refusing it"
+        )
+    if len(replies) > 1:
+        raise ReplyRefused(f"{service} answered {len(replies)} times on {kind}/{service}")
+    return replies[0]
+
+
+def ask_service(
+    session: zenoh.Session,
+    chair_id: str,
+    kind: str,
+    service: str,
+    payload: str | None = None,
+    timeout: float = 2.0,
+) -> zenoh.Reply | None:
+    """Ask `service`'s own `kind` ('params' or 'stats') queryable; None when it does not
+    answer. Every answer is collected: more than one replier, or one that is not the
+    session holding `service`'s identity token, raises ReplyRefused. A change (payload)
+    is sent only once exactly one session is `service`."""
+    owner = the_one_holder(service, identities(session, chair_id).get(service, set()))
+    replies = ask_all(session, key(chair_id, f"{kind}/{service}"), timeout, payload)
+    return check_replies(service, kind, replies, owner) if replies else None
 
 
 def terminate(procs: Iterable[subprocess.Popen], timeout: float = 3.0) -> None:

@@ -1,7 +1,9 @@
 """`forcefield params <service> [key=value ...]`: read or set a running service's parameters.
 
 Prints the service's parameters as JSON on stdout. A refused value prints the service's
-error on stderr and exits 1; no reply (service not running) exits 1 too.
+error on stderr and exits 1; no reply (service not running) exits 1 too, and so does an
+answer that cannot be trusted: from more than one session, or from a session other than
+the one holding the service's identity token (`alive/<service>/<zid>`).
 """
 
 from __future__ import annotations
@@ -13,9 +15,8 @@ import sys
 
 import zenoh
 
-from shared.bus import key
 from shared.config import ConfigError, parse_sets
-from tools.common import add_bus_arguments, tool_zenoh_config
+from tools.common import ReplyRefused, add_bus_arguments, ask_service, tool_zenoh_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,22 +32,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"forcefield params: {exc}", file=sys.stderr)
         return 2
     payload = json.dumps(changes) if changes else None
-    k = key(args.chair_id, f"params/{args.service}")
     try:
         session = zenoh.open(tool_zenoh_config(args))
-    except zenoh.ZError as exc:
+    except (zenoh.ZError, ConfigError) as exc:
         print(f"forcefield params: cannot reach the router: {exc}", file=sys.stderr)
         return 1
     with session:
-        replies = list(session.get(k, payload=payload, timeout=args.timeout))
-    if not replies:
+        try:
+            rep = ask_service(session, args.chair_id, "params", args.service, payload, args.timeout)
+        except ReplyRefused as exc:
+            print(f"forcefield params: {exc}", file=sys.stderr)
+            return 1
+    if rep is None:
         print(
             f"forcefield params: no reply from {args.service!r} on chair {args.chair_id}"
             f" within {args.timeout} s (is it running? see `forcefield status`)",
             file=sys.stderr,
         )
         return 1
-    rep = replies[0]
     if rep.ok is not None:
         print(json.dumps(json.loads(rep.ok.payload.to_bytes()), indent=2, sort_keys=True))
         return 0

@@ -1,7 +1,10 @@
 """`forcefield status`: live services, message rate and age per topic, decode errors.
 
 Services come from their liveliness tokens, rates from listening to every topic for
-`--window` seconds, counters from each service's stats queryable.
+`--window` seconds, counters from each service's stats queryable. A service counts as
+alive, and its counters are shown, only when exactly one session holds its identity token
+(`alive/<service>/<zid>`) and that session alone answers on `stats/<service>`; anything
+else is listed under "not trusted" (`refused` in --json) with the reason.
 """
 
 from __future__ import annotations
@@ -16,7 +19,16 @@ from collections import defaultdict
 import zenoh
 
 from shared.bus import key, topic_of
-from tools.common import add_bus_arguments, ask_all, tool_zenoh_config
+from shared.config import ConfigError
+from tools.common import (
+    ReplyRefused,
+    add_bus_arguments,
+    ask_all,
+    check_replies,
+    identities,
+    the_one_holder,
+    tool_zenoh_config,
+)
 
 
 def snapshot(session: zenoh.Session, chair_id: str, window: float) -> dict:
@@ -34,16 +46,33 @@ def snapshot(session: zenoh.Session, chair_id: str, window: float) -> dict:
             last[k] = time.monotonic()
 
     sub = session.declare_subscriber(key(chair_id, "**"), on_sample)
-    alive = sorted(
+    tokens = sorted(
         str(r.ok.key_expr).rsplit("/", 1)[-1]
         for r in session.liveliness().get(key(chair_id, "alive/*"), timeout=1.0)
         if r.ok is not None
     )
-    stats = {}
+    holders = identities(session, chair_id)
+    # alive: a liveliness token and exactly one session holding the service's identity
+    alive, refused = [], {}
+    for name in tokens:
+        try:
+            the_one_holder(name, holders.get(name, set()))
+            alive.append(name)
+        except ReplyRefused as exc:
+            refused[name] = str(exc)
+    replies: dict[str, list[zenoh.Reply]] = defaultdict(list)
     for r in ask_all(session, key(chair_id, "stats/*"), timeout=1.0):
         if r.ok is not None:
-            body = json.loads(r.ok.payload.to_bytes())
-            stats[body.get("service", str(r.ok.key_expr))] = body
+            replies[topic_of(chair_id, str(r.ok.key_expr)).removeprefix("stats/")].append(r)
+    stats = {}
+    for service, rs in sorted(replies.items()):
+        try:
+            owner = the_one_holder(service, holders.get(service, set()))
+            body = json.loads(check_replies(service, "stats", rs, owner).ok.payload.to_bytes())
+        except (ReplyRefused, json.JSONDecodeError) as exc:
+            refused[service] = str(exc)
+            continue
+        stats[service] = body
     t0 = time.monotonic()
     time.sleep(max(0.0, window - (time.monotonic() - t0)))
     sub.undeclare()
@@ -60,13 +89,21 @@ def snapshot(session: zenoh.Session, chair_id: str, window: float) -> dict:
     errors = {}
     for svc, body in stats.items():
         for t, st in body.get("topics", {}).items():
-            if st.get("decode_errors") or st.get("dropped_overflow"):
+            if st.get("decode_errors") or st.get("dropped_overflow") or st.get("oversized"):
                 errors[f"{svc}:{t}"] = {
                     "decode_errors": st.get("decode_errors", 0),
                     "dropped_overflow": st.get("dropped_overflow", 0),
+                    "oversized": st.get("oversized", 0),
                     "last_error": st.get("last_error", ""),
                 }
-    return {"chair": chair_id, "alive": alive, "topics": topics, "errors": errors, "stats": stats}
+    return {
+        "chair": chair_id,
+        "alive": alive,
+        "refused": refused,
+        "topics": topics,
+        "errors": errors,
+        "stats": stats,
+    }
 
 
 def render(snap: dict) -> str:
@@ -81,14 +118,21 @@ def render(snap: dict) -> str:
     else:
         lines.append("  no messages on the bus")
     if snap["errors"]:
-        lines.append("  decode errors / overflow:")
+        lines.append("  decode errors / overflow / oversized:")
         for k, v in snap["errors"].items():
             lines.append(
-                f"    {k}: {v['decode_errors']} undecodable, {v['dropped_overflow']}"
-                f" overflowed ({v['last_error']})"
+                f"    {k}: {v['decode_errors']} undecodable or invalid, {v['dropped_overflow']}"
+                f" overflowed, {v['oversized']} oversized ({v['last_error']})"
             )
     else:
         lines.append("  decode errors: none")
+    refused = snap.get("refused", {})
+    if refused:
+        lines.append(f"  not trusted ({len(refused)}):")
+        for name, why in list(refused.items())[:10]:
+            lines.append(f"    {name}: {why}")
+        if len(refused) > 10:
+            lines.append(f"    ... and {len(refused) - 10} more")
     return "\n".join(lines)
 
 
@@ -101,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         session = zenoh.open(tool_zenoh_config(args))
-    except zenoh.ZError as exc:
+    except (zenoh.ZError, ConfigError) as exc:
         print(f"forcefield status: cannot reach the router: {exc}", file=sys.stderr)
         return 1
     with session:
