@@ -26,7 +26,7 @@ from typing import Any
 import zenoh
 
 from shared import messages
-from shared.config import DEPLOY_DIR, ConfigError, Params
+from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError, Params
 from shared.messages import DecodeError, Envelope
 
 ROOT = "forcefield"
@@ -69,6 +69,7 @@ class BusConfig:
         if self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         conf.insert_json5("scouting/multicast/enabled", "false")
+        check_secrets(conf, self.zenoh_config)
         return conf
 
     def endpoints(self) -> str:
@@ -82,6 +83,83 @@ class BusConfig:
             if eps and (what == "connect" or mode != "client"):
                 parts.append(f"{what} " + ",".join(eps))
         return "; ".join(parts)
+
+
+PLACEHOLDER_SECRET = "change-me-"
+CREDENTIALS_HINT = "run `forcefield credentials` (docs/safety.md, Provisioning the credentials)"
+
+
+def _get(conf: zenoh.Config, path: str) -> Any:
+    try:
+        return json.loads(conf.get_json(path))
+    except Exception:  # noqa: BLE001 - an unset key is reported in Zenoh's own way
+        return None
+
+
+def _resolve(path: str | Path) -> Path:
+    """A path in a config: as given if it exists (Zenoh opens it from the working
+    directory), else relative to the checkout (where the services normally run)."""
+    p = Path(path)
+    return p if p.is_absolute() or p.exists() else REPO_ROOT / p
+
+
+def _private(p: Path, source: Path, what: str) -> None:
+    mode = p.stat().st_mode & 0o777
+    if mode & 0o077:
+        raise ConfigError(
+            f"{source}: {what} {p} is readable by others (mode {mode:04o}); chmod 600 it"
+        )
+
+
+def check_secrets(conf: zenoh.Config, source: Path) -> None:
+    """Refuse the shipped placeholder passwords, missing TLS files and readable secrets.
+
+    A secure profile whose passwords are still `change-me-*` (a router whose dictionary
+    holds one, a client configured with one), or whose TLS key or certificate is missing,
+    will not start: the error names the file and the way out (`forcefield credentials`).
+    A file holding a secret must be readable by its owner only.
+    """
+    user = _get(conf, "transport/auth/usrpwd/user")
+    password = _get(conf, "transport/auth/usrpwd/password")
+    if isinstance(password, str):
+        if password.startswith(PLACEHOLDER_SECRET):
+            raise ConfigError(
+                f"{source}: the password of identity {user!r} is the shipped placeholder;"
+                f" {CREDENTIALS_HINT}"
+            )
+        _private(_resolve(source), source, "the client config, which holds a password,")
+    dictionary = _get(conf, "transport/auth/usrpwd/dictionary_file")
+    if isinstance(dictionary, str):
+        path = _resolve(dictionary)
+        if not path.exists():
+            raise ConfigError(f"{source}: the password dictionary {dictionary} does not exist")
+        stale = [
+            line.partition(":")[0]
+            for line in path.read_text().splitlines()
+            if line.partition(":")[2].startswith(PLACEHOLDER_SECRET)
+        ]
+        if stale:
+            raise ConfigError(
+                f"{source}: {path} still holds the placeholder password of"
+                f" {', '.join(stale)}; {CREDENTIALS_HINT}"
+            )
+        _private(path, source, "the password dictionary")
+    tls_hint = "run `forcefield credentials --tls`"
+    for what in (
+        "root_ca_certificate",
+        "listen_certificate",
+        "connect_certificate",
+        "listen_private_key",
+        "connect_private_key",
+    ):
+        name = _get(conf, f"transport/link/tls/{what}")
+        if not isinstance(name, str):
+            continue
+        path = _resolve(name)
+        if not path.exists():
+            raise ConfigError(f"{source}: the TLS file {name} ({what}) does not exist; {tls_hint}")
+        if what.endswith("private_key"):
+            _private(path, source, f"the TLS private key ({what})")
 
 
 @dataclass

@@ -236,7 +236,8 @@ def _validate(topic: str, typename: str, msg: Any) -> None:
             raise DecodeError(topic, "scan has no beams or zero angle_increment")
         if n > MAX_BEAMS:
             raise DecodeError(topic, f"{n} beams (at most {MAX_BEAMS})")
-        if abs(msg.angle_min) > 2 * math.pi or (n - 1) * abs(msg.angle_increment) > 2 * math.pi:
+        turn = 2 * math.pi + 1e-3  # float32 steps of a 360 deg scan add up to a little more
+        if abs(msg.angle_min) > turn or (n - 1) * abs(msg.angle_increment) > turn:
             raise DecodeError(
                 topic,
                 f"scan angles: {n} beams of {msg.angle_increment:g} rad from"

@@ -1,13 +1,13 @@
-# The laptop's half of the two-host stack: the sim world (sensors and the chair's wheels),
-# the joystick and the viewer, each a client of the chair's router under the one identity
-# `laptop` (deploy/zenoh/secure/laptop.json5), which may put the joystick, the sensors and
-# the sim's topics, never arbiter/command or motor/command. There is no router here: every
-# session goes to the chair's (`--connect tcp/<chair>:7447`, or edit laptop.json5). Start
-# the entries in order, each as `forcefield <name> <args>`; see docs/safety.md, "Two hosts",
-# for what `forcefield up` still needs to run this profile.
+# DEVELOPMENT, the laptop's half of the two-host split: the sim world (the sensors and
+# the chair's wheels) under the identity `sim`, the joystick under `remote-driver` (no
+# credentials until `forcefield credentials --enable remote-driver`), the viewer under the
+# read-only `viewer`, each a client of the chair's router (--connect tcp/<chair>:7447, or
+# edit the files). None of them may put arbiter/command or motor/command, set parameters
+# or declare another service's keys; the laptop carries no `monitor` credentials (`up`'s
+# status session here is the viewer's). docs/safety.md, "Two hosts".
 name: two-host-laptop
-monitor_zenoh: deploy/zenoh/secure/monitor.json5  # `up`'s own status session
+monitor_zenoh: deploy/zenoh/secure/viewer.json5  # `up`'s own status session: read-only
 services:
-  - {name: sim, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--set", "scenario={scenario}"]}
-  - {name: joystick, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "--set", "source={driver}", "--set", "scenario={scenario}"]}
-  - {name: view, args: ["--zenoh", "deploy/zenoh/secure/laptop.json5", "{view_flag}"], when: view_flag}
+  - {name: sim, args: ["--zenoh", "deploy/zenoh/secure/sim.json5", "--set", "scenario={scenario}"]}
+  - {name: joystick, args: ["--zenoh", "deploy/zenoh/secure/remote-driver.json5", "--set", "source={driver}", "--set", "scenario={scenario}"]}
+  - {name: view, args: ["--zenoh", "deploy/zenoh/secure/viewer.json5", "{view_flag}"], when: view_flag}

@@ -1,43 +1,29 @@
-"""The shipped secure Zenoh configs with fresh credentials, for tests and as the recipe.
+"""The secure Zenoh configs with fresh credentials, for tests: `forcefield credentials --out`.
 
-`provision(dst)` copies deploy/zenoh/secure/ into `dst`, replacing every placeholder
-password with a random one (in users.txt and in the client files alike) and pointing the
-router at the copied dictionary: what a deployment does once per chair.
+`provision(dst)` writes a provisioned copy of deploy/zenoh/secure/ (and with `tls`,
+secure-tls/ and its certificates) under `dst`, exactly as a deployment does once per chair,
+and returns every file by name ('router-dev', 'users-chair', 'arbiter', ...).
 """
 
 from __future__ import annotations
 
 import json
-import re
-import secrets
 from pathlib import Path
 
 import zenoh
 
-from shared.config import DEPLOY_DIR
+from tools import credentials
+from tools.identities import SECURE_DIR, ZENOH_DIR
 
-SECURE_DIR = DEPLOY_DIR / "zenoh" / "secure"
-PLACEHOLDER = re.compile(r"change-me-([a-z]+)")
-DICTIONARY = "deploy/zenoh/secure/users.txt"
+__all__ = ["SECURE_DIR", "password", "provision", "session_config"]
 
 
-def provision(dst: Path) -> dict[str, Path]:
-    """Config file per identity ('router', 'arbiter', ..., 'laptop') in `dst`."""
-    dst.mkdir(parents=True, exist_ok=True)
-    passwords: dict[str, str] = {}
-
-    def fresh(m: re.Match[str]) -> str:
-        return passwords.setdefault(m.group(1), secrets.token_hex(16))
-
-    users = dst / "users.txt"
-    users.write_text(PLACEHOLDER.sub(fresh, (SECURE_DIR / "users.txt").read_text()))
-    out = {}
-    for src in sorted(SECURE_DIR.glob("*.json5")):
-        text = PLACEHOLDER.sub(fresh, src.read_text()).replace(DICTIONARY, str(users))
-        (dst / src.name).write_text(text)
-        out[src.stem] = dst / src.name
-    out["users"] = users
-    return out
+def provision(dst: Path, enable: tuple[str, ...] = (), tls: bool = False) -> dict[str, Path]:
+    files = credentials.provision_passwords(ZENOH_DIR, dst, list(enable))
+    if tls:
+        tls_files = credentials.provision_tls(ZENOH_DIR, dst, list(enable), [], 30)
+        files.update({f"tls-{k}": v for k, v in tls_files.items()})
+    return files
 
 
 def password(users: Path, identity: str) -> str:

@@ -86,7 +86,7 @@ class TwoHosts:
         self.chair_if, self.laptop_if = f"ffc{N}", f"ffl{N}"
         self.procs: dict[str, subprocess.Popen] = {}
         self.chair_id = f"n{os.getpid()}"
-        self.files = secure.provision(tmp / "secure")
+        self.files = secure.provision(tmp / "zenoh", enable=("remote-driver",))
 
     # ------------------------------------------------------------- the network
     def make(self) -> None:
@@ -251,7 +251,7 @@ def hosts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TwoHosts]:
             if spec.name == "sim":
                 args += ["--set", "depth_scale=0.25", "--set", "noise=false"]
             h.service(f"laptop-{spec.name}", h.laptop_ns, spec.name, args)
-        users = h.files["users"]
+        users = h.files["users-dev"]
         h.spawn(
             "chair-observer",
             h.chair_ns,
@@ -268,7 +268,7 @@ def hosts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TwoHosts]:
                 sys.executable, "-m", "tests.faults.observe",
                 "--connect", f"tcp/127.0.0.1:{proxied}",
                 "--chair-id", h.chair_id, "--out", str(tmp / "laptop.jsonl"),
-                "--user", "monitor", "--password", secure.password(users, "monitor"),
+                "--user", "viewer", "--password", secure.password(users, "viewer"),
             ],
         )  # fmt: skip
         h.api = api  # type: ignore[attr-defined]
