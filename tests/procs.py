@@ -14,6 +14,7 @@ from pathlib import Path
 import zenoh
 
 from shared.bus import BusConfig, key
+from tests.timing import margin
 from tools.common import terminate
 
 REPO = Path(__file__).resolve().parent.parent
@@ -94,7 +95,7 @@ class Stack:
                 if p.poll() is not None:
                     raise AssertionError(f"{n} exited with {p.returncode}:\n{self.log(n)}")
             time.sleep(0.05)
-        raise AssertionError(f"not alive after {timeout} s: {set(names) - self.alive()}")
+        margin(False, f"not alive after {timeout} s: {set(names) - self.alive()}")
 
     def params(self, service: str, changes: dict | None = None) -> tuple[bool, dict]:
         payload = json.dumps(changes) if changes else None

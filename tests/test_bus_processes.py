@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import queue
 import signal
 import subprocess
@@ -10,8 +11,10 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from shared import messages
+from shared.bus import DEFAULT_ZENOH_CONFIG
 from shared.messages import Envelope
 from shared.types import JoystickDemand
 from tests.procs import REPO, Stack, forcefield
@@ -49,6 +52,13 @@ def test_a_joystick_message_crosses_router_and_arbiter(stack: Stack) -> None:
     assert moving.mode == "none"
 
 
+LEASE_MS = float(  # 1000: what a session waits before it declares a silent peer gone
+    json.loads(
+        zenoh.Config.from_file(str(DEFAULT_ZENOH_CONFIG)).get_json("transport/link/tx/lease")
+    )
+)
+
+
 def test_liveliness_token_vanishes_when_a_service_is_killed(stack: Stack) -> None:
     stack.start("router")
     stack.start("arbiter")
@@ -66,6 +76,9 @@ def test_liveliness_token_vanishes_when_a_service_is_killed(stack: Stack) -> Non
     latency_ms = (t_gone - t_kill) * 1e3
     print(f"liveliness token gone {latency_ms:.1f} ms after SIGKILL")
     assert "arbiter" not in stack.alive()
+    # the closed socket tells the router at once (2.5 ms measured); the lease (1 s,
+    # transport/link/tx/lease) is the slow path this must not have taken
+    assert latency_ms < LEASE_MS / 2, f"{latency_ms:.0f} ms: noticed by the lease, not the close"
 
 
 def messages_kind_delete():  # noqa: ANN201

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from tests.procs import REPO, forcefield, free_port
+from tests.timing import RERUN_TIMING, margin
 from tools.cli import COMMANDS
 from tools.up import STACK_DIR, load_stack
 
@@ -78,7 +79,7 @@ def _wait_all_up(proc: subprocess.Popen, tag: str, n: int = 8, timeout: float = 
             return
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.1)
-    raise AssertionError("the stack did not come up")
+    margin(False, f"the stack was not up after {timeout} s: {len(_ours(tag))} processes")
 
 
 @pytest.fixture
@@ -125,7 +126,7 @@ def test_ctrl_c_stops_cleanly(tmp_path, tag) -> None:  # noqa: ANN001
     assert _wait_gone(tag) == []
 
 
-@pytest.mark.flaky(reruns=2)  # process teardown timing on a loaded machine
+@pytest.mark.flaky(**RERUN_TIMING)  # the stack's start-up time on a loaded machine
 def test_killing_up_itself_leaves_no_service_behind(tmp_path, tag) -> None:  # noqa: ANN001
     proc = _up(tmp_path, tag)
     _wait_all_up(proc, tag)

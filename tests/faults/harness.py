@@ -32,6 +32,7 @@ from shared.bus import key
 from shared.config import load_chair
 from shared.messages import DecodeError, Envelope
 from tests.procs import Stack
+from tests.timing import margin
 
 CHAIR = load_chair()  # the default chair, which every service here runs with
 SPEED = 0.3  # joystick speed axis: 0.3 * max_speed 1.2 = 0.36 m/s on both wheels
@@ -285,6 +286,22 @@ def unsafe_arbiter_commands(
     return bad
 
 
+def rising_after(rows: list[Seen], t0_ns: int, until_ns: int | None = None) -> list[str]:
+    """Motor outputs that rise after the last valid input at t0 (until `until_ns`): without
+    a fresh input the chain may only hold, then ramp down. By the driver's own stamps, so a
+    stalled machine cannot make this fail or pass."""
+    bad = []
+    prev = None
+    for r in rows_of(rows, "motor/command", t0_ns + 1):
+        if until_ns is not None and r.stamp_ns > until_ns:
+            break
+        v = max(abs(r.left), abs(r.right))
+        if prev is not None and v > prev + 1e-6:
+            bad.append(f"motor output rose from {prev:.3f} to {v:.3f} at {r.stamp_ns} ({r.state})")
+        prev = v
+    return bad
+
+
 def unsafe_motor_outputs(rows: list[Seen], slack_s: float = 0.0) -> list[str]:
     """Motor outputs in `drive` (following a command) with no arbiter command in 150 ms."""
     cmds = [r.stamp_ns for r in rows_of(rows, "arbiter/command")]
@@ -431,9 +448,10 @@ class DriveStack:
                 if p.poll() is not None:
                     raise AssertionError(f"{n} exited with {p.returncode}:\n{self.stack.log(n)}")
             time.sleep(0.1)
-        raise AssertionError(
+        margin(
+            False,
             f"not driving at {V_DRIVE} m/s after {timeout} s; last motor commands:"
-            f" {rows_of(self.rows(), 'motor/command')[-3:]}"
+            f" {rows_of(self.rows(), 'motor/command')[-3:]}",
         )
 
     def stats(self, service: str) -> dict:

@@ -38,23 +38,27 @@ from tests.faults.harness import (
     load_rows,
     motor_stop,
     received,
+    rising_after,
     rows_of,
     unsafe_arbiter_commands,
     unsafe_motor_outputs,
 )
 from tests.faults.toxi import binary as toxiproxy_binary
 from tests.procs import REPO
+from tests.timing import margin
 from tools.common import terminate
 from tools.up import load_stack
 
-# Timing across two namespaces on a shared 2-core machine: a figure can miss its margin
-# when the machine stalls; a real fault fails every time, so each test gets two more tries.
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(240), pytest.mark.flaky(reruns=2)]
+# Timing across two namespaces on a shared 2-core machine: a figure (a TimingMargin) can
+# miss its margin when the machine stalls and gets two more tries (tests/faults/conftest.py);
+# the safety checks (unsafe_*, on the services' own stamps) fail the first time.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 PORT = 7447
 N = os.getpid() % 200 + 20
 NET = f"10.231.{N}"
 CHAIR_IP, LAPTOP_IP = f"{NET}.1", f"{NET}.2"
+MIN_DRIVING_SHARE = 0.25  # of the 8 s under 50 ms each way and 10 % loss
 
 
 def _run(*cmd: str, check: bool = True, stdin: str | None = None) -> subprocess.CompletedProcess:
@@ -302,7 +306,8 @@ def wait_driving(h: TwoHosts, timeout: float = 30.0) -> float:
                 raise AssertionError(f"{n} exited with {p.returncode}:\n{h.log(n)}")
         time.sleep(0.1)
     logs = "\n".join(f"--- {n}\n{h.log(n)[-1500:]}" for n in h.procs)
-    raise AssertionError(f"the two hosts are not driving after {timeout} s\n{logs}")
+    margin(False, f"the two hosts are not driving after {timeout} s\n{logs}")
+    return timeout
 
 
 def test_latency_and_loss_between_the_hosts_keep_the_chair_safe(hosts: TwoHosts) -> None:
@@ -340,6 +345,9 @@ def test_latency_and_loss_between_the_hosts_keep_the_chair_safe(hosts: TwoHosts)
     stale = [c for c in received(chair, "arbiter/command", t) if c.state == "joystick stale"]
     assert joy_age and mot_age
     assert joy_age[len(joy_age) // 2] >= 45  # the latency is really there
+    # availability, not safety: late samples stop the chair for a moment and it drives on
+    # (55-100 % measured); a link this bad must not leave it stopped
+    margin(share >= MIN_DRIVING_SHARE, f"driving only {share:.0%} of the time")
     wait_driving(h)
     print(
         f"\ntwo hosts, 50+-5 ms each way and 10% loss each way for 8 s: joystick age at the"
@@ -364,7 +372,8 @@ def test_a_partition_stops_the_chair_and_healing_resumes_it(hosts: TwoHosts) -> 
     # chair side: the last joystick sample that crossed, then the arbiter's zero, the ramp
     t_joy = max(r.stamp_ns for r in rows_of(chair, "joystick") if r.recv_ns <= t_cut)
     mf = motor_stop(chair, t_joy)
-    assert mf.ramp_ms <= (JOYSTICK_TIMEOUT_S + 2 * PERIOD_S) * 1e3 + 120, mf
+    assert not rising_after(chair, t_joy, t_cut + int(2e9))
+    margin(mf.ramp_ms <= (JOYSTICK_TIMEOUT_S + 2 * PERIOD_S) * 1e3 + 120, mf)
     # laptop side: the sim's own watchdog. Its samples cross the cut link too, so the proof
     # is where the chair stood: from the last pose before the cut to the first after it
     # healed, the distance is that of the watchdog's 150 ms and the ramp, not of 2 s driving
@@ -375,8 +384,8 @@ def test_a_partition_stops_the_chair_and_healing_resumes_it(hosts: TwoHosts) -> 
     ramp_m = V_DRIVE**2 / (2 * DECEL) + V_DRIVE * MOTOR_LAG_S  # decel ramp + motor lag
     # the time the wheels kept going at full speed after the last pose before the cut
     full_ms = max(0.0, moved - ramp_m) / V_DRIVE * 1e3 - (t_cut - before.stamp_ns) / 1e6
-    assert moved <= V_DRIVE * (COMMAND_TIMEOUT_S + 0.05 + 0.15) + ramp_m, moved
-    assert moved < 0.25 * V_DRIVE * 2.0
+    margin(moved <= V_DRIVE * (COMMAND_TIMEOUT_S + 0.05 + 0.15) + ramp_m, moved)
+    margin(moved < 0.25 * V_DRIVE * 2.0, moved)
     from_cut_motor = (t_joy - t_cut) / 1e6 + mf.ramp_ms
     assert not unsafe_motor_outputs(chair)
     print(

@@ -18,11 +18,14 @@ import pytest
 
 from shared import bridge
 from shared.bridge import FLAG_STOP, FrameParser, MotorDemandFrame
-from tests.faults.harness import V_DRIVE, Observer, PtyBridge, received
+from tests.faults.harness import DECEL, PERIOD_S, V_DRIVE, Observer, PtyBridge, received
 from tests.procs import Stack
+from tests.timing import margin
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
+SILENCE_MS = 100.0  # the joystick gateway's silence_s: neutral after this long without a frame
+MARGIN_MS = 120.0  # scheduling slack on a loaded 2-core machine
 GARBAGE = b"\x00\xff\xaa\x55\x03\x05\x01\x00garbage\xaa\x55\x7f\x01S,1,2*0000\n\xaaS,"
 
 
@@ -88,7 +91,7 @@ def _wait_demand(ctl: Controller, want: float, timeout: float = 10.0) -> None:
         if len(recent) >= 5 and all(abs(f.left - want) < 2e-3 for f in recent):
             return
         time.sleep(0.05)
-    raise AssertionError(f"no steady {want} m/s demand on the wire: {ctl.since(0)[-3:]}")
+    margin(False, f"no steady {want} m/s demand on the wire: {ctl.since(0)[-3:]}")
 
 
 def test_garbage_and_unplugs_on_both_serial_links(rig) -> None:  # noqa: ANN001
@@ -102,7 +105,8 @@ def test_garbage_and_unplugs_on_both_serial_links(rig) -> None:  # noqa: ANN001
     time.sleep(1.5)
     _wait_demand(ctl, V_DRIVE, timeout=1)  # the joystick's frames still arrive whole
     states = received(obs.snapshot(), "motor/state", t_g)
-    assert len(states) >= 40  # the driver still parses the controller's MOTOR_STATE frames
+    assert states  # the driver still parses the controller's MOTOR_STATE frames
+    margin(len(states) >= 40, f"{len(states)} MOTOR_STATE frames in 1.5 s")  # 50 Hz: 75
     ctl.garbage = joy.garbage = b""
 
     # the controller's link pulled for 1 s: the driver goes on, reopens, writes again
@@ -113,6 +117,7 @@ def test_garbage_and_unplugs_on_both_serial_links(rig) -> None:  # noqa: ANN001
     t_plug = time.monotonic()
     _wait_demand(ctl, V_DRIVE)
     back_ms = (min(at for at, _ in ctl.demands if at >= t_plug) - t_plug) * 1e3
+    margin(back_ms <= 1000, f"demands again {back_ms:.0f} ms after the replug")  # reopen: 0.2 s
     assert "lost" in stack.log("motor") and "reconnected" in stack.log("motor")
 
     # the joystick's link pulled: neutral after 100 ms, the demands on the wire ramp to 0
@@ -120,8 +125,19 @@ def test_garbage_and_unplugs_on_both_serial_links(rig) -> None:  # noqa: ANN001
     joy.unplug()
     time.sleep(1.0)
     after = [(at, f) for at, f in ctl.demands if at >= t_unplug]
+    # safety: from the unplug on, the demands on the wire never rise, and reach zero
+    wire = [max(abs(f.left), abs(f.right)) for _, f in after]
+    assert all(b <= a + 1e-3 for a, b in zip(wire, wire[1:], strict=False)), wire[:20]
+    assert wire and wire[-1] == 0.0, wire[-5:]
     first_down = next(at for at, f in after if f.left < V_DRIVE - 1e-3)
     first_zero = next(at for at, f in after if f.left == 0.0 and f.right == 0.0)
+    # the figures against the contract: neutral after 100 ms of silence, then a zero command
+    # within a period or two of the joystick and the arbiter, then the ramp at decel
+    down_ms, zero_ms = (first_down - t_unplug) * 1e3, (first_zero - first_down) * 1e3
+    margin(down_ms <= SILENCE_MS + 3 * PERIOD_S * 1e3 + MARGIN_MS, f"ramp began {down_ms:.0f} ms")
+    margin(
+        zero_ms <= V_DRIVE / DECEL * 1e3 + 2 * PERIOD_S * 1e3 + MARGIN_MS, f"zero {zero_ms:.0f} ms"
+    )
     joy.plug()
     _wait_demand(ctl, V_DRIVE)
 

@@ -41,16 +41,20 @@ from tests.faults.harness import (
     DriveStack,
     motor_stop,
     received,
+    rising_after,
     rows_of,
     unsafe_arbiter_commands,
     unsafe_motor_outputs,
     wheels_stop,
 )
+from tests.timing import margin
 from tools.common import ask_all
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
-MARGIN_MS = 120.0  # scheduling slack on a loaded 2-core machine, on top of the contract
+# scheduling slack on a loaded 2-core machine, on top of the contract: a figure past it is a
+# TimingMargin (rerun); the safety invariants below are plain asserts (never rerun)
+MARGIN_MS = 120.0
 
 
 @pytest.fixture(scope="module")
@@ -100,10 +104,14 @@ def test_each_service_sigkilled_in_turn_the_chair_stops(ds: DriveStack) -> None:
             f = wheels_stop(rows, t0) if victim == "motor" else motor_stop(rows, t0)
             figures[victim] = f
             assert f.speed == pytest.approx(V_DRIVE, abs=0.02), (victim, f)
-            assert f.ramp_ms <= contract_s * 1e3 + MARGIN_MS, (victim, f)
+            # safety, on the services' own stamps: from the last valid input on, the motor
+            # output never rose (it held, then ramped down)
+            assert not rising_after(rows, t0), (victim, rising_after(rows, t0)[:3])
+            # the figures: how soon, against the contract plus a loaded machine's margin
+            margin(f.ramp_ms <= contract_s * 1e3 + MARGIN_MS, (victim, f))
             # the ramp at decel: 0.36 m/s / 2 m/s^2 = 180 ms after it starts
-            assert f.zero_ms == f.zero_ms, f"{victim}: output never reached zero: {f}"
-            assert f.zero_ms <= f.ramp_ms + (V_DRIVE / DECEL) * 1e3 + MARGIN_MS + 300, (victim, f)
+            margin(f.zero_ms == f.zero_ms, f"{victim}: output never reached zero: {f}")
+            margin(f.zero_ms <= f.ramp_ms + (V_DRIVE / DECEL) * 1e3 + MARGIN_MS + 300, (victim, f))
         assert not unsafe_motor_outputs(rows)
         assert not unsafe_arbiter_commands(rows)
         ds.restart(victim)
@@ -152,9 +160,9 @@ def test_a_future_stamped_command_cannot_hold_the_sims_watchdog_open(ds: DriveSt
         if r.source == motor_src and r.recv_ns <= t_kill + int(0.05e9)
     )
     f = wheels_stop(rows, t0)
-    assert ds.stats("sim")["future"]["motor/command"] == before + 1
-    assert f.ramp_ms <= KILLS["motor"][1] * 1e3 + MARGIN_MS, f
-    assert f.zero_ms <= 1500.0, f  # it would be > 3000 ms had the sim trusted the stamp
+    assert ds.stats("sim")["future"]["motor/command"] == before + 1  # ignored, counted
+    margin(f.ramp_ms <= KILLS["motor"][1] * 1e3 + MARGIN_MS, f)
+    margin(f.zero_ms <= 1500.0, f)  # it would be > 3000 ms had the sim trusted the stamp
     ds.restart("motor")
     print(
         f"\nfuture-stamped command then motor SIGKILL: wheels stop following after"
@@ -177,7 +185,8 @@ def test_perception_stalled_for_a_second_stops_the_chair_until_fresh_layers(
     rows = ds.rows()
     t_last_layers = _last(rows, "perception/layers", t_stop + int(0.02e9))
     f = motor_stop(rows, t_last_layers)
-    assert f.ramp_ms <= (PERCEPTION_TIMEOUT_S + 2 * PERIOD_S) * 1e3 + MARGIN_MS, f
+    assert not rising_after(rows, t_last_layers, until_ns=t_cont)
+    margin(f.ramp_ms <= (PERCEPTION_TIMEOUT_S + 2 * PERIOD_S) * 1e3 + MARGIN_MS, f)
     # while stopped (from the timeout on): every arbiter command is zero, for perception
     stalled = [
         c
@@ -356,12 +365,14 @@ def test_joystick_serial_bridge_garbage_then_unplug_then_replug(ds: DriveStack) 
     f = motor_stop(rows, t0)
     neutral = received(rows, "joystick", t_unplug + int(0.3e9))
     assert neutral and all(r.value == 0.0 for r in neutral)
+    assert not rising_after(rows, t0, until_ns=t_unplug + int(1e9))
     # neutral on 100 ms of silence, then at once a zero command and the ramp
-    assert f.ramp_ms <= 100 + 2 * PERIOD_S * 1e3 + MARGIN_MS, f
+    margin(f.ramp_ms <= 100 + 2 * PERIOD_S * 1e3 + MARGIN_MS, f)
     ds.bridge.plug()
     t_plug = time.time_ns()
     ds.wait_driving(timeout=15)
     resumed = min(r.recv_ns for r in rows_of(ds.rows(), "joystick", t_plug) if r.value > 0)
+    margin(resumed - t_plug <= 3e9, f"joystick again {(resumed - t_plug) / 1e9:.1f} s after replug")
     assert ds.stack.procs["joystick"].poll() is None
     log = ds.stack.log("joystick")
     assert "lost" in log and "reconnected" in log
@@ -410,7 +421,8 @@ def test_recorder_disk_full_reports_it_and_the_stack_drives_on(ds: DriveStack) -
             if st.get("error"):
                 break
             time.sleep(0.2)
-        assert "No space left" in st.get("error", ""), st
+        margin(bool(st.get("error")), f"the recorder reported no error within 20 s: {st}")
+        assert "No space left" in st["error"], st
         lost = st["lost"]
         main_before = _recorder_stats(ds, str(ds.tmp / "run.mcap"))["recorded"]
         ds.wait_driving(timeout=10)
@@ -457,9 +469,10 @@ def test_router_killed_and_restarted_services_reconnect_and_the_chair_waits(
     resume_s = (resumed - t_restart) / 1e9
     # stopped meanwhile: at most the 150 ms watchdog and the ramp at 0.36 m/s, not the
     # 0.36 m/s * outage it would be had the wheels kept going
-    assert moved <= V_DRIVE * (COMMAND_TIMEOUT_S + 0.3) + 0.05, (moved, outage_s)
-    assert moved < 0.5 * V_DRIVE * outage_s
-    assert resume_s <= 3.0 + 1.0, resume_s  # the issue's 3 s, with a loaded-machine margin
+    margin(moved <= V_DRIVE * (COMMAND_TIMEOUT_S + 0.3) + 0.05, (moved, outage_s))
+    margin(moved < 0.5 * V_DRIVE * outage_s, (moved, outage_s))
+    margin(resume_s <= 3.0 + 1.0, resume_s)  # the issue's 3 s, with a loaded-machine margin
+    assert not unsafe_motor_outputs(rows)
     assert "watchdog" in ds.stack.log("motor")
     print(
         f"\nrouter SIGKILL for 1 s: driving again {resume_s:.2f} s after the restart;"

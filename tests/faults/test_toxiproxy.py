@@ -20,10 +20,12 @@ from tests.faults.harness import (
     DriveStack,
     motor_stop,
     received,
+    rising_after,
     unsafe_arbiter_commands,
     unsafe_motor_outputs,
 )
 from tests.faults.toxi import Toxiproxy, binary
+from tests.timing import margin
 
 pytestmark = [
     pytest.mark.slow,
@@ -78,7 +80,7 @@ def test_latency_with_jitter(net) -> None:  # noqa: ANN001
     ages = sorted((c.recv_ns - c.stamp_ns) / 1e6 for c in cmds)
     share = _driving_share(rows, t + int(0.5e9))
     assert not unsafe_arbiter_commands(rows) and not unsafe_motor_outputs(rows)
-    assert share > 0.9  # 50 ms is inside the 150 ms contract: the chair drives on
+    margin(share > 0.9, f"driving {share:.0%}")  # 50 ms is inside the 150 ms contract
     d.wait_driving()
     tp.both("arbiter", "lat", "latency", latency=200, jitter=20)  # beyond the contract
     try:
@@ -130,8 +132,8 @@ def test_black_hole_then_resets(net) -> None:  # noqa: ANN001
         tp.clear("arbiter")
     t0 = max(c.stamp_ns for c in received(rows, "arbiter/command", t_cut - int(0.5e9)))
     f = motor_stop(rows, t0)
-    assert f.ramp_ms <= (COMMAND_TIMEOUT_S + PERIOD_S) * 1e3 + MARGIN_MS, f
-    assert not unsafe_motor_outputs(rows)
+    assert not unsafe_motor_outputs(rows) and not rising_after(rows, t0, t_cut + int(1.5e9))
+    margin(f.ramp_ms <= (COMMAND_TIMEOUT_S + PERIOD_S) * 1e3 + MARGIN_MS, f)
     t_clear = time.monotonic()
     d.wait_driving(timeout=30)
     back_hole = time.monotonic() - t_clear
