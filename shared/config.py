@@ -498,24 +498,12 @@ class Bound:
                 "ge": value >= bound,
                 "le": value <= bound,
                 "lt": value < bound,
-            }[op]
-            if not ok:
+            }
+            if not ok[op]:
                 rel = {"gt": "must be >", "ge": "must be >=", "le": "may not exceed",
                        "lt": "must be <"}[op]  # fmt: skip
                 why = f" ({limit.source})" if limit.source else ""
                 raise ConfigError(f"{key}: {value:g} refused: {rel} {bound:g}{why}")
-
-    def resolved(self, chair: ChairProfile | None) -> dict[str, float]:
-        """{'gt': 0.0, 'le': 0.15, ...}: the ends that apply with this chair."""
-        out = {}
-        for op in ("gt", "ge", "le", "lt"):
-            lim = getattr(self, op)
-            if lim is None:
-                continue
-            v = lim.resolve(chair) if isinstance(lim, Limit) else float(lim)
-            if v is not None:
-                out[op] = v
-        return out
 
 
 def bounded(
@@ -528,6 +516,14 @@ def bounded(
 ) -> Any:
     """A numeric parameter field with a declared range (checked by `Params.update`)."""
     return dataclasses.field(default=default, metadata={"bound": Bound(gt, ge, le, lt)})
+
+
+def contract_bounded(
+    figure: float, what: str, *, gt: float | None = 0.0, ge: float | None = None
+) -> Any:
+    """A parameter that defaults to a figure of the safety contract and may only be lowered
+    (to above `gt`, or to `ge` and above)."""
+    return bounded(figure, gt=gt, ge=ge, le=contract_limit(figure, what))
 
 
 @dataclass
@@ -619,6 +615,7 @@ __all__ = [
     "apply_overrides",
     "bounded",
     "chair_limit",
+    "contract_bounded",
     "contract_limit",
     "load_chair",
     "load_yaml",

@@ -1,7 +1,8 @@
 """Fuzzing every decoder of foreign input: bus messages, attachments, serial frames, configs.
 
-Each decoder gets at least FORCEFIELD_FUZZ_EXAMPLES inputs (10,000 in `make test`, 100,000
-in `make fuzz`; each test counts them): random bytes and mutations of valid inputs (bit
+Each decoder gets FORCEFIELD_FUZZ_EXAMPLES / 10 Hypothesis examples of 10 inputs each
+(1,000 examples = 10,000 inputs in `make test`, 10,000 = 100,000 in `make fuzz`; each test
+counts the inputs it tried): random bytes and mutations of valid inputs (bit
 flips, cut, cut and spliced, bytes inserted, a length field overwritten), random YAML
 documents and valid documents with values replaced by junk. Hypothesis draws one example
 per PER inputs, and each example is a family of PER inputs (a payload and its cuts at nine

@@ -17,6 +17,7 @@ asserted to be a fair share, so that the validation cannot pass by refusing ever
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from typing import Any
@@ -222,34 +223,16 @@ def wheel_demand_msg(draw: st.DrawFn) -> Any:
 def camera_info_msg(draw: st.DrawFn) -> Any:
     p = draw(BADNESS)
     cam = CHAIR.depth
-    k = [
+    msg = messages.camera_info_msg(
+        0,
+        u32(draw, p, cam.width),
+        u32(draw, p, cam.height),
         f64(draw, p, st.floats(5.0, 200.0)),
-        0.0,
+        f64(draw, p, st.floats(5.0, 200.0)),
         f64(draw, p, st.floats(0.0, cam.width - 1)),
-        0.0,
-        f64(draw, p, st.floats(5.0, 200.0)),
         f64(draw, p, st.floats(0.0, cam.height - 1)),
-        0.0,
-        0.0,
-        1.0,
-    ]
-    t = messages.typestore().types
-    return messages.new(
-        "sensor_msgs/msg/CameraInfo",
-        header=header(draw, p),
-        height=u32(draw, p, cam.height),
-        width=u32(draw, p, cam.width),
-        distortion_model="plumb_bob",
-        d=np.zeros(5),
-        k=np.array(k),
-        r=np.eye(3).ravel(),
-        p=np.zeros(12),
-        binning_x=0,
-        binning_y=0,
-        roi=t["sensor_msgs/msg/RegionOfInterest"](
-            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
-        ),
     )
+    return dataclasses.replace(msg, header=header(draw, p))
 
 
 @st.composite

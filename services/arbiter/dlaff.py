@@ -22,8 +22,7 @@ from shared.config import (
     DriveProfile,
     LayerProfile,
     Params,
-    bounded,
-    contract_limit,
+    contract_bounded,
     require,
 )
 from shared.types import QUADRANTS, JoystickDemand, LayeredRanges, Motion, WheelDemand
@@ -169,29 +168,17 @@ class ArbiterParams(Params):
     """Timeouts may be lowered, never raised past the safety contract's."""
 
     mode: str = "dlaff3d"
-    # s, older joystick -> zero
-    joystick_timeout: float = bounded(
-        contract.JOYSTICK_TIMEOUT_S,
-        gt=0.0,
-        le=contract_limit(contract.JOYSTICK_TIMEOUT_S, "joystick timeout"),
+    joystick_timeout: float = contract_bounded(  # s, older joystick -> zero
+        contract.JOYSTICK_TIMEOUT_S, "joystick timeout"
     )
-    # s, older layers -> zero (assisted modes)
-    perception_timeout: float = bounded(
-        contract.PERCEPTION_TIMEOUT_S,
-        gt=0.0,
-        le=contract_limit(contract.PERCEPTION_TIMEOUT_S, "perception timeout"),
+    perception_timeout: float = contract_bounded(  # s, older layers -> zero (assisted)
+        contract.PERCEPTION_TIMEOUT_S, "perception timeout"
     )
-    # s, older motor state -> use the command instead
-    state_timeout: float = bounded(
-        contract.PERCEPTION_TIMEOUT_S,
-        gt=0.0,
-        le=contract_limit(contract.PERCEPTION_TIMEOUT_S, "perception timeout"),
+    state_timeout: float = contract_bounded(  # s, older motor state -> use the command
+        contract.PERCEPTION_TIMEOUT_S, "perception timeout"
     )
-    # s, a stamp further ahead than this is not trusted
-    future_tolerance: float = bounded(
-        contract.FUTURE_TOLERANCE_S,
-        gt=0.0,
-        le=contract_limit(contract.FUTURE_TOLERANCE_S, "future tolerance"),
+    future_tolerance: float = contract_bounded(  # s, a stamp further ahead is not trusted
+        contract.FUTURE_TOLERANCE_S, "future tolerance"
     )
 
     def validate(self) -> None:

@@ -16,7 +16,15 @@ import math
 from dataclasses import dataclass
 
 from shared import contract
-from shared.config import ChairProfile, Params, bounded, chair_limit, contract_limit, require
+from shared.config import (
+    ChairProfile,
+    Params,
+    bounded,
+    chair_limit,
+    contract_bounded,
+    contract_limit,
+    require,
+)
 
 DRIVE = "drive"  # following a fresh command
 WATCHDOG = "watchdog"  # no fresh command: ramping to a stop
@@ -41,17 +49,11 @@ class MotorParams(Params):
     profile's (the contract's stop ramp: gentler would stop later, harder than the chair).
     """
 
-    # s, the watchdog
-    command_timeout: float = bounded(
-        contract.COMMAND_TIMEOUT_S,
-        gt=0.0,
-        le=contract_limit(contract.COMMAND_TIMEOUT_S, "command timeout"),
+    command_timeout: float = contract_bounded(  # s, the watchdog
+        contract.COMMAND_TIMEOUT_S, "command timeout"
     )
-    # s, how far ahead of now a stamp may be (clock skew)
-    future_tolerance: float = bounded(
-        contract.FUTURE_TOLERANCE_S,
-        ge=0.0,
-        le=contract_limit(contract.FUTURE_TOLERANCE_S, "future tolerance"),
+    future_tolerance: float = contract_bounded(  # s, how far ahead a stamp may be (skew)
+        contract.FUTURE_TOLERANCE_S, "future tolerance", gt=None, ge=0.0
     )
     # m/s^2 per wheel, speed growing
     accel: float = bounded(1.0, gt=0.0, le=chair_limit("drive.accel"))
@@ -61,9 +63,8 @@ class MotorParams(Params):
     )
     # m/s, |wheel demand| limit
     max_wheel_speed: float = bounded(1.632, gt=0.0, le=WHEEL_LIMIT)
-    # s, the longest step one update may accelerate over
-    max_dt: float = bounded(
-        contract.MAX_STEP_S, gt=0.0, le=contract_limit(contract.MAX_STEP_S, "longest motor step")
+    max_dt: float = contract_bounded(  # s, the longest step one update may accelerate over
+        contract.MAX_STEP_S, "longest motor step"
     )
     # m/s^2 of the watchdog's stop; 0 = `decel` (the brief's contract: ramp at the
     # configured deceleration). An emergency-stop policy sets it higher, at the price of

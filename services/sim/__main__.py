@@ -20,7 +20,7 @@ from services.sim.events import RunEvent
 from services.sim.physics import SimWorld
 from services.sim.raycast import Raycaster
 from shared import contract, messages
-from shared.config import ChairProfile, Params, bounded, contract_limit, require
+from shared.config import ChairProfile, Params, contract_bounded, require
 from shared.freshness import SequenceGuard
 from shared.scenario import load_scenario
 from shared.service import ServiceContext, run_service
@@ -37,11 +37,7 @@ class SimParams(Params):
     depth_scale: float = 1.0  # 0.25 renders 160x120 at the same field of view
     noise: bool = True
     # s: like the chair's own controller, no wheel demand older than the contract's
-    command_timeout: float = bounded(
-        contract.COMMAND_TIMEOUT_S,
-        gt=0.0,
-        le=contract_limit(contract.COMMAND_TIMEOUT_S, "command timeout"),
-    )
+    command_timeout: float = contract_bounded(contract.COMMAND_TIMEOUT_S, "command timeout")
     state_hz: float = 50.0
 
     def validate(self) -> None:
