@@ -34,7 +34,10 @@ def main(argv: list[str] | None = None) -> int:
     payload = json.dumps(changes) if changes else None
     try:
         session = zenoh.open(tool_zenoh_config(args))
-    except (zenoh.ZError, ConfigError) as exc:
+    except ConfigError as exc:
+        print(f"forcefield params: {exc}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as exc:
         print(f"forcefield params: cannot reach the router: {exc}", file=sys.stderr)
         return 1
     with session:

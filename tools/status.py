@@ -145,7 +145,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         session = zenoh.open(tool_zenoh_config(args))
-    except (zenoh.ZError, ConfigError) as exc:
+    except ConfigError as exc:
+        print(f"forcefield status: {exc}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as exc:
         print(f"forcefield status: cannot reach the router: {exc}", file=sys.stderr)
         return 1
     with session:
