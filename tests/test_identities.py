@@ -56,9 +56,10 @@ def test_every_topic_has_a_limit_and_every_put_is_a_topic() -> None:
 def test_the_services_of_every_secured_stack_have_their_own_identity() -> None:
     """Each entry runs with an identity that may declare that service's keys."""
     values = dict.fromkeys(("scenario", "driver", "assist", "record", "view_flag", "file"), "x")
-    for stack in ("two-host-chair", "two-host-laptop", "secure-chair", "secure-laptop"):
+    secured = ("two-host-chair", "two-host-laptop", "secure-chair", "secure-laptop")
+    for stack in (*secured, "two-host-chair-tls", "two-host-laptop-tls"):
         for spec in load_stack(stack, values):
-            zen = next(a for a in spec.args if a.startswith("deploy/zenoh/secure/"))
+            zen = next(a for a in spec.args if a.startswith("deploy/zenoh/secure"))
             name = zen.rsplit("/", 1)[-1].removesuffix(".json5")
             if spec.name == "router":
                 assert name == f"router-{'dev' if stack.startswith('two-host') else 'chair'}"

@@ -48,6 +48,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 CHAIR = load_chair()
 SERVICES = ("router", "arbiter", "motor", "perception")
+REFUSED_MS = 700  # how long a refused session keeps trying before zenoh.open raises
 
 
 def test_the_default_profile_is_loopback_only_with_multicast_off() -> None:
@@ -187,16 +188,16 @@ def test_an_unauthenticated_session_a_wrong_password_and_a_disabled_identity_are
 ) -> None:
     ep = chair.stack.endpoint
     with pytest.raises(zenoh.ZError):
-        zenoh.open(secure.session_config(ep, timeout_ms=1500))
+        zenoh.open(secure.session_config(ep, timeout_ms=REFUSED_MS))
     with pytest.raises(zenoh.ZError):
-        zenoh.open(secure.session_config(ep, "arbiter", "guess", timeout_ms=1500))
+        zenoh.open(secure.session_config(ep, "arbiter", "guess", timeout_ms=REFUSED_MS))
     for user in ("motor", "remote-driver", "sim"):  # placeholders; no such user on a chair
         with pytest.raises(zenoh.ZError):
-            zenoh.open(secure.session_config(ep, user, f"change-me-{user}", timeout_ms=1500))
+            zenoh.open(secure.session_config(ep, user, f"change-me-{user}", timeout_ms=REFUSED_MS))
     dev = (chair.files["users-dev"]).read_text()
     sim_pw = next(line.split(":", 1)[1] for line in dev.splitlines() if line.startswith("sim:"))
     with pytest.raises(zenoh.ZError):  # the development laptop's sim has no place here
-        zenoh.open(secure.session_config(ep, "sim", sim_pw, timeout_ms=1500))
+        zenoh.open(secure.session_config(ep, "sim", sim_pw, timeout_ms=REFUSED_MS))
     assert chair.stack.procs["router"].poll() is None
 
 
@@ -622,10 +623,10 @@ def test_tls_refuses_a_client_without_a_certificate_and_matches_identities_by_na
         stack.start("arbiter", "--zenoh", str(files["tls-arbiter"]), "--set", "mode=none")
         stack.wait_alive("router", "arbiter")
         with pytest.raises(zenoh.ZError):  # no certificate
-            zenoh.open(tls(None, timeout_ms=1500))
+            zenoh.open(tls(None, timeout_ms=REFUSED_MS))
         other = tmp_path / "other"  # a certificate from another CA
         secure.provision(other, tls=True)
-        foreign = tls("arbiter", timeout_ms=1500)
+        foreign = tls("arbiter", timeout_ms=REFUSED_MS)
         for k, name in (
             ("connect_private_key", "arbiter.key"),
             ("connect_certificate", "arbiter.pem"),
