@@ -109,6 +109,11 @@ def test_the_bus_layer_drops_and_counts_what_a_router_let_through(
     assert re.search(
         r"dropped \d+ oversized sample\(s\) on sensors/camera_info", stack.log("perception")
     )
+    # a parameter change past its limit: refused before it is parsed
+    big = json.dumps({"mode": "x" * (messages.MAX_QUERY_PAYLOAD + 1)})
+    replies = list(stack.client().get(stack.key("params/arbiter"), payload=big, timeout=2.0))
+    assert replies and replies[0].err is not None
+    assert "more than 65536 bytes" in replies[0].err.payload.to_string()
 
 
 def test_the_routers_filters_are_the_topics_limits() -> None:
