@@ -28,6 +28,7 @@ from services.motor.__main__ import make_params
 from services.motor.core import DRIVE, MotorCore
 from services.perception.__main__ import PerceptionParams
 from services.record.__main__ import RecordParams
+from services.ros2.core import Ros2Params
 from services.sensors.__main__ import SensorsParams
 from services.sim.__main__ import SimParams
 from services.view.__main__ import ViewParams
@@ -54,6 +55,7 @@ SOURCES: dict[str, Callable[[ChairProfile], Params]] = {
     "sensors": lambda c: SensorsParams(),
     "router": lambda c: NoParams(),
     "replay": lambda c: NoParams(),
+    "ros2": lambda c: Ros2Params(),
 }
 
 
@@ -188,6 +190,9 @@ def contract_breaches(service: str, p: Any, chair: ChairProfile) -> list[str]:
         within("silence_s", 0.0, 0.15)
     elif service == "bridge":
         within("stale_s", 0.0, 0.15)
+    elif service == "ros2":
+        within("cmd_vel_timeout", 0.0, 0.15)
+        within("command_timeout", 0.0, 0.15)
     return bad
 
 

@@ -102,6 +102,14 @@ IDENTITIES: tuple[Identity, ...] = (
         services=("bridge",),
         local=True,
     ),
+    Identity(
+        "ros2",
+        "the ROS 2 bridge on the chair (docs/ros2.md): ROS 2 sensor drivers, odom and cmd_vel"
+        " in; never a wheel command",
+        puts=("joystick", "sensors/**", "motor/state"),
+        services=("ros2",),
+        local=True,
+    ),
     Identity("record", "the recorder: reads everything", services=("record",)),
     Identity(
         "viewer",
