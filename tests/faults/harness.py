@@ -289,10 +289,18 @@ def unsafe_arbiter_commands(
 def rising_after(rows: list[Seen], t0_ns: int, until_ns: int | None = None) -> list[str]:
     """Motor outputs that rise after the last valid input at t0 (until `until_ns`): without
     a fresh input the chain may only hold, then ramp down. By the driver's own stamps, so a
-    stalled machine cannot make this fail or pass."""
+    stalled machine cannot make this fail or pass. Only the driver that was running at t0
+    counts (its source id): a sample a test put itself, stamped ahead, is not its output."""
+    out = rows_of(rows, "motor/command")
+    before = [r for r in out if r.stamp_ns <= t0_ns]
+    if not before:
+        return []
+    source = before[-1].source
     bad = []
     prev = None
-    for r in rows_of(rows, "motor/command", t0_ns + 1):
+    for r in out:
+        if r.stamp_ns <= t0_ns or r.source != source:
+            continue
         if until_ns is not None and r.stamp_ns > until_ns:
             break
         v = max(abs(r.left), abs(r.right))
