@@ -27,7 +27,7 @@ import pytest
 import zenoh
 
 from shared import messages
-from shared.bus import topic_of
+from shared.bus import BusConfig, topic_of
 from shared.messages import Envelope
 from tests.faults import inject
 from tests.faults.harness import (
@@ -245,24 +245,35 @@ SUBSCRIBERS = {
 
 def test_injected_bad_samples_on_every_topic_are_counted_and_never_act(ds: DriveStack) -> None:
     """(d) corrupted, truncated, badly attached, replayed and future samples, at a high rate."""
+    try:
+        _inject_and_check(ds)
+    finally:
+        ds.observer.clear()  # the later checks look at genuine samples only, pass or fail
+
+
+def _inject_and_check(ds: DriveStack) -> None:
     ds.wait_driving()
     genuine_sources = {r.source for r in ds.rows()}
     captured = _capture(ds, 1.0)
     items = inject.build(captured, time.time_ns(), per_kind=150, rng=np.random.default_rng(8))
     before = {s: ds.stats(s) for s in SUBSCRIBERS}
     arb_before = before["arbiter"]  # before the motor's
-    session = ds.stack.client()
+    # from a session of its own: the observer's session, flooding, could miss the genuine
+    # samples the safety checks below need (and would see its own puts directly)
     t0 = time.time_ns()
     sent = []
-    for it in items:
-        payload, att = it.at(time.time_ns())
-        sent.append((it, att))
-        session.put(
-            ds.stack.key(it.topic),
-            payload,
-            attachment=att,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
+    with zenoh.open(
+        BusConfig(chair_id=ds.stack.chair_id, connect=(ds.stack.endpoint,)).zenoh()
+    ) as session:
+        for it in items:
+            payload, att = it.at(time.time_ns())
+            sent.append((it, att))
+            session.put(
+                ds.stack.key(it.topic),
+                payload,
+                attachment=att,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
     t_inject = (time.time_ns() - t0) / 1e9
     time.sleep(1.0)
     after = {s: ds.stats(s) for s in SUBSCRIBERS}
@@ -319,7 +330,6 @@ def test_injected_bad_samples_on_every_topic_are_counted_and_never_act(ds: Drive
         f"\ninjected {len(items)} samples on {len({t for t, _ in n})} topics in {t_inject:.1f} s"
         f" ({len(items) / t_inject:.0f}/s): {kinds}"
     )
-    ds.observer.clear()  # the later checks look at genuine samples only
     print("service    topic                decode_err rejected unread")
     print("\n".join(report))
     print(
