@@ -1,8 +1,8 @@
 """Who may do what on a chair's bus: the one table the Zenoh configs are made from.
 
 Each identity is one job (`IDENTITIES`): the topics it may put, the services whose keys
-(`alive/<service>`, `alive/<service>/<zid>`, `params/<service>`, `stats/<service>`) it may
-declare and answer on, the queries it may ask, and whether it may connect only over the
+(`alive/<service>`, `alive/<service>/<zid>`, `owner/<service>/*`, `params/<service>`,
+`stats/<service>`) it may declare and answer on, the queries it may ask, and whether it may connect only over the
 chair's own loopback (`local`: its credentials are useless off the chair). From it come
 the routers' access control and size limits, every identity's client config, and the
 table in docs/safety.md; `forcefield credentials` fills in the secrets.
@@ -226,7 +226,11 @@ def access_control(profile: str, auth: str) -> dict[str, Any]:
             rules.append(_rule(f"{ident.name}-put", ["put"], _keys(ident.puts)))
             mine.append(f"{ident.name}-put")
         if ident.services:
-            alive = [k for s in ident.services for k in (f"alive/{s}", f"alive/{s}/*")]
+            # alive/<s>, the identity token alive/<s>/<zid>, and the one-owner claim of the
+            # service's actuator or devices, owner/<s>/<since>-<pid>@<host> (Bus.claim)
+            alive = [
+                k for s in ident.services for k in (f"alive/{s}", f"alive/{s}/*", f"owner/{s}/*")
+            ]
             rules.append(_rule(f"{ident.name}-alive", ["liveliness_token"], _keys(tuple(alive))))
             answer = tuple(f"{q}/{s}" for s in ident.services for q in ("params", "stats"))
             rules.append(

@@ -16,7 +16,13 @@ import sys
 import zenoh
 
 from shared.config import ConfigError, parse_sets
-from tools.common import ReplyRefused, add_bus_arguments, ask_service, tool_zenoh_config
+from tools.common import (
+    ReplyRefused,
+    add_bus_arguments,
+    ask_service,
+    tool_session,
+    unreachable,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,12 +39,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     payload = json.dumps(changes) if changes else None
     try:
-        session = zenoh.open(tool_zenoh_config(args))
+        session = tool_session(args)
     except ConfigError as exc:
         print(f"forcefield params: {exc}", file=sys.stderr)
         return 2
     except zenoh.ZError as exc:
-        print(f"forcefield params: cannot reach the router: {exc}", file=sys.stderr)
+        print(f"forcefield params: {unreachable(args, exc)}", file=sys.stderr)
         return 1
     with session:
         try:

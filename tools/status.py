@@ -27,7 +27,8 @@ from tools.common import (
     check_replies,
     identities,
     the_one_holder,
-    tool_zenoh_config,
+    tool_session,
+    unreachable,
 )
 
 
@@ -144,12 +145,12 @@ def main(argv: list[str] | None = None) -> int:
     add_bus_arguments(p)
     args = p.parse_args(argv)
     try:
-        session = zenoh.open(tool_zenoh_config(args))
+        session = tool_session(args)
     except ConfigError as exc:
         print(f"forcefield status: {exc}", file=sys.stderr)
         return 2
     except zenoh.ZError as exc:
-        print(f"forcefield status: cannot reach the router: {exc}", file=sys.stderr)
+        print(f"forcefield status: {unreachable(args, exc)}", file=sys.stderr)
         return 1
     with session:
         try:

@@ -4,4 +4,4 @@
 name: secure-laptop
 monitor_zenoh: deploy/zenoh/secure/viewer.json5
 services:
-  - {name: view, args: ["--zenoh", "deploy/zenoh/secure/viewer.json5", "{view_flag}"], when: view_flag}
+  - {name: view, args: ["--zenoh", "deploy/zenoh/secure/viewer.json5", "{view_flag}"], when: view_flag, on_exit: respawn}

@@ -15,7 +15,7 @@ name: two-host-chair-tls
 monitor_zenoh: deploy/zenoh/secure-tls/monitor.json5  # `up`'s own status session
 services:
   - {name: router, args: ["--zenoh", "deploy/zenoh/secure-tls/router-dev.json5"]}
-  - {name: record, args: ["--zenoh", "deploy/zenoh/secure-tls/record.json5", "--out", "{record}"], when: record}
+  - {name: record, args: ["--zenoh", "deploy/zenoh/secure-tls/record.json5", "--out", "{record}"], when: record, on_exit: respawn}
   - {name: perception, args: ["--zenoh", "deploy/zenoh/secure-tls/perception.json5"]}
   - {name: arbiter, args: ["--zenoh", "deploy/zenoh/secure-tls/arbiter.json5", "--set", "mode={assist}"]}
   - {name: motor, args: ["--zenoh", "deploy/zenoh/secure-tls/motor.json5", "--set", "output=sim"]}

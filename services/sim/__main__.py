@@ -9,6 +9,7 @@ older than `command_timeout`, so a dead motor driver cannot leave the chair runn
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ class SimParams(Params):
     # s: like the chair's own controller, no wheel demand older than the contract's
     command_timeout: float = contract_bounded(contract.COMMAND_TIMEOUT_S, "command timeout")
     state_hz: float = 50.0
+    interactive: bool = False  # a person drives: the run never ends for lack of progress
 
     def validate(self) -> None:
         require(
@@ -95,6 +97,8 @@ def serve(ctx: ServiceContext) -> None:
     chair = ctx.chair
     scn = load_scenario(params.scenario)
     world = SimWorld(scn, chair, seed=params.seed)
+    if params.interactive:
+        world.monitor.no_progress_s = math.inf
     ray = Raycaster(scn, chair, scale=params.depth_scale)
     rng = np.random.default_rng([params.seed, 7]) if params.noise else None  # as lockstep
     cam = ray.camera

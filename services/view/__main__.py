@@ -3,7 +3,8 @@
 `--out FILE.rrd` records the scene to a file (the default, recordings/<time>.rrd);
 `--live` spawns a local viewer (or joins one already running), `--live URL` streams to
 a viewer elsewhere (e.g. rerun+http://laptop:9876/proxy). Without a screen `--live`
-says so and records to the file instead. The scene itself is `scene.Scene`; this shell
+says so and records to the file instead. `--web[=[HOST:]PORT]` serves Rerun's web viewer
+to a browser (loopback, port 9090, unless told; services/view/web.py). The scene itself is `scene.Scene`; this shell
 only subscribes, hands it the decoded samples and, on SIGTERM, flushes the file whole.
 """
 
@@ -14,13 +15,14 @@ import datetime
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import rerun as rr
 
 from services.view.scene import Scene, blueprint
-from shared.config import Params, require
+from shared.config import ConfigError, Params, require
 from shared.service import ServiceContext, run_service
 
 # time series and events: every sample; the 3D scene and the depth image: the newest
@@ -56,6 +58,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="URL",
         help="show in a viewer: spawn one here (needs a screen) or stream to URL",
     )
+    g.add_argument(
+        "--web",
+        nargs="?",
+        const="web",
+        metavar="[HOST:]PORT",
+        help="serve Rerun's web viewer to a browser (default 127.0.0.1:9090)",
+    )
 
 
 def default_out() -> str:
@@ -66,13 +75,27 @@ def has_screen() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def open_sink(ctx: ServiceContext, rec: rr.RecordingStream) -> str:
-    """Attach the recording to a viewer or a file; returns where it goes."""
+def open_sink(
+    ctx: ServiceContext, rec: rr.RecordingStream
+) -> tuple[str, Callable[[], None] | None]:
+    """Attach the recording to a viewer or a file; returns where it goes and what to
+    close at the end (the web viewer's server), if anything."""
     args = ctx.args
     bp = blueprint()
+    if args.web:
+        from services.view.web import WebViewer, parse_web
+
+        try:
+            host, port = parse_web(args.web)
+            web = WebViewer(host, port)
+        except (ValueError, OSError) as exc:
+            raise ConfigError(f"--web: {exc}") from None
+        rec.connect_grpc(web.proxy, default_blueprint=bp)
+        ctx.log.info("web viewer: open %s in a browser", web.url)
+        return f"the web viewer at {web.url}", web.close
     if args.live and args.live != "spawn":
         rec.connect_grpc(args.live, default_blueprint=bp)
-        return f"viewer at {args.live}"
+        return f"viewer at {args.live}", None
     if args.live == "spawn":
         if has_screen():
             exe = Path(sys.executable).parent / "rerun"
@@ -81,12 +104,12 @@ def open_sink(ctx: ServiceContext, rec: rr.RecordingStream) -> str:
                 default_blueprint=bp,
                 executable_path=str(exe) if exe.exists() else None,
             )
-            return "a local viewer"
+            return "a local viewer", None
         ctx.log.warning("--live: no screen (DISPLAY is not set); recording to a file instead")
     out = Path(args.out or default_out())
     out.parent.mkdir(parents=True, exist_ok=True)
     rec.save(out, default_blueprint=bp)
-    return str(out)
+    return str(out), None
 
 
 def serve(ctx: ServiceContext) -> None:
@@ -95,13 +118,13 @@ def serve(ctx: ServiceContext) -> None:
     # repeated in the file and a smaller chunk index held in memory until the footer
     batching = (
         rr.ChunkBatcherConfig(flush_tick=FILE_BATCH_S, flush_num_bytes=FILE_BATCH_BYTES)
-        if not ctx.args.live or (ctx.args.live == "spawn" and not has_screen())
+        if not (ctx.args.live or ctx.args.web) or (ctx.args.live == "spawn" and not has_screen())
         else None
     )
     rec = rr.RecordingStream(
         "forcefield", recording_id=f"{ctx.chair_id}-{time.time_ns()}", batcher_config=batching
     )
-    where = open_sink(ctx, rec)
+    where, close_sink = open_sink(ctx, rec)
     scene = Scene(rec, ctx.chair, params.scene_hz, params.depth_hz, params.depth_step)
     scene.setup()
     bus = ctx.bus
@@ -134,6 +157,8 @@ def serve(ctx: ServiceContext) -> None:
         scene.flush()
         rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         rec.disconnect()
+        if close_sink is not None:
+            close_sink()
         ctx.log.info(
             "showed %d messages in %d log calls to %s (%d errors)",
             received,
