@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from tests.procs import Stack
-from tests.timing import TimingMargin
+from tests.timing import TIMING_ERRORS
 
 pytest_plugins = ["pytester"]
 
@@ -29,12 +29,12 @@ def in_ci() -> bool:
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """A rerun may absorb a timing margin, never a safety invariant: every `flaky` marker
-    must rerun on TimingMargin alone (tests/timing.py)."""
+    must rerun on TimingMargin (or a subprocess timeout) alone (tests/timing.py)."""
     for item in items:
         for mark in item.iter_markers("flaky"):
             only = mark.kwargs.get("only_rerun")
             only = [only] if isinstance(only, type) else only
-            if not only or any(o is not TimingMargin for o in only):
+            if not only or any(o not in TIMING_ERRORS for o in only):
                 raise pytest.UsageError(
                     f"{item.nodeid}: a rerun must be limited to timing margins:"
                     " @pytest.mark.flaky(**tests.timing.RERUN_TIMING)"

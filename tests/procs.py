@@ -152,7 +152,7 @@ class UpRun:
                 if needle in line:
                     return line
             assert self.proc.poll() is None, f"up ended ({self.proc.returncode}):\n{self.text}"
-            assert time.monotonic() < end, f"no {needle!r} within {timeout} s:\n{self.text}"
+            margin(time.monotonic() < end, f"no {needle!r} within {timeout} s:\n{self.text}")
             time.sleep(0.1)
 
     def stop(self, timeout: float = 30.0) -> int:

@@ -9,9 +9,10 @@ import os
 import pytest
 
 from tests.procs import forcefield, free_port
+from tests.timing import RERUN_TIMING, margin
 
 
-@pytest.mark.flaky(reruns=2)  # a whole stack on a loaded 2-core machine
+@pytest.mark.flaky(**RERUN_TIMING)  # a whole stack on a loaded 2-core machine
 def test_chair_profile_without_devices_says_which_are_missing() -> None:
     tag = f"dev{os.getpid()}"
     r = forcefield(
@@ -20,6 +21,7 @@ def test_chair_profile_without_devices_says_which_are_missing() -> None:
         timeout=90,
     )  # fmt: skip
     err = r.stderr
+    margin("did not come up within" not in err, err[-2000:])  # a loaded machine's start-up
     assert r.returncode == 0, err
     for dev in (
         "lidar /dev/forcefield-lidar",

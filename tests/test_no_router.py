@@ -18,6 +18,7 @@ from shared import messages
 from shared.bus import zenoh_error_text
 from shared.types import JoystickDemand
 from tests.procs import REPO, forcefield, free_port
+from tests.timing import RERUN_TIMING, margin
 
 SAY_WITHIN_S = 3.0  # the contract: "cannot reach" on stderr within 3 s
 EXIT_WITHIN_S = 2.0  # every process ends within 2 s of SIGINT/SIGTERM
@@ -40,7 +41,7 @@ def _tiny_recording(path: Path) -> Path:
     return path
 
 
-@pytest.mark.flaky(reruns=2)  # seven Python start-ups at once on a loaded 2-core machine
+@pytest.mark.flaky(**RERUN_TIMING)  # seven Python start-ups at once on a loaded 2-core machine
 def test_every_service_says_it_cannot_reach_its_router_and_stops_at_once(tmp_path) -> None:  # noqa: ANN001
     endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
     rec = _tiny_recording(tmp_path / "r.mcap")
@@ -84,7 +85,7 @@ def test_every_service_says_it_cannot_reach_its_router_and_stops_at_once(tmp_pat
             assert endpoint in lines[-1] and ".rs:" not in lines[-1], lines[-1]
             started = next(ln for ln in lines if " starting: " in ln)
             said = _t(lines[-1]) - _t(started)
-            assert said <= SAY_WITHIN_S, f"{name} said it after {said:.2f} s"
+            margin(said <= SAY_WITHIN_S, f"{name} said it after {said:.2f} s")
         took = {}
         for name, p in procs.items():
             t0 = time.monotonic()
@@ -125,7 +126,7 @@ def test_zenoh_error_text_drops_the_rust_source_location() -> None:
     assert zenoh_error_text(Exception("plain")) == "plain"
 
 
-@pytest.mark.flaky(reruns=2)
+@pytest.mark.flaky(**RERUN_TIMING)
 def test_a_service_whose_router_died_still_stops_at_once(stack) -> None:  # noqa: ANN001
     stack.start("router")
     stack.start("arbiter")
@@ -136,4 +137,4 @@ def test_a_service_whose_router_died_still_stops_at_once(stack) -> None:  # noqa
     assert stack.stop("arbiter", signal.SIGTERM, timeout=10) == 0
     took = time.monotonic() - t0
     print(f"arbiter ended {took:.2f} s after SIGTERM, its router dead")
-    assert took <= EXIT_WITHIN_S
+    margin(took <= EXIT_WITHIN_S, f"took {took:.2f} s")

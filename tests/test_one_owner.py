@@ -18,6 +18,7 @@ import pytest
 
 from shared.bus import Envelope
 from tests.procs import REPO, UpRun, forcefield, free_port
+from tests.timing import RERUN_TIMING
 from tools.common import terminate
 
 
@@ -91,7 +92,7 @@ def _mini_profile(tmp: Path) -> Path:
     return p
 
 
-@pytest.mark.flaky(reruns=2)  # start-up timing on a loaded machine
+@pytest.mark.flaky(**RERUN_TIMING)  # start-up timing on a loaded machine
 def test_up_refuses_a_second_stack_for_a_live_chair_before_starting_anything(tmp_path) -> None:  # noqa: ANN001
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     tag = f"own{os.getpid()}"
@@ -118,7 +119,7 @@ def test_up_refuses_a_second_stack_for_a_live_chair_before_starting_anything(tmp
         first.stop()
 
 
-@pytest.mark.flaky(reruns=2)
+@pytest.mark.flaky(**RERUN_TIMING)
 def test_when_two_buses_join_the_later_motor_driver_stops(tmp_path: Path) -> None:
     """Each motor driver alone on its own router; a third router then links the two: the
     driver that started later sees the older claim and stops (exit 3)."""

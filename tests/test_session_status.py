@@ -18,6 +18,7 @@ from shared.config import load_chair
 from shared.types import JoystickDemand, Pose2D
 from tests.procs import REPO, free_port
 from tests.samples import box_room, legs_field
+from tests.timing import RERUN_TIMING
 from tools.up import Monitor, status_line
 
 
@@ -83,7 +84,7 @@ def test_status_line_gives_the_stop_reason_and_marks_silent_sources_red() -> Non
     assert "lidar: not found" in red
 
 
-@pytest.mark.flaky(reruns=2)
+@pytest.mark.flaky(**RERUN_TIMING)
 def test_on_a_terminal_the_status_line_stays_at_the_bottom_under_the_logs() -> None:
     """`up` in a real terminal (tmux): the services' log lines scroll above the status
     line; none is glued onto it."""

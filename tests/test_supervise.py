@@ -18,6 +18,7 @@ from shared import messages
 from shared.bus import BusConfig, key
 from tests.procs import REPO, UpRun, free_port
 from tests.test_web_view import web_servers
+from tests.timing import RERUN_TIMING, margin
 from tools.up import RESPAWN_FIRST_S
 
 RESTART_WITHIN_S = RESPAWN_FIRST_S + 10.0  # the first back-off, then a Python start-up
@@ -70,7 +71,7 @@ class Watch:
                 if cond():
                     return
             time.sleep(0.05)
-        raise AssertionError(f"timed out waiting for {what}")
+        margin(False, f"timed out waiting for {what}")
 
     def moving_after(self, t: float) -> bool:
         return any(ts > t and w > 0.05 for ts, w in self.wheels)
@@ -84,7 +85,7 @@ def _up(tag: str, endpoint: str, *extra: str) -> UpRun:
                  "--set", "sim.depth_scale=0.25", *extra)  # fmt: skip
 
 
-@pytest.mark.flaky(reruns=2)  # a whole stack on a loaded 2-core machine
+@pytest.mark.flaky(**RERUN_TIMING)  # a whole stack on a loaded 2-core machine
 def test_a_dead_recorder_is_restarted_while_the_chair_drives_on(tmp_path: Path) -> None:
     tag, endpoint = f"sup{os.getpid()}r", f"tcp/127.0.0.1:{free_port()}"
     web = free_port()
@@ -108,7 +109,7 @@ def test_a_dead_recorder_is_restarted_while_the_chair_drives_on(tmp_path: Path) 
         assert "stopping the chair" not in text
         end = time.monotonic() + 10
         while not (tmp_path / "run-2.mcap").exists():  # a new file: the first one is kept
-            assert time.monotonic() < end, "the restarted recorder wrote no run-2.mcap"
+            margin(time.monotonic() < end, "the restarted recorder wrote no run-2.mcap")
             time.sleep(0.1)
         assert (tmp_path / "run.mcap").stat().st_size > 0
         # the viewer too: its web server goes with it and a new one serves the same port
@@ -128,7 +129,7 @@ def test_a_dead_recorder_is_restarted_while_the_chair_drives_on(tmp_path: Path) 
     assert not web_servers(web), "a web viewer's server outlived the stack"
 
 
-@pytest.mark.flaky(reruns=2)
+@pytest.mark.flaky(**RERUN_TIMING)
 def test_a_control_path_service_that_says_respawn_stops_the_chair_and_comes_back(
     tmp_path: Path,
 ) -> None:

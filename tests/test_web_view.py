@@ -16,6 +16,7 @@ import pytest
 
 from tests.cdp import Browser, chromium
 from tests.procs import UpRun, free_port
+from tests.timing import RERUN_TIMING
 
 RENDER_WITHIN_S = 75.0  # 12-40 s seen: the viewer's WebAssembly on a software rasterizer
 
@@ -54,7 +55,7 @@ def _drawn(png: bytes) -> tuple[int, int]:
     return red, green
 
 
-@pytest.mark.flaky(reruns=1)  # a browser and a stack on a loaded 2-core machine
+@pytest.mark.flaky(**RERUN_TIMING)  # a browser and a stack on a loaded 2-core machine
 def test_the_web_view_renders_the_stack_in_headless_chromium(tmp_path: Path) -> None:
     if chromium() is None:
         if os.environ.get("CI"):

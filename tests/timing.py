@@ -12,6 +12,8 @@ which a stall cannot fake), fails the run the first time.
 
 from __future__ import annotations
 
+import subprocess
+
 
 class TimingMargin(AssertionError):
     """A figure missed its margin on top of the contract: the machine, or a fault."""
@@ -22,4 +24,7 @@ def margin(cond: bool, msg: object = "") -> None:
         raise TimingMargin(str(msg))
 
 
-RERUN_TIMING = {"reruns": 2, "only_rerun": [TimingMargin]}
+# a subprocess that ran past its timeout is a timing margin too (a loaded machine, or a hang,
+# which fails every try)
+TIMING_ERRORS = (TimingMargin, subprocess.TimeoutExpired)
+RERUN_TIMING = {"reruns": 2, "only_rerun": list(TIMING_ERRORS)}
