@@ -55,7 +55,8 @@ def test_every_topic_has_a_limit_and_every_put_is_a_topic() -> None:
 
 def test_the_services_of_every_secured_stack_have_their_own_identity() -> None:
     """Each entry runs with an identity that may declare that service's keys."""
-    values = dict.fromkeys(("scenario", "driver", "assist", "record", "view_flag", "file"), "x")
+    fields = ("scenario", "driver", "assist", "record", "view_flag", "file", "interactive")
+    values = dict.fromkeys(fields, "x")
     secured = ("two-host-chair", "two-host-laptop", "secure-chair", "secure-laptop")
     for stack in (*secured, "two-host-chair-tls", "two-host-laptop-tls"):
         for spec in load_stack(stack, values):

@@ -237,6 +237,7 @@ def hosts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TwoHosts]:
             "view": "",
             "file": "",
             "chair_id": h.chair_id,
+            "interactive": "false",
         }
         chair = load_stack(str(REPO / "deploy/stacks/two-host-chair.yaml"), values)
         laptop = load_stack(str(REPO / "deploy/stacks/two-host-laptop.yaml"), values)
