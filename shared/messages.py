@@ -180,6 +180,7 @@ def schema(typename: str) -> tuple[str, str]:
 PLAUSIBLE_SPEED = 50.0  # m/s: no wheel, body or measured speed of a wheelchair is faster
 PLAUSIBLE_TURN = 50.0  # rad/s
 PLAUSIBLE_POSITION = 1e6  # m from the odometry origin or the world's
+PLAUSIBLE_RANGE = 1000.0  # m: no LIDAR's range_max is longer
 MAX_IMAGE_SIDE = 16384  # pixels
 
 
@@ -243,10 +244,11 @@ def _validate(topic: str, typename: str, msg: Any) -> None:
                 f"scan angles: {n} beams of {msg.angle_increment:g} rad from"
                 f" {msg.angle_min:g} rad are more than one turn",
             )
-        if not 0.0 <= msg.range_min < msg.range_max:
+        if not 0.0 <= msg.range_min < msg.range_max <= PLAUSIBLE_RANGE:
             raise DecodeError(
                 topic,
-                f"range_min {msg.range_min:g}, range_max {msg.range_max:g}: need 0 <= min < max",
+                f"range_min {msg.range_min:g}, range_max {msg.range_max:g}: need"
+                f" 0 <= min < max <= {PLAUSIBLE_RANGE:g} m",
             )
     elif typename == "nav_msgs/msg/Odometry":
         t = msg.twist.twist
