@@ -15,6 +15,7 @@ from pathlib import Path
 import zenoh
 
 from shared.bus import BusConfig, key
+from tests.timing import margin
 from tools.common import terminate
 
 REPO = Path(__file__).resolve().parent.parent
@@ -95,7 +96,7 @@ class Stack:
                 if p.poll() is not None:
                     raise AssertionError(f"{n} exited with {p.returncode}:\n{self.log(n)}")
             time.sleep(0.05)
-        raise AssertionError(f"not alive after {timeout} s: {set(names) - self.alive()}")
+        margin(False, f"not alive after {timeout} s: {set(names) - self.alive()}")
 
     def params(self, service: str, changes: dict | None = None) -> tuple[bool, dict]:
         payload = json.dumps(changes) if changes else None
@@ -151,7 +152,7 @@ class UpRun:
                 if needle in line:
                     return line
             assert self.proc.poll() is None, f"up ended ({self.proc.returncode}):\n{self.text}"
-            assert time.monotonic() < end, f"no {needle!r} within {timeout} s:\n{self.text}"
+            margin(time.monotonic() < end, f"no {needle!r} within {timeout} s:\n{self.text}")
             time.sleep(0.1)
 
     def stop(self, timeout: float = 30.0) -> int:
