@@ -159,9 +159,9 @@ def start_bus_path(procs: Procs) -> None:
     """The stack's path of the bus benchmark: joystick -> arbiter (mode none) -> motor
     (its ramps out of the way)."""
     procs.service("arbiter", "--set", "mode=none")
-    procs.service(
-        "motor", "--set", "accel=1000", "--set", "decel=1000", "--set", "max_wheel_speed=10"
-    )
+    # a chair that ramps at 1000 m/s^2: the motor's output follows each command at once (the
+    # motor's own accel may not exceed its chair's: shared/config.py bounds)
+    procs.service("motor", "--set", "chair.drive.accel=1000", "--set", "chair.drive.decel=1000")
 
 
 def bench_bus(n: int = 400) -> dict[str, Any]:

@@ -3,11 +3,10 @@
 The shell around the perception core: one source per sensor of the chair profile (each
 depth camera on its topics, `sensors/depth` and `sensors/camera_info` for the first,
 `sensors/depth/<name>` and `sensors/camera_info/<name>` for each further one; the LIDAR on
-`sensors/scan`), keeping the newest frame of each; on every new frame it publishes the
-layers with the stamp of the OLDEST input that went into them, so a sensor that stops
+`sensors/scan`), keeping the newest usable frame of each; on every new frame it publishes
+the layers with the stamp of the OLDEST input that went into them, so a sensor that stops
 makes the output stale and the arbiter stops the chair. Nothing is published until every
-required source has been seen; a frame that cannot be fused is dropped, counted, and its
-source waits for its next frame.
+required source has been seen (`depth` requires every camera).
 """
 
 from __future__ import annotations
@@ -15,15 +14,20 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass
+from typing import Any
 
-from services.perception.core import CameraModel, DepthSource, Perception, ScanInput
-from shared import messages
-from shared.config import DepthCameraProfile, Params, require
+import numpy as np
+
+from services.perception.core import CameraModel, DepthSource, Perception, ScanInput, ScanSource
+from shared import contract, messages
+from shared.bus import LOG_EVERY_S
+from shared.config import ChairProfile, DepthCameraProfile, Params, require
 from shared.freshness import SequenceGuard
 from shared.service import ServiceContext, run_service
+from shared.types import LayeredRanges
 
 SOURCES = ("depth", "scan")
-FUTURE_TOLERANCE_S = 0.05  # a frame stamped further ahead is ignored (and counted)
+FUTURE_TOLERANCE_S = contract.FUTURE_TOLERANCE_S  # a frame stamped further ahead: ignored
 
 
 @dataclass
@@ -44,98 +48,167 @@ class PerceptionParams(Params):
 
 @dataclass
 class Camera:
-    """One depth camera of the profile: its topics, its profile and its perception source."""
+    """One depth camera of the profile: its topics, its model and its newest usable frame."""
 
     profile: DepthCameraProfile
     image_topic: str
     info_topic: str
-    source: DepthSource
-    model: CameraModel
-    info_key: tuple = ()
+    cam: CameraModel
+    key: tuple = ()
+    depth: np.ndarray | None = None
+    depth_ns: int = 0
+
+
+class Inputs:
+    """The newest usable frame of each sensor and the camera model of each camera's frames.
+
+    A frame that cannot be used (intrinsics no camera has, a depth image whose size is
+    not the camera's, a frame stamped ahead) is counted by reason and ignored: the last
+    good frame stays, growing older, so the layers go stale and the arbiter stops the chair
+    rather than acting on it. `cam` and `depth` are the first camera's.
+    """
+
+    def __init__(self, chair: ChairProfile) -> None:
+        self.chair = chair
+        self.cameras: list[Camera] = []
+        for i, prof in enumerate(chair.cameras):
+            image, info = messages.depth_topics(i, prof.name)
+            self.cameras.append(Camera(prof, image, info, CameraModel.from_profile(prof)))
+        self._by_image = {c.image_topic: c for c in self.cameras}
+        self._by_info = {c.info_topic: c for c in self.cameras}
+        self.scan: ScanInput | None = None
+        self.scan_ns = 0
+        self.bad: dict[str, int] = {}  # reason -> frames ignored
+        self.future: dict[str, int] = {}
+        self.last_bad = ""
+        self._sources: tuple[Perception, list[DepthSource], ScanSource] | None = None
+
+    @property
+    def topics(self) -> tuple[list[str], list[str]]:
+        """(queued: the camera_info topics, newest only: the depth topics and the scan)."""
+        return list(self._by_info), [*self._by_image, "sensors/scan"]
+
+    @property
+    def cam(self) -> CameraModel:
+        return self.cameras[0].cam
+
+    @property
+    def depth(self) -> np.ndarray | None:
+        return self.cameras[0].depth
+
+    def _refuse(self, reason: str, detail: str) -> bool:
+        self.bad[reason] = self.bad.get(reason, 0) + 1
+        self.last_bad = f"{reason}: {detail}"
+        return False
+
+    def take(self, topic: str, msg: Any, now_ns: int) -> bool:
+        """Keep `msg` if it can be used; True when it is a new depth frame or scan."""
+        stamp = messages.stamp_ns(msg)
+        if stamp - now_ns > FUTURE_TOLERANCE_S * 1e9:
+            # a frame from ahead would make the oldest-input stamp of the layers look fresh
+            self.future[topic] = self.future.get(topic, 0) + 1
+            return False
+        if topic in self._by_info:
+            c = self._by_info[topic]
+            key = (msg.width, msg.height, tuple(float(v) for v in msg.k))
+            if key != c.key:
+                p = c.profile
+                try:
+                    c.cam = CameraModel.from_k(
+                        msg.width, msg.height, list(msg.k), p.range_min, p.range_max, p.mount
+                    )
+                except ValueError as exc:
+                    return self._refuse("camera_info", str(exc))
+                c.key = key
+            return False
+        if topic in self._by_image:
+            c = self._by_image[topic]
+            img = messages.depth_array(msg)
+            if img.shape != (c.cam.height, c.cam.width):
+                return self._refuse(
+                    "depth_size",
+                    f"{img.shape[1]}x{img.shape[0]} image on {topic}, camera_info says"
+                    f" {c.cam.width}x{c.cam.height}",
+                )
+            c.depth, c.depth_ns = img, stamp
+            return True
+        if topic == "sensors/scan":
+            self.scan = ScanInput(
+                msg.ranges,
+                msg.angle_min,
+                msg.angle_increment,
+                msg.range_min,
+                msg.range_max,
+                self.chair.lidar.mount,
+            )
+            self.scan_ns = stamp
+            return True
+        return False
+
+    def layers(self, core: Perception, need: set[str]) -> LayeredRanges | None:
+        """The fused layers, stamped with the oldest input; None until every source needed
+        has been seen, or when a frame cannot be fused (counted)."""
+        if ("depth" in need and any(c.depth is None for c in self.cameras)) or (
+            "scan" in need and self.scan is None
+        ):
+            return None
+        if self._sources is None or self._sources[0] is not core:
+            cams = [core.depth_source(c.cam, c.profile.name) for c in self.cameras]
+            self._sources = (core, cams, core.scan_source())
+        _, cam_sources, scan_source = self._sources
+        sources: list[DepthSource | ScanSource] = []
+        if "depth" in need:
+            for c, src in zip(self.cameras, cam_sources, strict=True):
+                src.update(c.depth, c.depth_ns, c.cam)  # type: ignore[arg-type]
+                sources.append(src)
+        if "scan" in need:
+            scan_source.update(self.scan, self.scan_ns)  # type: ignore[arg-type]
+            sources.append(scan_source)
+        try:
+            return core.fuse(sources)
+        except Exception as exc:  # noqa: BLE001 - one bad frame must not end perception
+            for src in sources:
+                src.clear()  # fused again from its next frame
+            self._sources = None
+            self._refuse("frame", f"{type(exc).__name__}: {exc}")
+            return None
+
+    @property
+    def bad_frames(self) -> int:
+        return sum(self.bad.values())
 
 
 def serve(ctx: ServiceContext) -> None:
     params: PerceptionParams = ctx.params  # type: ignore[assignment]
     bus = ctx.bus
     core = Perception(ctx.chair)
-    cameras: list[Camera] = []
-    for i, prof in enumerate(ctx.chair.cameras):
-        image, info = messages.depth_topics(i, prof.name)
-        model = CameraModel.from_profile(prof)
-        cameras.append(Camera(prof, image, info, core.depth_source(model, prof.name), model))
-    by_image = {c.image_topic: c for c in cameras}
-    by_info = {c.info_topic: c for c in cameras}
-    scan_source = core.scan_source()
-    bus.subscribe(list(by_info), latest=[*by_image, "sensors/scan"])
+    inputs = Inputs(ctx.chair)
+    queued, latest = inputs.topics
+    bus.subscribe(queued, latest=latest)
     out = bus.publisher("perception/layers")
     guard = SequenceGuard()
-    bad_frames = 0
-    future: dict[str, int] = {}
     bus.extra_stats = lambda: {
         "rejected": guard.counts(),
-        "future": dict(future),
-        "bad_frames": bad_frames,
+        "future": dict(inputs.future),
+        "bad_frames": inputs.bad_frames,
+        "bad": dict(inputs.bad),
+        "last_bad": inputs.last_bad,
     }
+    logged_at = 0.0
     while not ctx.stopping:
         fresh = False
+        bad_before = inputs.bad_frames
         for r in bus.poll(0.05):
-            if not guard.accept(r.topic, r.envelope):
-                continue
-            if messages.stamp_ns(r.msg) - time.time_ns() > FUTURE_TOLERANCE_S * 1e9:
-                # a frame from ahead would make the oldest-input stamp below look fresh
-                future[r.topic] = future.get(r.topic, 0) + 1
-                continue
-            if r.topic in by_info:
-                cam = by_info[r.topic]
-                k = (r.msg.width, r.msg.height, tuple(float(v) for v in r.msg.k))
-                if k != cam.info_key:
-                    try:
-                        cam.model = CameraModel.from_k(
-                            r.msg.width,
-                            r.msg.height,
-                            list(r.msg.k),
-                            cam.profile.range_min,
-                            cam.profile.range_max,
-                            cam.profile.mount,
-                        )
-                        cam.info_key = k
-                    except ValueError as exc:
-                        bad_frames += 1
-                        ctx.log.warning("ignoring %s: %s", r.topic, exc)
-            elif r.topic in by_image:
-                cam = by_image[r.topic]
-                cam.source.update(messages.depth_array(r.msg), messages.stamp_ns(r.msg), cam.model)
-                fresh = True
-            elif r.topic == "sensors/scan":
-                m = r.msg
-                scan = ScanInput(
-                    m.ranges,
-                    m.angle_min,
-                    m.angle_increment,
-                    m.range_min,
-                    m.range_max,
-                    ctx.chair.lidar.mount,
-                )
-                scan_source.update(scan, messages.stamp_ns(m))
-                fresh = True
-        need = params.required()
-        sources = ([c.source for c in cameras] if "depth" in need else []) + (
-            [scan_source] if "scan" in need else []
-        )
-        if not fresh or any(s.stamp_ns is None for s in sources):
-            continue
-        try:
-            for s in sources:
-                try:
-                    s.part()
-                except ValueError:
-                    s.clear()
-                    raise
-        except ValueError as exc:
-            bad_frames += 1
-            ctx.log.warning("dropped a frame: %s", exc)
-            continue
-        out.put(messages.layers_msg(core.fuse(sources)))
+            if guard.accept(r.topic, r.envelope):
+                fresh |= inputs.take(r.topic, r.msg, time.time_ns())
+        layers = inputs.layers(core, params.required()) if fresh else None
+        if inputs.bad_frames > bad_before and time.monotonic() - logged_at >= LOG_EVERY_S:
+            ctx.log.warning(
+                "ignored %d frame(s) so far; last: %s", inputs.bad_frames, inputs.last_bad
+            )
+            logged_at = time.monotonic()
+        if layers is not None:
+            out.put(messages.layers_msg(layers))
 
 
 def main(argv: list[str] | None = None) -> int:

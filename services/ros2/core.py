@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from shared import messages
-from shared.config import ConfigError, DriveProfile, Params, require
+from shared import contract, messages
+from shared.config import ConfigError, DriveProfile, Params, contract_bounded, require
 from shared.palette import layer_colour
 from shared.types import QUADRANTS, JoystickDemand
 
@@ -44,7 +44,7 @@ CONVERTED: dict[str, str] = {
 }
 TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
-STALE_S = 0.15  # the safety contract: input older than this stops the chair
+STALE_S = contract.JOYSTICK_TIMEOUT_S  # the safety contract: older input stops the chair
 OVERSHOOT = 2.0  # a demand past the chair's limit is clipped; past this many times, refused
 BODY_FRAME = "base_link"
 MARKER_LIFETIME_S = 0.5  # markers of a field that stops coming vanish after this
@@ -478,16 +478,15 @@ class BridgeSettings:
 class Ros2Params(Params):
     """Run-time parameters; the timeouts may be set below the contract's 150 ms, never past it."""
 
-    cmd_vel_timeout: float = STALE_S  # s without cmd_vel: the joystick goes neutral
-    command_timeout: float = STALE_S  # s: an older arbiter/command makes cmd_vel_safe zero
+    cmd_vel_timeout: float = contract_bounded(  # s without cmd_vel: the joystick goes neutral
+        contract.JOYSTICK_TIMEOUT_S, "joystick timeout"
+    )
+    command_timeout: float = contract_bounded(  # s: an older arbiter/command -> cmd_vel_safe 0
+        contract.COMMAND_TIMEOUT_S, "command timeout"
+    )
     rate_hz: float = 50.0  # neutral joystick and zero cmd_vel_safe while idle
 
     def validate(self) -> None:
-        for key in ("cmd_vel_timeout", "command_timeout"):
-            v = getattr(self, key)
-            require(
-                0 < v <= STALE_S, key, f"must be in (0, {STALE_S}] s (the safety contract), got {v}"
-            )
         require(
             10 <= self.rate_hz <= 1000, "rate_hz", f"must be in [10, 1000] Hz, got {self.rate_hz}"
         )
