@@ -1,7 +1,8 @@
 name: kerb
 description: >-
-  A pavement ending in a 0.15 m drop kerb across the route's end (x = 6). The goal is
-  short of the edge; a drive wheel over it ends the run as a drop.
+  A pavement ending in a 0.15 m drop kerb across its end (x = 6). The route stops at the
+  goal, short of the edge: a careful driver completes it; one who rolls on puts a drive
+  wheel over the edge, which ends the run as a drop.
 world: {size: [8.0, 4.0], walls: true}
 obstacles:
   - {name: bollard-north, circle: {center: [3.0, 1.2], radius: 0.1}, z: [0.0, 1.0]}
@@ -10,6 +11,6 @@ obstacles:
 floor:
   - {polygon: [[6.0, -2.0], [8.0, -2.0], [8.0, 2.0], [6.0, 2.0]], height: -0.15}
 start: [1.0, 0.0, 0.0]
-route: [[1.0, 0.0], [7.0, 0.0]]
+route: [[1.0, 0.0], [4.7, 0.0]]         # ends at the goal: nothing leads over the edge
 goal: {center: [4.7, 0.0], radius: 0.3}     # footrests (0.88 ahead of f1) stay short of the edge anywhere in it
 time_limit: 60

@@ -62,6 +62,8 @@ class Scenario:
     goal: Goal
     time_limit: float
     source: str = ""
+    # per route segment (len(route) - 1), +1 driven forward, -1 in reverse; () = all forward
+    directions: tuple[int, ...] = ()
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -171,6 +173,24 @@ def _obstacle(raw: Any, index: int, source: str) -> Obstacle:
     return Obstacle(name, kind, z_min, z_max, _polygon(spec, source, f"{where}.polygon"))
 
 
+def _route(raw: list[Any], source: str) -> tuple[tuple[tuple[float, float], ...], tuple[int, ...]]:
+    """Route points [x, y], or [x, y, reverse] for a segment driven backwards to that point
+    (the first point starts the route and takes no direction)."""
+    points, directions = [], []
+    for i, p in enumerate(raw):
+        where = f"route[{i}]"
+        if isinstance(p, list | tuple) and len(p) == 3:
+            if i == 0 or p[2] not in ("reverse", "forward"):
+                allowed = "no direction on the first point" if i == 0 else "reverse or forward"
+                raise _err(source, where, f"third element {p[2]!r}: expected {allowed}")
+            directions.append(-1 if p[2] == "reverse" else 1)
+            p = p[:2]
+        elif i > 0:
+            directions.append(1)
+        points.append(_point(p, source, where))
+    return tuple(points), (tuple(directions) if -1 in directions else ())
+
+
 def _walls(size: tuple[float, float]) -> tuple[Obstacle, ...]:
     sx, sy = size
     t = WALL_THICKNESS
@@ -229,7 +249,7 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
     raw_route = data.get("route")
     if not isinstance(raw_route, list) or len(raw_route) < 2:
         raise _err(source, "route", "expected a list of at least two [x, y] points")
-    route = tuple(_point(p, source, f"route[{i}]") for i, p in enumerate(raw_route))
+    route, directions = _route(raw_route, source)
     g = data.get("goal")
     if not isinstance(g, dict):
         raise _err(source, "goal", "expected {center: [x, y], radius: r}")
@@ -265,6 +285,7 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
         goal,
         time_limit,
         source,
+        directions,
     )  # type: ignore[arg-type]
 
 

@@ -25,15 +25,22 @@ LEGS = CHAIR.layers[0]
 HALF_WIDTH = 0.31  # the chair's base is 0.62 m wide
 SCENARIOS = list_scenarios()
 EXPECTED = {"paper-course", "desk-approach", "doorway", "corridor", "overhang", "clutter", "kerb"}
+# the courses of the predictive mode (docs/assist.md), and two built in the spirit of the
+# courses outside the library on which dlaff3d was found wanting
+EXPECTED |= {"shelf-turn", "dead-end", "posts-pivot", "pavement-kerb", "pillar-hall", "bin-turn"}
 
 
 def pure_pursuit(
-    route: np.ndarray, pose: Pose2D, lookahead: float = 0.7, speed: float = 0.7
+    route: np.ndarray, pose: Pose2D, lookahead: float = 0.7, speed: float = 0.7, sign: int = 1
 ) -> WheelDemand:
-    """A tiny route follower: steer for the point `lookahead` along the route, slow in turns."""
+    """A tiny route follower: steer for the point `lookahead` along the route, slow in turns;
+    `sign` -1 drives it backwards, steering the rear (the same law in the rear's frame)."""
     p = np.array([pose.x, pose.y])
     if float(np.linalg.norm(route[-1] - p)) < 0.1:
         return WheelDemand(0.0, 0.0)  # arrived: stop, do not spin toward a point behind
+    if sign < 0:
+        fwd = pure_pursuit(route, Pose2D(pose.x, pose.y, pose.yaw + math.pi), lookahead, speed)
+        return WheelDemand(-fwd.right, -fwd.left)  # v -> -v, w unchanged (eqs 3-4)
     a, b = route[:-1], route[1:]
     ab = b - a
     t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
@@ -60,11 +67,28 @@ def pure_pursuit(
     return WheelDemand(v - half, v + half)  # eqs 3-4
 
 
+def legs(scn: Scenario) -> list[tuple[np.ndarray, int]]:
+    """The route cut where its direction changes: (points, +1 forward or -1 reverse)."""
+    dirs = scn.directions or (1,) * (len(scn.route) - 1)
+    out, start = [], 0
+    for i in range(1, len(dirs) + 1):
+        if i == len(dirs) or dirs[i] != dirs[start]:
+            out.append((np.asarray(scn.route[start : i + 1]), dirs[start]))
+            start = i
+    return out
+
+
 def follow(scn: Scenario, seconds: float) -> SimWorld:
+    """Drive each leg of the route to its end (stopping at a cusp), then the next."""
     world = SimWorld(scn, CHAIR)
-    route = np.asarray(scn.route)
+    todo = legs(scn)
     while not world.ended and world.t < seconds - 1e-9:
-        world.step(0.05, pure_pursuit(route, world.pose))
+        route, sign = todo[0]
+        p = np.array([world.pose.x, world.pose.y])
+        if len(todo) > 1 and float(np.linalg.norm(route[-1] - p)) < 0.1:
+            todo.pop(0)
+            continue
+        world.step(0.05, pure_pursuit(route, world.pose, sign=sign))
     return world
 
 
@@ -96,6 +120,11 @@ def test_route_is_in_the_world_and_clear_of_floor_obstacles(name: str) -> None:
         assert not points_in_polygon(pts, poly).any(), f"{name}: route inside {o.name}"
         clearance = points_to_polygon_edges(pts, poly).min()
         assert clearance > HALF_WIDTH, f"{name}: route {clearance:.2f} m from {o.name}"
+    # the drive wheels stay on the floor: the route keeps half the chair's width from a drop
+    for region in scn.floor:
+        poly = np.asarray(region.polygon)
+        assert not points_in_polygon(pts, poly).any(), f"{name}: route over a drop"
+        assert points_to_polygon_edges(pts, poly).min() > HALF_WIDTH, f"{name}: route near a drop"
     # the start and the goal are on the route's ends, and the chair starts free of everything
     assert math.dist(scn.start[:2], scn.route[0]) < 1e-9
     start = Pose2D(*scn.start)
@@ -139,8 +168,18 @@ def test_unassisted_desk_approach_completes_with_the_body_on_the_desk_edge() -> 
     ]
 
 
-def test_unassisted_kerb_ends_in_a_drop() -> None:
-    out = follow(load_scenario("kerb"), 60.0).outcome()
+def run_on(scn: Scenario, to: tuple[float, float]) -> Scenario:
+    """The scenario with its route carried on to `to`: a driver who does not stop."""
+    import dataclasses
+
+    return dataclasses.replace(scn, route=(*scn.route, to))
+
+
+def test_the_kerb_is_completed_by_stopping_and_a_drop_for_rolling_on() -> None:
+    scn = load_scenario("kerb")
+    out = follow(scn, 60.0).outcome()
+    assert out.completed and out.collisions == []
+    out = follow(run_on(scn, (7.0, 0.0)), 60.0).outcome()
     assert not out.completed and out.reason == "drop"
 
 
@@ -174,7 +213,9 @@ def test_geometry_of_the_named_scenarios() -> None:
     (region,) = kerb.floor
     edge = min(x for x, _ in region.polygon)
     assert region.height == pytest.approx(-0.15)
-    assert points_in_polygon([kerb.route[-1]], region.polygon)[0]  # across the route's end
+    end = kerb.route[-1]
+    assert math.dist(end, kerb.goal.center) < kerb.goal.radius  # the route stops at the goal
+    assert points_in_polygon([(end[0] + 1.5, end[1])], region.polygon)[0]  # the edge ahead
     assert kerb.goal.center[0] + kerb.goal.radius + 0.88 < edge  # footrests short of it
     course = load_scenario("paper-course")
     length = sum(math.dist(a, b) for a, b in zip(course.route[:-1], course.route[1:], strict=True))
@@ -192,7 +233,7 @@ def test_the_kerb_is_a_drop_for_the_follower_that_misses_the_goal() -> None:
     from shared.scenario import Goal
 
     scn = dataclasses.replace(load_scenario("kerb"), goal=Goal((1.0, 1.5), 0.2))
-    out = follow(scn, 20.0).outcome()
+    out = follow(run_on(scn, (7.0, 0.0)), 20.0).outcome()
     assert out.reason == "drop" and not out.completed
 
 
@@ -267,3 +308,13 @@ def test_collision_events_are_the_shared_type() -> None:
     cols = world.outcome().collisions
     assert cols and all(isinstance(c, CollisionEvent) for c in cols)
     assert {c.layer for c in cols} == {"body"}
+
+
+def test_a_route_may_reverse(tmp_path: Path) -> None:
+    scn = load_scenario("dead-end")
+    assert scn.directions == (1, -1, -1) and len(scn.route) == 4
+    assert load_scenario("doorway").directions == ()  # all forward
+    f = tmp_path / "bad-direction.yaml"
+    f.write_text(BASE.replace("  - OBSTACLE\n", "").replace("[5.0, 0.0]]", "[5.0, 0.0, sideways]]"))
+    with pytest.raises(ConfigError, match=r"bad-direction\.yaml: route\[1\]: .*reverse or forward"):
+        load_scenario(f)

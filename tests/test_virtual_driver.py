@@ -160,3 +160,28 @@ def test_profiles_and_validation() -> None:
         DriverProfile("bad", preferred_speed=1.5)
     with pytest.raises(ValueError, match="route"):
         VirtualDriver([], PROFILES["novice"], seed=0)
+
+
+def test_a_reverse_leg_is_driven_backwards_looking_over_the_shoulder() -> None:
+    # forward to (3, 0), then backwards out and round to (0.5, -1.2): the chair never turns
+    # round, it backs along the route with its rear leading
+    route = [(0.0, 0.0), (3.0, 0.0), (1.5, 0.0), (0.5, -1.2)]
+    for name in ("proficient", "novice", "cautious"):
+        driver = VirtualDriver(route, PROFILES[name], seed=2, directions=(1, -1, -1))
+        demands, poses = drive(driver, Pose2D(0.0, 0.0, 0.0))
+        assert driver.arrived, name
+        assert math.hypot(poses[-1].x - 0.5, poses[-1].y + 1.2) < 0.2
+        back = [i for i, d in enumerate(demands) if d.speed < -0.05]
+        assert back and min(d.speed for d in demands) < -0.2, name
+        # on the way back the heading stays within 90 degrees of east (the rear leads)
+        assert all(math.cos(p.yaw) > 0.0 for p in poses[back[0] :]), name
+        errs = [cross_track(route[1:], p.x, p.y) for p in poses[back[0] :]]
+        assert max(errs) < 0.45, (name, max(errs))
+        assert driver.backups == 0
+
+
+def test_directions_must_match_the_route() -> None:
+    with pytest.raises(ValueError, match="2 directions for 3 route segments"):
+        VirtualDriver(L_ROUTE, PROFILES["novice"], seed=0, directions=(1, -1))
+    with pytest.raises(ValueError, match=r"\+1 or -1"):
+        VirtualDriver(L_ROUTE, PROFILES["novice"], seed=0, directions=(1, 0, 1))

@@ -89,7 +89,12 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
     rng = np.random.default_rng([spec.seed, 7]) if spec.noise else None
     d = chair.drive
     driver = VirtualDriver(
-        scn.route, profile_for(spec.driver), spec.seed, max_speed=d.max_speed, max_turn=d.max_turn
+        scn.route,
+        profile_for(spec.driver),
+        spec.seed,
+        max_speed=d.max_speed,
+        max_turn=d.max_turn,
+        directions=scn.directions,
     )
     motor = MotorCore(MotorParams.from_chair(chair))
     params = ArbiterParams(mode=spec.mode)

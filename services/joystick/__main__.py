@@ -64,6 +64,7 @@ class VirtualSource:
             params.seed,
             max_speed=d.max_speed,
             max_turn=d.max_turn,
+            directions=scn.directions,
         )
         self.name = self.driver.name
         self.pose: Pose2D | None = None

@@ -12,6 +12,10 @@ The model, in the order `step` applies it:
 - reaction delay: the joystick shows the decision taken `reaction_time` seconds ago;
 - stuck: commanded forward but moved < 5 cm in 1.5 s -> back up with a turn for about
   1 s, then try again (alternating the turn side on repeated attempts);
+- reversing: a route may have legs driven backwards (`directions`, the scenario's
+  `[x, y, reverse]` points); the driver drives each leg to within 0.2 m of its end, then
+  the next one, and on a reverse leg does all of the above looking over its shoulder
+  (pursuit in the frame of the chair's rear, speed negative, "stuck" and "back up" mirrored);
 - end: neutral once within 0.2 m of the last route point (and from then on).
 
 Pure given t: no clock, no I/O; the same seed and the same calls give the same output.
@@ -191,6 +195,26 @@ class _Route:
         return float(dh.max())
 
 
+def _legs(
+    route: Sequence[tuple[float, float]], directions: Sequence[int]
+) -> list[tuple[list[tuple[float, float]], int]]:
+    """The route cut at every change of direction: (points, +1 forward or -1 reverse)."""
+    pts = [tuple(p) for p in route]
+    dirs = list(directions) or [1] * max(1, len(pts) - 1)
+    if len(pts) > 1 and len(dirs) != len(pts) - 1:
+        raise ValueError(
+            f"virtual driver: {len(dirs)} directions for {len(pts) - 1} route segments"
+        )
+    if any(d not in (1, -1) for d in dirs):
+        raise ValueError(f"virtual driver: directions must be +1 or -1, got {dirs}")
+    legs, start = [], 0
+    for i in range(1, len(dirs) + 1):
+        if i == len(dirs) or dirs[i] != dirs[start]:
+            legs.append((pts[start : i + 1], dirs[start]))
+            start = i
+    return legs
+
+
 class VirtualDriver:
     """A person following `route` with the habits of `profile`; see the module docstring.
 
@@ -206,10 +230,13 @@ class VirtualDriver:
         *,
         max_speed: float = 1.2,
         max_turn: float = 1.6,
+        directions: Sequence[int] = (),
     ) -> None:
         if not (max_speed > 0 and max_turn > 0):
             raise ValueError("virtual driver: max_speed and max_turn must be > 0")
-        self.route = _Route(route)
+        self._legs = [(_Route(pts), d) for pts, d in _legs(route, directions)]
+        self._leg = 0
+        self.route, self.direction = self._legs[0]
         self.profile = profile
         self.seed = seed
         self.name = f"virtual:{profile.name}"
@@ -261,7 +288,8 @@ class VirtualDriver:
         self._progress = max(self._progress, s)
         tx, ty = r.point_at(self._progress + p.look_ahead)
         dx, dy = tx - pose.x, ty - pose.y
-        c, sn = math.cos(pose.yaw), math.sin(pose.yaw)
+        heading = pose.yaw if self.direction > 0 else pose.yaw + math.pi  # reverse: the rear
+        c, sn = math.cos(heading), math.sin(heading)
         bx, by = c * dx + sn * dy, -sn * dx + c * dy  # target in the body frame
         return max(math.hypot(bx, by), 1e-6), math.atan2(by, bx)
 
@@ -271,6 +299,8 @@ class VirtualDriver:
         dist, alpha = self._target(pose)
         if abs(alpha) > math.radians(p.turn_in_place_deg):
             return 0.0, math.copysign(p.turn_in_place, alpha)
+        # In the rear's frame a reversing chair drives forward at -v and turns at the same
+        # w, so the pursuit's turn keeps its sign and only the speed flips.
         corner = min(1.0, r.turn_ahead(self._progress, p.corner_preview) / (math.pi / 2))
         factor = min(1.0 - p.corner_slowdown * corner, math.cos(alpha))
         ex, ey = r.end
@@ -280,7 +310,7 @@ class VirtualDriver:
         curvature = 2.0 * math.sin(alpha) / dist  # pure pursuit
         turn = p.steer_gain * curvature * speed * self.max_speed / self.max_turn
         turn += self.noise(t)
-        return speed, max(-1.0, min(1.0, turn))
+        return self.direction * speed, max(-1.0, min(1.0, turn))
 
     def _stuck(self, t: float, pose: Pose2D) -> bool:
         h = self._history
@@ -302,7 +332,15 @@ class VirtualDriver:
         """
         p = self.profile
         ex, ey = self.route.end
-        if self.arrived or math.hypot(ex - pose.x, ey - pose.y) < ARRIVE_RADIUS:
+        at_end = math.hypot(ex - pose.x, ey - pose.y) < ARRIVE_RADIUS
+        if at_end and not self.arrived and self._leg + 1 < len(self._legs):
+            self._leg += 1  # a cusp: on to the next leg, the other way
+            self.route, self.direction = self._legs[self._leg]
+            self._progress = 0.0
+            self._history.clear()
+            self._backup_until = -math.inf
+            at_end = False
+        if self.arrived or at_end:
             self.arrived = True
             self._decisions.clear()
             return JoystickDemand(0.0, 0.0, (), self.name)
@@ -315,7 +353,7 @@ class VirtualDriver:
             self.backups += 1
             self._history.clear()
         if t < self._backup_until:
-            decision = (-p.backup_speed, self._backup_sign * p.backup_turn)
+            decision = (-self.direction * p.backup_speed, self._backup_sign * p.backup_turn)
         else:
             decision = self._pursuit(t, pose)
         self._decisions.append((t, *decision))
@@ -327,8 +365,9 @@ class VirtualDriver:
             speed, turn = d[0][1], d[0][2]
         else:
             speed, turn = 0.0, 0.0
-        # pushing: forward, or turning on the spot (a person blocked mid-turn backs up too)
-        pushing = speed > FORWARD_MIN or (abs(speed) <= FORWARD_MIN and abs(turn) > FORWARD_MIN)
+        # pushing: along the leg, or turning on the spot (a person blocked mid-turn backs up too)
+        along = self.direction * speed
+        pushing = along > FORWARD_MIN or (abs(speed) <= FORWARD_MIN and abs(turn) > FORWARD_MIN)
         self._history.append((t, pose.x, pose.y, pose.yaw, pushing))
         return JoystickDemand(speed=speed, turn=turn, buttons=(), source=self.name)
 
