@@ -1,0 +1,623 @@
+"""The predictive arbiter core: each layer's footprint swept over the stopping horizon.
+
+For a wheel demand (v_ml, v_mr) it predicts the stopping trajectory: the wheels ramp
+from their measured speeds toward the demand (at `accel` speeding up, `decel` slowing,
+as the motor driver does) for `reaction_time`, then ramp to zero at `decel`, through
+the motors' first-order lag; the pose follows eqs 1-4. Along it, every layer's
+footprint polygons (the chair profile's, not the ellipses) are checked against that
+layer's obstacle points (current, remembered, and drop edges at legs level), in the
+body frame of now. The demand is admissible when its stopping trajectory keeps
+`margin`; it passes unchanged when it is admissible and its path ahead (held for
+`look_ahead` metres of travel) is not blocked, so open space costs no time.
+Otherwise each wheel demand is scaled by a factor in [0, 1] (never raised, never
+reversed), as DLAFF damps, and the admissible pair of scales closest to the demand
+(a dynamic window over the reachable commands, weighted to keep the driver's
+direction) that leads round the block wins: unequal scales deflect the chair round an
+obstacle instead of stopping it for good in front of it. When nothing leads round
+(a wall), the admissible demand passes and the chair brakes as late as it safely
+can. docs/assist.md has the equations (P1-P10).
+
+Pure: no I/O, no clock, no bus.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from shared.config import ChairProfile, ConfigError, DriveProfile, require
+from shared.geometry import points_in_polygon, points_to_polygon_edges, polygon_area
+from shared.types import WheelDemand
+
+_SQRT2 = math.sqrt(2.0)
+_CHAMFER = 0.98  # cv2's 5x5 chamfer distance (1, 1.4, 2.1969) is within 2% of Euclidean
+_GRID_MAX = 8.0  # m: no grid side longer than this (the swept region is far smaller)
+GROUP = 12  # boundary samples per group: a group far from every point is skipped whole
+DENSE = 0.3  # when more of the groups than this are near points, check every sample
+BATCH = 6  # search candidates evaluated at once, cheapest first
+KEEP_MOVING = 0.3  # a way round a block keeps at least this much of the demand's motion
+REF_RADIUS = 0.5  # m: a turn of w moves the footprint about w * this (motion measure)
+
+
+@dataclass(frozen=True)
+class PredictParams:
+    """Tuning of the prediction (docs/assist.md explains each term)."""
+
+    reaction_time: float = 0.15  # s the demand holds before a stop can begin
+    margin: float = 0.02  # m, guaranteed clearance of the stopping trajectory (in the model)
+    cell: float = 0.015  # m, obstacle distance grid
+    spacing: float = 0.02  # m between the footprint's boundary samples
+    poses: int = 24  # checked poses per trajectory
+    scales: int = 4  # steps of each wheel's scale in the search: 0, 1/n, ..., 1
+    turn_weight: float = 2.0  # cost of a turn-rate change against a speed change (eq P9)
+    look_ahead: float = 1.0  # m of f1's path a command must not lead into a block (eq P10)
+    look_turn: float = 0.8  # rad of turn on the spot, the same
+    look_time: float = 3.0  # s, the longest a command is held to look ahead
+    dt: float = 0.01  # s, the dynamics' integration step
+
+    def validate(self) -> None:
+        for key in ("reaction_time", "margin"):
+            v = getattr(self, key)
+            require(v >= 0.0, key, f"must be >= 0, got {v}")
+        for key in ("cell", "spacing", "dt", "turn_weight", "look_ahead", "look_turn", "look_time"):
+            v = getattr(self, key)
+            require(v > 0.0, key, f"must be > 0, got {v}")
+        require(self.poses >= 2, "poses", f"must be >= 2, got {self.poses}")
+        require(self.scales >= 1, "scales", f"must be >= 1, got {self.scales}")
+
+    @property
+    def loss(self) -> float:
+        """What the grid and the boundary samples can hide of the true clearance (eq P6)."""
+        return self.cell * _SQRT2 + self.spacing / 2.0
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the prediction chose, and why."""
+
+    wheels: WheelDemand  # the command for the motors
+    scale: tuple[float, float]  # (left, right) factors applied to the wheel demands
+    admissible: bool  # the demand passed unchanged (then wheels == demand)
+    clearance: float  # m, lower bound along the chosen stopping trajectory (inf: nothing near)
+    layer: str  # the layer whose points stopped the demand ("" when it kept its margin)
+    blocked: bool  # the demand's path ahead was blocked (eq P10)
+    candidates: int  # stopping trajectories evaluated
+
+
+# --- the chair's outline, sampled ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Outline:
+    name: str
+    polygons: tuple[np.ndarray, ...]
+    samples: np.ndarray  # (S, 2) points on the boundary of the union of the polygons
+    radius: float  # largest distance of a sample from f1
+    groups: np.ndarray  # (G, GROUP, 2) the samples in runs along the outline (last padded)
+    centres: np.ndarray  # (G, 2) each group's centre
+    spread: np.ndarray  # (G,) largest distance from a group's centre to its samples
+
+
+def _boundary(polygons: Sequence[np.ndarray], spacing: float) -> np.ndarray:
+    """Points every `spacing` (or closer) along the outline of the union of `polygons`:
+    each polygon's edges, less what lies inside another polygon of the same layer."""
+    out = []
+    for i, poly in enumerate(polygons):
+        ccw = polygon_area(poly) > 0.0
+        for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+            n = max(1, math.ceil(float(np.linalg.norm(b - a)) / spacing))
+            t = np.arange(n) / n
+            pts = a + t[:, None] * (b - a)
+            d = b - a
+            normal = np.array([d[1], -d[0]]) / max(float(np.linalg.norm(d)), 1e-12)
+            probe = pts + (normal if ccw else -normal) * 1e-3  # just outside this polygon
+            keep = np.ones(len(pts), dtype=bool)
+            for j, other in enumerate(polygons):
+                if j != i:
+                    keep &= ~points_in_polygon(probe, other)
+            out.append(pts[keep])
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+@lru_cache(maxsize=16)
+def _outlines(footprints: tuple, spacing: float) -> tuple[_Outline, ...]:
+    result = []
+    for name, polys in footprints:
+        arrays = tuple(np.asarray(p, dtype=np.float64) for p in polys)
+        samples = _boundary(arrays, spacing)
+        radius = float(np.hypot(samples[:, 0], samples[:, 1]).max()) if len(samples) else 0.0
+        n_groups = max(1, math.ceil(len(samples) / GROUP))
+        padded = np.concatenate(
+            [samples, np.repeat(samples[-1:], n_groups * GROUP - len(samples), 0)]
+        )
+        groups = padded.reshape(n_groups, GROUP, 2)
+        centres = groups.mean(axis=1)
+        spread = np.linalg.norm(groups - centres[:, None, :], axis=2).max(axis=1)
+        for a in (samples, groups, centres, spread):
+            a.setflags(write=False)
+        result.append(_Outline(name, arrays, samples, radius, groups, centres, spread))
+    return tuple(result)
+
+
+def outlines(chair: ChairProfile, spacing: float) -> tuple[_Outline, ...]:
+    """Each layer's outline samples (cached per chair and spacing)."""
+    return _outlines(tuple((lp.name, lp.footprint) for lp in chair.layers if lp.footprint), spacing)
+
+
+# --- stopping trajectories -------------------------------------------------------------
+
+
+def _toward(
+    s0: np.ndarray, g: np.ndarray, tau: np.ndarray, accel: float, decel: float
+) -> np.ndarray:
+    """Wheel speed after `tau` s ramping from s0 toward g: `accel` while the speed grows,
+    `decel` while it falls; a reversal first falls to zero at `decel` (the motor core's
+    `ramp`, in closed form over arrays)."""
+    opposite = s0 * g < 0.0
+    t0 = np.where(opposite, np.abs(s0) / decel, 0.0)
+    falling = s0 - np.sign(s0) * np.minimum(decel * tau, np.abs(s0))
+    rising = np.sign(g) * np.minimum(accel * np.maximum(tau - t0, 0.0), np.abs(g))
+    d = g - s0
+    rate = np.where(np.abs(g) >= np.abs(s0), accel, decel)
+    same = s0 + np.sign(d) * np.minimum(rate * tau, np.abs(d))
+    return np.where(opposite, np.where(tau < t0, falling, rising), same)
+
+
+def _lag(u: np.ndarray, y0: np.ndarray, alpha: float) -> np.ndarray:
+    """The first-order lag over the last axis: y_0 = y0, y_j = (1 - alpha) y_(j-1) +
+    alpha u_j, in closed form, y_(b+k) = beta^k (y_b + alpha sum_(i<=k) beta^-i u_(b+i)),
+    in chunks short enough that beta^-k stays well inside float64."""
+    beta = 1.0 - alpha
+    n = u.shape[-1]
+    chunk = max(1, int(300.0 / max(-math.log(beta), 1e-12))) if beta > 0.0 else 1
+    out = np.empty(np.broadcast_shapes(u.shape, y0.shape))
+    base = np.broadcast_to(y0[..., 0], out.shape[:-1])
+    out[..., 0] = base
+    j = 1
+    while j < n:
+        m = min(chunk, n - j)
+        k = np.arange(1, m + 1)
+        grow = beta ** (-k.astype(np.float64)) if beta > 0.0 else np.zeros(m)
+        acc = np.cumsum(alpha * u[..., j : j + m] * grow, axis=-1)
+        out[..., j : j + m] = (base[..., None] + acc) * beta**k if beta > 0.0 else u[..., j : j + m]
+        base = out[..., j + m - 1]
+        j += m
+    return out
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """C stopping trajectories sampled at P poses each, in the body frame of now."""
+
+    x: np.ndarray  # (C, P)
+    y: np.ndarray
+    yaw: np.ndarray
+    path: np.ndarray  # (C, P) cumulative path length of f1 (m)
+    turn: np.ndarray  # (C, P) cumulative |rotation| (rad)
+
+    def take(self, rows: np.ndarray) -> Trajectories:
+        return Trajectories(*(a[rows] for a in (self.x, self.y, self.yaw, self.path, self.turn)))
+
+
+def stopping_trajectories(
+    start: tuple[float, float],
+    targets: np.ndarray,
+    drive: DriveProfile,
+    params: PredictParams,
+    hold: np.ndarray | float | None = None,
+) -> Trajectories:
+    """Eqs P1-P4: the wheels ramp from `start` (left, right, m/s) toward each target
+    (C, 2) for `hold` s (default `reaction_time`; one for all or one per target), then
+    to zero at `decel`, through the motor lag; poses from eqs 1-4, sampled at `poses`
+    instants spread over each trajectory's own stop."""
+    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    s0 = np.asarray(start, dtype=np.float64).reshape(1, 2, 1)
+    g = targets[:, :, None]
+    dt = params.dt
+    held = params.reaction_time if hold is None else hold
+    tr = np.broadcast_to(np.asarray(held, dtype=np.float64), (len(targets),))[:, None, None]
+    s1 = _toward(s0, g, tr, drive.accel, drive.decel)  # (C, 2, 1) at the end of the hold
+    lag = drive.motor_lag
+    settle = 4.0 * lag
+    t_stop = tr[:, 0, 0] + np.abs(s1).max(axis=(1, 2)) / drive.decel + settle  # (C,)
+    n = int(math.ceil(float(t_stop.max()) / dt)) + 1
+    t = np.arange(n) * dt
+    u = np.where(
+        t <= tr,
+        _toward(s0, g, t, drive.accel, drive.decel),
+        _toward(s1, 0.0, t - tr, drive.accel, drive.decel),
+    )  # (C, 2, n)
+    wheels = _lag(u, s0, 1.0 - math.exp(-dt / lag)) if lag > 0.0 else u
+    v = 0.5 * (wheels[:, 0] + wheels[:, 1])  # eq 1
+    w = (wheels[:, 1] - wheels[:, 0]) / drive.track  # eqs 3-4 solved for w
+    yaw = np.zeros_like(v)
+    np.cumsum(w[:, :-1] * dt, axis=1, out=yaw[:, 1:])
+    mid = yaw[:, :-1] + 0.5 * w[:, :-1] * dt
+    x = np.zeros_like(v)
+    y = np.zeros_like(v)
+    np.cumsum(v[:, :-1] * np.cos(mid) * dt, axis=1, out=x[:, 1:])
+    np.cumsum(v[:, :-1] * np.sin(mid) * dt, axis=1, out=y[:, 1:])
+    path = np.zeros_like(v)
+    turn = np.zeros_like(v)
+    np.cumsum(np.abs(v[:, :-1]) * dt, axis=1, out=path[:, 1:])
+    np.cumsum(np.abs(w[:, :-1]) * dt, axis=1, out=turn[:, 1:])
+    last = np.minimum(np.ceil(t_stop / dt).astype(np.intp), n - 1)  # (C,)
+    idx = np.rint(np.linspace(0.0, 1.0, params.poses)[None, :] * last[:, None]).astype(np.intp)
+    rows = np.arange(len(targets))[:, None]
+    return Trajectories(
+        x[rows, idx], y[rows, idx], yaw[rows, idx], path[rows, idx], turn[rows, idx]
+    )
+
+
+# --- clearance -------------------------------------------------------------------------
+
+
+def _self_filter(points: np.ndarray, outline: _Outline) -> np.ndarray:
+    """Drop points inside the chair's own outline now: the chair stands there."""
+    if not len(points):
+        return points
+    near = np.hypot(points[:, 0], points[:, 1]) <= outline.radius
+    if not near.any():
+        return points
+    inside = np.zeros(len(points), dtype=bool)
+    idx = np.flatnonzero(near)
+    for poly in outline.polygons:
+        inside[idx] |= points_in_polygon(points[idx], poly)
+    return points[~inside]
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """The distance transform of a layer's points over the region the chair may sweep."""
+
+    x0: float
+    y0: float
+    nx: int
+    ny: int
+    inv: float  # 1 / cell
+    dist: np.ndarray  # (ny * nx,) metres from each cell's centre to the nearest point's cell
+
+    def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        ix = np.clip(((x - self.x0) * self.inv).astype(np.intp), 0, self.nx - 1)
+        iy = np.clip(((y - self.y0) * self.inv).astype(np.intp), 0, self.ny - 1)
+        return self.dist[iy * self.nx + ix]
+
+
+def distance_grid(
+    points: np.ndarray, bounds: tuple[float, float, float, float], cell: float
+) -> _Grid | None:
+    """Eq P5: rasterise the points inside `bounds` (x0, y0, x1, y1) on `cell` squares and
+    take the distance transform; None when no point lies inside."""
+    x0, y0, x1, y1 = bounds
+    x1, y1 = min(x1, x0 + _GRID_MAX), min(y1, y0 + _GRID_MAX)
+    px, py = points[:, 0], points[:, 1]
+    keep = (px >= x0) & (px < x1) & (py >= y0) & (py < y1)
+    if not keep.any():
+        return None
+    nx, ny = int(math.ceil((x1 - x0) / cell)) + 1, int(math.ceil((y1 - y0) / cell)) + 1
+    img = np.ones((ny, nx), dtype=np.uint8)
+    img[((py[keep] - y0) / cell).astype(np.intp), ((px[keep] - x0) / cell).astype(np.intp)] = 0
+    dist = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_5).ravel()
+    dist *= cell * _CHAMFER
+    return _Grid(x0, y0, nx, ny, 1.0 / cell, dist)
+
+
+def pose_clearance(
+    traj: Trajectories, outline: _Outline, grid: _Grid | None, params: PredictParams, reach: float
+) -> np.ndarray:
+    """Eq P6: per pose (C, P), a lower bound on the distance from the footprint's outline
+    to the nearest point: the grid's distance at each boundary sample, less the grid's
+    and the samples' error (`params.loss`); +inf where nothing is within `reach`.
+
+    Samples go in groups: a group whose centre is further than reach + its spread from
+    every point is skipped whole (the distance is 1-Lipschitz), so open space is cheap."""
+    shape = traj.x.shape
+    if grid is None:
+        return np.full(shape, np.inf)
+    cos, sin = np.cos(traj.yaw)[..., None], np.sin(traj.yaw)[..., None]
+    gx, gy = outline.centres[:, 0], outline.centres[:, 1]
+    cx = traj.x[..., None] + cos * gx - sin * gy  # (C, P, G)
+    cy = traj.y[..., None] + sin * gx + cos * gy
+    # a sample's cell is at most spread + cell*sqrt(2) from its group centre's cell
+    bound = grid.lookup(cx, cy) - outline.spread - params.cell * _SQRT2 - params.loss
+    near = bound < reach
+    n_near = int(np.count_nonzero(near))
+    if not n_near:
+        return np.full(shape, np.inf)
+    if n_near > DENSE * near.size:  # cluttered: every sample, without the gathers
+        sx, sy = outline.samples[:, 0], outline.samples[:, 1]
+        X = traj.x[..., None] + cos * sx - sin * sy  # (C, P, S)
+        Y = traj.y[..., None] + sin * sx + cos * sy
+        out = grid.lookup(X, Y).min(axis=-1) - params.loss
+    else:
+        ci, pi, gi = np.nonzero(near)
+        g = outline.groups[gi]  # (M, GROUP, 2)
+        c, s = cos[ci, pi], sin[ci, pi]  # (M, 1)
+        X = traj.x[ci, pi, None] + c * g[..., 0] - s * g[..., 1]
+        Y = traj.y[ci, pi, None] + s * g[..., 0] + c * g[..., 1]
+        per_group = np.full(bound.shape, np.inf)
+        per_group[ci, pi, gi] = grid.lookup(X, Y).min(axis=1) - params.loss
+        out = per_group.min(axis=2)
+    return np.where(out >= reach, np.inf, out)
+
+
+def trajectory_clearance(c: np.ndarray, traj: Trajectories, radius: float) -> np.ndarray:
+    """Eq P7: the lower bound over each whole trajectory (C,), between the checked poses
+    too: no footprint point moves more than dpath + dturn * radius between two of them."""
+    delta = np.diff(traj.path, axis=1) + np.diff(traj.turn, axis=1) * radius
+    between = 0.5 * (c[:, :-1] + c[:, 1:] - delta)
+    return np.minimum(c.min(axis=1), between.min(axis=1))
+
+
+# --- the decision ----------------------------------------------------------------------
+
+
+def _cost(
+    wheels: np.ndarray, demand: tuple[float, float], drive: DriveProfile, turn_weight: float
+) -> np.ndarray:
+    """Eq P9: distance to the demand in (v, w), w weighted to keep the driver's direction."""
+    vl, vr = wheels[:, 0], wheels[:, 1]
+    v, w = 0.5 * (vl + vr), (vr - vl) / drive.track
+    vd, wd = 0.5 * (demand[0] + demand[1]), (demand[1] - demand[0]) / drive.track
+    return ((v - vd) / drive.max_speed) ** 2 + turn_weight * ((w - wd) / drive.max_turn) ** 2
+
+
+def _scales(n: int, demand: tuple[float, float]) -> np.ndarray:
+    """Every pair of wheel scales on the grid 0, 1/n, ..., 1, without (1, 1) and without
+    pairs that give the same command (a wheel whose demand is zero has no scale)."""
+    s = np.linspace(0.0, 1.0, n + 1)
+    pairs = np.stack(np.meshgrid(s, s, indexing="ij"), axis=-1).reshape(-1, 2)
+    for i in (0, 1):
+        if demand[i] == 0.0:
+            pairs[:, i] = 1.0
+    pairs = np.unique(pairs, axis=0)
+    return pairs[~np.all(pairs == 1.0, axis=1)]
+
+
+def _look_hold(targets: np.ndarray, drive: DriveProfile, p: PredictParams) -> np.ndarray:
+    """Eq P10: how long each command is held to look ahead: until f1 has gone
+    `look_ahead` metres or turned `look_turn` radians, whichever comes first, so that
+    slowing down alone never clears a block (the path is the same at any speed)."""
+    v = np.abs(0.5 * (targets[:, 0] + targets[:, 1]))
+    w = np.abs(targets[:, 1] - targets[:, 0]) / drive.track
+    with np.errstate(divide="ignore", over="ignore"):
+        hold = np.minimum(p.look_ahead / v, p.look_turn / w)
+    return np.clip(hold, p.reaction_time, max(p.look_time, p.reaction_time))
+
+
+def footprint_distance(points: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
+    """Exact distance from each point (..., 2) to a footprint (the union of polygons),
+    0 inside it."""
+    shape = points.shape[:-1]
+    flat = points.reshape(-1, 2)
+    d = np.full(len(flat), np.inf)
+    for poly in polygons:
+        dp = points_to_polygon_edges(flat, poly)
+        dp[points_in_polygon(flat, poly)] = 0.0
+        np.minimum(d, dp, out=d)
+    return d.reshape(shape)
+
+
+class _LayerCheck:
+    """One layer's outline and its points (self-filtered), split in two: the points near
+    the chair now (eq P11, checked exactly, each against its own distance now) and the
+    rest (on a distance grid over every trajectory the step may check)."""
+
+    def __init__(
+        self,
+        outline: _Outline,
+        points: np.ndarray | None,
+        trajectories: Sequence[Trajectories],
+        p: PredictParams,
+    ) -> None:
+        self.outline = outline
+        pts = np.zeros((0, 2)) if points is None else np.asarray(points, dtype=np.float64)
+        pts = pts.reshape(-1, 2)
+        pts = _self_filter(pts[np.isfinite(pts).all(axis=1)], outline)
+        # near: closer than the grid can tell from the margin (its error is 2 * loss)
+        near_by = p.margin + 2.0 * p.loss + 0.01
+        close = np.flatnonzero(np.hypot(pts[:, 0], pts[:, 1]) <= outline.radius + near_by)
+        d0 = footprint_distance(pts[close], outline.polygons)
+        near = close[d0 < near_by]
+        self.near = pts[near]
+        self.near_now = d0[d0 < near_by]
+        far = np.ones(len(pts), dtype=bool)
+        far[near] = False
+        pts = pts[far]
+        step = max(
+            float(
+                (np.diff(t.path, axis=1) + np.diff(t.turn, axis=1) * outline.radius).max(
+                    initial=0.0
+                )
+            )
+            for t in trajectories
+        )
+        # beyond this from every sample a point cannot decide anything (eq P7)
+        self.reach = p.margin + p.loss + 0.5 * step + 2.0 * p.cell
+        pad = outline.radius + self.reach + 2.0 * p.cell
+        bounds = (
+            min(float(t.x.min()) for t in trajectories) - pad,
+            min(float(t.y.min()) for t in trajectories) - pad,
+            max(float(t.x.max()) for t in trajectories) + pad,
+            max(float(t.y.max()) for t in trajectories) + pad,
+        )
+        self.grid = distance_grid(pts, bounds, p.cell) if len(pts) else None
+        self.failed: set[int] = set()  # rows whose stopping trajectory failed here
+
+    def near_distances(self, traj: Trajectories) -> np.ndarray:
+        """Exact distance (C, P, K) from the footprint at every pose to each near point."""
+        cos, sin = np.cos(traj.yaw)[..., None], np.sin(traj.yaw)[..., None]
+        dx = self.near[:, 0] - traj.x[..., None]
+        dy = self.near[:, 1] - traj.y[..., None]
+        body = np.stack([cos * dx + sin * dy, cos * dy - sin * dx], axis=-1)
+        return footprint_distance(body, self.outline.polygons)
+
+
+NEAR_EPS = 1e-5  # m: a near point may come this much closer (rounding, not motion)
+
+
+def _evaluate(
+    checks: Sequence[_LayerCheck],
+    traj: Trajectories,
+    rows: np.ndarray,
+    p: PredictParams,
+    ahead: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eqs P8 and P11 per row: admissible in every layer, and the worst layer's
+    clearance. A row that fails a layer skips the rest. `ahead` checks the poses alone:
+    the look ahead (eq P10) guards progress, not contact."""
+    ok = np.ones(len(rows), dtype=bool)
+    worst = np.full(len(rows), np.inf)
+    for check in checks:
+        live = np.flatnonzero(ok)
+        if not len(live):
+            break
+        sub = traj.take(rows[live])
+        c = pose_clearance(sub, check.outline, check.grid, p, check.reach)  # (C, P)
+        # eq P8: every point off the grid keeps the margin all the way to the stop
+        clear = c.min(axis=1) if ahead else trajectory_clearance(c, sub, check.outline.radius)
+        ok_l = clear >= p.margin
+        if len(check.near):
+            # eq P11: a near point keeps the margin, or if it is inside it already, never
+            # comes closer than it is now; and no contact between the poses either
+            e = check.near_distances(sub)  # (C, P, K)
+            need = np.minimum(check.near_now, p.margin) - NEAR_EPS
+            ok_l &= (e[:, 1:, :] >= need).all(axis=(1, 2))
+            if not ahead:
+                delta = np.diff(sub.path, axis=1) + np.diff(sub.turn, axis=1) * check.outline.radius
+                between = 0.5 * (e[:, :-1, :] + e[:, 1:, :] - delta[..., None])
+                ok_l &= (between > 0.0).all(axis=(1, 2))
+            clear = np.minimum(clear, e[:, 1:, :].min(axis=(1, 2)))
+        if not ahead:
+            check.failed.update(rows[live][~ok_l].tolist())
+        ok[live] = ok_l
+        worst[live] = np.minimum(worst[live], clear)
+    return ok, worst
+
+
+def predict(
+    demand: WheelDemand,
+    start: WheelDemand,
+    obstacles: Mapping[str, np.ndarray],
+    chair: ChairProfile,
+    params: PredictParams | None = None,
+) -> Prediction:
+    """The command for the motors: `demand` unchanged when it is admissible and leads
+    into no block, else the closest admissible scaling of its two wheel demands (eqs
+    P8-P10).
+
+    `start` is the wheels' measured speed now (m/s). `obstacles` maps a layer name to
+    (K, 2) points in the body frame (m); layers without points are free; NaN or inf
+    points are ignored.
+    """
+    p = params or PredictParams()
+    drive = chair.drive
+    d = (float(demand.left), float(demand.right))
+    if not all(math.isfinite(v) for v in (*d, start.left, start.right)):
+        raise ConfigError("predict: demand and start must be finite")
+    s0 = (float(start.left), float(start.right))
+    scales = np.concatenate([[[1.0, 1.0]], _scales(p.scales, d)])  # row 0: the demand
+    targets = scales * np.array([d])
+    safe: dict[int, tuple[bool, float]] = {}  # row -> (admissible, clearance)
+    open_ahead: dict[int, bool] = {}
+    stage: list = []
+
+    def prepare(n: int) -> None:
+        """Trajectories and distance grids for the first n rows (the demand alone first:
+        in open space that is all the step computes)."""
+        t = targets[:n]
+        stop = stopping_trajectories(s0, t, drive, p)
+        ahead = stopping_trajectories(s0, t, drive, p, hold=_look_hold(t, drive, p))
+        checks = [
+            _LayerCheck(ol, obstacles.get(ol.name), (stop, ahead), p)
+            for ol in outlines(chair, p.spacing)
+        ]
+        stage[:] = [stop, ahead, checks]
+
+    def admissible(rows: list[int]) -> None:
+        todo = [r for r in rows if r not in safe]
+        if todo:
+            ok, clear = _evaluate(stage[2], stage[0], np.array(todo), p)
+            safe.update(zip(todo, zip(ok.tolist(), clear.tolist(), strict=True), strict=True))
+
+    def leads_round(rows: list[int]) -> None:
+        todo = [r for r in rows if r not in open_ahead and safe[r][0]]
+        if todo:
+            ok, _ = _evaluate(stage[2], stage[1], np.array(todo), p, ahead=True)
+            open_ahead.update(zip(todo, ok.tolist(), strict=True))
+
+    prepare(1)
+    admissible([0])
+    demand_ok, demand_clear = safe[0]
+    layer = next((c.outline.name for c in stage[2] if 0 in c.failed), "")
+    if demand_ok:
+        leads_round([0])
+        if open_ahead[0]:
+            return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", False, 1)
+    # The search (eq P9), cheapest first, in batches: the first command that is
+    # admissible and leads round the block, with its ties (deflecting left or right) and
+    # the one with the most room among them. A way round keeps moving: stopping or
+    # creeping clears every block but makes no progress.
+    rows = list(range(1, len(targets)))
+    cost = dict(zip(rows, _cost(targets[1:], d, drive, p.turn_weight).tolist(), strict=True))
+    order = sorted(rows, key=cost.__getitem__)
+    motion = np.abs(targets.sum(axis=1)) * 0.5 + np.abs(targets[:, 1] - targets[:, 0]) * (
+        REF_RADIUS / drive.track
+    )
+    moving = {r for r in rows if motion[r] >= KEEP_MOVING * motion[0] and motion[r] > 0.0}
+    prepare(len(targets))
+    best = -1
+    for k in range(0, len(order), BATCH):
+        batch = order[k : k + BATCH]
+        admissible(batch)
+        leads_round([r for r in batch if r in moving])
+        good = [r for r in batch if open_ahead.get(r, False)]
+        if good:
+            ties = [r for r in order[k + BATCH :] if cost[r] <= cost[good[0]] + 1e-9]
+            admissible(ties)
+            leads_round([r for r in ties if r in moving])
+            good += [r for r in ties if open_ahead.get(r, False)]
+            cheapest = min(cost[r] for r in good)
+            best = max(
+                (r for r in good if cost[r] <= cheapest + 1e-9), key=lambda r: (safe[r][1], -r)
+            )
+            break
+    if best < 0 and demand_ok:  # nothing leads round (a wall): brake late, not early
+        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", True, len(safe))
+    if best < 0:
+        admissible(order)
+        ok_rows = [r for r in order if safe[r][0]]
+        # the cheapest admissible; if nothing is, the command with the most room
+        best = ok_rows[0] if ok_rows else max(order, key=lambda r: (safe[r][1], -cost[r]))
+    sl, sr = (float(v) for v in scales[best])
+    wheels = WheelDemand(left=d[0] * sl + 0.0, right=d[1] * sr + 0.0)
+    return Prediction(wheels, (sl, sr), False, safe[best][1], layer, True, len(safe))
+
+
+def points_from_ranges(ranges: np.ndarray, bearings: np.ndarray) -> np.ndarray:
+    """Obstacle points (K, 2) in the body frame from per-bin nearest ranges: the bin's
+    centre bearing at its range; +inf (free) and NaN (unseen) give no point."""
+    r = np.asarray(ranges, dtype=np.float64)
+    t = np.asarray(bearings, dtype=np.float64)
+    ok = np.isfinite(r)
+    return np.stack([r[ok] * np.cos(t[ok]), r[ok] * np.sin(t[ok])], axis=1)
+
+
+__all__ = [
+    "PredictParams",
+    "Prediction",
+    "Trajectories",
+    "distance_grid",
+    "footprint_distance",
+    "outlines",
+    "points_from_ranges",
+    "pose_clearance",
+    "predict",
+    "stopping_trajectories",
+    "trajectory_clearance",
+]
