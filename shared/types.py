@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 QUADRANTS = ("FL", "FR", "RL", "RR")
+DROP_LAYER = "drop"  # remembered drop edges: obstacles at the lowest layer's level
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,9 @@ class LayerRanges:
 
     `+inf` = observed and free, `NaN` = not observed. `floor_drop` (optional, same
     length) is how far the floor lies below z = 0 in the bin (m, > 0 is lower), NaN
-    where the floor was not seen.
+    where the floor was not seen. `drop_range` (optional, same length) is the range of
+    the nearest drop edge in the bin (floor lower than the drop threshold), NaN none;
+    in-process only so far (not in the `perception/layers` message yet).
     """
 
     name: str
@@ -51,6 +54,7 @@ class LayerRanges:
     z_max: float
     ranges: np.ndarray  # float32 (bins,)
     floor_drop: np.ndarray | None = None
+    drop_range: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from services.arbiter.dlaff import (
+    FIELD_MODES,
     MODES,
     ArbiterParams,
     arbitrate,
@@ -204,7 +205,7 @@ def test_without_detail_the_wheels_and_forces_are_the_same(speed, turn, mode, ra
         full.force,
         full.reason,
     )
-    assert bare.layers == () and (mode == "none" or len(full.layers) > 0)
+    assert bare.layers == () and (mode not in FIELD_MODES or len(full.layers) > 0)
 
 
 @FAST

@@ -4,7 +4,9 @@ The same cores as the stack on the bus, in the same order and at the same rates,
 simulated clock: the sim world (`SimWorld`), its sensors (`Raycaster`), perception
 (`Perception`), a virtual driver at 50 Hz, the DLAFF arbiter behind its safety wrapper
 (`dlaff.step`) and the motor driver's core (`MotorCore`), which feeds the wheel demands
-back to the world. Deterministic for a seed. What is left out is the bus's latency
+back to the world; in the `predictive` mode also the obstacle memory (`ObstacleMemory`),
+fed with every perception frame at the odometry pose (the sim's `motor/state`, never
+its truth). Deterministic for a seed. What is left out is the bus's latency
 (a few milliseconds): a trial over the bus (`--bus`) measures that.
 """
 
@@ -21,6 +23,7 @@ from services.arbiter.dlaff import ArbiterParams, step
 from services.joystick.virtual import VirtualDriver, profile_for
 from services.motor.core import MotorCore, MotorParams
 from services.perception.core import CameraModel, Perception, ScanInput
+from services.perception.memory import ObstacleMemory, observation_from_layers, static_visibility
 from services.sim.physics import SimWorld
 from services.sim.raycast import Raycaster
 from shared.config import ChairProfile
@@ -40,7 +43,7 @@ class TrialSpec:
     scenario: Scenario
     chair: ChairProfile
     driver: str  # a virtual driver profile name
-    mode: str  # none, dlaff2d, dlaff3d
+    mode: str  # none, dlaff2d, dlaff3d, predictive
     seed: int
     depth_scale: float = 0.25  # 160x120: the same field of view, a sixteenth of the rays
     noise: bool = True
@@ -100,6 +103,13 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
     params = ArbiterParams(mode=spec.mode)
     a_min, a_inc, _ = ray.scan_angles()
     lidar = chair.lidar
+    names = [lp.name for lp in chair.layers]
+    memory = ObstacleMemory(names) if spec.mode == "predictive" else None
+    visibility = (
+        static_visibility(chair, perception.angle_min, perception.angle_increment, perception.bins)
+        if memory is not None
+        else None
+    )
 
     depth_clock, scan_clock = Every(ray.camera.rate_hz), Every(lidar.rate_hz)
     joy_clock, motor_clock = Every(JOYSTICK_HZ), Every(MOTOR_HZ)
@@ -133,9 +143,14 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
             scan_ns, fresh = t_ns, True
         if fresh and depth is not None and scan is not None:
             layers = perception.process(depth, cam, scan, min(depth_ns, scan_ns))
+            if memory is not None and visibility is not None:
+                memory.update(world.odometry, observation_from_layers(layers, visibility, names))
         if joy_clock.due(t):
             demand = driver.step(t, pose, world.motion)
-            res = step(t_ns, demand, t_ns, layers, world.motion, t_ns, chair, params, False)
+            remembered = memory.points(world.odometry) if memory is not None else None
+            res = step(
+                t_ns, demand, t_ns, layers, world.motion, t_ns, chair, params, False, remembered
+            )
             seq += 1
             motor.command(t_ns, t_ns, seq, res.wheels.left, res.wheels.right)
             override_sum += (

@@ -10,15 +10,27 @@ force per quadrant around f1 damps the wheel that drives the chair into it.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
+from services.arbiter.predictive import PredictParams, points_from_ranges, predict
 from shared.config import ChairProfile, ConfigError, DriveProfile, LayerProfile, Params, require
-from shared.types import QUADRANTS, JoystickDemand, LayeredRanges, Motion, WheelDemand
+from shared.types import (
+    DROP_LAYER,
+    QUADRANTS,
+    JoystickDemand,
+    LayeredRanges,
+    Motion,
+    WheelDemand,
+)
 
-MODES = ("none", "dlaff2d", "dlaff3d")
+# the paper's three, then this project's own (docs/assist.md); improvements come as
+# further modes, never by changing these
+MODES = ("none", "dlaff2d", "dlaff3d", "predictive")
+FIELD_MODES = ("dlaff2d", "dlaff3d")  # the modes with a force field to show (arbiter/field)
 SCAN_LAYER = "scan"  # the perception layer that carries the LIDAR slice alone (dlaff2d)
 
 _NAN = float("nan")
@@ -161,6 +173,9 @@ class ArbiterParams(Params):
     perception_timeout: float = 0.2  # s, older layers -> zero (assisted modes)
     state_timeout: float = 0.2  # s, older motor state -> use the command instead
     future_tolerance: float = 0.05  # s, a stamp further ahead than this is not trusted
+    # predictive mode (docs/assist.md): the stopping trajectory's hold and its margin
+    reaction_time: float = 0.15  # s, at least the motor driver's watchdog (150 ms)
+    margin: float = 0.02  # m of clearance the stopping trajectory keeps (within the model)
 
     def validate(self) -> None:
         require(
@@ -171,6 +186,18 @@ class ArbiterParams(Params):
         for key in ("joystick_timeout", "perception_timeout", "state_timeout", "future_tolerance"):
             v = getattr(self, key)
             require(v > 0, key, f"must be > 0 s, got {v}")
+        # lowering either weakens the prediction's guarantee: bounded below
+        require(
+            0.1 <= self.reaction_time <= 1.0,
+            "reaction_time",
+            f"must be within [0.1, 1.0] s, got {self.reaction_time}",
+        )
+        require(
+            0.0 <= self.margin <= 0.3, "margin", f"must be within [0, 0.3] m, got {self.margin}"
+        )
+
+    def predict_params(self) -> PredictParams:
+        return PredictParams(reaction_time=self.reaction_time, margin=self.margin)
 
 
 @dataclass(frozen=True)
@@ -276,11 +303,15 @@ def arbitrate(
     chair: ChairProfile,
     mode: str,
     detail: bool = True,
+    remembered: Mapping[str, np.ndarray] | None = None,
+    predict_params: PredictParams | None = None,
 ) -> ArbiterResult:
     """One pure arbitration: the joystick demand damped by the field of `mode`.
 
     `detail` False leaves out `layers` (each layer's ellipses and acting obstacles, for
     the viewer), which the wheels do not depend on: a lockstep trial saves the time.
+    `remembered` (predictive mode only): the obstacle memory's points per layer, (K, 2)
+    in the body frame now, and the drop edges under `DROP_LAYER`.
     """
     if mode not in MODES:
         raise ConfigError(f"mode: unknown mode {mode!r} (allowed: {', '.join(MODES)})")
@@ -303,6 +334,8 @@ def arbitrate(
         )
     if any(by_name[s].ranges.shape != (layers.bins,) for s in sources):
         return ArbiterResult(_ZERO, wheel_demand, _NO_FORCE, (), "perception malformed")
+    if mode == "predictive":
+        return _predictive(wheel_demand, layers, motion, chair, remembered, predict_params)
     fld = _field(
         tuple(_layer_key(lp) for lp in profiles),
         float(layers.angle_min),
@@ -371,6 +404,49 @@ def arbitrate(
     return ArbiterResult(wheels, wheel_demand, tuple(force_q.tolist()), tuple(fields))
 
 
+def _predictive(
+    wheel_demand: WheelDemand,
+    layers: LayeredRanges,
+    motion: Motion | None,
+    chair: ChairProfile,
+    remembered: Mapping[str, np.ndarray] | None,
+    params: PredictParams | None,
+) -> ArbiterResult:
+    """The predictive mode (docs/assist.md): each layer's points are what perception sees
+    now (bin centre bearing x range) and what the memory holds; drop edges act on the
+    lowest layer. The force reported per quadrant is 1 - the scale of the wheel whose
+    motion drives into it, DLAFF's reading of a damping."""
+    bearings = layers.bearings()
+    lowest = chair.layers[0].name
+    obstacles: dict[str, np.ndarray] = {}
+    for lp in chair.layers:
+        parts = [points_from_ranges(layers.layer(lp.name).ranges, bearings)]
+        if remembered is not None and lp.name in remembered:
+            parts.append(np.asarray(remembered[lp.name], dtype=np.float64).reshape(-1, 2))
+        obstacles[lp.name] = np.concatenate(parts)
+    drops = [np.zeros((0, 2))]
+    drop_range = layers.layer(lowest).drop_range
+    if drop_range is not None and len(drop_range) == layers.bins:
+        drops.append(points_from_ranges(drop_range, bearings))
+    if remembered is not None and DROP_LAYER in remembered:
+        drops.append(np.asarray(remembered[DROP_LAYER], dtype=np.float64).reshape(-1, 2))
+    obstacles[lowest] = np.concatenate([obstacles[lowest], *drops])
+    drive = chair.drive
+    if motion is not None and math.isfinite(motion.v) and math.isfinite(motion.w):
+        start = kinematics(motion.v, motion.w, drive.track)
+    else:
+        start = wheel_demand  # unknown: as fast as asked, the longer stop
+    got = predict(wheel_demand, start, obstacles, chair, params)
+    sl, sr = got.scale
+    vl, vr = wheel_demand.left, wheel_demand.right
+    force = [0.0, 0.0, 0.0, 0.0]
+    if vr:
+        force[_FL if vr > 0 else _RL] = 1.0 - sr
+    if vl:
+        force[_FR if vl > 0 else _RR] = 1.0 - sl
+    return ArbiterResult(got.wheels, wheel_demand, (force[0], force[1], force[2], force[3]))
+
+
 def _stale(now_ns: int, stamp_ns: int | None, timeout_s: float, future_s: float) -> bool:
     """Too old, or stamped further in the future than clocks can disagree."""
     if stamp_ns is None:
@@ -389,9 +465,11 @@ def step(
     chair: ChairProfile,
     params: ArbiterParams,
     detail: bool = True,
+    remembered: Mapping[str, np.ndarray] | None = None,
 ) -> ArbiterResult:
     """`arbitrate` behind the safety contract: zero unless the joystick (and, when
-    assisted, the perception) is fresh; a stale motor state falls back to the command."""
+    assisted, the perception) is fresh; a stale motor state falls back to the command.
+    `remembered`: the obstacle memory's points for the predictive mode (`arbitrate`)."""
     if demand is None or demand_stamp_ns is None:
         return ArbiterResult(_ZERO, _ZERO, _NO_FORCE, (), "no joystick")
     if _stale(now_ns, demand_stamp_ns, params.joystick_timeout, params.future_tolerance):
@@ -407,10 +485,20 @@ def step(
     ):
         res = arbitrate(demand, None, motion, chair, "none")
         return ArbiterResult(_ZERO, res.demand, _NO_FORCE, (), "perception stale")
-    return arbitrate(demand, layers, motion, chair, params.mode, detail)
+    return arbitrate(
+        demand,
+        layers,
+        motion,
+        chair,
+        params.mode,
+        detail,
+        remembered,
+        params.predict_params() if params.mode == "predictive" else None,
+    )
 
 
 __all__ = [
+    "FIELD_MODES",
     "MODES",
     "SCAN_LAYER",
     "ArbiterParams",

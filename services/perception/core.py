@@ -295,6 +295,7 @@ class Perception:
         ranges = np.full((nl + 1, nb), np.inf, dtype=np.float32)  # last row: the scan layer
         observed = np.zeros((nl + 1, nb), dtype=bool)
         floor_drop = np.full(nb, np.nan, dtype=np.float32)
+        drop_range = np.full(nb, np.nan, dtype=np.float32)
         if depth is not None and cam is not None:
             m = self._depth_memo
             if m is None or m[0] is not depth or m[1] != cam:
@@ -302,12 +303,14 @@ class Perception:
                     np.full((nl + 1, nb), np.inf, dtype=np.float32),
                     np.zeros((nl + 1, nb), dtype=bool),
                     np.full(nb, np.nan, np.float32),
+                    np.full(nb, np.nan, np.float32),
                 )
                 self._fuse_depth(depth, self._camera(cam), *part)
                 self._depth_memo = m = (depth, cam, part)
             np.minimum(ranges, m[2][0], out=ranges)
             observed |= m[2][1]
             floor_drop[:] = m[2][2]
+            drop_range[:] = m[2][3]
         if scan is not None:
             sm = self._scan_memo
             if sm is None or sm[0] is not scan:
@@ -321,7 +324,9 @@ class Perception:
             observed |= sm[1][1]
         ranges[~observed] = np.nan
         out = [
-            LayerRanges(lp.name, lp.z_min, lp.z_max, ranges[i], floor_drop if i == 0 else None)
+            LayerRanges(lp.name, lp.z_min, lp.z_max, ranges[i], floor_drop, drop_range)
+            if i == 0
+            else LayerRanges(lp.name, lp.z_min, lp.z_max, ranges[i])
             for i, lp in enumerate(self.layers)
         ]
         out.append(LayerRanges(SCAN_LAYER, self.scan_band[0], self.scan_band[1], ranges[nl]))
@@ -334,6 +339,7 @@ class Perception:
         ranges: np.ndarray,
         observed: np.ndarray,
         floor_drop: np.ndarray,
+        drop_range: np.ndarray,
     ) -> None:
         p, nb = self.params, self.bins
         x, y, z, valid = _depth_grid(depth, cam, p.despeckle, p.downsample)
@@ -381,6 +387,14 @@ class Perception:
         np.maximum.at(fd, fb[deep], drop[deep])
         floor_seen = np.bincount(fb, minlength=nb) > 0
         np.copyto(floor_drop, fd, where=floor_seen)
+        # The edge of a drop: the camera sees the lower floor from where its ray passes
+        # the edge, so the edge lies where the ray to a deep point crosses z = 0.
+        if deep.any():
+            k = floor[deep]
+            tx, ty = float(cam.mount.xyz[0]), float(cam.mount.xyz[1])
+            f = np.float32(zc) / (np.float32(zc) - z[k])
+            ex, ey = tx + f * (x[k] - tx), ty + f * (y[k] - ty)
+            np.fmin.at(drop_range, _bins_of(ex, ey, nb), np.sqrt(ex * ex + ey * ey))
 
     def _fuse_scan(self, scan: ScanInput, ranges: np.ndarray, observed: np.ndarray) -> None:
         p, nb, nl = self.params, self.bins, len(self.layers)

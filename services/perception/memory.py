@@ -1,0 +1,365 @@
+"""Obstacle memory: what left the sensors' view keeps acting (the `predictive` mode).
+
+Per layer, obstacle points are kept in the odometry frame (poses from `motor/state`,
+never the sim's truth), one per `cell` x `cell` square (the newest sighting), so that a
+shelf that has slid out of the camera's view beside the chair is still there when the
+head swings toward it. A point is forgotten when
+
+- a sensor sees free space through it: in its polar bin the layer was seen free over
+  [free_from, free_to) and the point lies inside that interval by `free_tolerance`
+  (odometry error and the bin's width); NaN bins (not seen) clear nothing;
+- it was not seen again for `horizon` seconds;
+- it is further than `radius` from the chair;
+- the memory holds more than `cap` points (all layers together): the oldest go first.
+
+Drop edges (floor lower than perception's `drop_threshold`) are remembered in a layer
+of their own, `DROP`, acting at legs level (docs/assist.md). The floor beyond an edge is
+not "free" in any band, so only the horizon, the radius and the cap forget them.
+
+The interface per frame is `Observation`: per layer and bin the nearest obstacle and
+the interval seen free, plus the drop edges. `observation_from_layers` builds it from
+today's `perception/layers` and a per-bin visibility (`static_visibility`, the sensors'
+geometry without self-occlusion, until perception reports what each bin saw up to).
+
+Pure: no I/O, no clock, no bus.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared.config import ChairProfile, Params, require
+from shared.geometry import LINK_FROM_OPTICAL, mount_rotation
+from shared.types import LayeredRanges, Pose2D
+
+DROP = "drop"  # the memory layer of drop edges; the arbiter checks it with the legs footprint
+
+
+@dataclass
+class MemoryParams(Params):
+    cell: float = 0.05  # m, one remembered point per cell and layer
+    horizon: float = 30.0  # s, a point not seen again for this long is forgotten
+    cap: int = 20000  # points in all layers together; the oldest are forgotten first
+    radius: float = 5.0  # m, points further than this from the chair are forgotten
+    free_tolerance: float = 0.1  # m inside the seen-free interval before a point is cleared
+
+    def validate(self) -> None:
+        for key in ("cell", "horizon", "radius"):
+            v = getattr(self, key)
+            require(v > 0, key, f"must be > 0, got {v}")
+        require(self.cap >= 1, "cap", f"must be >= 1, got {self.cap}")
+        require(
+            self.free_tolerance >= 0, "free_tolerance", f"must be >= 0, got {self.free_tolerance}"
+        )
+
+
+@dataclass(frozen=True)
+class LayerObservation:
+    """One frame's word on one layer, per polar bin around f1 (body frame, metres).
+
+    `ranges`: the nearest obstacle (+inf free, NaN unseen), as in `perception/layers`.
+    `free_from`, `free_to`: the layer was seen free over [free_from, free_to) along the
+    bin (NaN: nothing was seen); free_to is at most the obstacle's range.
+    """
+
+    name: str
+    ranges: np.ndarray
+    free_from: np.ndarray
+    free_to: np.ndarray
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the memory takes per frame: bins of equal width over 360 degrees."""
+
+    stamp_ns: int
+    angle_min: float
+    angle_increment: float
+    layers: tuple[LayerObservation, ...]
+    drops: np.ndarray | None = None  # (N,) nearest drop edge per bin, NaN none
+
+    @property
+    def bins(self) -> int:
+        return len(self.layers[0].ranges) if self.layers else 0
+
+    def bearings(self) -> np.ndarray:
+        return self.angle_min + (np.arange(self.bins) + 0.5) * self.angle_increment
+
+
+@dataclass
+class _Layer:
+    keys: np.ndarray  # (K,) int64, sorted: the cell of each point
+    x: np.ndarray  # (K,) odometry frame
+    y: np.ndarray
+    t: np.ndarray  # (K,) int64 ns, last seen
+
+    @classmethod
+    def empty(cls) -> _Layer:
+        z = np.zeros(0)
+        return cls(np.zeros(0, np.int64), z, z.copy(), np.zeros(0, np.int64))
+
+    def keep(self, mask: np.ndarray) -> None:
+        self.keys, self.x, self.y, self.t = (a[mask] for a in (self.keys, self.x, self.y, self.t))
+
+
+_OFFSET = 1 << 31
+
+
+def _cell_keys(x: np.ndarray, y: np.ndarray, cell: float) -> np.ndarray:
+    ix = np.floor(x / cell).astype(np.int64) + _OFFSET
+    iy = np.floor(y / cell).astype(np.int64) + _OFFSET
+    return (ix << 32) | iy
+
+
+class ObstacleMemory:
+    """Remembered obstacle points per layer in the odometry frame; see the module doc."""
+
+    def __init__(self, layers: Sequence[str], params: MemoryParams | None = None) -> None:
+        self.params = params or MemoryParams()
+        self.params.validate()
+        self._layers: dict[str, _Layer] = {n: _Layer.empty() for n in (*layers, DROP)}
+        self.cleared = 0  # points forgotten because a sensor saw through them
+        self.expired = 0  # ... after the horizon or beyond the radius
+        self.dropped = 0  # ... to keep the cap
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._layers)
+
+    def __len__(self) -> int:
+        return sum(len(m.keys) for m in self._layers.values())
+
+    def update(self, pose: Pose2D, obs: Observation) -> None:
+        """Take one frame seen from `pose` (odometry frame): clear what it saw free,
+        remember what it saw, forget what is too old or too far, keep to the cap."""
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        bearings = obs.bearings()
+        inc = obs.angle_increment
+        for lo in obs.layers:
+            mem = self._layers.get(lo.name)
+            if mem is None:
+                continue
+            if len(mem.keys):
+                self._clear_seen_free(mem, pose, c, s, obs.angle_min, inc, lo)
+            self._remember(
+                mem, pose, c, s, np.asarray(lo.ranges, np.float64), bearings, obs.stamp_ns
+            )
+        if obs.drops is not None:
+            drops = np.asarray(obs.drops, np.float64)
+            self._remember(self._layers[DROP], pose, c, s, drops, bearings, obs.stamp_ns)
+        self._forget(pose, obs.stamp_ns)
+
+    def _clear_seen_free(
+        self,
+        mem: _Layer,
+        pose: Pose2D,
+        c: float,
+        s: float,
+        angle_min: float,
+        inc: float,
+        lo: LayerObservation,
+    ) -> None:
+        dx, dy = mem.x - pose.x, mem.y - pose.y
+        bx, by = c * dx + s * dy, c * dy - s * dx
+        r = np.hypot(bx, by)
+        n = len(lo.ranges)
+        b = ((np.arctan2(by, bx) - angle_min) / inc).astype(np.intp) % n
+        tol = self.params.free_tolerance
+        lo_r = np.asarray(lo.free_from, np.float64)[b] + tol
+        hi_r = np.asarray(lo.free_to, np.float64)[b] - tol
+        with np.errstate(invalid="ignore"):
+            seen_through = (r >= lo_r) & (r < hi_r)  # NaN: no
+        if seen_through.any():
+            self.cleared += int(np.count_nonzero(seen_through))
+            mem.keep(~seen_through)
+
+    def _remember(
+        self,
+        mem: _Layer,
+        pose: Pose2D,
+        c: float,
+        s: float,
+        ranges: np.ndarray,
+        bearings: np.ndarray,
+        stamp_ns: int,
+    ) -> None:
+        hit = np.isfinite(ranges) & (ranges > 0.0)
+        if not hit.any():
+            return
+        r, t = ranges[hit], bearings[hit]
+        bx, by = r * np.cos(t), r * np.sin(t)
+        x, y = pose.x + c * bx - s * by, pose.y + s * bx + c * by
+        keys = _cell_keys(x, y, self.params.cell)
+        keys, first = np.unique(keys, return_index=True)
+        x, y = x[first], y[first]
+        at = np.searchsorted(mem.keys, keys)
+        found = at < len(mem.keys)
+        found[found] = mem.keys[at[found]] == keys[found]
+        old = at[found]
+        mem.x[old], mem.y[old], mem.t[old] = x[found], y[found], stamp_ns
+        new = ~found
+        if new.any():
+            mem.keys = np.insert(mem.keys, at[new], keys[new])
+            mem.x = np.insert(mem.x, at[new], x[new])
+            mem.y = np.insert(mem.y, at[new], y[new])
+            mem.t = np.insert(mem.t, at[new], stamp_ns)
+
+    def _forget(self, pose: Pose2D, now_ns: int) -> None:
+        p = self.params
+        oldest = now_ns - int(p.horizon * 1e9)
+        r2 = p.radius * p.radius
+        for mem in self._layers.values():
+            if not len(mem.keys):
+                continue
+            keep = (mem.t >= oldest) & ((mem.x - pose.x) ** 2 + (mem.y - pose.y) ** 2 <= r2)
+            if not keep.all():
+                self.expired += int(len(keep) - np.count_nonzero(keep))
+                mem.keep(keep)
+        excess = len(self) - p.cap
+        if excess > 0:
+            stamps = np.concatenate([m.t for m in self._layers.values()])
+            cut = np.partition(stamps, excess - 1)[excess - 1]  # the excess-th oldest stamp
+            below = int(np.count_nonzero(stamps < cut))
+            at_cut = excess - below  # how many stamped exactly `cut` must go too
+            for mem in self._layers.values():
+                drop = mem.t < cut
+                if at_cut > 0:
+                    tied = np.flatnonzero(mem.t == cut)[:at_cut]
+                    drop[tied] = True
+                    at_cut -= len(tied)
+                if drop.any():
+                    self.dropped += int(np.count_nonzero(drop))
+                    mem.keep(~drop)
+
+    def points(self, pose: Pose2D, frame: str = "body") -> dict[str, np.ndarray]:
+        """Every remembered point per layer (K, 2): in the body frame at `pose`, or in
+        the odometry frame (`frame="odom"`)."""
+        out = {}
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        for name, mem in self._layers.items():
+            if frame == "odom":
+                out[name] = np.stack([mem.x, mem.y], axis=1)
+            else:
+                dx, dy = mem.x - pose.x, mem.y - pose.y
+                out[name] = np.stack([c * dx + s * dy, c * dy - s * dx], axis=1)
+        return out
+
+    def nearest(
+        self, pose: Pose2D, angle_min: float, angle_increment: float, bins: int
+    ) -> dict[str, np.ndarray]:
+        """Per layer, the nearest remembered point's range in each polar bin around f1
+        (+inf: none): what `perception/layers` can carry beside what is seen now."""
+        out = {}
+        for name, pts in self.points(pose).items():
+            ranges = np.full(bins, np.inf)
+            if len(pts):
+                b = ((np.arctan2(pts[:, 1], pts[:, 0]) - angle_min) / angle_increment).astype(
+                    np.intp
+                ) % bins
+                np.minimum.at(ranges, b, np.hypot(pts[:, 0], pts[:, 1]))
+            out[name] = ranges
+        return out
+
+
+# --- today's perception/layers as an Observation -----------------------------------------
+
+
+@dataclass(frozen=True)
+class Visibility:
+    """Per layer and bin, the ranges from f1 over which the sensors see the layer's band
+    (NaN: never): [seen_from, seen_to)."""
+
+    seen_from: Mapping[str, np.ndarray]
+    seen_to: Mapping[str, np.ndarray]
+
+
+def static_visibility(
+    chair: ChairProfile,
+    angle_min: float,
+    angle_increment: float,
+    bins: int,
+    step: float = 0.02,
+    band_fraction: float = 0.5,
+) -> Visibility:
+    """Where the depth camera sees at least `band_fraction` of each layer's band, from
+    the sensors' geometry alone (frustum and depth range; the chair's own body is not
+    counted, as the sim renders none today). The LIDAR's slice sees a sliver of a band,
+    not the band, so it never vouches that a band is free.
+
+    The stand-in until perception reports per bin the range its sensors saw up to
+    (issue 13); replace it with that report, not with a better guess here."""
+    cam = chair.depth
+    rot = mount_rotation(cam.mount) @ LINK_FROM_OPTICAL  # body <- optical
+    tx = np.tan(math.radians(cam.hfov_deg) / 2.0)
+    ty = np.tan(math.radians(cam.vfov_deg) / 2.0)
+    bearings = angle_min + (np.arange(bins) + 0.5) * angle_increment
+    r = np.arange(step, chair.perception.max_range + 1e-9, step)
+    seen_from, seen_to = {}, {}
+    for lp in chair.layers:
+        z = np.linspace(max(lp.z_min, chair.perception.floor_clearance), lp.z_max, 7)
+        pts = np.stack(
+            np.broadcast_arrays(
+                r[None, :, None] * np.cos(bearings)[:, None, None],
+                r[None, :, None] * np.sin(bearings)[:, None, None],
+                z[None, None, :],
+            ),
+            axis=-1,
+        )  # (bins, R, Z, 3)
+        opt = (pts - np.asarray(cam.mount.xyz)) @ rot  # optical = R^T (p - t)
+        depth = opt[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inside = (
+                (np.abs(opt[..., 0]) <= depth * tx)
+                & (np.abs(opt[..., 1]) <= depth * ty)
+                & (depth >= cam.range_min)
+                & (depth <= cam.range_max)
+            )
+        seen = inside.mean(axis=-1) >= band_fraction  # (bins, R)
+        first = np.where(seen.any(axis=1), seen.argmax(axis=1), -1)
+        # the first run of seen ranges: where seeing stops again, seeing through stops
+        after = np.cumsum(~seen & (np.arange(len(r)) >= np.maximum(first, 0)[:, None]), axis=1)
+        run = seen & (after == 0)
+        last = np.where(first >= 0, len(r) - 1 - run[:, ::-1].argmax(axis=1), -1)
+        seen_from[lp.name] = np.where(first >= 0, r[np.maximum(first, 0)] - step / 2, np.nan)
+        seen_to[lp.name] = np.where(last >= 0, r[np.maximum(last, 0)] + step / 2, np.nan)
+    return Visibility(seen_from, seen_to)
+
+
+def observation_from_layers(
+    layers: LayeredRanges, visibility: Visibility, names: Sequence[str] | None = None
+) -> Observation:
+    """`perception/layers` as it is published today, as an Observation: a bin seen free
+    (+inf) counts as free over the visible span, one with an obstacle up to it, an
+    unseen one (NaN) not at all. Drop edges come from the first layer's `drop_range`."""
+    out = []
+    drops = None
+    for i, lr in enumerate(layers.layers):
+        if names is not None and lr.name not in names:
+            continue
+        if lr.name not in visibility.seen_from:
+            continue
+        r = np.asarray(lr.ranges, dtype=np.float64)
+        lo = np.asarray(visibility.seen_from[lr.name], dtype=np.float64)
+        hi = np.asarray(visibility.seen_to[lr.name], dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            free_to = np.where(np.isnan(r), np.nan, np.fmin(r, hi))
+        out.append(LayerObservation(lr.name, r, lo, free_to))
+        if i == 0 and getattr(lr, "drop_range", None) is not None:
+            drops = np.asarray(lr.drop_range, dtype=np.float64)
+    return Observation(layers.stamp_ns, layers.angle_min, layers.angle_increment, tuple(out), drops)
+
+
+__all__ = [
+    "DROP",
+    "LayerObservation",
+    "MemoryParams",
+    "Observation",
+    "ObstacleMemory",
+    "Visibility",
+    "observation_from_layers",
+    "static_visibility",
+]

@@ -1,0 +1,282 @@
+"""Obstacle memory: points stay where they are in the world, are forgotten by seeing
+through them, by age, by distance and to keep the cap; drop edges are remembered."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from services.perception.core import CameraModel, Perception, ScanInput
+from services.perception.memory import (
+    DROP,
+    LayerObservation,
+    MemoryParams,
+    Observation,
+    ObstacleMemory,
+    observation_from_layers,
+    static_visibility,
+)
+from services.sim.raycast import Raycaster
+from shared.config import load_chair
+from shared.scenario import load_scenario
+from shared.types import DROP_LAYER, Pose2D
+
+BINS = 180
+INC = 2.0 * math.pi / BINS
+BEARINGS = -math.pi + (np.arange(BINS) + 0.5) * INC
+S = 1_000_000_000  # ns per s
+CHAIR = load_chair()
+
+
+def frame(
+    t_s: float,
+    pose: Pose2D,
+    seen: list[tuple[float, float]] = (),  # world points the layer sees now
+    free: str = "unseen",  # "unseen": every other bin NaN; "free": seen free to 4 m
+    drops: list[tuple[float, float]] = (),
+    name: str = "body",
+) -> Observation:
+    """One layer's observation from `pose` of the world points `seen`."""
+    ranges = np.full(BINS, np.nan if free == "unseen" else np.inf)
+    drop = np.full(BINS, np.nan)
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    for target, points in ((ranges, seen), (drop, drops)):
+        for wx, wy in points:
+            dx, dy = wx - pose.x, wy - pose.y
+            bx, by = c * dx + s * dy, c * dy - s * dx
+            b = int((math.atan2(by, bx) + math.pi) / INC) % BINS
+            target[b] = np.fmin(target[b], math.hypot(bx, by))
+    lo = np.where(np.isnan(ranges), np.nan, 0.0)
+    hi = np.where(np.isnan(ranges), np.nan, np.fmin(ranges, 4.0))
+    layer = LayerObservation(name, ranges, lo, hi)
+    return Observation(int(t_s * S), -math.pi, INC, (layer,), drop if drops else None)
+
+
+def odom_points(mem: ObstacleMemory, name: str = "body") -> np.ndarray:
+    return mem.points(Pose2D(0.0, 0.0, 0.0), frame="odom")[name]
+
+
+AHEAD = float(BEARINGS[BINS // 2])  # the centre bearing of the bin just left of straight ahead
+
+
+def along(r: float, x0: float = 0.0) -> tuple[float, float]:
+    """The world point r ahead of (x0, 0) on a bin's centre bearing: no quantisation."""
+    return (x0 + r * math.cos(AHEAD), r * math.sin(AHEAD))
+
+
+def quantisation(r: float) -> float:
+    """Bin centre vs the true bearing: at most half a bin's arc at range r."""
+    return r * INC / 2 + 1e-9
+
+
+def test_under_pure_rotation_a_remembered_point_stays_where_it_is_in_the_world() -> None:
+    mem = ObstacleMemory(["body"])
+    shelf = (1.5, 0.8)
+    here = Pose2D(2.0, -1.0, 0.3)
+    mem.update(here, frame(0.0, here, [shelf]))
+    for k in range(1, 25):  # turning on the spot, the shelf now out of view
+        pose = Pose2D(here.x, here.y, here.yaw + 0.25 * k)
+        mem.update(pose, frame(0.1 * k, pose))
+        (p,) = odom_points(mem)
+        assert math.dist(p, shelf) <= quantisation(math.dist(shelf, (here.x, here.y)))
+        # in the body frame it turns the other way
+        (b,) = mem.points(pose)["body"]
+        dx, dy = shelf[0] - pose.x, shelf[1] - pose.y
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        assert math.dist(b, (c * dx + s * dy, c * dy - s * dx)) <= quantisation(2.0)
+
+
+def test_under_pure_translation_a_remembered_point_stays_where_it_is_in_the_world() -> None:
+    mem = ObstacleMemory(["body"])
+    post = (3.0, 0.7)
+    mem.update(Pose2D(0.0, 0.0, 0.0), frame(0.0, Pose2D(0.0, 0.0, 0.0), [post]))
+    err0 = quantisation(math.dist(post, (0.0, 0.0)))
+    for k in range(1, 40):  # driving past it, it leaves the view
+        pose = Pose2D(0.1 * k, 0.0, 0.0)
+        mem.update(pose, frame(0.1 * k, pose))
+        (p,) = odom_points(mem)
+        assert math.dist(p, post) <= err0
+    # beside and behind the chair now, where it is in the body frame
+    (b,) = mem.points(Pose2D(3.9, 0.0, 0.0))["body"]
+    assert b == pytest.approx((post[0] - 3.9, post[1]), abs=err0)
+
+
+def test_odometry_error_carries_into_the_world_position_and_no_further() -> None:
+    # the memory is as good as the odometry: a pose 3 cm off puts the point 3 cm off
+    mem = ObstacleMemory(["body"])
+    truth = Pose2D(1.0, 0.0, 0.0)
+    drifted = Pose2D(1.03, 0.0, 0.0)
+    mem.update(drifted, frame(0.0, truth, [along(1.0, 1.0)]))
+    (p,) = odom_points(mem)
+    assert math.dist(p, along(1.0, 1.03)) < 1e-9
+
+
+def test_seeing_free_space_through_a_point_forgets_it() -> None:
+    p = MemoryParams(free_tolerance=0.1)
+    mem = ObstacleMemory(["body"], p)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    mem.update(pose, frame(0.0, pose, [along(2.0)]))
+    mem.update(pose, frame(0.1, pose))  # not seen (NaN): kept
+    assert len(mem) == 1
+    # seen, with the obstacle now further along the same bin: the old one was moved
+    mem.update(pose, frame(0.2, pose, [along(3.0)], free="free"))
+    assert [tuple(q) for q in odom_points(mem)] == [pytest.approx(along(3.0))]
+    assert mem.cleared == 1
+    # seen free, but only up to just short of the point: kept
+    lo = np.zeros(BINS)
+    hi = np.full(BINS, 2.95)
+    seen_short = Observation(
+        int(0.3 * S), -math.pi, INC, (LayerObservation("body", np.full(BINS, np.inf), lo, hi),)
+    )
+    mem.update(pose, seen_short)
+    assert len(mem) == 1
+    # seen free from 3.05 m on (too near for the sensor before): kept too
+    seen_far = Observation(
+        int(0.4 * S),
+        -math.pi,
+        INC,
+        (LayerObservation("body", np.full(BINS, np.inf), np.full(BINS, 3.05), np.full(BINS, 6.0)),),
+    )
+    mem.update(pose, seen_far)
+    assert len(mem) == 1
+    # seen free right through it: gone
+    mem.update(pose, frame(0.5, pose, free="free"))
+    assert len(mem) == 0 and mem.cleared == 2
+
+
+def test_a_point_not_seen_again_is_forgotten_after_the_horizon() -> None:
+    mem = ObstacleMemory(["body"], MemoryParams(horizon=5.0))
+    pose = Pose2D(0.0, 0.0, 0.0)
+    mem.update(pose, frame(0.0, pose, [(1.0, 1.0), (2.0, -1.0)]))
+    mem.update(pose, frame(3.0, pose, [(2.0, -1.0)]))  # the second one seen again
+    mem.update(pose, frame(4.9, pose))
+    assert len(mem) == 2
+    mem.update(pose, frame(5.1, pose))
+    assert [tuple(q) for q in odom_points(mem)] == [pytest.approx((2.0, -1.0), abs=0.03)]
+    mem.update(pose, frame(8.1, pose))
+    assert len(mem) == 0 and mem.expired == 2
+
+
+def test_points_beyond_the_radius_are_forgotten() -> None:
+    mem = ObstacleMemory(["body"], MemoryParams(radius=3.0))
+    mem.update(Pose2D(0.0, 0.0, 0.0), frame(0.0, Pose2D(0.0, 0.0, 0.0), [(1.0, 0.5)]))
+    mem.update(Pose2D(3.9, 0.0, 0.0), frame(0.1, Pose2D(3.9, 0.0, 0.0)))
+    assert len(mem) == 1
+    mem.update(Pose2D(4.1, 0.0, 0.0), frame(0.2, Pose2D(4.1, 0.0, 0.0)))
+    assert len(mem) == 0
+
+
+def test_the_cap_holds_and_the_oldest_go_first() -> None:
+    cap = 50
+    mem = ObstacleMemory(["legs", "body"], MemoryParams(cap=cap, cell=0.05))
+    pose = Pose2D(0.0, 0.0, 0.0)
+    seen: list[tuple[float, float]] = []
+    for k in range(20):  # 5 new cells per frame and layer, in distinct bins
+        pts = [
+            (2.0 * math.cos(a), 2.0 * math.sin(a))
+            for a in np.linspace(0, 2 * math.pi, 100, endpoint=False)[5 * k : 5 * k + 5]
+        ]
+        seen.append(pts)
+        for name in ("legs", "body"):
+            mem.update(pose, frame(float(k), pose, pts, name=name))
+        assert len(mem) <= cap
+    assert len(mem) == cap and mem.dropped == 2 * 5 * 20 - cap
+    kept = np.concatenate([odom_points(mem, n) for n in ("legs", "body")])
+    newest = np.array(seen[-5:]).reshape(-1, 2)  # the last 25 cells in each layer
+    assert all(np.min(np.linalg.norm(kept - q, axis=1)) < 0.05 for q in newest)
+
+
+def test_one_point_per_cell_the_newest_sighting() -> None:
+    mem = ObstacleMemory(["body"], MemoryParams(cell=0.05))
+    pose = Pose2D(0.0, 0.0, 0.0)
+    mem.update(pose, frame(0.0, pose, [along(2.011)]))
+    mem.update(pose, frame(0.1, pose, [along(2.029)]))  # the same 5 cm cell
+    (p,) = odom_points(mem)
+    assert p == pytest.approx(along(2.029), abs=1e-9)
+
+
+def test_drop_edges_are_remembered_and_not_cleared_by_a_free_band() -> None:
+    mem = ObstacleMemory(["legs"])
+    pose = Pose2D(4.0, 0.0, 0.0)
+    mem.update(pose, frame(0.0, pose, drops=[(6.0, 0.0), (6.0, 0.3)], name="legs"))
+    assert len(mem.points(pose)[DROP]) == 2
+    # the legs band seen free right across the edge (the LIDAR flies over a kerb)
+    mem.update(pose, frame(0.1, pose, free="free", name="legs"))
+    assert len(mem.points(pose)[DROP]) == 2
+    assert DROP == DROP_LAYER  # the arbiter reads them under the shared name
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.floats(-3, 3),
+    st.floats(-3, 3),
+    st.floats(-math.pi, math.pi),
+    st.lists(st.tuples(st.floats(-2.5, 2.5), st.floats(-2.5, 2.5)), min_size=1, max_size=20),
+)
+def test_remembered_points_are_where_they_were_seen_from_any_pose(x, y, yaw, pts) -> None:  # noqa: ANN001
+    pose = Pose2D(x, y, yaw)
+    world = [(x + px, y + py) for px, py in pts if math.hypot(px, py) > 0.2]
+    mem = ObstacleMemory(["body"], MemoryParams(cell=0.001))
+    mem.update(pose, frame(0.0, pose, world))
+    got = odom_points(mem)
+    for q in got:  # each remembered point is within a bin's width of a seen one
+        assert min(math.dist(q, w) - quantisation(math.dist(w, (x, y))) for w in world) <= 1e-9
+
+
+def test_static_visibility_sees_what_the_camera_frames() -> None:
+    vis = static_visibility(CHAIR, -math.pi, INC, BINS)
+    ahead = BINS // 2  # the bin just left of straight ahead
+    behind = 0
+    for name in ("legs", "body", "head"):
+        assert np.isnan(vis.seen_from[name][behind])  # no camera looks back
+        lo, hi = vis.seen_from[name][ahead], vis.seen_to[name][ahead]
+        assert 0.3 < lo < hi <= CHAIR.perception.max_range
+    # the head band is not seen right in front of the head (its face at 0.22 m): a
+    # shelf there stays remembered
+    assert vis.seen_from["head"][ahead] > 0.4
+    # nothing outside the horizontal field of view (57 degrees about the camera's axis)
+    side = int((math.radians(60) + math.pi) / INC)
+    assert all(np.isnan(vis.seen_from[n][side]) for n in ("legs", "body", "head"))
+
+
+def test_observation_from_todays_layers_frees_only_the_visible_span() -> None:
+    scn = load_scenario("doorway")
+    ray = Raycaster(scn, CHAIR, scale=0.25)
+    per = Perception(CHAIR)
+    pose = Pose2D(2.0, 0.0, 0.0)
+    a_min, a_inc, _ = ray.scan_angles()
+    lid = CHAIR.lidar
+    scan = ScanInput(ray.scan(pose, None), a_min, a_inc, lid.range_min, lid.range_max, lid.mount)
+    layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
+    vis = static_visibility(CHAIR, per.angle_min, per.angle_increment, per.bins)
+    obs = observation_from_layers(layers, vis, ["legs", "body", "head"])
+    assert [lo.name for lo in obs.layers] == ["legs", "body", "head"] and obs.stamp_ns == 7
+    for lo in obs.layers:
+        r = lo.ranges
+        hit = np.isfinite(r)
+        assert hit.any()
+        # never free beyond an obstacle, nor where no sensor looked
+        assert np.all(
+            lo.free_to[hit & np.isfinite(lo.free_to)] <= r[hit & np.isfinite(lo.free_to)] + 1e-6
+        )
+        assert np.all(np.isnan(lo.free_to[np.isnan(r)]))
+    assert obs.drops is not None and np.isnan(obs.drops).all()  # a flat floor
+
+
+def test_perception_finds_the_kerb_edge_for_the_memory() -> None:
+    # the 0.15 m kerb at x = 6: the edge points lie on it, within the bin's width
+    scn = load_scenario("kerb")
+    ray = Raycaster(scn, CHAIR, scale=0.25)
+    per = Perception(CHAIR)
+    pose = Pose2D(4.6, 0.0, 0.3)
+    layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), None, 0)
+    dr = layers.layers[0].drop_range
+    ok = np.isfinite(dr)
+    assert ok.sum() > 10
+    t = layers.bearings()[ok] + pose.yaw
+    x = pose.x + dr[ok] * np.cos(t)
+    assert np.all(np.abs(x - 6.0) < 0.06)
