@@ -183,6 +183,20 @@ def test_scene_logs_every_entity_at_its_rate_and_clears_layers_that_go(tmp_path:
         "sim/events",
         messages.sim_event_msg(ts, "collision", 1.0, "legs", "desk", "front", True, 2.0, 0.1),
     )
+    # then the predictive mode, which has no field: the 2D layer goes too
+    res = arbitrate(demand, lr, None, CHAIR, "predictive")
+    command = messages.wheel_command_msg(
+        ts + 1,
+        "predictive",
+        demand,
+        res.demand.left,
+        res.demand.right,
+        res.wheels.left,
+        res.wheels.right,
+        res.force,
+        res.reason,
+    )
+    _feed(scene, "arbiter/command", command)
     scene.flush()
     rec.flush()
     rec.disconnect()
@@ -207,7 +221,7 @@ def test_scene_logs_every_entity_at_its_rate_and_clears_layers_that_go(tmp_path:
     for gone in ("legs", "body", "head"):
         assert ents[f"{sc.FIELD}/{gone}"]["Clear"] == 1
         assert ents[f"{sc.ACTING}/{gone}"]["Clear"] == 1
-    assert "Clear" not in ents[f"{sc.FIELD}/chair"]
+    assert ents[f"{sc.FIELD}/chair"]["Clear"] == 1  # by the predictive command
     assert ents[sc.COLLISIONS]["Points3D"] == 1
     assert ents[sc.EVENTS]["TextLog"] == 1
 

@@ -2,6 +2,10 @@
 
 - perception_ms: one 640x480 depth frame + a 720-beam scan, median; beside frame_period_ms.
 - arbiter_ms: one DLAFF step (3 layers + scan, 180 bins), median.
+- predictive_ms: one step of the predictive mode with 20,000 remembered points over 3
+  layers, the dearest of a clear path, a deflection and a block (tools/bench_predictive.py),
+  median, beside the DLAFF step in the same run; memory_ms: one frame's update of the
+  obstacle memory at its cap, median, beside the frame period.
 - raycast_ms: a 640x480 depth frame of a cluttered room, median.
 - sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time, median of 3.
 - bus_p50_ms / bus_p99_ms: a joystick sample to the motor demand it causes, through the
@@ -291,7 +295,7 @@ def bench_sim(repeats: int = 3) -> dict[str, Any]:
     }
 
 
-SECTIONS = ("perception", "arbiter", "raycast", "sim", "bus", "recorder")
+SECTIONS = ("perception", "arbiter", "predictive", "raycast", "sim", "bus", "recorder")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -324,6 +328,10 @@ def main(argv: list[str] | None = None) -> int:
             from tools.bench_arbiter import bench_arbiter
 
             out.update(bench_arbiter())
+        elif name == "predictive":
+            from tools.bench_predictive import bench_predictive
+
+            out.update(bench_predictive())
         elif name == "raycast":
             from tools.bench_raycast import bench_raycast
 

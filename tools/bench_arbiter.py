@@ -14,21 +14,28 @@ from shared.config import ChairProfile, load_chair
 from shared.types import JoystickDemand, LayeredRanges, LayerRanges, Motion
 
 
-def corridor_layers(chair: ChairProfile, bins: int = 180, seed: int = 0) -> LayeredRanges:
-    """A 1.2 m corridor with a desk 1.1 m ahead at body height, as perception would give:
-    the LIDAR sees 270 degrees at the legs, the depth camera only its forward cone."""
+def corridor_layers(
+    chair: ChairProfile,
+    bins: int = 180,
+    seed: int = 0,
+    half_width: float = 0.6,
+    desk: float | None = 1.1,
+) -> LayeredRanges:
+    """A 1.2 m corridor (2 x `half_width`) with a desk 1.1 m ahead at body height (none
+    for `desk` None), as perception would give: the LIDAR sees 270 degrees at the legs,
+    the depth camera only its forward cone."""
     rng = np.random.default_rng(seed)
     inc = 2.0 * np.pi / bins
     t = -np.pi + (np.arange(bins) + 0.5) * inc
     with np.errstate(divide="ignore"):
-        walls = np.abs(0.6 / np.sin(t))
+        walls = np.abs(half_width / np.sin(t))
     walls = np.where(walls > chair.perception.max_range, np.inf, walls)
     lidar_seen = np.abs(t) <= np.radians(chair.lidar.fov_deg / 2.0)
     camera_seen = np.abs(t) <= np.radians(chair.depth.hfov_deg / 2.0 + 5.0)
     scan = np.where(lidar_seen, walls + rng.normal(0.0, 0.01, bins), np.nan)
     with np.errstate(divide="ignore"):
-        desk = np.where(np.cos(t) > 0, 1.1 / np.cos(t), np.inf)
-    body = np.where(camera_seen, np.minimum(walls, desk), np.nan)
+        ahead = np.where(np.cos(t) > 0, desk / np.cos(t), np.inf) if desk else np.inf
+    body = np.where(camera_seen, np.minimum(walls, ahead), np.nan)
     head = np.where(camera_seen, walls, np.nan)
     legs = np.where(camera_seen, np.fmin(scan, walls), scan)
     names = [lp.name for lp in chair.layers]

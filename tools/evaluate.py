@@ -2,8 +2,8 @@
 
 Six virtual participants (A proficient, B-F novice, each with its own seeds) drive the
 paper's course four times in each mode: `none` (unassisted), `dlaff2d` (the original
-2D method) and `dlaff3d` (the paper's). Then the same three modes across the rest of
-the scenario library, one row per scenario. The participants are simulated: they follow
+2D method), `dlaff3d` (the paper's) and `predictive` (this project's, docs/assist.md).
+Then the same modes across the rest of the scenario library, one row per scenario. The participants are simulated: they follow
 the route and never see obstacles (services/joystick/virtual.py, docs/drivers.md).
 
 Human text (the table, the headline beside the paper's figures) goes to stderr; `--json`
@@ -25,12 +25,12 @@ from typing import Any
 
 import numpy as np
 
+from services.arbiter.dlaff import MODES
 from shared.config import load_chair
 from shared.scenario import list_scenarios
 from tools.lockstep import summarize
 from tools.trial import Job, default_workers, run_jobs
 
-MODES = ("none", "dlaff2d", "dlaff3d")
 PARTICIPANTS = (
     ("A", "proficient"),
     ("B", "novice"),
@@ -93,12 +93,14 @@ def table_rows(by: dict[tuple[str, int, str], dict[str, Any]], runs: int) -> lis
                 row[f"{m}_time"] = round(r["time_s"], 1) if r["completed"] else None
                 row[f"{m}_collisions"] = len(r["collisions"])
                 row[f"{m}_completed"] = r["completed"]
-            a, na = by[(name, run, "dlaff3d")], by[(name, run, "none")]
-            row["pct_3d_vs_none"] = (
-                round(100 * (a["time_s"] - na["time_s"]) / na["time_s"], 1)
-                if a["completed"] and na["completed"]
-                else None
-            )
+            na = by[(name, run, "none")]
+            for m, key in (("dlaff3d", "pct_3d_vs_none"), ("predictive", "pct_p_vs_none")):
+                a = by[(name, run, m)]
+                row[key] = (
+                    round(100 * (a["time_s"] - na["time_s"]) / na["time_s"], 1)
+                    if a["completed"] and na["completed"]
+                    else None
+                )
             rows.append(row)
     return rows
 
@@ -123,6 +125,9 @@ def render_table(rows: list[dict[str, Any]]) -> list[list[str]]:
         "NA time",
         "NA coll.",
         "% (t3D-tNA)/tNA",
+        "P time",
+        "P coll.",
+        "% (tP-tNA)/tNA",
     ]
     out = [head]
 
@@ -144,6 +149,9 @@ def render_table(rows: list[dict[str, Any]]) -> list[list[str]]:
                     t(r["none_time"]),
                     str(r["none_collisions"]),
                     "-" if r["pct_3d_vs_none"] is None else f"{r['pct_3d_vs_none']:.1f}",
+                    t(r["predictive_time"]),
+                    str(r["predictive_collisions"]),
+                    "-" if r["pct_p_vs_none"] is None else f"{r['pct_p_vs_none']:.1f}",
                 ]
             )
         out.append(
@@ -158,6 +166,9 @@ def render_table(rows: list[dict[str, Any]]) -> list[list[str]]:
                 _ms([r["none_time"] for r in mine]),
                 _ms([r["none_collisions"] for r in mine]),
                 _ms([r["pct_3d_vs_none"] for r in mine]),
+                _ms([r["predictive_time"] for r in mine]),
+                _ms([r["predictive_collisions"] for r in mine]),
+                _ms([r["pct_p_vs_none"] for r in mine]),
             ]
         )
     return out
@@ -175,7 +186,7 @@ def markdown_table(cells: list[list[str]]) -> str:
 
 
 def headline(result: dict[str, Any]) -> str:
-    n, a2, a3 = result["none"], result["dlaff2d"], result["dlaff3d"]
+    n, a2, a3, ap = result["none"], result["dlaff2d"], result["dlaff3d"], result["predictive"]
 
     def pct(v: float | None) -> str:
         return "-" if v is None else f"{v:+.1f}%" if v < 0 else f"{v:.1f}%"
@@ -186,16 +197,19 @@ def headline(result: dict[str, Any]) -> str:
             f"{'collision reduction, 3D vs none':34}{pct(a3['collision_reduction_pct']):>24}"
             f"{PAPER['collision_reduction_pct']:>19.1f}%",
             f"{'collision reduction, 2D vs none':34}{pct(a2['collision_reduction_pct']):>24}{'-':>20}",
+            f"{'collision reduction, P vs none':34}{pct(ap['collision_reduction_pct']):>24}{'-':>20}",
             f"{'completion, 3D assisted':34}{100 * a3['completion_rate']:>23.1f}%"
             f"{100 * PAPER['completion_assisted']:>19.1f}%",
+            f"{'completion, predictive':34}{100 * ap['completion_rate']:>23.1f}%{'-':>20}",
             f"{'completion, unassisted':34}{100 * n['completion_rate']:>23.1f}%"
             f"{100 * PAPER['completion_unassisted']:>19.1f}%",
             f"{'time overhead, 3D vs none':34}{pct(a3['time_overhead_pct']):>24}"
             f"{PAPER['time_overhead_pct']:>19.1f}%",
             f"{'time overhead, 2D vs none':34}{pct(a2['time_overhead_pct']):>24}{'-':>20}",
-            f"{'collisions (total), none/2D/3D':34}"
-            f"{str(n['collisions']) + '/' + str(a2['collisions']) + '/' + str(a3['collisions']):>24}"
-            f"{'48/-/4':>20}",
+            f"{'time overhead, P vs none':34}{pct(ap['time_overhead_pct']):>24}{'-':>20}",
+            f"{'collisions (total), none/2D/3D/P':34}"
+            f"{'/'.join(str(r['collisions']) for r in (n, a2, a3, ap)):>24}"
+            f"{'48/-/4/-':>20}",
         ]
     )
 

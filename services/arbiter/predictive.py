@@ -416,19 +416,6 @@ class _LayerCheck:
         p: PredictParams,
     ) -> None:
         self.outline = outline
-        pts = np.zeros((0, 2)) if points is None else np.asarray(points, dtype=np.float64)
-        pts = pts.reshape(-1, 2)
-        pts = _self_filter(pts[np.isfinite(pts).all(axis=1)], outline)
-        # near: closer than the grid can tell from the margin (its error is 2 * loss)
-        near_by = p.margin + 2.0 * p.loss + 0.01
-        close = np.flatnonzero(np.hypot(pts[:, 0], pts[:, 1]) <= outline.radius + near_by)
-        d0 = footprint_distance(pts[close], outline.polygons)
-        near = close[d0 < near_by]
-        self.near = pts[near]
-        self.near_now = d0[d0 < near_by]
-        far = np.ones(len(pts), dtype=bool)
-        far[near] = False
-        pts = pts[far]
         step = max(
             float(
                 (np.diff(t.path, axis=1) + np.diff(t.turn, axis=1) * outline.radius).max(
@@ -439,14 +426,27 @@ class _LayerCheck:
         )
         # beyond this from every sample a point cannot decide anything (eq P7)
         self.reach = p.margin + p.loss + 0.5 * step + 2.0 * p.cell
-        pad = outline.radius + self.reach + 2.0 * p.cell
-        bounds = (
-            min(float(t.x.min()) for t in trajectories) - pad,
-            min(float(t.y.min()) for t in trajectories) - pad,
-            max(float(t.x.max()) for t in trajectories) + pad,
-            max(float(t.y.max()) for t in trajectories) + pad,
-        )
-        self.grid = distance_grid(pts, bounds, p.cell) if len(pts) else None
+        # near: closer than the grid can tell from the margin (its error is 2 * loss)
+        near_by = p.margin + 2.0 * p.loss + 0.01
+        pad = outline.radius + max(self.reach, near_by) + 2.0 * p.cell
+        x0 = min(float(t.x.min()) for t in trajectories) - pad
+        y0 = min(float(t.y.min()) for t in trajectories) - pad
+        x1 = max(float(t.x.max()) for t in trajectories) + pad
+        y1 = max(float(t.y.max()) for t in trajectories) + pad
+        pts = np.zeros((0, 2)) if points is None else np.asarray(points, dtype=np.float64)
+        pts = pts.reshape(-1, 2)
+        px, py = pts[:, 0], pts[:, 1]
+        pts = pts[(px >= x0) & (px < x1) & (py >= y0) & (py < y1)]  # NaN and inf fail too
+        pts = _self_filter(pts, outline)
+        close = np.flatnonzero(np.hypot(pts[:, 0], pts[:, 1]) <= outline.radius + near_by)
+        d0 = footprint_distance(pts[close], outline.polygons)
+        near = close[d0 < near_by]
+        self.near = pts[near]
+        self.near_now = d0[d0 < near_by]
+        far = np.ones(len(pts), dtype=bool)
+        far[near] = False
+        pts = pts[far]
+        self.grid = distance_grid(pts, (x0, y0, x1, y1), p.cell) if len(pts) else None
         self.failed: set[int] = set()  # rows whose stopping trajectory failed here
 
     def near_distances(self, traj: Trajectories) -> np.ndarray:

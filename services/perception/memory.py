@@ -192,7 +192,17 @@ class ObstacleMemory:
             return
         r, t = ranges[hit], bearings[hit]
         bx, by = r * np.cos(t), r * np.sin(t)
-        x, y = pose.x + c * bx - s * by, pose.y + s * bx + c * by
+        self._insert(mem, pose.x + c * bx - s * by, pose.y + s * bx + c * by, stamp_ns)
+
+    def add(self, name: str, points: np.ndarray, stamp_ns: int) -> None:
+        """Remember odometry-frame points (K, 2) of a layer as seen at `stamp_ns` (a map
+        known beforehand; the cap and the horizon apply from the next update)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if len(pts):
+            self._insert(self._layers[name], pts[:, 0], pts[:, 1], stamp_ns)
+
+    def _insert(self, mem: _Layer, x: np.ndarray, y: np.ndarray, stamp_ns: int) -> None:
         keys = _cell_keys(x, y, self.params.cell)
         keys, first = np.unique(keys, return_index=True)
         x, y = x[first], y[first]

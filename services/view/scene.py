@@ -64,6 +64,9 @@ LAYER_COLOURS: dict[str, tuple[int, int, int]] = {
     "scan": (255, 150, 0),
 }
 OTHER_COLOUR = (160, 160, 160)
+# the assistance modes that publish arbiter/field (none has no field; predictive sweeps the
+# footprint instead, docs/assist.md): on a command in any other mode the field is cleared
+FIELD_MODES = ("dlaff2d", "dlaff3d")
 CYLINDER_VERTICALS = 8
 ELLIPSE_POINTS = 72
 PATH_STEP_M = 0.05  # a new track point once the chair has moved this far
@@ -516,7 +519,7 @@ class Scene:
         """arbiter/command: the joystick's wheel demand against the damped one, and F."""
         self._sample(WHEELS_SERIES, msg, [msg.demand_left, msg.demand_right, msg.left, msg.right])
         self._sample(FORCE_SERIES, msg, [float(f) for f in msg.force])
-        if msg.mode == "none" and self._field_layers:
+        if msg.mode not in FIELD_MODES and self._field_layers:  # no field to show now
             self._at(msg)
             for name in self._field_layers:
                 self._clear_field(name)
