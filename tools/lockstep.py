@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from services.arbiter.dlaff import ArbiterParams, step
-from services.joystick.virtual import VirtualDriver, profile_for
+from services.joystick.virtual import VirtualDriver
 from services.motor.core import MotorCore, MotorParams
 from services.perception.core import CameraModel, Perception, ScanInput
 from services.perception.memory import ObstacleMemory, observation_from_layers, static_visibility
@@ -91,14 +91,7 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
     perception = Perception(chair)
     rng = np.random.default_rng([spec.seed, 7]) if spec.noise else None
     d = chair.drive
-    driver = VirtualDriver(
-        scn.route,
-        profile_for(spec.driver),
-        spec.seed,
-        max_speed=d.max_speed,
-        max_turn=d.max_turn,
-        directions=scn.directions,
-    )
+    driver = VirtualDriver.for_scenario(scn, spec.driver, spec.seed, d)
     motor = MotorCore(MotorParams.from_chair(chair))
     params = ArbiterParams(mode=spec.mode)
     a_min, a_inc, _ = ray.scan_angles()

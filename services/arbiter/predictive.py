@@ -50,8 +50,8 @@ class PredictParams:
 
     reaction_time: float = 0.15  # s the demand holds before a stop can begin
     margin: float = 0.02  # m, guaranteed clearance of the stopping trajectory (in the model)
-    cell: float = 0.015  # m, obstacle distance grid
-    spacing: float = 0.02  # m between the footprint's boundary samples
+    cell: float = 0.025  # m, obstacle distance grid (for points beyond `near`)
+    spacing: float = 0.025  # m between the footprint's boundary samples
     poses: int = 24  # checked poses per trajectory
     scales: int = 4  # steps of each wheel's scale in the search: 0, 1/n, ..., 1
     turn_weight: float = 2.0  # cost of a turn-rate change against a speed change (eq P9)
@@ -203,6 +203,11 @@ class Trajectories:
     def take(self, rows: np.ndarray) -> Trajectories:
         return Trajectories(*(a[rows] for a in (self.x, self.y, self.yaw, self.path, self.turn)))
 
+    @classmethod
+    def concat(cls, *parts: Trajectories) -> Trajectories:
+        fields = ("x", "y", "yaw", "path", "turn")
+        return cls(*(np.concatenate([getattr(t, f) for t in parts]) for f in fields))
+
 
 def stopping_trajectories(
     start: tuple[float, float],
@@ -257,18 +262,29 @@ def stopping_trajectories(
 # --- clearance -------------------------------------------------------------------------
 
 
-def _self_filter(points: np.ndarray, outline: _Outline) -> np.ndarray:
-    """Drop points inside the chair's own outline now: the chair stands there."""
-    if not len(points):
-        return points
-    near = np.hypot(points[:, 0], points[:, 1]) <= outline.radius
-    if not near.any():
-        return points
-    inside = np.zeros(len(points), dtype=bool)
-    idx = np.flatnonzero(near)
-    for poly in outline.polygons:
-        inside[idx] |= points_in_polygon(points[idx], poly)
-    return points[~inside]
+@dataclass(frozen=True)
+class _Points:
+    """A layer's obstacle points split for the checks: `far` on the distance grid, `near`
+    (within `near_by` of the footprint now) exactly, with their distance now."""
+
+    far: np.ndarray
+    near: np.ndarray
+    near_now: np.ndarray
+
+
+def _split(points: np.ndarray, outline: _Outline, near_by: float) -> _Points:
+    """Drop the points inside the chair's own outline now (the chair stands there: its
+    own returns, a remembered point that odometry error moved under it), and set apart
+    those within `near_by` of it."""
+    lo = outline.samples.min(axis=0) - near_by
+    hi = outline.samples.max(axis=0) + near_by
+    box = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+    d = footprint_distance(points[box], outline.polygons)
+    near = d < near_by
+    far = np.ones(len(points), dtype=bool)
+    far[box[near]] = False  # inside (d == 0) goes with the near ones, then out
+    keep = near & (d > 0.0)
+    return _Points(points[far], points[box[keep]], d[keep])
 
 
 @dataclass(frozen=True)
@@ -307,45 +323,6 @@ def distance_grid(
     return _Grid(x0, y0, nx, ny, 1.0 / cell, dist)
 
 
-def pose_clearance(
-    traj: Trajectories, outline: _Outline, grid: _Grid | None, params: PredictParams, reach: float
-) -> np.ndarray:
-    """Eq P6: per pose (C, P), a lower bound on the distance from the footprint's outline
-    to the nearest point: the grid's distance at each boundary sample, less the grid's
-    and the samples' error (`params.loss`); +inf where nothing is within `reach`.
-
-    Samples go in groups: a group whose centre is further than reach + its spread from
-    every point is skipped whole (the distance is 1-Lipschitz), so open space is cheap."""
-    shape = traj.x.shape
-    if grid is None:
-        return np.full(shape, np.inf)
-    cos, sin = np.cos(traj.yaw)[..., None], np.sin(traj.yaw)[..., None]
-    gx, gy = outline.centres[:, 0], outline.centres[:, 1]
-    cx = traj.x[..., None] + cos * gx - sin * gy  # (C, P, G)
-    cy = traj.y[..., None] + sin * gx + cos * gy
-    # a sample's cell is at most spread + cell*sqrt(2) from its group centre's cell
-    bound = grid.lookup(cx, cy) - outline.spread - params.cell * _SQRT2 - params.loss
-    near = bound < reach
-    n_near = int(np.count_nonzero(near))
-    if not n_near:
-        return np.full(shape, np.inf)
-    if n_near > DENSE * near.size:  # cluttered: every sample, without the gathers
-        sx, sy = outline.samples[:, 0], outline.samples[:, 1]
-        X = traj.x[..., None] + cos * sx - sin * sy  # (C, P, S)
-        Y = traj.y[..., None] + sin * sx + cos * sy
-        out = grid.lookup(X, Y).min(axis=-1) - params.loss
-    else:
-        ci, pi, gi = np.nonzero(near)
-        g = outline.groups[gi]  # (M, GROUP, 2)
-        c, s = cos[ci, pi], sin[ci, pi]  # (M, 1)
-        X = traj.x[ci, pi, None] + c * g[..., 0] - s * g[..., 1]
-        Y = traj.y[ci, pi, None] + s * g[..., 0] + c * g[..., 1]
-        per_group = np.full(bound.shape, np.inf)
-        per_group[ci, pi, gi] = grid.lookup(X, Y).min(axis=1) - params.loss
-        out = per_group.min(axis=2)
-    return np.where(out >= reach, np.inf, out)
-
-
 def trajectory_clearance(c: np.ndarray, traj: Trajectories, radius: float) -> np.ndarray:
     """Eq P7: the lower bound over each whole trajectory (C,), between the checked poses
     too: no footprint point moves more than dpath + dturn * radius between two of them."""
@@ -354,7 +331,133 @@ def trajectory_clearance(c: np.ndarray, traj: Trajectories, radius: float) -> np
     return np.minimum(c.min(axis=1), between.min(axis=1))
 
 
-# --- the decision ----------------------------------------------------------------------
+class _Swept:
+    """One layer over a set of trajectories: its outline's group centres at every pose,
+    the distance grid of its far points over the region they sweep, and its near points
+    (eq P11), checked exactly. Rows are evaluated on demand (`clearance`)."""
+
+    def __init__(
+        self,
+        outline: _Outline,
+        points: _Points,
+        traj: Trajectories,
+        cos: np.ndarray,
+        sin: np.ndarray,
+        p: PredictParams,
+    ) -> None:
+        self.outline, self.traj, self.cos, self.sin, self.p = outline, traj, cos, sin, p
+        gx, gy = outline.centres[:, 0], outline.centres[:, 1]
+        self.cx = traj.x[..., None] + cos * gx - sin * gy  # (C, P, G)
+        self.cy = traj.y[..., None] + sin * gx + cos * gy
+        self.delta = np.diff(traj.path, axis=1) + np.diff(traj.turn, axis=1) * outline.radius
+        # beyond this from every sample a point cannot decide anything (eq P7)
+        self.reach = p.margin + p.loss + 0.5 * float(self.delta.max(initial=0.0)) + 2.0 * p.cell
+        self.near, self.near_now = points.near, points.near_now
+        pad = float(outline.spread.max()) + self.reach + 2.0 * p.cell
+        bounds = (
+            float(self.cx.min()) - pad,
+            float(self.cy.min()) - pad,
+            float(self.cx.max()) + pad,
+            float(self.cy.max()) + pad,
+        )
+        self.grid = distance_grid(points.far, bounds, p.cell) if len(points.far) else None
+
+    def clearance(self, rows: np.ndarray) -> np.ndarray:
+        """Eq P6 for the trajectories `rows`: (len(rows), P), +inf beyond reach."""
+        p, ol, grid, reach = self.p, self.outline, self.grid, self.reach
+        shape = (len(rows), self.traj.x.shape[1])
+        if grid is None:
+            return np.full(shape, np.inf)
+        # a sample's cell is at most spread + cell*sqrt(2) from its group centre's cell
+        bound = grid.lookup(self.cx[rows], self.cy[rows]) - (ol.spread + p.cell * _SQRT2 + p.loss)
+        near = bound < reach
+        n_near = int(np.count_nonzero(near))
+        if not n_near:
+            return np.full(shape, np.inf)
+        x, y = self.traj.x[rows][..., None], self.traj.y[rows][..., None]
+        cos, sin = self.cos[rows], self.sin[rows]
+        if n_near > DENSE * near.size:  # cluttered: every sample, without the gathers
+            sx, sy = ol.samples[:, 0], ol.samples[:, 1]
+            d = grid.lookup(x + cos * sx - sin * sy, y + sin * sx + cos * sy).min(axis=-1)
+            out = d - p.loss
+        else:
+            ci, pi, gi = np.nonzero(near)
+            g = ol.groups[gi]  # (M, GROUP, 2)
+            c, s = cos[ci, pi], sin[ci, pi]  # (M, 1)
+            X = x[ci, pi] + c * g[..., 0] - s * g[..., 1]
+            Y = y[ci, pi] + s * g[..., 0] + c * g[..., 1]
+            per_group = np.full(bound.shape, np.inf)
+            per_group[ci, pi, gi] = grid.lookup(X, Y).min(axis=1) - p.loss
+            out = per_group.min(axis=2)
+        return np.where(out >= reach, np.inf, out)
+
+    def near_distances(self, rows: np.ndarray) -> np.ndarray:
+        """Exact distance (len(rows), P, K) from the footprint at every pose to each near
+        point."""
+        cos, sin = self.cos[rows], self.sin[rows]
+        dx = self.near[:, 0] - self.traj.x[rows][..., None]
+        dy = self.near[:, 1] - self.traj.y[rows][..., None]
+        body = np.stack([cos * dx + sin * dy, cos * dy - sin * dx], axis=-1)
+        return footprint_distance(body, self.outline.polygons)
+
+
+NEAR_EPS = 1e-5  # m: a near point may come this much closer (rounding, not motion)
+
+
+class _Stage:
+    """The stopping trajectories (rows 0..n-1) and the look-ahead ones (rows n..2n-1) of
+    the first n targets, swept by every layer."""
+
+    def __init__(
+        self,
+        targets: np.ndarray,
+        start: tuple[float, float],
+        obstacles: Sequence[tuple[_Outline, _Points]],
+        drive: DriveProfile,
+        p: PredictParams,
+    ) -> None:
+        self.n, self.p = len(targets), p
+        stop = stopping_trajectories(start, targets, drive, p)
+        ahead = stopping_trajectories(start, targets, drive, p, hold=_look_hold(targets, drive, p))
+        self.traj = Trajectories.concat(stop, ahead)
+        cos, sin = np.cos(self.traj.yaw)[..., None], np.sin(self.traj.yaw)[..., None]
+        self.layers = [_Swept(ol, pts, self.traj, cos, sin, p) for ol, pts in obstacles]
+
+    def judge(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """For target rows: admissible (eqs P8, P11), its stopping trajectory's clearance,
+        not blocked ahead (eq P10), and the first layer that refused row 0 (-1: none).
+        A row refused by a layer both ways is not checked by the next."""
+        p, n = self.p, len(rows)
+        both = np.concatenate([rows, rows + self.n])
+        ok = np.ones(2 * n, dtype=bool)  # stop rows, then ahead rows
+        clear = np.full(n, np.inf)
+        first = -1
+        for li, sw in enumerate(self.layers):
+            live = np.flatnonzero(ok)
+            if not len(live):
+                break
+            sel = both[live]
+            c = sw.clearance(sel)  # (L, P)
+            is_stop = live < n
+            verdict = np.empty(len(live), dtype=bool)
+            cs = c[is_stop]
+            stop_clear = trajectory_clearance(cs, self.traj.take(sel[is_stop]), sw.outline.radius)
+            verdict[is_stop] = stop_clear >= p.margin  # eq P8
+            verdict[~is_stop] = c[~is_stop].min(axis=1) >= p.margin  # eq P10: poses alone
+            if len(sw.near):  # eq P11
+                e = sw.near_distances(sel)  # (L, P, K)
+                need = np.minimum(sw.near_now, p.margin) - NEAR_EPS
+                verdict &= (e[:, 1:, :] >= need).all(axis=(1, 2))
+                es = e[is_stop]
+                between = 0.5 * (es[:, :-1, :] + es[:, 1:, :] - sw.delta[sel[is_stop]][..., None])
+                verdict[is_stop] &= (between > 0.0).all(axis=(1, 2))
+                stop_clear = np.minimum(stop_clear, es[:, 1:, :].min(axis=(1, 2)))
+            where = live[is_stop]
+            clear[where] = np.minimum(clear[where], stop_clear)
+            if first < 0 and rows[0] == 0 and live[0] == 0 and not verdict[0]:
+                first = li
+            ok[live] = verdict
+        return ok[:n], clear, ok[n:], first
 
 
 def _cost(
@@ -403,103 +506,6 @@ def footprint_distance(points: np.ndarray, polygons: Sequence[np.ndarray]) -> np
     return d.reshape(shape)
 
 
-class _LayerCheck:
-    """One layer's outline and its points (self-filtered), split in two: the points near
-    the chair now (eq P11, checked exactly, each against its own distance now) and the
-    rest (on a distance grid over every trajectory the step may check)."""
-
-    def __init__(
-        self,
-        outline: _Outline,
-        points: np.ndarray | None,
-        trajectories: Sequence[Trajectories],
-        p: PredictParams,
-    ) -> None:
-        self.outline = outline
-        step = max(
-            float(
-                (np.diff(t.path, axis=1) + np.diff(t.turn, axis=1) * outline.radius).max(
-                    initial=0.0
-                )
-            )
-            for t in trajectories
-        )
-        # beyond this from every sample a point cannot decide anything (eq P7)
-        self.reach = p.margin + p.loss + 0.5 * step + 2.0 * p.cell
-        # near: closer than the grid can tell from the margin (its error is 2 * loss)
-        near_by = p.margin + 2.0 * p.loss + 0.01
-        pad = outline.radius + max(self.reach, near_by) + 2.0 * p.cell
-        x0 = min(float(t.x.min()) for t in trajectories) - pad
-        y0 = min(float(t.y.min()) for t in trajectories) - pad
-        x1 = max(float(t.x.max()) for t in trajectories) + pad
-        y1 = max(float(t.y.max()) for t in trajectories) + pad
-        pts = np.zeros((0, 2)) if points is None else np.asarray(points, dtype=np.float64)
-        pts = pts.reshape(-1, 2)
-        px, py = pts[:, 0], pts[:, 1]
-        pts = pts[(px >= x0) & (px < x1) & (py >= y0) & (py < y1)]  # NaN and inf fail too
-        pts = _self_filter(pts, outline)
-        close = np.flatnonzero(np.hypot(pts[:, 0], pts[:, 1]) <= outline.radius + near_by)
-        d0 = footprint_distance(pts[close], outline.polygons)
-        near = close[d0 < near_by]
-        self.near = pts[near]
-        self.near_now = d0[d0 < near_by]
-        far = np.ones(len(pts), dtype=bool)
-        far[near] = False
-        pts = pts[far]
-        self.grid = distance_grid(pts, (x0, y0, x1, y1), p.cell) if len(pts) else None
-        self.failed: set[int] = set()  # rows whose stopping trajectory failed here
-
-    def near_distances(self, traj: Trajectories) -> np.ndarray:
-        """Exact distance (C, P, K) from the footprint at every pose to each near point."""
-        cos, sin = np.cos(traj.yaw)[..., None], np.sin(traj.yaw)[..., None]
-        dx = self.near[:, 0] - traj.x[..., None]
-        dy = self.near[:, 1] - traj.y[..., None]
-        body = np.stack([cos * dx + sin * dy, cos * dy - sin * dx], axis=-1)
-        return footprint_distance(body, self.outline.polygons)
-
-
-NEAR_EPS = 1e-5  # m: a near point may come this much closer (rounding, not motion)
-
-
-def _evaluate(
-    checks: Sequence[_LayerCheck],
-    traj: Trajectories,
-    rows: np.ndarray,
-    p: PredictParams,
-    ahead: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Eqs P8 and P11 per row: admissible in every layer, and the worst layer's
-    clearance. A row that fails a layer skips the rest. `ahead` checks the poses alone:
-    the look ahead (eq P10) guards progress, not contact."""
-    ok = np.ones(len(rows), dtype=bool)
-    worst = np.full(len(rows), np.inf)
-    for check in checks:
-        live = np.flatnonzero(ok)
-        if not len(live):
-            break
-        sub = traj.take(rows[live])
-        c = pose_clearance(sub, check.outline, check.grid, p, check.reach)  # (C, P)
-        # eq P8: every point off the grid keeps the margin all the way to the stop
-        clear = c.min(axis=1) if ahead else trajectory_clearance(c, sub, check.outline.radius)
-        ok_l = clear >= p.margin
-        if len(check.near):
-            # eq P11: a near point keeps the margin, or if it is inside it already, never
-            # comes closer than it is now; and no contact between the poses either
-            e = check.near_distances(sub)  # (C, P, K)
-            need = np.minimum(check.near_now, p.margin) - NEAR_EPS
-            ok_l &= (e[:, 1:, :] >= need).all(axis=(1, 2))
-            if not ahead:
-                delta = np.diff(sub.path, axis=1) + np.diff(sub.turn, axis=1) * check.outline.radius
-                between = 0.5 * (e[:, :-1, :] + e[:, 1:, :] - delta[..., None])
-                ok_l &= (between > 0.0).all(axis=(1, 2))
-            clear = np.minimum(clear, e[:, 1:, :].min(axis=(1, 2)))
-        if not ahead:
-            check.failed.update(rows[live][~ok_l].tolist())
-        ok[live] = ok_l
-        worst[live] = np.minimum(worst[live], clear)
-    return ok, worst
-
-
 def predict(
     demand: WheelDemand,
     start: WheelDemand,
@@ -509,7 +515,7 @@ def predict(
 ) -> Prediction:
     """The command for the motors: `demand` unchanged when it is admissible and leads
     into no block, else the closest admissible scaling of its two wheel demands (eqs
-    P8-P10).
+    P8-P11).
 
     `start` is the wheels' measured speed now (m/s). `obstacles` maps a layer name to
     (K, 2) points in the body frame (m); layers without points are free; NaN or inf
@@ -523,46 +529,28 @@ def predict(
     s0 = (float(start.left), float(start.right))
     scales = np.concatenate([[[1.0, 1.0]], _scales(p.scales, d)])  # row 0: the demand
     targets = scales * np.array([d])
-    safe: dict[int, tuple[bool, float]] = {}  # row -> (admissible, clearance)
-    open_ahead: dict[int, bool] = {}
-    stage: list = []
+    # every trajectory stays within this of f1: prune the points once (NaN and inf too)
+    reach_all = _reach(targets, s0, drive, p) + max(
+        (ol.radius for ol in outlines(chair, p.spacing)), default=0.0
+    )
+    near_by = p.margin + 2.0 * p.loss + 0.01  # closer than the grid can tell from the margin
+    layers = []
+    for ol in outlines(chair, p.spacing):
+        pts = obstacles.get(ol.name)
+        pts = np.zeros((0, 2)) if pts is None else np.asarray(pts, np.float64).reshape(-1, 2)
+        r2 = pts[:, 0] ** 2 + pts[:, 1] ** 2
+        layers.append((ol, _split(pts[r2 <= reach_all * reach_all], ol, near_by)))
 
-    def prepare(n: int) -> None:
-        """Trajectories and distance grids for the first n rows (the demand alone first:
-        in open space that is all the step computes)."""
-        t = targets[:n]
-        stop = stopping_trajectories(s0, t, drive, p)
-        ahead = stopping_trajectories(s0, t, drive, p, hold=_look_hold(t, drive, p))
-        checks = [
-            _LayerCheck(ol, obstacles.get(ol.name), (stop, ahead), p)
-            for ol in outlines(chair, p.spacing)
-        ]
-        stage[:] = [stop, ahead, checks]
-
-    def admissible(rows: list[int]) -> None:
-        todo = [r for r in rows if r not in safe]
-        if todo:
-            ok, clear = _evaluate(stage[2], stage[0], np.array(todo), p)
-            safe.update(zip(todo, zip(ok.tolist(), clear.tolist(), strict=True), strict=True))
-
-    def leads_round(rows: list[int]) -> None:
-        todo = [r for r in rows if r not in open_ahead and safe[r][0]]
-        if todo:
-            ok, _ = _evaluate(stage[2], stage[1], np.array(todo), p, ahead=True)
-            open_ahead.update(zip(todo, ok.tolist(), strict=True))
-
-    prepare(1)
-    admissible([0])
-    demand_ok, demand_clear = safe[0]
-    layer = next((c.outline.name for c in stage[2] if 0 in c.failed), "")
-    if demand_ok:
-        leads_round([0])
-        if open_ahead[0]:
-            return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", False, 1)
+    stage = _Stage(targets[:1], s0, layers, drive, p)  # the demand alone first
+    ok, clear, open_ahead, first = stage.judge(np.array([0]))
+    demand_ok, demand_clear = bool(ok[0]), float(clear[0])
+    layer = layers[first][0].name if first >= 0 else ""
+    if demand_ok and open_ahead[0]:
+        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", False, 1)
     # The search (eq P9), cheapest first, in batches: the first command that is
-    # admissible and leads round the block, with its ties (deflecting left or right) and
-    # the one with the most room among them. A way round keeps moving: stopping or
-    # creeping clears every block but makes no progress.
+    # admissible, keeps moving and leads round the block, with its ties (deflecting left
+    # or right) and the one with the most room among them.
+    stage = _Stage(targets, s0, layers, drive, p)
     rows = list(range(1, len(targets)))
     cost = dict(zip(rows, _cost(targets[1:], d, drive, p.turn_weight).tolist(), strict=True))
     order = sorted(rows, key=cost.__getitem__)
@@ -570,33 +558,55 @@ def predict(
         REF_RADIUS / drive.track
     )
     moving = {r for r in rows if motion[r] >= KEEP_MOVING * motion[0] and motion[r] > 0.0}
-    prepare(len(targets))
+    seen: dict[int, tuple[bool, float, bool]] = {}
+
+    def judge(batch: list[int]) -> None:
+        todo = [r for r in batch if r not in seen]
+        if todo:
+            okb, clb, aheadb, _ = stage.judge(np.array(todo))
+            for r, o, c, a in zip(todo, okb.tolist(), clb.tolist(), aheadb.tolist(), strict=True):
+                seen[r] = (o, c, a)
+
+    def leads_round(r: int) -> bool:
+        return r in moving and seen[r][0] and seen[r][2]
+
     best = -1
     for k in range(0, len(order), BATCH):
         batch = order[k : k + BATCH]
-        admissible(batch)
-        leads_round([r for r in batch if r in moving])
-        good = [r for r in batch if open_ahead.get(r, False)]
+        judge(batch)
+        good = [r for r in batch if leads_round(r)]
         if good:
-            ties = [r for r in order[k + BATCH :] if cost[r] <= cost[good[0]] + 1e-9]
-            admissible(ties)
-            leads_round([r for r in ties if r in moving])
-            good += [r for r in ties if open_ahead.get(r, False)]
             cheapest = min(cost[r] for r in good)
+            ties = [r for r in order[k + BATCH :] if cost[r] <= cheapest + 1e-9]
+            judge(ties)
+            good += [r for r in ties if leads_round(r)]
             best = max(
-                (r for r in good if cost[r] <= cheapest + 1e-9), key=lambda r: (safe[r][1], -r)
+                (r for r in good if cost[r] <= cheapest + 1e-9), key=lambda r: (seen[r][1], -r)
             )
             break
     if best < 0 and demand_ok:  # nothing leads round (a wall): brake late, not early
-        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", True, len(safe))
+        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", True, 1 + len(seen))
     if best < 0:
-        admissible(order)
-        ok_rows = [r for r in order if safe[r][0]]
+        ok_rows = [r for r in order if seen[r][0]]
         # the cheapest admissible; if nothing is, the command with the most room
-        best = ok_rows[0] if ok_rows else max(order, key=lambda r: (safe[r][1], -cost[r]))
+        best = ok_rows[0] if ok_rows else max(order, key=lambda r: (seen[r][1], -cost[r]))
     sl, sr = (float(v) for v in scales[best])
     wheels = WheelDemand(left=d[0] * sl + 0.0, right=d[1] * sr + 0.0)
-    return Prediction(wheels, (sl, sr), False, safe[best][1], layer, True, len(safe))
+    return Prediction(wheels, (sl, sr), False, seen[best][1], layer, True, 1 + len(seen))
+
+
+def _reach(
+    targets: np.ndarray, start: tuple[float, float], drive: DriveProfile, p: PredictParams
+) -> float:
+    """A bound on how far f1 can get along any of the step's trajectories, plus what
+    the clearance checks look beyond the footprint (margin, loss, a step, near)."""
+    top = max(float(np.abs(targets).max(initial=0.0)), abs(start[0]), abs(start[1]))
+    hold = max(p.look_time, p.reaction_time)
+    # the look ahead's hold covers look_ahead metres at the target's speed; slowing to it
+    # from a faster start adds at most top^2 / decel; then the stop after either hold
+    held = min(top * hold, p.look_ahead + top * top / drive.decel)
+    travel = held + top * (p.reaction_time + drive.motor_lag * 4) + top * top / (2.0 * drive.decel)
+    return travel + p.margin + 2.0 * p.loss + 0.2
 
 
 def points_from_ranges(ranges: np.ndarray, bearings: np.ndarray) -> np.ndarray:
@@ -616,7 +626,6 @@ __all__ = [
     "footprint_distance",
     "outlines",
     "points_from_ranges",
-    "pose_clearance",
     "predict",
     "stopping_trajectories",
     "trajectory_clearance",

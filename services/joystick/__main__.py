@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 
 from services.joystick.sources import neutral, neutral_on_silence, open_source
-from services.joystick.virtual import PROFILES, VirtualDriver, profile_for
+from services.joystick.virtual import PROFILES, VirtualDriver
 from shared import messages
 from shared.bus import Publisher
 from shared.config import ConfigError, Params, require
@@ -57,15 +57,7 @@ class VirtualSource:
 
     def __init__(self, ctx: ServiceContext, params: JoystickParams) -> None:
         scn = load_scenario(params.scenario)
-        d = ctx.chair.drive
-        self.driver = VirtualDriver(
-            scn.route,
-            profile_for(params.source),
-            params.seed,
-            max_speed=d.max_speed,
-            max_turn=d.max_turn,
-            directions=scn.directions,
-        )
+        self.driver = VirtualDriver.for_scenario(scn, params.source, params.seed, ctx.chair.drive)
         self.name = self.driver.name
         self.pose: Pose2D | None = None
         self.motion = None

@@ -31,6 +31,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from shared.config import DriveProfile
+from shared.scenario import Scenario
 from shared.types import JoystickDemand, Motion, Pose2D
 
 ARRIVE_RADIUS = 0.2  # m from the last route point
@@ -255,6 +257,21 @@ class VirtualDriver:
         )
         self._backup_until = -math.inf
         self._backup_sign = 1.0
+
+    @classmethod
+    def for_scenario(
+        cls, scenario: Scenario, spec: str, seed: int, drive: DriveProfile
+    ) -> VirtualDriver:
+        """The driver `spec` (a profile name) on a scenario's route, with its reverse legs,
+        feeling the chair's full-joystick speed and turn."""
+        return cls(
+            scenario.route,
+            profile_for(spec),
+            seed,
+            max_speed=drive.max_speed,
+            max_turn=drive.max_turn,
+            directions=scenario.directions,
+        )
 
     # -- noise: an OU path on a fixed grid, so its value depends on t, not on the call rate
 
