@@ -19,9 +19,7 @@ def test_table_and_headline_have_the_predictive_mode_beside_the_paper_ones() -> 
     assert ev.MODES == ("none", "dlaff2d", "dlaff3d", "predictive")
     times = {"none": 20.0, "dlaff2d": 30.0, "dlaff3d": 34.0, "predictive": 22.0}
     hits = {"none": 3, "dlaff2d": 1, "dlaff3d": 1, "predictive": 0}
-    by = {
-        (name, 1, m): run(m, times[m], hits[m]) for name, _ in ev.PARTICIPANTS for m in ev.MODES
-    }
+    by = {(name, 1, m): run(m, times[m], hits[m]) for name, _ in ev.PARTICIPANTS for m in ev.MODES}
     rows = ev.table_rows(by, 1)
     assert rows[0]["pct_3d_vs_none"] == 70.0 and rows[0]["pct_p_vs_none"] == 10.0
     cells = ev.render_table(rows)
