@@ -34,6 +34,7 @@ import rerun.blueprint as rrb
 
 from shared import messages
 from shared.config import ChairProfile, DepthCameraProfile
+from shared.palette import LAYER_COLOURS, layer_colour
 from shared.types import QUADRANTS
 
 TIMELINE = "stamp"
@@ -55,15 +56,6 @@ FORCE_SERIES = "series/force"
 MOTION_SERIES = "series/motion"
 MOTOR_SERIES = "series/motor"
 
-# Fig. 7: head blue, body green, legs red; the 2D method's single layer is red as well.
-LAYER_COLOURS: dict[str, tuple[int, int, int]] = {
-    "head": (30, 90, 255),
-    "body": (0, 180, 60),
-    "legs": (230, 30, 30),
-    "chair": (230, 30, 30),
-    "scan": (255, 150, 0),
-}
-OTHER_COLOUR = (160, 160, 160)
 # the assistance modes that publish arbiter/field (none has no field; predictive sweeps the
 # footprint instead, docs/assist.md): on a command in any other mode the field is cleared
 FIELD_MODES = ("dlaff2d", "dlaff3d")
@@ -74,10 +66,6 @@ PATH_MAX_POINTS = 5000
 
 _LINE = rr.Radius.ui_points(1.5)
 _THIN = rr.Radius.ui_points(0.75)
-
-
-def layer_colour(name: str) -> tuple[int, int, int]:
-    return LAYER_COLOURS.get(name, OTHER_COLOUR)
 
 
 # --- geometry (pure numpy) ------------------------------------------------------------
