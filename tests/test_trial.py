@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -36,6 +37,18 @@ def test_desk_approach_3d_stops_the_body_at_the_edge_2d_does_not() -> None:
     assert [(c["layer"], c["obstacle"]) for c in d2["collisions"]] == [("body", "desk-top")]
     assert d3["collisions"] == [] and d3["completed"]
     assert d3["override"] > 0.0 == none["override"]
+
+
+def test_predictive_remembers_the_walls_it_reverses_past_out_of_view() -> None:
+    # dead-end: forward into a 1.0 m dead end, then backwards out and round. Reversing,
+    # the rear leads where neither the LIDAR (270 degrees ahead) nor the camera looks;
+    # without its memory the predictive mode backs the novice into the dead end's wall and
+    # the bin beside its mouth, with it (fed at the odometry pose) into nothing
+    spec = TrialSpec(load_scenario("dead-end"), CHAIR, "novice", "predictive", 0)
+    blind = run_trial(dataclasses.replace(spec, memory=False)).as_run()
+    assert blind["collisions"] and not any(c["in_view"] for c in blind["collisions"])
+    pred = run_trial(spec).as_run()
+    assert pred["completed"] and pred["collisions"] == []
 
 
 def test_summary_has_the_brief_fields() -> None:

@@ -47,6 +47,7 @@ class TrialSpec:
     seed: int
     depth_scale: float = 0.25  # 160x120: the same field of view, a sixteenth of the rays
     noise: bool = True
+    memory: bool = True  # predictive mode: the obstacle memory on (off: what is seen now only)
 
 
 @dataclass
@@ -97,7 +98,7 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
     a_min, a_inc, _ = ray.scan_angles()
     lidar = chair.lidar
     names = [lp.name for lp in chair.layers]
-    memory = ObstacleMemory(names) if spec.mode == "predictive" else None
+    memory = ObstacleMemory(names) if spec.mode == "predictive" and spec.memory else None
     visibility = (
         static_visibility(chair, perception.angle_min, perception.angle_increment, perception.bins)
         if memory is not None

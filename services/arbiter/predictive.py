@@ -40,6 +40,7 @@ _GRID_MAX = 8.0  # m: no grid side longer than this (the swept region is far sma
 GROUP = 12  # boundary samples per group: a group far from every point is skipped whole
 DENSE = 0.3  # when more of the groups than this are near points, check every sample
 BATCH = 6  # search candidates evaluated at once, cheapest first
+WAYS_ROUND = 12  # the cheapest moving candidates tried as a way round a block
 KEEP_MOVING = 0.3  # a way round a block keeps at least this much of the demand's motion
 REF_RADIUS = 0.5  # m: a turn of w moves the footprint about w * this (motion measure)
 
@@ -52,7 +53,7 @@ class PredictParams:
     margin: float = 0.02  # m, guaranteed clearance of the stopping trajectory (in the model)
     cell: float = 0.025  # m, obstacle distance grid (for points beyond `near`)
     spacing: float = 0.025  # m between the footprint's boundary samples
-    poses: int = 24  # checked poses per trajectory
+    poses: int = 16  # checked poses per trajectory
     scales: int = 4  # steps of each wheel's scale in the search: 0, 1/n, ..., 1
     turn_weight: float = 2.0  # cost of a turn-rate change against a speed change (eq P9)
     look_ahead: float = 1.0  # m of f1's path a command must not lead into a block (eq P10)
@@ -550,6 +551,8 @@ def predict(
     # The search (eq P9), cheapest first, in batches: the first command that is
     # admissible, keeps moving and leads round the block, with its ties (deflecting left
     # or right) and the one with the most room among them.
+    if first > 0:  # the layer that refused the demand first: it refuses most candidates too
+        layers = [layers[first], *layers[:first], *layers[first + 1 :]]
     stage = _Stage(targets, s0, layers, drive, p)
     rows = list(range(1, len(targets)))
     cost = dict(zip(rows, _cost(targets[1:], d, drive, p.turn_weight).tolist(), strict=True))
@@ -571,13 +574,14 @@ def predict(
         return r in moving and seen[r][0] and seen[r][2]
 
     best = -1
-    for k in range(0, len(order), BATCH):
-        batch = order[k : k + BATCH]
+    ways = [r for r in order if r in moving][:WAYS_ROUND]
+    for k in range(0, len(ways), BATCH):
+        batch = ways[k : k + BATCH]
         judge(batch)
         good = [r for r in batch if leads_round(r)]
         if good:
             cheapest = min(cost[r] for r in good)
-            ties = [r for r in order[k + BATCH :] if cost[r] <= cheapest + 1e-9]
+            ties = [r for r in ways[k + BATCH :] if cost[r] <= cheapest + 1e-9]
             judge(ties)
             good += [r for r in ties if leads_round(r)]
             best = max(
@@ -587,6 +591,7 @@ def predict(
     if best < 0 and demand_ok:  # nothing leads round (a wall): brake late, not early
         return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", True, 1 + len(seen))
     if best < 0:
+        judge(order)
         ok_rows = [r for r in order if seen[r][0]]
         # the cheapest admissible; if nothing is, the command with the most room
         best = ok_rows[0] if ok_rows else max(order, key=lambda r: (seen[r][1], -cost[r]))
