@@ -36,7 +36,7 @@ from shared.types import WheelDemand
 
 _SQRT2 = math.sqrt(2.0)
 _CHAMFER = 0.98  # cv2's 5x5 chamfer distance (1, 1.4, 2.1969) is within 2% of Euclidean
-_GRID_MAX = 8.0  # m: no grid side longer than this (the swept region is far smaller)
+_GRID_MAX = 12.0  # m: no grid side is longer (the points are pruned to the reach first)
 GROUP = 12  # boundary samples per group: a group far from every point is skipped whole
 DENSE = 0.3  # when more of the groups than this are near points, check every sample
 BATCH = 6  # search candidates evaluated at once, cheapest first
@@ -58,8 +58,8 @@ class PredictParams:
     turn_weight: float = 2.0  # cost of a turn-rate change against a speed change (eq P9)
     look_ahead: float = 1.0  # m of f1's path a command must not lead into a block (eq P10)
     look_turn: float = 0.8  # rad of turn on the spot, the same
-    look_time: float = 3.0  # s, the longest a command is held to look ahead
-    dt: float = 0.01  # s, the dynamics' integration step
+    look_time: float = 2.0  # s, the longest a command is held to look ahead
+    dt: float = 0.02  # s, the dynamics' integration step
 
     def validate(self) -> None:
         for key in ("reaction_time", "margin"):
@@ -219,8 +219,8 @@ def stopping_trajectories(
 ) -> Trajectories:
     """Eqs P1-P4: the wheels ramp from `start` (left, right, m/s) toward each target
     (C, 2) for `hold` s (default `reaction_time`; one for all or one per target), then
-    to zero at `decel`, through the motor lag; poses from eqs 1-4, sampled at `poses`
-    instants spread over each trajectory's own stop."""
+    to zero at `decel`, through the motor lag; poses from eqs 1-4, `poses` of them
+    evenly spread over how far each trajectory moves until it stops."""
     targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
     s0 = np.asarray(start, dtype=np.float64).reshape(1, 2, 1)
     g = targets[:, :, None]
@@ -252,12 +252,27 @@ def stopping_trajectories(
     turn = np.zeros_like(v)
     np.cumsum(np.abs(v[:, :-1]) * dt, axis=1, out=path[:, 1:])
     np.cumsum(np.abs(w[:, :-1]) * dt, axis=1, out=turn[:, 1:])
-    last = np.minimum(np.ceil(t_stop / dt).astype(np.intp), n - 1)  # (C,)
-    idx = np.rint(np.linspace(0.0, 1.0, params.poses)[None, :] * last[:, None]).astype(np.intp)
-    rows = np.arange(len(targets))[:, None]
-    return Trajectories(
-        x[rows, idx], y[rows, idx], yaw[rows, idx], path[rows, idx], turn[rows, idx]
-    )
+    # the poses evenly spaced in how far the footprint moves (f1's path plus its turn at
+    # REF_RADIUS), interpolated between the integration steps: eq P7's gaps even out
+    moved = path + turn * REF_RADIUS  # (C, n), non-decreasing
+    total = moved[:, -1]
+    span = float(total.max()) + 1.0
+    offsets = np.arange(len(targets))[:, None] * span
+    flat = (moved + offsets).ravel()
+    want = np.linspace(0.0, 1.0, params.poses)[None, :] * total[:, None] + offsets
+    j = np.clip(np.searchsorted(flat, want.ravel(), side="left"), 1, flat.size - 1)
+    lo, hi = flat[j - 1], flat[j]
+    f = np.clip((want.ravel() - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
+    shape = want.shape
+
+    def at(a: np.ndarray) -> np.ndarray:
+        a = a.ravel()
+        return (a[j - 1] + f * (a[j] - a[j - 1])).reshape(shape)
+
+    out = Trajectories(at(x), at(y), at(yaw), at(path), at(turn))
+    for arr in (out.x, out.y, out.yaw, out.path, out.turn):
+        arr[:, 0] = 0.0  # pose 0 is the start, exactly
+    return out
 
 
 # --- clearance -------------------------------------------------------------------------
@@ -299,11 +314,6 @@ class _Grid:
     inv: float  # 1 / cell
     dist: np.ndarray  # (ny * nx,) metres from each cell's centre to the nearest point's cell
 
-    def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        ix = np.clip(((x - self.x0) * self.inv).astype(np.intp), 0, self.nx - 1)
-        iy = np.clip(((y - self.y0) * self.inv).astype(np.intp), 0, self.ny - 1)
-        return self.dist[iy * self.nx + ix]
-
 
 def distance_grid(
     points: np.ndarray, bounds: tuple[float, float, float, float], cell: float
@@ -311,7 +321,8 @@ def distance_grid(
     """Eq P5: rasterise the points inside `bounds` (x0, y0, x1, y1) on `cell` squares and
     take the distance transform; None when no point lies inside."""
     x0, y0, x1, y1 = bounds
-    x1, y1 = min(x1, x0 + _GRID_MAX), min(y1, y0 + _GRID_MAX)
+    if not (x1 - x0 <= _GRID_MAX and y1 - y0 <= _GRID_MAX):
+        raise ValueError(f"distance grid: bounds {bounds} wider than {_GRID_MAX} m")
     px, py = points[:, 0], points[:, 1]
     keep = (px >= x0) & (px < x1) & (py >= y0) & (py < y1)
     if not keep.any():
@@ -324,141 +335,155 @@ def distance_grid(
     return _Grid(x0, y0, nx, ny, 1.0 / cell, dist)
 
 
-def trajectory_clearance(c: np.ndarray, traj: Trajectories, radius: float) -> np.ndarray:
-    """Eq P7: the lower bound over each whole trajectory (C,), between the checked poses
-    too: no footprint point moves more than dpath + dturn * radius between two of them."""
-    delta = np.diff(traj.path, axis=1) + np.diff(traj.turn, axis=1) * radius
-    between = 0.5 * (c[:, :-1] + c[:, 1:] - delta)
-    return np.minimum(c.min(axis=1), between.min(axis=1))
-
-
-class _Swept:
-    """One layer over a set of trajectories: its outline's group centres at every pose,
-    the distance grid of its far points over the region they sweep, and its near points
-    (eq P11), checked exactly. Rows are evaluated on demand (`clearance`)."""
-
-    def __init__(
-        self,
-        outline: _Outline,
-        points: _Points,
-        traj: Trajectories,
-        cos: np.ndarray,
-        sin: np.ndarray,
-        p: PredictParams,
-    ) -> None:
-        self.outline, self.traj, self.cos, self.sin, self.p = outline, traj, cos, sin, p
-        gx, gy = outline.centres[:, 0], outline.centres[:, 1]
-        self.cx = traj.x[..., None] + cos * gx - sin * gy  # (C, P, G)
-        self.cy = traj.y[..., None] + sin * gx + cos * gy
-        self.delta = np.diff(traj.path, axis=1) + np.diff(traj.turn, axis=1) * outline.radius
-        # beyond this from every sample a point cannot decide anything (eq P7)
-        self.reach = p.margin + p.loss + 0.5 * float(self.delta.max(initial=0.0)) + 2.0 * p.cell
-        self.near, self.near_now = points.near, points.near_now
-        pad = float(outline.spread.max()) + self.reach + 2.0 * p.cell
-        bounds = (
-            float(self.cx.min()) - pad,
-            float(self.cy.min()) - pad,
-            float(self.cx.max()) + pad,
-            float(self.cy.max()) + pad,
-        )
-        self.grid = distance_grid(points.far, bounds, p.cell) if len(points.far) else None
-
-    def clearance(self, rows: np.ndarray) -> np.ndarray:
-        """Eq P6 for the trajectories `rows`: (len(rows), P), +inf beyond reach."""
-        p, ol, grid, reach = self.p, self.outline, self.grid, self.reach
-        shape = (len(rows), self.traj.x.shape[1])
-        if grid is None:
-            return np.full(shape, np.inf)
-        # a sample's cell is at most spread + cell*sqrt(2) from its group centre's cell
-        bound = grid.lookup(self.cx[rows], self.cy[rows]) - (ol.spread + p.cell * _SQRT2 + p.loss)
-        near = bound < reach
-        n_near = int(np.count_nonzero(near))
-        if not n_near:
-            return np.full(shape, np.inf)
-        x, y = self.traj.x[rows][..., None], self.traj.y[rows][..., None]
-        cos, sin = self.cos[rows], self.sin[rows]
-        if n_near > DENSE * near.size:  # cluttered: every sample, without the gathers
-            sx, sy = ol.samples[:, 0], ol.samples[:, 1]
-            d = grid.lookup(x + cos * sx - sin * sy, y + sin * sx + cos * sy).min(axis=-1)
-            out = d - p.loss
-        else:
-            ci, pi, gi = np.nonzero(near)
-            g = ol.groups[gi]  # (M, GROUP, 2)
-            c, s = cos[ci, pi], sin[ci, pi]  # (M, 1)
-            X = x[ci, pi] + c * g[..., 0] - s * g[..., 1]
-            Y = y[ci, pi] + s * g[..., 0] + c * g[..., 1]
-            per_group = np.full(bound.shape, np.inf)
-            per_group[ci, pi, gi] = grid.lookup(X, Y).min(axis=1) - p.loss
-            out = per_group.min(axis=2)
-        return np.where(out >= reach, np.inf, out)
-
-    def near_distances(self, rows: np.ndarray) -> np.ndarray:
-        """Exact distance (len(rows), P, K) from the footprint at every pose to each near
-        point."""
-        cos, sin = self.cos[rows], self.sin[rows]
-        dx = self.near[:, 0] - self.traj.x[rows][..., None]
-        dy = self.near[:, 1] - self.traj.y[rows][..., None]
-        body = np.stack([cos * dx + sin * dy, cos * dy - sin * dx], axis=-1)
-        return footprint_distance(body, self.outline.polygons)
-
-
 NEAR_EPS = 1e-5  # m: a near point may come this much closer (rounding, not motion)
 
 
-class _Stage:
-    """The stopping trajectories (rows 0..n-1) and the look-ahead ones (rows n..2n-1) of
-    the first n targets, swept by every layer."""
+class _Field:
+    """Every layer at once over one set of trajectories: rows 0..n-1 are stopping
+    trajectories (checked between their poses too), rows n..2n-1 their look aheads.
+
+    The layers' outline groups are stacked, and so are their distance grids (one flat
+    array, each layer's grid at its offset, built over the region its outline sweeps),
+    so that one pass of numpy checks every layer: far points through the grids (eq P6),
+    near points exactly (eq P11)."""
 
     def __init__(
         self,
-        targets: np.ndarray,
-        start: tuple[float, float],
-        obstacles: Sequence[tuple[_Outline, _Points]],
-        drive: DriveProfile,
+        layers: Sequence[tuple[_Outline, _Points]],
+        traj: Trajectories,
+        n: int,
         p: PredictParams,
     ) -> None:
-        self.n, self.p = len(targets), p
-        stop = stopping_trajectories(start, targets, drive, p)
-        ahead = stopping_trajectories(start, targets, drive, p, hold=_look_hold(targets, drive, p))
-        self.traj = Trajectories.concat(stop, ahead)
-        cos, sin = np.cos(self.traj.yaw)[..., None], np.sin(self.traj.yaw)[..., None]
-        self.layers = [_Swept(ol, pts, self.traj, cos, sin, p) for ol, pts in obstacles]
+        self.traj, self.n, self.p = traj, n, p
+        self.names = [ol.name for ol, _ in layers]
+        self.cos, self.sin = np.cos(traj.yaw)[..., None], np.sin(traj.yaw)[..., None]
+        dpath, dturn = np.diff(traj.path, axis=1), np.diff(traj.turn, axis=1)
+        self.delta = np.stack([dpath + dturn * ol.radius for ol, _ in layers], axis=-1)
+        # beyond this from every sample a point cannot decide anything (eq P7; only the
+        # stops are checked between their poses)
+        step = self.delta[:n].max(axis=(0, 1), initial=0.0)  # (L,)
+        self.reach = p.margin + p.loss + 0.5 * step + 2.0 * p.cell
+        self.near = [(li, pts) for li, (_, pts) in enumerate(layers) if len(pts.near)]
+        self.outlines = [ol for ol, _ in layers]
+        dists, groups, centres, spread, layer_of, g_x0, g_y0, g_nx, g_off = ([] for _ in range(9))
+        offset = 0
+        for li, (ol, pts) in enumerate(layers):
+            gx, gy = ol.centres[:, 0], ol.centres[:, 1]
+            cx = traj.x[..., None] + self.cos * gx - self.sin * gy  # (R, P, G)
+            cy = traj.y[..., None] + self.sin * gx + self.cos * gy
+            pad = float(ol.spread.max()) + float(self.reach[li]) + 2.0 * p.cell
+            bounds = (cx.min() - pad, cy.min() - pad, cx.max() + pad, cy.max() + pad)
+            grid = distance_grid(pts.far, bounds, p.cell) if len(pts.far) else None
+            if grid is None:
+                continue  # nothing far: this layer's grid clearance is +inf
+            g = len(ol.centres)
+            dists.append(grid.dist)
+            groups.append(ol.groups)
+            centres.append(ol.centres)
+            spread.append(ol.spread)
+            layer_of.append(np.full(g, li))
+            for lst, v in ((g_x0, grid.x0), (g_y0, grid.y0), (g_nx, grid.nx), (g_off, offset)):
+                lst.append(np.full(g, v))
+            offset += len(grid.dist)
+        self.empty = not dists
+        if self.empty:
+            return
+        self.dist = np.concatenate(dists)
+        self.groups = np.concatenate(groups)  # (G, GROUP, 2)
+        self.spread = np.concatenate(spread)
+        self.layer_of = np.concatenate(layer_of)
+        self.g_x0, self.g_y0 = np.concatenate(g_x0), np.concatenate(g_y0)
+        self.g_nx, self.g_off = np.concatenate(g_nx).astype(np.intp), np.concatenate(g_off)
+        self.inv = 1.0 / p.cell
+        c = np.concatenate(centres)
+        self.cx = traj.x[..., None] + self.cos * c[:, 0] - self.sin * c[:, 1]  # (R, P, G)
+        self.cy = traj.y[..., None] + self.sin * c[:, 0] + self.cos * c[:, 1]
+        self.g_reach = self.reach[self.layer_of]
+        self.starts = np.flatnonzero(np.r_[True, self.layer_of[1:] != self.layer_of[:-1]])
+        self.layers_in = self.layer_of[self.starts]
+
+    def _lookup(self, x: np.ndarray, y: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The distance grid of group g's layer at (x, y) (arrays broadcast with g)."""
+        ix = ((x - self.g_x0[g]) * self.inv).astype(np.intp)
+        iy = ((y - self.g_y0[g]) * self.inv).astype(np.intp)
+        return self.dist[self.g_off[g] + iy * self.g_nx[g] + ix]
+
+    def clearance(self, rows: np.ndarray) -> np.ndarray:
+        """Eq P6 per row, pose and layer: (len(rows), P, L), +inf beyond reach."""
+        p = self.p
+        out = np.full((len(rows), self.traj.x.shape[1], len(self.names)), np.inf)
+        if self.empty:
+            return out
+        g_all = np.arange(len(self.spread))
+        # a sample's cell is at most spread + cell*sqrt(2) from its group centre's cell
+        bound = self._lookup(self.cx[rows], self.cy[rows], g_all) - (
+            self.spread + p.cell * _SQRT2 + p.loss
+        )
+        near = bound < self.g_reach
+        if not near.any():
+            return out
+        x, y = self.traj.x[rows], self.traj.y[rows]
+        cos, sin = self.cos[rows], self.sin[rows]
+        ri, pi, gi = np.nonzero(near)
+        s = self.groups[gi]  # (M, GROUP, 2)
+        c, sn = cos[ri, pi], sin[ri, pi]  # (M, 1)
+        X = x[ri, pi, None] + c * s[..., 0] - sn * s[..., 1]
+        Y = y[ri, pi, None] + sn * s[..., 0] + c * s[..., 1]
+        per_group = np.full(bound.shape, np.inf)
+        per_group[ri, pi, gi] = self._lookup(X, Y, gi[:, None]).min(axis=1) - p.loss
+        per_layer = np.minimum.reduceat(per_group, self.starts, axis=2)  # (R', P, L')
+        per_layer = np.where(per_layer >= self.g_reach[self.starts], np.inf, per_layer)
+        out[..., self.layers_in] = per_layer
+        return out
 
     def judge(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """For target rows: admissible (eqs P8, P11), its stopping trajectory's clearance,
-        not blocked ahead (eq P10), and the first layer that refused row 0 (-1: none).
-        A row refused by a layer both ways is not checked by the next."""
+        not blocked ahead (eq P10), and the first layer that refused row 0 (-1: none)."""
         p, n = self.p, len(rows)
         both = np.concatenate([rows, rows + self.n])
-        ok = np.ones(2 * n, dtype=bool)  # stop rows, then ahead rows
-        clear = np.full(n, np.inf)
-        first = -1
-        for li, sw in enumerate(self.layers):
-            live = np.flatnonzero(ok)
-            if not len(live):
-                break
-            sel = both[live]
-            c = sw.clearance(sel)  # (L, P)
-            is_stop = live < n
-            verdict = np.empty(len(live), dtype=bool)
-            cs = c[is_stop]
-            stop_clear = trajectory_clearance(cs, self.traj.take(sel[is_stop]), sw.outline.radius)
-            verdict[is_stop] = stop_clear >= p.margin  # eq P8
-            verdict[~is_stop] = c[~is_stop].min(axis=1) >= p.margin  # eq P10: poses alone
-            if len(sw.near):  # eq P11
-                e = sw.near_distances(sel)  # (L, P, K)
-                need = np.minimum(sw.near_now, p.margin) - NEAR_EPS
-                verdict &= (e[:, 1:, :] >= need).all(axis=(1, 2))
-                es = e[is_stop]
-                between = 0.5 * (es[:, :-1, :] + es[:, 1:, :] - sw.delta[sel[is_stop]][..., None])
-                verdict[is_stop] &= (between > 0.0).all(axis=(1, 2))
-                stop_clear = np.minimum(stop_clear, es[:, 1:, :].min(axis=(1, 2)))
-            where = live[is_stop]
-            clear[where] = np.minimum(clear[where], stop_clear)
-            if first < 0 and rows[0] == 0 and live[0] == 0 and not verdict[0]:
-                first = li
-            ok[live] = verdict
-        return ok[:n], clear, ok[n:], first
+        c = self.clearance(both)  # (2n, P, L)
+        cs, ca = c[:n], c[n:]
+        between = 0.5 * (cs[:, :-1] + cs[:, 1:] - self.delta[rows])  # eq P7
+        stop_clear = np.minimum(cs.min(axis=1), between.min(axis=1))  # (n, L)
+        stop_ok = stop_clear >= p.margin  # eq P8, per layer
+        ahead_ok = ca.min(axis=1) >= p.margin  # eq P10: the poses alone
+        for li, pts in self.near:  # eq P11
+            ol = self.outlines[li]
+            e = self._near_distances(both, pts.near, ol)  # (2n, P, K)
+            need = np.minimum(pts.near_now, p.margin) - NEAR_EPS
+            kept = (e[:, 1:, :] >= need).all(axis=(1, 2))
+            es = e[:n]
+            step = self.delta[rows][..., li][..., None]
+            apart = (0.5 * (es[:, :-1, :] + es[:, 1:, :] - step) > 0.0).all(axis=(1, 2))
+            stop_ok[:, li] &= kept[:n] & apart
+            ahead_ok[:, li] &= kept[n:]
+            stop_clear[:, li] = np.minimum(stop_clear[:, li], es[:, 1:, :].min(axis=(1, 2)))
+        ok = stop_ok.all(axis=1)
+        first = int(np.argmin(stop_ok[0])) if rows[0] == 0 and not ok[0] else -1
+        return ok, stop_clear.min(axis=1), ok & ahead_ok.all(axis=1), first
+
+    def _near_distances(self, rows: np.ndarray, near: np.ndarray, ol: _Outline) -> np.ndarray:
+        """Exact distance (len(rows), P, K) from the footprint at every pose to each near
+        point."""
+        cos, sin = self.cos[rows], self.sin[rows]
+        dx = near[:, 0] - self.traj.x[rows][..., None]
+        dy = near[:, 1] - self.traj.y[rows][..., None]
+        body = np.stack([cos * dx + sin * dy, cos * dy - sin * dx], axis=-1)
+        return footprint_distance(body, ol.polygons)
+
+
+def _field(
+    targets: np.ndarray,
+    start: tuple[float, float],
+    layers: Sequence[tuple[_Outline, _Points]],
+    drive: DriveProfile,
+    p: PredictParams,
+) -> _Field:
+    """The stopping trajectories and the look aheads of `targets`, in one integration."""
+    n = len(targets)
+    holds = np.concatenate([np.full(n, p.reaction_time), _look_hold(targets, drive, p)])
+    traj = stopping_trajectories(start, np.concatenate([targets, targets]), drive, p, hold=holds)
+    return _Field(layers, traj, n, p)
 
 
 def _cost(
@@ -486,12 +511,16 @@ def _scales(n: int, demand: tuple[float, float]) -> np.ndarray:
 def _look_hold(targets: np.ndarray, drive: DriveProfile, p: PredictParams) -> np.ndarray:
     """Eq P10: how long each command is held to look ahead: until f1 has gone
     `look_ahead` metres or turned `look_turn` radians, whichever comes first, so that
-    slowing down alone never clears a block (the path is the same at any speed)."""
+    slowing down alone never clears a block (the path is the same at any speed). Row 0,
+    the demand, holds at most `look_time`; the search's candidates, which keep at least
+    KEEP_MOVING of its motion, that over KEEP_MOVING, so that they cover its path too."""
     v = np.abs(0.5 * (targets[:, 0] + targets[:, 1]))
     w = np.abs(targets[:, 1] - targets[:, 0]) / drive.track
     with np.errstate(divide="ignore", over="ignore"):
         hold = np.minimum(p.look_ahead / v, p.look_turn / w)
-    return np.clip(hold, p.reaction_time, max(p.look_time, p.reaction_time))
+    cap = np.full(len(targets), max(p.look_time, p.reaction_time) / KEEP_MOVING)
+    cap[0] = max(p.look_time, p.reaction_time)
+    return np.clip(hold, p.reaction_time, cap)
 
 
 def footprint_distance(points: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
@@ -542,7 +571,7 @@ def predict(
         r2 = pts[:, 0] ** 2 + pts[:, 1] ** 2
         layers.append((ol, _split(pts[r2 <= reach_all * reach_all], ol, near_by)))
 
-    stage = _Stage(targets[:1], s0, layers, drive, p)  # the demand alone first
+    stage = _field(targets[:1], s0, layers, drive, p)  # the demand alone first
     ok, clear, open_ahead, first = stage.judge(np.array([0]))
     demand_ok, demand_clear = bool(ok[0]), float(clear[0])
     layer = layers[first][0].name if first >= 0 else ""
@@ -551,9 +580,7 @@ def predict(
     # The search (eq P9), cheapest first, in batches: the first command that is
     # admissible, keeps moving and leads round the block, with its ties (deflecting left
     # or right) and the one with the most room among them.
-    if first > 0:  # the layer that refused the demand first: it refuses most candidates too
-        layers = [layers[first], *layers[:first], *layers[first + 1 :]]
-    stage = _Stage(targets, s0, layers, drive, p)
+    stage = _field(targets, s0, layers, drive, p)
     rows = list(range(1, len(targets)))
     cost = dict(zip(rows, _cost(targets[1:], d, drive, p.turn_weight).tolist(), strict=True))
     order = sorted(rows, key=cost.__getitem__)
@@ -633,5 +660,4 @@ __all__ = [
     "points_from_ranges",
     "predict",
     "stopping_trajectories",
-    "trajectory_clearance",
 ]
