@@ -37,10 +37,10 @@ from shared.types import WheelDemand
 _SQRT2 = math.sqrt(2.0)
 _CHAMFER = 0.98  # cv2's 5x5 chamfer distance (1, 1.4, 2.1969) is within 2% of Euclidean
 _GRID_MAX = 12.0  # m: no grid side is longer (the points are pruned to the reach first)
-GROUP = 12  # boundary samples per group: a group far from every point is skipped whole
+GROUP = 8  # boundary samples per group: a group far from every point is skipped whole
 DENSE = 0.3  # when more of the groups than this are near points, check every sample
-BATCH = 6  # search candidates evaluated at once, cheapest first
-WAYS_ROUND = 12  # the cheapest moving candidates tried as a way round a block
+BATCH = 8  # search candidates evaluated at once, cheapest first
+WAYS_ROUND = 8  # the cheapest moving candidates tried as a way round a block
 KEEP_MOVING = 0.3  # a way round a block keeps at least this much of the demand's motion
 REF_RADIUS = 0.5  # m: a turn of w moves the footprint about w * this (motion measure)
 
@@ -60,12 +60,22 @@ class PredictParams:
     look_turn: float = 0.8  # rad of turn on the spot, the same
     look_time: float = 2.0  # s, the longest a command is held to look ahead
     dt: float = 0.02  # s, the dynamics' integration step
+    look_dt: float = 0.05  # s, the same for the look ahead
 
     def validate(self) -> None:
         for key in ("reaction_time", "margin"):
             v = getattr(self, key)
             require(v >= 0.0, key, f"must be >= 0, got {v}")
-        for key in ("cell", "spacing", "dt", "turn_weight", "look_ahead", "look_turn", "look_time"):
+        for key in (
+            "cell",
+            "spacing",
+            "dt",
+            "look_dt",
+            "turn_weight",
+            "look_ahead",
+            "look_turn",
+            "look_time",
+        ):
             v = getattr(self, key)
             require(v > 0.0, key, f"must be > 0, got {v}")
         require(self.poses >= 2, "poses", f"must be >= 2, got {self.poses}")
@@ -216,6 +226,7 @@ def stopping_trajectories(
     drive: DriveProfile,
     params: PredictParams,
     hold: np.ndarray | float | None = None,
+    dt: float | None = None,
 ) -> Trajectories:
     """Eqs P1-P4: the wheels ramp from `start` (left, right, m/s) toward each target
     (C, 2) for `hold` s (default `reaction_time`; one for all or one per target), then
@@ -224,7 +235,7 @@ def stopping_trajectories(
     targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
     s0 = np.asarray(start, dtype=np.float64).reshape(1, 2, 1)
     g = targets[:, :, None]
-    dt = params.dt
+    dt = params.dt if dt is None else dt
     held = params.reaction_time if hold is None else hold
     tr = np.broadcast_to(np.asarray(held, dtype=np.float64), (len(targets),))[:, None, None]
     s1 = _toward(s0, g, tr, drive.accel, drive.decel)  # (C, 2, 1) at the end of the hold
@@ -263,16 +274,10 @@ def stopping_trajectories(
     j = np.clip(np.searchsorted(flat, want.ravel(), side="left"), 1, flat.size - 1)
     lo, hi = flat[j - 1], flat[j]
     f = np.clip((want.ravel() - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
-    shape = want.shape
-
-    def at(a: np.ndarray) -> np.ndarray:
-        a = a.ravel()
-        return (a[j - 1] + f * (a[j] - a[j - 1])).reshape(shape)
-
-    out = Trajectories(at(x), at(y), at(yaw), at(path), at(turn))
-    for arr in (out.x, out.y, out.yaw, out.path, out.turn):
-        arr[:, 0] = 0.0  # pose 0 is the start, exactly
-    return out
+    every = np.stack([x, y, yaw, path, turn]).reshape(5, -1)
+    at = (every[:, j - 1] + f * (every[:, j] - every[:, j - 1])).reshape(5, *want.shape)
+    at[:, :, 0] = 0.0  # pose 0 is the start, exactly
+    return Trajectories(*at)
 
 
 # --- clearance -------------------------------------------------------------------------
@@ -295,6 +300,8 @@ def _split(points: np.ndarray, outline: _Outline, near_by: float) -> _Points:
     lo = outline.samples.min(axis=0) - near_by
     hi = outline.samples.max(axis=0) + near_by
     box = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+    if not len(box):
+        return _Points(points, points[:0], np.zeros(0))
     d = footprint_distance(points[box], outline.polygons)
     near = d < near_by
     far = np.ones(len(points), dtype=bool)
@@ -479,11 +486,12 @@ def _field(
     drive: DriveProfile,
     p: PredictParams,
 ) -> _Field:
-    """The stopping trajectories and the look aheads of `targets`, in one integration."""
-    n = len(targets)
-    holds = np.concatenate([np.full(n, p.reaction_time), _look_hold(targets, drive, p)])
-    traj = stopping_trajectories(start, np.concatenate([targets, targets]), drive, p, hold=holds)
-    return _Field(layers, traj, n, p)
+    """The stopping trajectories and the look aheads of `targets`; the look aheads on a
+    coarser time step (they guard progress, not contact)."""
+    stop = stopping_trajectories(start, targets, drive, p)
+    hold = _look_hold(targets, drive, p)
+    ahead = stopping_trajectories(start, targets, drive, p, hold=hold, dt=p.look_dt)
+    return _Field(layers, Trajectories.concat(stop, ahead), len(targets), p)
 
 
 def _cost(
@@ -587,7 +595,16 @@ def predict(
     motion = np.abs(targets.sum(axis=1)) * 0.5 + np.abs(targets[:, 1] - targets[:, 0]) * (
         REF_RADIUS / drive.track
     )
-    moving = {r for r in rows if motion[r] >= KEEP_MOVING * motion[0] and motion[r] > 0.0}
+    # a way round keeps moving, and takes another path: equal scales keep the demand's
+    moving = {
+        r
+        for r in rows
+        if motion[r] >= KEEP_MOVING * motion[0]
+        and motion[r] > 0.0
+        and scales[r, 0] != scales[r, 1]
+        and d[0] != 0.0
+        and d[1] != 0.0
+    }
     seen: dict[int, tuple[bool, float, bool]] = {}
 
     def judge(batch: list[int]) -> None:
