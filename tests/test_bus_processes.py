@@ -49,6 +49,34 @@ def test_a_joystick_message_crosses_router_and_arbiter(stack: Stack) -> None:
     assert moving.mode == "none"
 
 
+def test_the_predictive_mode_runs_in_the_arbiter_service_and_stops_without_perception(
+    stack: Stack,
+) -> None:
+    stack.start("router")
+    stack.start("arbiter", "--set", "mode=predictive", "--set", "reaction_time=0.2")
+    stack.wait_alive("router", "arbiter")
+    got: queue.Queue = queue.Queue()
+    sub = stack.client().declare_subscriber(
+        stack.key("arbiter/command"), lambda s: got.put(s.payload.to_bytes())
+    )
+    time.sleep(0.3)
+    for seq in range(1, 6):
+        _publish_joystick(stack, JoystickDemand(speed=0.5, turn=0.0, source="test"), seq)
+        time.sleep(0.02)
+    cmds = []
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline and not any(c.demand_left > 0 for c in cmds):
+        cmds.append(messages.decode("arbiter/command", got.get(timeout=3)))
+    sub.undeclare()
+    asked = [c for c in cmds if c.demand_left > 0]
+    assert asked, "no command for the joystick's demand"
+    # an assisted mode without perception commands zero, and says why
+    assert all(c.mode == "predictive" and c.left == c.right == 0.0 for c in cmds)
+    assert asked[0].reason == "no perception"
+    ok, body = stack.params("arbiter", {"reaction_time": 0.05})
+    assert not ok and "reaction_time" in body["error"]
+
+
 def test_liveliness_token_vanishes_when_a_service_is_killed(stack: Stack) -> None:
     stack.start("router")
     stack.start("arbiter")

@@ -438,3 +438,20 @@ def test_unknown_mode_refused_naming_the_key():
     assert params.mode == "dlaff2d"
     with pytest.raises(ConfigError, match="^joystick_timeout"):
         params.update({"joystick_timeout": 0})
+
+
+def test_the_predictive_mode_and_its_bounds_are_parameters() -> None:
+    p = ArbiterParams()
+    p.update({"mode": "predictive", "reaction_time": 0.3, "margin": 0.05})
+    assert (p.mode, p.predict_params().reaction_time, p.predict_params().margin) == (
+        "predictive",
+        0.3,
+        0.05,
+    )
+    # below the motor driver's watchdog the stopping trajectory would not cover a dead
+    # arbiter: refused, naming the key and the bound (and nothing changed)
+    with pytest.raises(ConfigError, match=r"reaction_time: must be within \[0.1, 1.0\] s"):
+        p.update({"reaction_time": 0.05})
+    with pytest.raises(ConfigError, match=r"margin: must be within \[0, 0.3\] m"):
+        p.update({"margin": -0.01})
+    assert p.reaction_time == 0.3 and p.margin == 0.05

@@ -486,12 +486,19 @@ def _field(
     drive: DriveProfile,
     p: PredictParams,
 ) -> _Field:
-    """The stopping trajectories and the look aheads of `targets`; the look aheads on a
-    coarser time step (they guard progress, not contact)."""
-    stop = stopping_trajectories(start, targets, drive, p)
+    """The stopping trajectories and the look aheads of `targets`: for the demand alone
+    in one integration, for the search's many on a coarser step for the look aheads
+    (they guard progress, not contact)."""
+    n = len(targets)
     hold = _look_hold(targets, drive, p)
+    if n == 1:
+        both = np.concatenate([targets, targets])
+        holds = np.array([p.reaction_time, float(hold[0])])
+        traj = stopping_trajectories(start, both, drive, p, hold=holds)
+        return _Field(layers, traj, n, p)
+    stop = stopping_trajectories(start, targets, drive, p)
     ahead = stopping_trajectories(start, targets, drive, p, hold=hold, dt=p.look_dt)
-    return _Field(layers, Trajectories.concat(stop, ahead), len(targets), p)
+    return _Field(layers, Trajectories.concat(stop, ahead), n, p)
 
 
 def _cost(
@@ -507,13 +514,20 @@ def _cost(
 def _scales(n: int, demand: tuple[float, float]) -> np.ndarray:
     """Every pair of wheel scales on the grid 0, 1/n, ..., 1, without (1, 1) and without
     pairs that give the same command (a wheel whose demand is zero has no scale)."""
+    return _scale_grid(n, demand[0] == 0.0, demand[1] == 0.0)
+
+
+@lru_cache(maxsize=16)
+def _scale_grid(n: int, left_zero: bool, right_zero: bool) -> np.ndarray:
     s = np.linspace(0.0, 1.0, n + 1)
     pairs = np.stack(np.meshgrid(s, s, indexing="ij"), axis=-1).reshape(-1, 2)
-    for i in (0, 1):
-        if demand[i] == 0.0:
+    for i, zero in enumerate((left_zero, right_zero)):
+        if zero:
             pairs[:, i] = 1.0
     pairs = np.unique(pairs, axis=0)
-    return pairs[~np.all(pairs == 1.0, axis=1)]
+    out = pairs[~np.all(pairs == 1.0, axis=1)]
+    out.setflags(write=False)
+    return out
 
 
 def _look_hold(targets: np.ndarray, drive: DriveProfile, p: PredictParams) -> np.ndarray:
