@@ -27,7 +27,15 @@ from services.motor.core import MotorCore, MotorParams, ramp
 from services.sim.physics import MotorModel
 from shared.config import load_chair
 from shared.geometry import inverse_transform_points, points_to_polygon_edges, transform_points
-from shared.types import JoystickDemand, LayeredRanges, LayerRanges, Pose2D, WheelDemand
+from shared.types import (
+    DROP_LAYER,
+    JoystickDemand,
+    LayeredRanges,
+    LayerRanges,
+    Motion,
+    Pose2D,
+    WheelDemand,
+)
 
 CHAIR = load_chair()
 DRIVE = CHAIR.drive
@@ -295,3 +303,43 @@ def test_the_measured_motion_matters_a_fast_chair_must_slow_earlier() -> None:
     slow = predict(WheelDemand(1.0, 1.0), WheelDemand(0.2, 0.2), {"legs": ahead}, CHAIR, p)
     fast = predict(WheelDemand(1.0, 1.0), WheelDemand(1.2, 1.2), {"legs": ahead}, CHAIR, p)
     assert slow.admissible and not fast.admissible
+
+
+def test_a_drop_edge_acts_at_legs_level_through_the_arbiter() -> None:
+    # remembered drop edges (the memory's "drop" layer) join the lowest layer: the legs
+    # footprint, footrests (0.84 m) and all, stops short of an edge 1.2 m ahead
+    inc = 2 * math.pi / 180
+    free = np.full(180, np.inf, dtype=np.float32)
+    layers = LayeredRanges(
+        0,
+        -math.pi,
+        inc,
+        tuple(LayerRanges(lp.name, lp.z_min, lp.z_max, free) for lp in CHAIR.layers),
+    )
+    y = np.arange(-1.0, 1.0, 0.05)
+    edge = np.stack([np.full_like(y, 1.2), y], axis=1)
+    full = JoystickDemand(1.0, 0.0)
+    mv = Motion(DRIVE.max_speed, 0.0)
+    clear = arbitrate(full, layers, mv, CHAIR, "predictive", False, {})
+    assert clear.wheels == clear.demand  # nothing there
+    near_edge = arbitrate(full, layers, mv, CHAIR, "predictive", False, {DROP_LAYER: edge})
+    assert near_edge.wheels.left < clear.demand.left and near_edge.wheels.right < clear.demand.right
+    # the same points as a head-height obstacle are above the legs: they do not stop it
+    high = arbitrate(full, layers, mv, CHAIR, "predictive", False, {"head": edge + [0.9, 0]})
+    assert high.wheels == high.demand
+    # and perception's own drop_range (seen now) acts the same way as the memory's
+    bearings = layers.bearings()
+    dr = np.full(180, np.nan, dtype=np.float32)
+    ahead = np.abs(bearings) < 0.6
+    dr[ahead] = 1.2 / np.cos(bearings[ahead])
+    seen = LayeredRanges(
+        0,
+        -math.pi,
+        inc,
+        tuple(
+            LayerRanges(lp.name, lp.z_min, lp.z_max, free, None, dr if i == 0 else None)
+            for i, lp in enumerate(CHAIR.layers)
+        ),
+    )
+    now = arbitrate(full, seen, mv, CHAIR, "predictive", False, None)
+    assert now.wheels.left < now.demand.left
