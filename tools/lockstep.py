@@ -48,6 +48,7 @@ class TrialSpec:
     depth_scale: float = 0.25  # 160x120: the same field of view, a sixteenth of the rays
     noise: bool = True
     memory: bool = True  # predictive mode: the obstacle memory on (off: what is seen now only)
+    arbiter: tuple[tuple[str, Any], ...] = ()  # arbiter parameters other than the mode
 
 
 @dataclass
@@ -95,6 +96,7 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
     driver = VirtualDriver.for_scenario(scn, spec.driver, spec.seed, d)
     motor = MotorCore(MotorParams.from_chair(chair))
     params = ArbiterParams(mode=spec.mode)
+    params.update(dict(spec.arbiter))
     a_min, a_inc, _ = ray.scan_angles()
     lidar = chair.lidar
     names = [lp.name for lp in chair.layers]
