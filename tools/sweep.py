@@ -240,8 +240,13 @@ def draw_pareto(result: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"none": "0.5", "dlaff2d": "tab:orange", "dlaff3d": "tab:blue"}
-    markers = {"none": "s", "dlaff2d": "^", "dlaff3d": "o"}
+    colours = {
+        "none": "0.5",
+        "dlaff2d": "tab:orange",
+        "dlaff3d": "tab:blue",
+        "predictive": "tab:green",
+    }
+    markers = {"none": "s", "dlaff2d": "^", "dlaff3d": "o", "predictive": "D"}
     fig, ax = plt.subplots(figsize=(10, 5.5), dpi=110)
     pts = result["points"]
     for m in MODES:
