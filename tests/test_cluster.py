@@ -24,6 +24,7 @@ from tests.procs import REPO, forcefield, free_port
 from tests.samples import hall
 from tools.cluster import START_TOPIC
 from tools.common import terminate
+from tools.evaluate import MODES, PARTICIPANTS
 from tools.trial import Job, pack, run_job
 
 pytestmark = pytest.mark.slow
@@ -102,12 +103,13 @@ def test_evaluate_on_the_cluster_gives_the_local_results(cluster: Cluster, tmp_p
     local = forcefield(*args, "--jobs", "2", timeout=240)
     assert local.returncode == 0, local.stderr
     got, want = json.loads(remote.stdout), json.loads(local.stdout)
-    assert got["runs_total"] == want["runs_total"] == 18
+    runs = len(PARTICIPANTS) * len(MODES)  # one run each, every mode
+    assert got["runs_total"] == want["runs_total"] == runs
     assert comparable(got) == comparable(want)
     place = got["placement"]
-    assert sum(place["workers"].values()) == 18 and set(place["workers"]) <= {"w1", "w2"}
+    assert sum(place["workers"].values()) == runs and set(place["workers"]) <= {"w1", "w2"}
     assert place["retried"] == []
-    assert "evaluate: 18/18 done" in remote.stderr  # progress as runs finish
+    assert f"evaluate: {runs}/{runs} done" in remote.stderr  # progress as runs finish
     assert "ran on " in remote.stderr
     md = (tmp_path / "r" / "evaluate.md").read_text()
     assert "Where the runs ran" in md and ("| w1 |" in md or "| w2 |" in md)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from tests.samples import hall
+from tools.evaluate import MODES, PARTICIPANTS
 from tools.sweep import main, pareto
 
 
@@ -57,13 +58,16 @@ def test_a_small_sweep_runs_every_point_and_draws_the_trade_off(
     points = result["points"]
     assert [p["values"] for p in points] == [{"legs.k_f": 0.12}, {"legs.k_f": 0.3}]
     assert [p["baseline"] for p in points] == [True, False]  # 0.12 is the profile's own
-    assert result["runs_total"] == 2 * 18
+    assert result["runs_total"] == 2 * len(PARTICIPANTS) * len(MODES)
     # the unassisted runs do not see the field; the assisted ones feel its steepness
     assert points[0]["modes"]["none"] == points[1]["modes"]["none"]
     assert points[0]["modes"]["dlaff3d"]["override"] != points[1]["modes"]["dlaff3d"]["override"]
     for m, front in result["pareto"].items():
         assert front and set(front) <= {0, 1}, m
-    assert "sweep: 36/36 done" in err and "Pareto front, dlaff3d" in err
+    assert (
+        f"sweep: {result['runs_total']}/{result['runs_total']} done" in err
+        and "Pareto front, dlaff3d" in err
+    )
     png = (report / "pareto.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert "legs.k_f" in (report / "sweep.md").read_text()
