@@ -22,6 +22,7 @@ Pure: no I/O, no clock, no bus.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -31,7 +32,7 @@ import cv2
 import numpy as np
 
 from shared.config import ChairProfile, ConfigError, DriveProfile, require
-from shared.geometry import points_in_polygon, points_to_polygon_edges, polygon_area
+from shared.geometry import is_convex, points_in_polygon, polygon_area, triangulate
 from shared.types import WheelDemand
 
 _SQRT2 = math.sqrt(2.0)
@@ -54,6 +55,7 @@ class PredictParams:
     cell: float = 0.025  # m, obstacle distance grid (for points beyond `near`)
     spacing: float = 0.025  # m between the footprint's boundary samples
     poses: int = 16  # checked poses per trajectory
+    search_poses: int = 10  # the same for the search's candidates (wider gaps, eq P7)
     scales: int = 4  # steps of each wheel's scale in the search: 0, 1/n, ..., 1
     turn_weight: float = 2.0  # cost of a turn-rate change against a speed change (eq P9)
     look_ahead: float = 1.0  # m of f1's path a command must not lead into a block (eq P10)
@@ -78,7 +80,8 @@ class PredictParams:
         ):
             v = getattr(self, key)
             require(v > 0.0, key, f"must be > 0, got {v}")
-        require(self.poses >= 2, "poses", f"must be >= 2, got {self.poses}")
+        for key in ("poses", "search_poses"):
+            require(getattr(self, key) >= 2, key, f"must be >= 2, got {getattr(self, key)}")
         require(self.scales >= 1, "scales", f"must be >= 1, got {self.scales}")
 
     @property
@@ -112,6 +115,8 @@ class _Outline:
     groups: np.ndarray  # (G, GROUP, 2) the samples in runs along the outline (last padded)
     centres: np.ndarray  # (G, 2) each group's centre
     spread: np.ndarray  # (G,) largest distance from a group's centre to its samples
+    planes: np.ndarray  # (E, 3) outward unit normal (nx, ny) and offset c of each edge
+    pieces: np.ndarray  # (K,) where each convex piece's edges start in `planes`
 
 
 def _boundary(polygons: Sequence[np.ndarray], spacing: float) -> np.ndarray:
@@ -149,10 +154,30 @@ def _outlines(footprints: tuple, spacing: float) -> tuple[_Outline, ...]:
         groups = padded.reshape(n_groups, GROUP, 2)
         centres = groups.mean(axis=1)
         spread = np.linalg.norm(groups - centres[:, None, :], axis=2).max(axis=1)
-        for a in (samples, groups, centres, spread):
+        planes, pieces = _planes(arrays)
+        for a in (samples, groups, centres, spread, planes, pieces):
             a.setflags(write=False)
-        result.append(_Outline(name, arrays, samples, radius, groups, centres, spread))
+        result.append(
+            _Outline(name, arrays, samples, radius, groups, centres, spread, planes, pieces)
+        )
     return tuple(result)
+
+
+def _planes(polygons: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The footprint as convex pieces (a polygon that is not convex, by triangles), each
+    as the half-planes n . p <= c of its edges."""
+    rows, starts = [], []
+    for poly in polygons:
+        for piece in [poly] if is_convex(poly) else triangulate(poly):
+            piece = np.asarray(piece, dtype=np.float64)
+            if polygon_area(piece) < 0.0:
+                piece = piece[::-1]
+            starts.append(len(rows))
+            for a, b in zip(piece, np.roll(piece, -1, axis=0), strict=True):
+                d = b - a
+                n = np.array([d[1], -d[0]]) / max(float(np.linalg.norm(d)), 1e-12)
+                rows.append((n[0], n[1], float(n @ a)))
+    return np.array(rows, dtype=np.float64).reshape(-1, 3), np.array(starts, dtype=np.intp)
 
 
 def outlines(chair: ChairProfile, spacing: float) -> tuple[_Outline, ...]:
@@ -302,7 +327,7 @@ def _split(points: np.ndarray, outline: _Outline, near_by: float) -> _Points:
     box = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
     if not len(box):
         return _Points(points, points[:0], np.zeros(0))
-    d = footprint_distance(points[box], outline.polygons)
+    d = footprint_distance(points[box], outline)
     near = d < near_by
     far = np.ones(len(points), dtype=bool)
     far[box[near]] = False  # inside (d == 0) goes with the near ones, then out
@@ -443,31 +468,34 @@ class _Field:
         out[..., self.layers_in] = per_layer
         return out
 
-    def judge(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    def judge(
+        self, rows: np.ndarray, ahead: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """For target rows: admissible (eqs P8, P11), its stopping trajectory's clearance,
-        not blocked ahead (eq P10), and the first layer that refused row 0 (-1: none)."""
+        not blocked ahead (eq P10; all False when `ahead` is off), and the first layer
+        that refused row 0 (-1: none). Near points are checked exactly on the stops; the
+        look ahead, which guards progress and not contact, sees them on no grid."""
         p, n = self.p, len(rows)
-        both = np.concatenate([rows, rows + self.n])
-        c = self.clearance(both)  # (2n, P, L)
-        cs, ca = c[:n], c[n:]
+        c = self.clearance(np.concatenate([rows, rows + self.n]) if ahead else rows)
+        cs = c[:n]  # (n, P, L)
         between = 0.5 * (cs[:, :-1] + cs[:, 1:] - self.delta[rows])  # eq P7
         stop_clear = np.minimum(cs.min(axis=1), between.min(axis=1))  # (n, L)
         stop_ok = stop_clear >= p.margin  # eq P8, per layer
-        ahead_ok = ca.min(axis=1) >= p.margin  # eq P10: the poses alone
         for li, pts in self.near:  # eq P11
-            ol = self.outlines[li]
-            e = self._near_distances(both, pts.near, ol)  # (2n, P, K)
+            e = self._near_distances(rows, pts.near, self.outlines[li])  # (n, P, K)
             need = np.minimum(pts.near_now, p.margin) - NEAR_EPS
             kept = (e[:, 1:, :] >= need).all(axis=(1, 2))
-            es = e[:n]
             step = self.delta[rows][..., li][..., None]
-            apart = (0.5 * (es[:, :-1, :] + es[:, 1:, :] - step) > 0.0).all(axis=(1, 2))
-            stop_ok[:, li] &= kept[:n] & apart
-            ahead_ok[:, li] &= kept[n:]
-            stop_clear[:, li] = np.minimum(stop_clear[:, li], es[:, 1:, :].min(axis=(1, 2)))
+            apart = (e[:, :-1, :] + e[:, 1:, :] > step).all(axis=(1, 2))
+            stop_ok[:, li] &= kept & apart
+            stop_clear[:, li] = np.minimum(stop_clear[:, li], e[:, 1:, :].min(axis=(1, 2)))
         ok = stop_ok.all(axis=1)
         first = int(np.argmin(stop_ok[0])) if rows[0] == 0 and not ok[0] else -1
-        return ok, stop_clear.min(axis=1), ok & ahead_ok.all(axis=1), first
+        if ahead:
+            leads = ok & (c[n:].min(axis=1) >= p.margin).all(axis=1)  # eq P10: poses alone
+        else:
+            leads = np.zeros(n, dtype=bool)
+        return ok, stop_clear.min(axis=1), leads, first
 
     def _near_distances(self, rows: np.ndarray, near: np.ndarray, ol: _Outline) -> np.ndarray:
         """Exact distance (len(rows), P, K) from the footprint at every pose to each near
@@ -476,7 +504,7 @@ class _Field:
         dx = near[:, 0] - self.traj.x[rows][..., None]
         dy = near[:, 1] - self.traj.y[rows][..., None]
         body = np.stack([cos * dx + sin * dy, cos * dy - sin * dx], axis=-1)
-        return footprint_distance(body, ol.polygons)
+        return footprint_distance(body, ol)
 
 
 def _field(
@@ -496,8 +524,9 @@ def _field(
         holds = np.array([p.reaction_time, float(hold[0])])
         traj = stopping_trajectories(start, both, drive, p, hold=holds)
         return _Field(layers, traj, n, p)
-    stop = stopping_trajectories(start, targets, drive, p)
-    ahead = stopping_trajectories(start, targets, drive, p, hold=hold, dt=p.look_dt)
+    coarse = dataclasses.replace(p, poses=p.search_poses)  # eq P7's gaps keep it safe
+    stop = stopping_trajectories(start, targets, drive, coarse)
+    ahead = stopping_trajectories(start, targets, drive, coarse, hold=hold, dt=p.look_dt)
     return _Field(layers, Trajectories.concat(stop, ahead), n, p)
 
 
@@ -545,17 +574,15 @@ def _look_hold(targets: np.ndarray, drive: DriveProfile, p: PredictParams) -> np
     return np.clip(hold, p.reaction_time, cap)
 
 
-def footprint_distance(points: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:
-    """Exact distance from each point (..., 2) to a footprint (the union of polygons),
-    0 inside it."""
-    shape = points.shape[:-1]
-    flat = points.reshape(-1, 2)
-    d = np.full(len(flat), np.inf)
-    for poly in polygons:
-        dp = points_to_polygon_edges(flat, poly)
-        dp[points_in_polygon(flat, poly)] = 0.0
-        np.minimum(d, dp, out=d)
-    return d.reshape(shape)
+def footprint_distance(points: np.ndarray, outline: _Outline) -> np.ndarray:
+    """Distance from each point (..., 2) to the footprint, 0 inside it: per convex piece
+    the largest of its half-planes' signed distances (the distance itself where an edge
+    is nearest, less near a corner: never more than the Euclidean distance), the least
+    over the pieces."""
+    pl = outline.planes
+    signed = points[..., 0, None] * pl[:, 0] + points[..., 1, None] * pl[:, 1] - pl[:, 2]
+    per_piece = np.maximum.reduceat(signed, outline.pieces, axis=-1)
+    return np.maximum(per_piece.min(axis=-1), 0.0)
 
 
 def predict(
@@ -621,10 +648,10 @@ def predict(
     }
     seen: dict[int, tuple[bool, float, bool]] = {}
 
-    def judge(batch: list[int]) -> None:
+    def judge(batch: list[int], ahead: bool = True) -> None:
         todo = [r for r in batch if r not in seen]
         if todo:
-            okb, clb, aheadb, _ = stage.judge(np.array(todo))
+            okb, clb, aheadb, _ = stage.judge(np.array(todo), ahead)
             for r, o, c, a in zip(todo, okb.tolist(), clb.tolist(), aheadb.tolist(), strict=True):
                 seen[r] = (o, c, a)
 
@@ -649,7 +676,7 @@ def predict(
     if best < 0 and demand_ok:  # nothing leads round (a wall): brake late, not early
         return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", True, 1 + len(seen))
     if best < 0:
-        judge(order)
+        judge(order, ahead=False)
         ok_rows = [r for r in order if seen[r][0]]
         # the cheapest admissible; if nothing is, the command with the most room
         best = ok_rows[0] if ok_rows else max(order, key=lambda r: (seen[r][1], -cost[r]))
