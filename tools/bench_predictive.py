@@ -105,8 +105,9 @@ def bench_memory(chair: ChairProfile, frames: int = 200) -> dict:
     names = [lp.name for lp in chair.layers]
     vis = static_visibility(chair, layers.angle_min, layers.angle_increment, layers.bins)
     mem = ObstacleMemory(names, MemoryParams(cap=POINTS))
-    # all of it within the memory's radius of the chair, so that it stays at its cap
-    for name, pts in remembered_scene(chair, extent=3.4).items():
+    # more than the cap, all of it within the memory's radius of the chair as it drives
+    # to and fro over 1 m, so that the store stays full and the cap acts every frame
+    for name, pts in remembered_scene(chair, total=3 * POINTS, extent=3.0).items():
         mem.add(name, pts, 0)
     period_ns = int(1e9 / chair.depth.rate_hz)
     seen = observation_from_layers(layers, vis, names)
@@ -115,7 +116,7 @@ def bench_memory(chair: ChairProfile, frames: int = 200) -> dict:
     def update() -> None:
         k[0] += 1
         obs = dataclasses.replace(seen, stamp_ns=k[0] * period_ns)
-        mem.update(Pose2D(0.02 * k[0], 0.0, 0.0), obs)
+        mem.update(Pose2D(0.02 * (k[0] % 50), 0.0, 0.0), obs)
 
     ms = _time(update, frames)
     return {
