@@ -23,51 +23,42 @@ def _publish_joystick(stack: Stack, demand: JoystickDemand, seq: int) -> None:
     stack.client().put(stack.key("joystick"), payload, attachment=env.pack())
 
 
-def test_a_joystick_message_crosses_router_and_arbiter(stack: Stack) -> None:
+def _commands_for_a_joystick(stack: Stack, *arbiter_args: str, samples: int = 10) -> list:
+    """Router and arbiter up; `samples` joystick samples (speed 0.5) in; the commands that
+    came out up to and including the first that carries the demand."""
     stack.start("router")
-    stack.start("arbiter", "--set", "mode=none")
+    stack.start("arbiter", *arbiter_args)
     stack.wait_alive("router", "arbiter")
     got: queue.Queue = queue.Queue()
     sub = stack.client().declare_subscriber(
         stack.key("arbiter/command"), lambda s: got.put(s.payload.to_bytes())
     )
     time.sleep(0.3)
-    for seq in range(1, 11):
+    for seq in range(1, samples + 1):
         _publish_joystick(stack, JoystickDemand(speed=0.5, turn=0.0, source="test"), seq)
         time.sleep(0.02)
+    cmds: list = []
     deadline = time.monotonic() + 3
-    moving = None
-    while time.monotonic() < deadline:
-        cmd = messages.decode("arbiter/command", got.get(timeout=3))
-        if cmd.left > 0:
-            moving = cmd
-            break
+    while time.monotonic() < deadline and not any(c.demand_left > 0 for c in cmds):
+        cmds.append(messages.decode("arbiter/command", got.get(timeout=3)))
     sub.undeclare()
-    assert moving is not None, "no command with the joystick's demand came back"
+    return cmds
+
+
+def test_a_joystick_message_crosses_router_and_arbiter(stack: Stack) -> None:
+    cmds = _commands_for_a_joystick(stack, "--set", "mode=none")
+    moving = [c for c in cmds if c.left > 0]
+    assert moving, "no command with the joystick's demand came back"
     # mode none: v = 0.5 * max_speed 1.2 = 0.6 m/s on both wheels (eqs 3-4 with w = 0)
-    assert abs(moving.left - 0.6) < 1e-5 and abs(moving.right - 0.6) < 1e-5
-    assert moving.mode == "none"
+    assert abs(moving[0].left - 0.6) < 1e-5 and abs(moving[0].right - 0.6) < 1e-5
+    assert moving[0].mode == "none"
 
 
 def test_the_predictive_mode_runs_in_the_arbiter_service_and_stops_without_perception(
     stack: Stack,
 ) -> None:
-    stack.start("router")
-    stack.start("arbiter", "--set", "mode=predictive", "--set", "reaction_time=0.2")
-    stack.wait_alive("router", "arbiter")
-    got: queue.Queue = queue.Queue()
-    sub = stack.client().declare_subscriber(
-        stack.key("arbiter/command"), lambda s: got.put(s.payload.to_bytes())
-    )
-    time.sleep(0.3)
-    for seq in range(1, 6):
-        _publish_joystick(stack, JoystickDemand(speed=0.5, turn=0.0, source="test"), seq)
-        time.sleep(0.02)
-    cmds = []
-    deadline = time.monotonic() + 3
-    while time.monotonic() < deadline and not any(c.demand_left > 0 for c in cmds):
-        cmds.append(messages.decode("arbiter/command", got.get(timeout=3)))
-    sub.undeclare()
+    args = ("--set", "mode=predictive", "--set", "reaction_time=0.2")
+    cmds = _commands_for_a_joystick(stack, *args, samples=5)
     asked = [c for c in cmds if c.demand_left > 0]
     assert asked, "no command for the joystick's demand"
     # an assisted mode without perception commands zero, and says why
