@@ -55,7 +55,7 @@ class PredictParams:
     cell: float = 0.025  # m, obstacle distance grid (for points beyond `near`)
     spacing: float = 0.025  # m between the footprint's boundary samples
     poses: int = 16  # checked poses per trajectory
-    search_poses: int = 10  # the same for the search's candidates (wider gaps, eq P7)
+    search_poses: int = 16  # the same for the search's candidates (fewer: wider gaps, eq P7)
     scales: int = 4  # steps of each wheel's scale in the search: 0, 1/n, ..., 1
     turn_weight: float = 2.0  # cost of a turn-rate change against a speed change (eq P9)
     look_ahead: float = 1.0  # m of f1's path a command must not lead into a block (eq P10)
