@@ -73,10 +73,11 @@ def neutral_on_silence(
     return last, None
 
 
-def open_source(spec: str) -> JoystickSource:
-    """A source from a DRIVER spec: serial:<port>, js:<path>, joystick, keyboard."""
+def open_source(spec: str, logger: logging.Logger | None = None) -> JoystickSource:
+    """A source from a DRIVER spec: serial:<port>, js:<path>, joystick, keyboard.
+    `logger`: the owner's, for the serial link's lines (default forcefield.joystick)."""
     if spec.startswith("serial:") and len(spec) > len("serial:"):
-        return SerialJoystick(spec[len("serial:") :])
+        return SerialJoystick(spec[len("serial:") :], logger=logger)
     if spec.startswith("js:") and len(spec) > len("js:"):
         return LinuxJoystick(spec[len("js:") :])
     if spec == "joystick":
@@ -105,13 +106,19 @@ class SerialJoystick(SerialBridge):
         reopen_interval: float = REOPEN_INTERVAL_S,
         write_timeout: float = 0.02,
         clock: Callable[[], float] = time.monotonic,
+        logger: logging.Logger | None = None,
     ) -> None:
         self._queue: collections.deque[JoystickDemand] = collections.deque(maxlen=64)
         self.other_frames: collections.deque[Frame] = collections.deque(maxlen=256)
         self._rx_seq: int | None = None
         self._js = {"samples": 0, "lost": 0, "reordered": 0, "dropped": 0}
         super().__init__(
-            port, baud, reopen_interval=reopen_interval, write_timeout=write_timeout, clock=clock
+            port,
+            baud,
+            reopen_interval=reopen_interval,
+            write_timeout=write_timeout,
+            clock=clock,
+            logger=logger or log,
         )
 
     @property

@@ -47,7 +47,7 @@ import numpy as np
 import serial
 
 from shared.config import ConfigError, LidarProfile
-from shared.serial_link import device_identity
+from shared.serial_link import DeviceGuard, device_identity, open_port
 
 log = logging.getLogger("forcefield.rplidar")
 
@@ -703,6 +703,7 @@ class RplidarDriver:
         self._wall_ns = wall_ns
         self._ser: serial.Serial | None = None
         self._ident: tuple[int, int, int] | None = None
+        self.guard = DeviceGuard(dev.port)
         self._reopen = _Timer(dev.reopen_interval, dev.reopen_max)
         self._next_check = 0.0
         self._last_rev = 0.0
@@ -789,14 +790,13 @@ class RplidarDriver:
     def _connect(self, now: float) -> bool:
         if now < self._reopen.next_at:
             return False
-        try:
-            ser = serial.Serial(
-                self.dev.port, self.dev.baud, timeout=0, write_timeout=0.1, exclusive=True
-            )
+        try:  # a path reused by another device is never opened nor written to
+            ser = open_port(self.guard, self.dev.baud, timeout=0, write_timeout=0.1)
             self._ident = device_identity(os.fstat(ser.fileno()))
         except (OSError, serial.SerialException, ValueError) as exc:
             self.status.counters["open_failures"] += 1
             delay = self._reopen.fail(now)
+            self._set_state("disconnected", f"cannot open: {exc}")
             self._log_outage(f"cannot open ({exc}); retrying in {delay:.1f} s")
             return False
         self._ser = ser
