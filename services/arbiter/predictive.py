@@ -1,0 +1,721 @@
+"""The predictive arbiter core: each layer's footprint swept over the stopping horizon.
+
+For a wheel demand (v_ml, v_mr) it predicts the stopping trajectory: the wheels ramp
+from their measured speeds toward the demand (at `accel` speeding up, `decel` slowing,
+as the motor driver does) for `reaction_time`, then ramp to zero at `decel`, through
+the motors' first-order lag; the pose follows eqs 1-4. Along it, every layer's
+footprint polygons (the chair profile's, not the ellipses) are checked against that
+layer's obstacle points (current, remembered, and drop edges at legs level), in the
+body frame of now. The demand is admissible when its stopping trajectory keeps
+`margin`; it passes unchanged when it is admissible and its path ahead (held for
+`look_ahead` metres of travel) is not blocked, so open space costs no time.
+Otherwise each wheel demand is scaled by a factor in [0, 1] (never raised, never
+reversed), as DLAFF damps, and the admissible pair of scales closest to the demand
+(a dynamic window over the reachable commands, weighted to keep the driver's
+direction) that leads round the block wins: unequal scales deflect the chair round an
+obstacle instead of stopping it for good in front of it. When nothing leads round
+(a wall), the admissible demand passes and the chair brakes as late as it safely
+can. docs/assist.md has the equations (P1-P10).
+
+Pure: no I/O, no clock, no bus.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from shared.config import ChairProfile, ConfigError, DriveProfile, require
+from shared.geometry import is_convex, points_in_polygon, polygon_area, triangulate
+from shared.types import WheelDemand
+
+_SQRT2 = math.sqrt(2.0)
+_CHAMFER = 0.98  # cv2's 5x5 chamfer distance (1, 1.4, 2.1969) is within 2% of Euclidean
+_GRID_MAX = 12.0  # m: no grid side is longer (the points are pruned to the reach first)
+GROUP = 8  # boundary samples per group: a group far from every point is skipped whole
+DENSE = 0.3  # when more of the groups than this are near points, check every sample
+BATCH = 8  # search candidates evaluated at once, cheapest first
+WAYS_ROUND = 8  # the cheapest moving candidates tried as a way round a block
+KEEP_MOVING = 0.3  # a way round a block keeps at least this much of the demand's motion
+REF_RADIUS = 0.5  # m: a turn of w moves the footprint about w * this (motion measure)
+
+
+@dataclass(frozen=True)
+class PredictParams:
+    """Tuning of the prediction (docs/assist.md explains each term)."""
+
+    reaction_time: float = 0.15  # s the demand holds before a stop can begin
+    margin: float = 0.02  # m, guaranteed clearance of the stopping trajectory (in the model)
+    cell: float = 0.025  # m, obstacle distance grid (for points beyond `near`)
+    spacing: float = 0.025  # m between the footprint's boundary samples
+    poses: int = 16  # checked poses per trajectory
+    search_poses: int = 16  # the same for the search's candidates (fewer: wider gaps, eq P7)
+    scales: int = 4  # steps of each wheel's scale in the search: 0, 1/n, ..., 1
+    turn_weight: float = 2.0  # cost of a turn-rate change against a speed change (eq P9)
+    look_ahead: float = 1.0  # m of f1's path a command must not lead into a block (eq P10)
+    look_turn: float = 0.8  # rad of turn on the spot, the same
+    look_time: float = 2.0  # s, the longest a command is held to look ahead
+    dt: float = 0.02  # s, the dynamics' integration step
+    look_dt: float = 0.05  # s, the same for the look ahead
+
+    def validate(self) -> None:
+        for key in ("reaction_time", "margin"):
+            v = getattr(self, key)
+            require(v >= 0.0, key, f"must be >= 0, got {v}")
+        for key in (
+            "cell",
+            "spacing",
+            "dt",
+            "look_dt",
+            "turn_weight",
+            "look_ahead",
+            "look_turn",
+            "look_time",
+        ):
+            v = getattr(self, key)
+            require(v > 0.0, key, f"must be > 0, got {v}")
+        for key in ("poses", "search_poses"):
+            require(getattr(self, key) >= 2, key, f"must be >= 2, got {getattr(self, key)}")
+        require(self.scales >= 1, "scales", f"must be >= 1, got {self.scales}")
+
+    @property
+    def loss(self) -> float:
+        """What the grid and the boundary samples can hide of the true clearance (eq P6)."""
+        return self.cell * _SQRT2 + self.spacing / 2.0
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the prediction chose, and why."""
+
+    wheels: WheelDemand  # the command for the motors
+    scale: tuple[float, float]  # (left, right) factors applied to the wheel demands
+    admissible: bool  # the demand passed unchanged (then wheels == demand)
+    clearance: float  # m, lower bound along the chosen stopping trajectory (inf: nothing near)
+    layer: str  # the layer whose points stopped the demand ("" when it kept its margin)
+    blocked: bool  # the demand's path ahead was blocked (eq P10)
+    candidates: int  # stopping trajectories evaluated
+
+
+# --- the chair's outline, sampled ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Outline:
+    name: str
+    polygons: tuple[np.ndarray, ...]
+    samples: np.ndarray  # (S, 2) points on the boundary of the union of the polygons
+    radius: float  # largest distance of a sample from f1
+    groups: np.ndarray  # (G, GROUP, 2) the samples in runs along the outline (last padded)
+    centres: np.ndarray  # (G, 2) each group's centre
+    spread: np.ndarray  # (G,) largest distance from a group's centre to its samples
+    planes: np.ndarray  # (E, 3) outward unit normal (nx, ny) and offset c of each edge
+    pieces: np.ndarray  # (K,) where each convex piece's edges start in `planes`
+
+
+def _boundary(polygons: Sequence[np.ndarray], spacing: float) -> np.ndarray:
+    """Points every `spacing` (or closer) along the outline of the union of `polygons`:
+    each polygon's edges, less what lies inside another polygon of the same layer."""
+    out = []
+    for i, poly in enumerate(polygons):
+        ccw = polygon_area(poly) > 0.0
+        for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+            n = max(1, math.ceil(float(np.linalg.norm(b - a)) / spacing))
+            t = np.arange(n) / n
+            pts = a + t[:, None] * (b - a)
+            d = b - a
+            normal = np.array([d[1], -d[0]]) / max(float(np.linalg.norm(d)), 1e-12)
+            probe = pts + (normal if ccw else -normal) * 1e-3  # just outside this polygon
+            keep = np.ones(len(pts), dtype=bool)
+            for j, other in enumerate(polygons):
+                if j != i:
+                    keep &= ~points_in_polygon(probe, other)
+            out.append(pts[keep])
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+@lru_cache(maxsize=16)
+def _outlines(footprints: tuple, spacing: float) -> tuple[_Outline, ...]:
+    result = []
+    for name, polys in footprints:
+        arrays = tuple(np.asarray(p, dtype=np.float64) for p in polys)
+        samples = _boundary(arrays, spacing)
+        radius = float(np.hypot(samples[:, 0], samples[:, 1]).max()) if len(samples) else 0.0
+        n_groups = max(1, math.ceil(len(samples) / GROUP))
+        padded = np.concatenate(
+            [samples, np.repeat(samples[-1:], n_groups * GROUP - len(samples), 0)]
+        )
+        groups = padded.reshape(n_groups, GROUP, 2)
+        centres = groups.mean(axis=1)
+        spread = np.linalg.norm(groups - centres[:, None, :], axis=2).max(axis=1)
+        planes, pieces = _planes(arrays)
+        for a in (samples, groups, centres, spread, planes, pieces):
+            a.setflags(write=False)
+        result.append(
+            _Outline(name, arrays, samples, radius, groups, centres, spread, planes, pieces)
+        )
+    return tuple(result)
+
+
+def _planes(polygons: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The footprint as convex pieces (a polygon that is not convex, by triangles), each
+    as the half-planes n . p <= c of its edges."""
+    rows, starts = [], []
+    for poly in polygons:
+        for piece in [poly] if is_convex(poly) else triangulate(poly):
+            piece = np.asarray(piece, dtype=np.float64)
+            if polygon_area(piece) < 0.0:
+                piece = piece[::-1]
+            starts.append(len(rows))
+            for a, b in zip(piece, np.roll(piece, -1, axis=0), strict=True):
+                d = b - a
+                n = np.array([d[1], -d[0]]) / max(float(np.linalg.norm(d)), 1e-12)
+                rows.append((n[0], n[1], float(n @ a)))
+    return np.array(rows, dtype=np.float64).reshape(-1, 3), np.array(starts, dtype=np.intp)
+
+
+def outlines(chair: ChairProfile, spacing: float) -> tuple[_Outline, ...]:
+    """Each layer's outline samples (cached per chair and spacing)."""
+    return _outlines(tuple((lp.name, lp.footprint) for lp in chair.layers if lp.footprint), spacing)
+
+
+# --- stopping trajectories -------------------------------------------------------------
+
+
+def _toward(
+    s0: np.ndarray, g: np.ndarray, tau: np.ndarray, accel: float, decel: float
+) -> np.ndarray:
+    """Wheel speed after `tau` s ramping from s0 toward g: `accel` while the speed grows,
+    `decel` while it falls; a reversal first falls to zero at `decel` (the motor core's
+    `ramp`, in closed form over arrays)."""
+    opposite = s0 * g < 0.0
+    t0 = np.where(opposite, np.abs(s0) / decel, 0.0)
+    falling = s0 - np.sign(s0) * np.minimum(decel * tau, np.abs(s0))
+    rising = np.sign(g) * np.minimum(accel * np.maximum(tau - t0, 0.0), np.abs(g))
+    d = g - s0
+    rate = np.where(np.abs(g) >= np.abs(s0), accel, decel)
+    same = s0 + np.sign(d) * np.minimum(rate * tau, np.abs(d))
+    return np.where(opposite, np.where(tau < t0, falling, rising), same)
+
+
+def _lag(u: np.ndarray, y0: np.ndarray, alpha: float) -> np.ndarray:
+    """The first-order lag over the last axis: y_0 = y0, y_j = (1 - alpha) y_(j-1) +
+    alpha u_j, in closed form, y_(b+k) = beta^k (y_b + alpha sum_(i<=k) beta^-i u_(b+i)),
+    in chunks short enough that beta^-k stays well inside float64."""
+    beta = 1.0 - alpha
+    n = u.shape[-1]
+    chunk = max(1, int(300.0 / max(-math.log(beta), 1e-12))) if beta > 0.0 else 1
+    out = np.empty(np.broadcast_shapes(u.shape, y0.shape))
+    base = np.broadcast_to(y0[..., 0], out.shape[:-1])
+    out[..., 0] = base
+    j = 1
+    while j < n:
+        m = min(chunk, n - j)
+        k = np.arange(1, m + 1)
+        grow = beta ** (-k.astype(np.float64)) if beta > 0.0 else np.zeros(m)
+        acc = np.cumsum(alpha * u[..., j : j + m] * grow, axis=-1)
+        out[..., j : j + m] = (base[..., None] + acc) * beta**k if beta > 0.0 else u[..., j : j + m]
+        base = out[..., j + m - 1]
+        j += m
+    return out
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """C stopping trajectories sampled at P poses each, in the body frame of now."""
+
+    x: np.ndarray  # (C, P)
+    y: np.ndarray
+    yaw: np.ndarray
+    path: np.ndarray  # (C, P) cumulative path length of f1 (m)
+    turn: np.ndarray  # (C, P) cumulative |rotation| (rad)
+
+    def take(self, rows: np.ndarray) -> Trajectories:
+        return Trajectories(*(a[rows] for a in (self.x, self.y, self.yaw, self.path, self.turn)))
+
+    @classmethod
+    def concat(cls, *parts: Trajectories) -> Trajectories:
+        fields = ("x", "y", "yaw", "path", "turn")
+        return cls(*(np.concatenate([getattr(t, f) for t in parts]) for f in fields))
+
+
+def stopping_trajectories(
+    start: tuple[float, float],
+    targets: np.ndarray,
+    drive: DriveProfile,
+    params: PredictParams,
+    hold: np.ndarray | float | None = None,
+    dt: float | None = None,
+) -> Trajectories:
+    """Eqs P1-P4: the wheels ramp from `start` (left, right, m/s) toward each target
+    (C, 2) for `hold` s (default `reaction_time`; one for all or one per target), then
+    to zero at `decel`, through the motor lag; poses from eqs 1-4, `poses` of them
+    evenly spread over how far each trajectory moves until it stops."""
+    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    s0 = np.asarray(start, dtype=np.float64).reshape(1, 2, 1)
+    g = targets[:, :, None]
+    dt = params.dt if dt is None else dt
+    held = params.reaction_time if hold is None else hold
+    tr = np.broadcast_to(np.asarray(held, dtype=np.float64), (len(targets),))[:, None, None]
+    s1 = _toward(s0, g, tr, drive.accel, drive.decel)  # (C, 2, 1) at the end of the hold
+    lag = drive.motor_lag
+    settle = 4.0 * lag
+    t_stop = tr[:, 0, 0] + np.abs(s1).max(axis=(1, 2)) / drive.decel + settle  # (C,)
+    n = int(math.ceil(float(t_stop.max()) / dt)) + 1
+    t = np.arange(n) * dt
+    u = np.where(
+        t <= tr,
+        _toward(s0, g, t, drive.accel, drive.decel),
+        _toward(s1, 0.0, t - tr, drive.accel, drive.decel),
+    )  # (C, 2, n)
+    wheels = _lag(u, s0, 1.0 - math.exp(-dt / lag)) if lag > 0.0 else u
+    v = 0.5 * (wheels[:, 0] + wheels[:, 1])  # eq 1
+    w = (wheels[:, 1] - wheels[:, 0]) / drive.track  # eqs 3-4 solved for w
+    yaw = np.zeros_like(v)
+    np.cumsum(w[:, :-1] * dt, axis=1, out=yaw[:, 1:])
+    mid = yaw[:, :-1] + 0.5 * w[:, :-1] * dt
+    x = np.zeros_like(v)
+    y = np.zeros_like(v)
+    np.cumsum(v[:, :-1] * np.cos(mid) * dt, axis=1, out=x[:, 1:])
+    np.cumsum(v[:, :-1] * np.sin(mid) * dt, axis=1, out=y[:, 1:])
+    path = np.zeros_like(v)
+    turn = np.zeros_like(v)
+    np.cumsum(np.abs(v[:, :-1]) * dt, axis=1, out=path[:, 1:])
+    np.cumsum(np.abs(w[:, :-1]) * dt, axis=1, out=turn[:, 1:])
+    # the poses evenly spaced in how far the footprint moves (f1's path plus its turn at
+    # REF_RADIUS), interpolated between the integration steps: eq P7's gaps even out
+    moved = path + turn * REF_RADIUS  # (C, n), non-decreasing
+    total = moved[:, -1]
+    span = float(total.max()) + 1.0
+    offsets = np.arange(len(targets))[:, None] * span
+    flat = (moved + offsets).ravel()
+    want = np.linspace(0.0, 1.0, params.poses)[None, :] * total[:, None] + offsets
+    j = np.clip(np.searchsorted(flat, want.ravel(), side="left"), 1, flat.size - 1)
+    lo, hi = flat[j - 1], flat[j]
+    f = np.clip((want.ravel() - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
+    every = np.stack([x, y, yaw, path, turn]).reshape(5, -1)
+    at = (every[:, j - 1] + f * (every[:, j] - every[:, j - 1])).reshape(5, *want.shape)
+    at[:, :, 0] = 0.0  # pose 0 is the start, exactly
+    return Trajectories(*at)
+
+
+# --- clearance -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Points:
+    """A layer's obstacle points split for the checks: `far` on the distance grid, `near`
+    (within `near_by` of the footprint now) exactly, with their distance now."""
+
+    far: np.ndarray
+    near: np.ndarray
+    near_now: np.ndarray
+
+
+def _split(points: np.ndarray, outline: _Outline, near_by: float) -> _Points:
+    """Drop the points inside the chair's own outline now (the chair stands there: its
+    own returns, a remembered point that odometry error moved under it), and set apart
+    those within `near_by` of it."""
+    lo = outline.samples.min(axis=0) - near_by
+    hi = outline.samples.max(axis=0) + near_by
+    box = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+    if not len(box):
+        return _Points(points, points[:0], np.zeros(0))
+    d = footprint_distance(points[box], outline)
+    near = d < near_by
+    far = np.ones(len(points), dtype=bool)
+    far[box[near]] = False  # inside (d == 0) goes with the near ones, then out
+    keep = near & (d > 0.0)
+    return _Points(points[far], points[box[keep]], d[keep])
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """The distance transform of a layer's points over the region the chair may sweep."""
+
+    x0: float
+    y0: float
+    nx: int
+    ny: int
+    inv: float  # 1 / cell
+    dist: np.ndarray  # (ny * nx,) metres from each cell's centre to the nearest point's cell
+
+
+def distance_grid(
+    points: np.ndarray, bounds: tuple[float, float, float, float], cell: float
+) -> _Grid | None:
+    """Eq P5: rasterise the points inside `bounds` (x0, y0, x1, y1) on `cell` squares and
+    take the distance transform; None when no point lies inside."""
+    x0, y0, x1, y1 = bounds
+    if not (x1 - x0 <= _GRID_MAX and y1 - y0 <= _GRID_MAX):
+        raise ValueError(f"distance grid: bounds {bounds} wider than {_GRID_MAX} m")
+    px, py = points[:, 0], points[:, 1]
+    keep = (px >= x0) & (px < x1) & (py >= y0) & (py < y1)
+    if not keep.any():
+        return None
+    nx, ny = int(math.ceil((x1 - x0) / cell)) + 1, int(math.ceil((y1 - y0) / cell)) + 1
+    img = np.ones((ny, nx), dtype=np.uint8)
+    img[((py[keep] - y0) / cell).astype(np.intp), ((px[keep] - x0) / cell).astype(np.intp)] = 0
+    dist = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_5).ravel()
+    dist *= cell * _CHAMFER
+    return _Grid(x0, y0, nx, ny, 1.0 / cell, dist)
+
+
+NEAR_EPS = 1e-5  # m: a near point may come this much closer (rounding, not motion)
+
+
+class _Field:
+    """Every layer at once over one set of trajectories: rows 0..n-1 are stopping
+    trajectories (checked between their poses too), rows n..2n-1 their look aheads.
+
+    The layers' outline groups are stacked, and so are their distance grids (one flat
+    array, each layer's grid at its offset, built over the region its outline sweeps),
+    so that one pass of numpy checks every layer: far points through the grids (eq P6),
+    near points exactly (eq P11)."""
+
+    def __init__(
+        self,
+        layers: Sequence[tuple[_Outline, _Points]],
+        traj: Trajectories,
+        n: int,
+        p: PredictParams,
+    ) -> None:
+        self.traj, self.n, self.p = traj, n, p
+        self.names = [ol.name for ol, _ in layers]
+        self.cos, self.sin = np.cos(traj.yaw)[..., None], np.sin(traj.yaw)[..., None]
+        dpath, dturn = np.diff(traj.path, axis=1), np.diff(traj.turn, axis=1)
+        self.delta = np.stack([dpath + dturn * ol.radius for ol, _ in layers], axis=-1)
+        # beyond this from every sample a point cannot decide anything (eq P7; only the
+        # stops are checked between their poses)
+        step = self.delta[:n].max(axis=(0, 1), initial=0.0)  # (L,)
+        self.reach = p.margin + p.loss + 0.5 * step + 2.0 * p.cell
+        self.near = [(li, pts) for li, (_, pts) in enumerate(layers) if len(pts.near)]
+        self.outlines = [ol for ol, _ in layers]
+        dists, groups, centres, spread, layer_of, g_x0, g_y0, g_nx, g_off = ([] for _ in range(9))
+        offset = 0
+        for li, (ol, pts) in enumerate(layers):
+            gx, gy = ol.centres[:, 0], ol.centres[:, 1]
+            cx = traj.x[..., None] + self.cos * gx - self.sin * gy  # (R, P, G)
+            cy = traj.y[..., None] + self.sin * gx + self.cos * gy
+            pad = float(ol.spread.max()) + float(self.reach[li]) + 2.0 * p.cell
+            bounds = (cx.min() - pad, cy.min() - pad, cx.max() + pad, cy.max() + pad)
+            grid = distance_grid(pts.far, bounds, p.cell) if len(pts.far) else None
+            if grid is None:
+                continue  # nothing far: this layer's grid clearance is +inf
+            g = len(ol.centres)
+            dists.append(grid.dist)
+            groups.append(ol.groups)
+            centres.append(ol.centres)
+            spread.append(ol.spread)
+            layer_of.append(np.full(g, li))
+            for lst, v in ((g_x0, grid.x0), (g_y0, grid.y0), (g_nx, grid.nx), (g_off, offset)):
+                lst.append(np.full(g, v))
+            offset += len(grid.dist)
+        self.empty = not dists
+        if self.empty:
+            return
+        self.dist = np.concatenate(dists)
+        self.groups = np.concatenate(groups)  # (G, GROUP, 2)
+        self.spread = np.concatenate(spread)
+        self.layer_of = np.concatenate(layer_of)
+        self.g_x0, self.g_y0 = np.concatenate(g_x0), np.concatenate(g_y0)
+        self.g_nx, self.g_off = np.concatenate(g_nx).astype(np.intp), np.concatenate(g_off)
+        self.inv = 1.0 / p.cell
+        c = np.concatenate(centres)
+        self.cx = traj.x[..., None] + self.cos * c[:, 0] - self.sin * c[:, 1]  # (R, P, G)
+        self.cy = traj.y[..., None] + self.sin * c[:, 0] + self.cos * c[:, 1]
+        self.g_reach = self.reach[self.layer_of]
+        self.starts = np.flatnonzero(np.r_[True, self.layer_of[1:] != self.layer_of[:-1]])
+        self.layers_in = self.layer_of[self.starts]
+
+    def _lookup(self, x: np.ndarray, y: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The distance grid of group g's layer at (x, y) (arrays broadcast with g)."""
+        ix = ((x - self.g_x0[g]) * self.inv).astype(np.intp)
+        iy = ((y - self.g_y0[g]) * self.inv).astype(np.intp)
+        return self.dist[self.g_off[g] + iy * self.g_nx[g] + ix]
+
+    def clearance(self, rows: np.ndarray) -> np.ndarray:
+        """Eq P6 per row, pose and layer: (len(rows), P, L), +inf beyond reach."""
+        p = self.p
+        out = np.full((len(rows), self.traj.x.shape[1], len(self.names)), np.inf)
+        if self.empty:
+            return out
+        g_all = np.arange(len(self.spread))
+        # a sample's cell is at most spread + cell*sqrt(2) from its group centre's cell
+        bound = self._lookup(self.cx[rows], self.cy[rows], g_all) - (
+            self.spread + p.cell * _SQRT2 + p.loss
+        )
+        near = bound < self.g_reach
+        if not near.any():
+            return out
+        x, y = self.traj.x[rows], self.traj.y[rows]
+        cos, sin = self.cos[rows], self.sin[rows]
+        ri, pi, gi = np.nonzero(near)
+        s = self.groups[gi]  # (M, GROUP, 2)
+        c, sn = cos[ri, pi], sin[ri, pi]  # (M, 1)
+        X = x[ri, pi, None] + c * s[..., 0] - sn * s[..., 1]
+        Y = y[ri, pi, None] + sn * s[..., 0] + c * s[..., 1]
+        per_group = np.full(bound.shape, np.inf)
+        per_group[ri, pi, gi] = self._lookup(X, Y, gi[:, None]).min(axis=1) - p.loss
+        per_layer = np.minimum.reduceat(per_group, self.starts, axis=2)  # (R', P, L')
+        per_layer = np.where(per_layer >= self.g_reach[self.starts], np.inf, per_layer)
+        out[..., self.layers_in] = per_layer
+        return out
+
+    def judge(
+        self, rows: np.ndarray, ahead: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """For target rows: admissible (eqs P8, P11), its stopping trajectory's clearance,
+        not blocked ahead (eq P10; all False when `ahead` is off), and the first layer
+        that refused row 0 (-1: none). Near points are checked exactly on the stops; the
+        look ahead, which guards progress and not contact, sees them on no grid."""
+        p, n = self.p, len(rows)
+        c = self.clearance(np.concatenate([rows, rows + self.n]) if ahead else rows)
+        cs = c[:n]  # (n, P, L)
+        between = 0.5 * (cs[:, :-1] + cs[:, 1:] - self.delta[rows])  # eq P7
+        stop_clear = np.minimum(cs.min(axis=1), between.min(axis=1))  # (n, L)
+        stop_ok = stop_clear >= p.margin  # eq P8, per layer
+        for li, pts in self.near:  # eq P11
+            e = self._near_distances(rows, pts.near, self.outlines[li])  # (n, P, K)
+            need = np.minimum(pts.near_now, p.margin) - NEAR_EPS
+            kept = (e[:, 1:, :] >= need).all(axis=(1, 2))
+            step = self.delta[rows][..., li][..., None]
+            apart = (e[:, :-1, :] + e[:, 1:, :] > step).all(axis=(1, 2))
+            stop_ok[:, li] &= kept & apart
+            stop_clear[:, li] = np.minimum(stop_clear[:, li], e[:, 1:, :].min(axis=(1, 2)))
+        ok = stop_ok.all(axis=1)
+        first = int(np.argmin(stop_ok[0])) if rows[0] == 0 and not ok[0] else -1
+        if ahead:
+            leads = ok & (c[n:].min(axis=1) >= p.margin).all(axis=1)  # eq P10: poses alone
+        else:
+            leads = np.zeros(n, dtype=bool)
+        return ok, stop_clear.min(axis=1), leads, first
+
+    def _near_distances(self, rows: np.ndarray, near: np.ndarray, ol: _Outline) -> np.ndarray:
+        """Exact distance (len(rows), P, K) from the footprint at every pose to each near
+        point."""
+        cos, sin = self.cos[rows], self.sin[rows]
+        dx = near[:, 0] - self.traj.x[rows][..., None]
+        dy = near[:, 1] - self.traj.y[rows][..., None]
+        body = np.stack([cos * dx + sin * dy, cos * dy - sin * dx], axis=-1)
+        return footprint_distance(body, ol)
+
+
+def _field(
+    targets: np.ndarray,
+    start: tuple[float, float],
+    layers: Sequence[tuple[_Outline, _Points]],
+    drive: DriveProfile,
+    p: PredictParams,
+) -> _Field:
+    """The stopping trajectories and the look aheads of `targets`: for the demand alone
+    in one integration, for the search's many on a coarser step for the look aheads
+    (they guard progress, not contact)."""
+    n = len(targets)
+    hold = _look_hold(targets, drive, p)
+    if n == 1:
+        both = np.concatenate([targets, targets])
+        holds = np.array([p.reaction_time, float(hold[0])])
+        traj = stopping_trajectories(start, both, drive, p, hold=holds)
+        return _Field(layers, traj, n, p)
+    coarse = dataclasses.replace(p, poses=p.search_poses)  # eq P7's gaps keep it safe
+    stop = stopping_trajectories(start, targets, drive, coarse)
+    ahead = stopping_trajectories(start, targets, drive, coarse, hold=hold, dt=p.look_dt)
+    return _Field(layers, Trajectories.concat(stop, ahead), n, p)
+
+
+def _cost(
+    wheels: np.ndarray, demand: tuple[float, float], drive: DriveProfile, turn_weight: float
+) -> np.ndarray:
+    """Eq P9: distance to the demand in (v, w), w weighted to keep the driver's direction."""
+    vl, vr = wheels[:, 0], wheels[:, 1]
+    v, w = 0.5 * (vl + vr), (vr - vl) / drive.track
+    vd, wd = 0.5 * (demand[0] + demand[1]), (demand[1] - demand[0]) / drive.track
+    return ((v - vd) / drive.max_speed) ** 2 + turn_weight * ((w - wd) / drive.max_turn) ** 2
+
+
+def _scales(n: int, demand: tuple[float, float]) -> np.ndarray:
+    """Every pair of wheel scales on the grid 0, 1/n, ..., 1, without (1, 1) and without
+    pairs that give the same command (a wheel whose demand is zero has no scale)."""
+    return _scale_grid(n, demand[0] == 0.0, demand[1] == 0.0)
+
+
+@lru_cache(maxsize=16)
+def _scale_grid(n: int, left_zero: bool, right_zero: bool) -> np.ndarray:
+    s = np.linspace(0.0, 1.0, n + 1)
+    pairs = np.stack(np.meshgrid(s, s, indexing="ij"), axis=-1).reshape(-1, 2)
+    for i, zero in enumerate((left_zero, right_zero)):
+        if zero:
+            pairs[:, i] = 1.0
+    pairs = np.unique(pairs, axis=0)
+    out = pairs[~np.all(pairs == 1.0, axis=1)]
+    out.setflags(write=False)
+    return out
+
+
+def _look_hold(targets: np.ndarray, drive: DriveProfile, p: PredictParams) -> np.ndarray:
+    """Eq P10: how long each command is held to look ahead: until f1 has gone
+    `look_ahead` metres or turned `look_turn` radians, whichever comes first, so that
+    slowing down alone never clears a block (the path is the same at any speed). Row 0,
+    the demand, holds at most `look_time`; the search's candidates, which keep at least
+    KEEP_MOVING of its motion, that over KEEP_MOVING, so that they cover its path too."""
+    v = np.abs(0.5 * (targets[:, 0] + targets[:, 1]))
+    w = np.abs(targets[:, 1] - targets[:, 0]) / drive.track
+    with np.errstate(divide="ignore", over="ignore"):
+        hold = np.minimum(p.look_ahead / v, p.look_turn / w)
+    cap = np.full(len(targets), max(p.look_time, p.reaction_time) / KEEP_MOVING)
+    cap[0] = max(p.look_time, p.reaction_time)
+    return np.clip(hold, p.reaction_time, cap)
+
+
+def footprint_distance(points: np.ndarray, outline: _Outline) -> np.ndarray:
+    """Distance from each point (..., 2) to the footprint, 0 inside it: per convex piece
+    the largest of its half-planes' signed distances (the distance itself where an edge
+    is nearest, less near a corner: never more than the Euclidean distance), the least
+    over the pieces."""
+    pl = outline.planes
+    signed = points[..., 0, None] * pl[:, 0] + points[..., 1, None] * pl[:, 1] - pl[:, 2]
+    per_piece = np.maximum.reduceat(signed, outline.pieces, axis=-1)
+    return np.maximum(per_piece.min(axis=-1), 0.0)
+
+
+def predict(
+    demand: WheelDemand,
+    start: WheelDemand,
+    obstacles: Mapping[str, np.ndarray],
+    chair: ChairProfile,
+    params: PredictParams | None = None,
+) -> Prediction:
+    """The command for the motors: `demand` unchanged when it is admissible and leads
+    into no block, else the closest admissible scaling of its two wheel demands (eqs
+    P8-P11).
+
+    `start` is the wheels' measured speed now (m/s). `obstacles` maps a layer name to
+    (K, 2) points in the body frame (m); layers without points are free; NaN or inf
+    points are ignored.
+    """
+    p = params or PredictParams()
+    drive = chair.drive
+    d = (float(demand.left), float(demand.right))
+    if not all(math.isfinite(v) for v in (*d, start.left, start.right)):
+        raise ConfigError("predict: demand and start must be finite")
+    s0 = (float(start.left), float(start.right))
+    scales = np.concatenate([[[1.0, 1.0]], _scales(p.scales, d)])  # row 0: the demand
+    targets = scales * np.array([d])
+    # every trajectory stays within this of f1: prune the points once (NaN and inf too)
+    reach_all = _reach(targets, s0, drive, p) + max(
+        (ol.radius for ol in outlines(chair, p.spacing)), default=0.0
+    )
+    near_by = p.margin + 2.0 * p.loss + 0.01  # closer than the grid can tell from the margin
+    layers = []
+    for ol in outlines(chair, p.spacing):
+        pts = obstacles.get(ol.name)
+        pts = np.zeros((0, 2)) if pts is None else np.asarray(pts, np.float64).reshape(-1, 2)
+        r2 = pts[:, 0] ** 2 + pts[:, 1] ** 2
+        layers.append((ol, _split(pts[r2 <= reach_all * reach_all], ol, near_by)))
+
+    stage = _field(targets[:1], s0, layers, drive, p)  # the demand alone first
+    ok, clear, open_ahead, first = stage.judge(np.array([0]))
+    demand_ok, demand_clear = bool(ok[0]), float(clear[0])
+    layer = layers[first][0].name if first >= 0 else ""
+    if demand_ok and open_ahead[0]:
+        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", False, 1)
+    # The search (eq P9), cheapest first, in batches: the first command that is
+    # admissible, keeps moving and leads round the block, with its ties (deflecting left
+    # or right) and the one with the most room among them.
+    stage = _field(targets, s0, layers, drive, p)
+    rows = list(range(1, len(targets)))
+    cost = dict(zip(rows, _cost(targets[1:], d, drive, p.turn_weight).tolist(), strict=True))
+    order = sorted(rows, key=cost.__getitem__)
+    motion = np.abs(targets.sum(axis=1)) * 0.5 + np.abs(targets[:, 1] - targets[:, 0]) * (
+        REF_RADIUS / drive.track
+    )
+    # a way round keeps moving, and takes another path: equal scales keep the demand's
+    moving = {
+        r
+        for r in rows
+        if motion[r] >= KEEP_MOVING * motion[0]
+        and motion[r] > 0.0
+        and scales[r, 0] != scales[r, 1]
+        and d[0] != 0.0
+        and d[1] != 0.0
+    }
+    seen: dict[int, tuple[bool, float, bool]] = {}
+
+    def judge(batch: list[int], ahead: bool = True) -> None:
+        todo = [r for r in batch if r not in seen]
+        if todo:
+            okb, clb, aheadb, _ = stage.judge(np.array(todo), ahead)
+            for r, o, c, a in zip(todo, okb.tolist(), clb.tolist(), aheadb.tolist(), strict=True):
+                seen[r] = (o, c, a)
+
+    def leads_round(r: int) -> bool:
+        return r in moving and seen[r][0] and seen[r][2]
+
+    best = -1
+    ways = [r for r in order if r in moving][:WAYS_ROUND]
+    for k in range(0, len(ways), BATCH):
+        batch = ways[k : k + BATCH]
+        judge(batch)
+        good = [r for r in batch if leads_round(r)]
+        if good:
+            cheapest = min(cost[r] for r in good)
+            ties = [r for r in ways[k + BATCH :] if cost[r] <= cheapest + 1e-9]
+            judge(ties)
+            good += [r for r in ties if leads_round(r)]
+            best = max(
+                (r for r in good if cost[r] <= cheapest + 1e-9), key=lambda r: (seen[r][1], -r)
+            )
+            break
+    if best < 0 and demand_ok:  # nothing leads round (a wall): brake late, not early
+        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", True, 1 + len(seen))
+    if best < 0:
+        judge(order, ahead=False)
+        ok_rows = [r for r in order if seen[r][0]]
+        # the cheapest admissible; if nothing is, the command with the most room
+        best = ok_rows[0] if ok_rows else max(order, key=lambda r: (seen[r][1], -cost[r]))
+    sl, sr = (float(v) for v in scales[best])
+    wheels = WheelDemand(left=d[0] * sl + 0.0, right=d[1] * sr + 0.0)
+    return Prediction(wheels, (sl, sr), False, seen[best][1], layer, True, 1 + len(seen))
+
+
+def _reach(
+    targets: np.ndarray, start: tuple[float, float], drive: DriveProfile, p: PredictParams
+) -> float:
+    """A bound on how far f1 can get along any of the step's trajectories, plus what
+    the clearance checks look beyond the footprint (margin, loss, a step, near)."""
+    top = max(float(np.abs(targets).max(initial=0.0)), abs(start[0]), abs(start[1]))
+    hold = max(p.look_time, p.reaction_time)
+    # the look ahead's hold covers look_ahead metres at the target's speed; slowing to it
+    # from a faster start adds at most top^2 / decel; then the stop after either hold
+    held = min(top * hold, p.look_ahead + top * top / drive.decel)
+    travel = held + top * (p.reaction_time + drive.motor_lag * 4) + top * top / (2.0 * drive.decel)
+    return travel + p.margin + 2.0 * p.loss + 0.2
+
+
+def points_from_ranges(ranges: np.ndarray, bearings: np.ndarray) -> np.ndarray:
+    """Obstacle points (K, 2) in the body frame from per-bin nearest ranges: the bin's
+    centre bearing at its range; +inf (free) and NaN (unseen) give no point."""
+    r = np.asarray(ranges, dtype=np.float64)
+    t = np.asarray(bearings, dtype=np.float64)
+    ok = np.isfinite(r)
+    return np.stack([r[ok] * np.cos(t[ok]), r[ok] * np.sin(t[ok])], axis=1)
+
+
+__all__ = [
+    "PredictParams",
+    "Prediction",
+    "Trajectories",
+    "distance_grid",
+    "footprint_distance",
+    "outlines",
+    "points_from_ranges",
+    "predict",
+    "stopping_trajectories",
+]
