@@ -6,78 +6,38 @@ so that a set-up person can fix a profile without reading the code.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-import yaml
+from pydantic import Field, model_validator
+
+from shared.schema import (
+    Band,
+    ConfigError,
+    Document,
+    NonNegative,
+    Polygon,
+    Positive,
+    PositiveInt,
+    Probability,
+    Problem,
+    Span,
+    Strict,
+    Triple,
+    did_you_mean,
+    read_yaml,
+    validate,
+)
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEPLOY_DIR = REPO_ROOT / "deploy"
 DEFAULT_CHAIR = DEPLOY_DIR / "chairs" / "default.yaml"
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, malformed or out of bounds."""
-
-
-def _where(source: str, *path: object) -> str:
-    parts = ".".join(str(p) for p in path if p != "")
-    return f"{source}: {parts}" if parts else source
-
-
-def _num(
-    d: Mapping[str, Any],
-    key: str,
-    source: str,
-    *path: object,
-    positive: bool = False,
-    non_negative: bool = False,
-    default: float | None = None,
-) -> float:
-    if key not in d:
-        if default is not None:
-            return float(default)
-        raise ConfigError(f"{_where(source, *path, key)}: missing")
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise ConfigError(f"{_where(source, *path, key)}: expected a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise ConfigError(f"{_where(source, *path, key)}: must be > 0, got {v}")
-    if non_negative and v < 0:
-        raise ConfigError(f"{_where(source, *path, key)}: must be >= 0, got {v}")
-    return float(v)
-
-
-def _pair(d: Mapping[str, Any], key: str, source: str, *path: object) -> tuple[float, float]:
-    v = d.get(key)
-    if not isinstance(v, list | tuple) or len(v) != 2:
-        raise ConfigError(f"{_where(source, *path, key)}: expected [low, high], got {v!r}")
-    lo, hi = (_num({"v": x}, "v", source, *path, key) for x in v)
-    if not lo < hi:
-        raise ConfigError(f"{_where(source, *path, key)}: low {lo} must be below high {hi}")
-    return lo, hi
-
-
-def _mapping(v: Any, source: str, *path: object) -> Mapping[str, Any]:
-    if not isinstance(v, Mapping):
-        raise ConfigError(f"{_where(source, *path)}: expected a mapping, got {type(v).__name__}")
-    return v
-
-
-def _polygon(v: Any, source: str, *path: object) -> tuple[tuple[float, float], ...]:
-    if not isinstance(v, list | tuple) or len(v) < 3:
-        raise ConfigError(f"{_where(source, *path)}: a polygon needs at least 3 [x, y] points")
-    pts = []
-    for i, p in enumerate(v):
-        if not isinstance(p, list | tuple) or len(p) != 2:
-            raise ConfigError(f"{_where(source, *path, i)}: expected [x, y], got {p!r}")
-        pts.append(tuple(_num({"v": c}, "v", source, *path, i) for c in p))
-    return tuple(pts)  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -221,167 +181,257 @@ class ChairProfile:
         )
 
 
-def _mount(d: Any, source: str, *path: object) -> Mount:
-    d = _mapping(d, source, *path)
-    xyz = d.get("xyz")
-    rpy = d.get("rpy_deg", [0.0, 0.0, 0.0])
-    for key, v in (("xyz", xyz), ("rpy_deg", rpy)):
-        if not isinstance(v, list | tuple) or len(v) != 3:
-            raise ConfigError(f"{_where(source, *path, key)}: expected three numbers, got {v!r}")
-    xyz_t = tuple(_num({"v": c}, "v", source, *path, "xyz") for c in xyz)
-    rpy_t = tuple(_num({"v": c}, "v", source, *path, "rpy_deg") for c in rpy)
-    return Mount(xyz_t, rpy_t)  # type: ignore[arg-type]
+# --- the chair profile file (deploy/chairs/*.yaml), as people write it ---------------------
+
+
+class DriveSpec(Strict):
+    """The drive: wheel track and the chair's own limits, which no parameter may exceed."""
+
+    track: Positive = Field(description="W, distance between the drive wheels, m (eqs 3-4)")
+    max_speed: Positive = Field(description="v_max at full joystick, m/s")
+    max_turn: Positive = Field(description="w_max at full joystick, rad/s")
+    accel: Positive = Field(description="m/s^2, per wheel")
+    decel: Positive = Field(description="m/s^2, per wheel; also the watchdog's stop ramp")
+    motor_lag: NonNegative = Field(description="s, first-order lag of each drive motor")
+    mass: Positive = Field(150.0, description="kg, chair and user")
+
+
+class LayerSpec(Strict):
+    """One DLAFF height layer: its band, its inner ellipse (eqs 9-10) and its footprint."""
+
+    name: str = Field(min_length=1, description="the layer's name, e.g. legs, body, head")
+    z: Band = Field(description="[bottom, top] of the band above the floor, m")
+    a: Positive = Field(description="half length of the inner ellipse, m")
+    l: Positive = Field(description="forward reach r(0) of the inner ellipse, m; a <= l < 2a")  # noqa: E741
+    friction: Positive = Field(description="speed_coeff = 1/friction (eq 11)")
+    x: Positive = Field(
+        description="turn_coeff = speed_coeff/x (eq 18); at least"
+        " 10*speed_coeff/((a-b)+speed_coeff) (eq 19)"
+    )
+    k_f: Positive = Field(description="steepness of the force, m (eq 5)")
+    footprint: list[Polygon] = Field(
+        default_factory=list, description="the chair's outline in this band: body-frame polygons"
+    )
+
+    def profile(self) -> LayerProfile:
+        return LayerProfile(
+            self.name,
+            self.z[0],
+            self.z[1],
+            self.a,
+            self.l,
+            self.friction,
+            self.x,
+            self.k_f,
+            tuple(tuple(p) for p in self.footprint),
+        )
+
+
+class MountSpec(Strict):
+    xyz: Triple = Field(description="[x, y, z] of the sensor in the body frame, m")
+    rpy_deg: Triple = Field((0.0, 0.0, 0.0), description="[roll, pitch, yaw] in degrees")
+
+    def mount(self) -> Mount:
+        return Mount(self.xyz, self.rpy_deg)
+
+
+class DepthNoiseSpec(Strict):
+    sigma_at_1m: NonNegative = Field(0.0, description="m at 1 m; grows with range squared")
+    dropout: Probability = Field(0.0, description="share of pixels with no return")
+
+
+class DepthSpec(Strict):
+    """The depth camera: image size, field of view, range, rate and where it sits."""
+
+    width: PositiveInt = Field(description="pixels")
+    height: PositiveInt = Field(description="pixels")
+    hfov_deg: Positive = Field(description="horizontal field of view, degrees")
+    vfov_deg: Positive = Field(description="vertical field of view, degrees")
+    range: Span = Field(description="[min, max] range, m")
+    rate_hz: Positive = Field(description="frames per second")
+    mount: MountSpec
+    noise: DepthNoiseSpec = Field(default_factory=DepthNoiseSpec)
+
+    def profile(self) -> DepthCameraProfile:
+        return DepthCameraProfile(
+            self.width,
+            self.height,
+            self.hfov_deg,
+            self.vfov_deg,
+            self.range[0],
+            self.range[1],
+            self.rate_hz,
+            self.mount.mount(),
+            self.noise.sigma_at_1m,
+            self.noise.dropout,
+        )
+
+
+class LidarNoiseSpec(Strict):
+    sigma: NonNegative = Field(0.0, description="range noise, m")
+    dropout: Probability = Field(0.0, description="share of beams with no return")
+
+
+class LidarSpec(Strict):
+    """The LIDAR: its scan (field of view and step), range, rate and where it sits."""
+
+    fov_deg: Positive = Field(description="degrees of the scan, centred ahead")
+    step_deg: Positive = Field(description="degrees between beams")
+    range: Span = Field(description="[min, max] range, m")
+    rate_hz: Positive = Field(description="scans per second")
+    mount: MountSpec
+    noise: LidarNoiseSpec = Field(default_factory=LidarNoiseSpec)
+
+    def profile(self) -> LidarProfile:
+        return LidarProfile(
+            self.fov_deg,
+            self.step_deg,
+            self.range[0],
+            self.range[1],
+            self.rate_hz,
+            self.mount.mount(),
+            self.noise.sigma,
+            self.noise.dropout,
+        )
+
+
+class SensorsSpec(Strict):
+    depth: DepthSpec
+    lidar: LidarSpec
+
+
+class PerceptionSpec(Strict):
+    bins: PositiveInt = Field(180, description="polar bins over 360 degrees around f1")
+    floor_clearance: NonNegative = Field(
+        0.05, description="points lower than this above the floor are floor, m"
+    )
+    max_range: Positive = Field(6.0, description="points further than this from f1 are ignored, m")
+    drop_threshold: Positive = Field(
+        0.04, description="floor more than this below z = 0 counts as a drop, m"
+    )
+    despeckle: Literal[0, 1, 3, 5] = Field(
+        3, description="median filter aperture on the depth image (0 = off)"
+    )
+    downsample: PositiveInt = Field(
+        1, description="keep every n-th pixel in each direction after filtering"
+    )
+
+    def profile(self) -> PerceptionProfile:
+        return PerceptionProfile(
+            self.bins,
+            self.floor_clearance,
+            self.max_range,
+            self.drop_threshold,
+            self.despeckle,
+            self.downsample,
+        )
+
+
+class ChairSpec(Strict):
+    """A chair profile: the drive, the DLAFF layers (lowest first), the sensors, perception."""
+
+    name: str | None = Field(None, description="the profile's name (default: the file's stem)")
+    drive: DriveSpec
+    layers: list[LayerSpec] = Field(min_length=1, description="one entry per layer, lowest first")
+    sensors: SensorsSpec
+    perception: PerceptionSpec = Field(default_factory=PerceptionSpec)
+
+    @model_validator(mode="after")
+    def _bounds(self) -> ChairSpec:
+        for i, spec in enumerate(self.layers):
+            check_layer(spec.profile(), ("layers", i))
+            if not spec.z[0] < spec.z[1]:
+                raise Problem(
+                    ("layers", i, "z"), f"bottom {spec.z[0]} must be below top {spec.z[1]}"
+                )
+        names = [lp.name for lp in self.layers]
+        if len(set(names)) != len(names):
+            raise Problem(("layers",), f"duplicate layer names {names}")
+        for i in range(1, len(self.layers)):
+            prev, cur = self.layers[i - 1], self.layers[i]
+            if cur.z[0] < prev.z[1]:
+                raise Problem(
+                    ("layers", i, "z"),
+                    f"band [{cur.z[0]}, {cur.z[1]}] overlaps or is below layers[{i - 1}]"
+                    f" ({prev.name}) [{prev.z[0]}, {prev.z[1]}]; bands must be ordered bottom"
+                    " to top without overlap",
+                )
+        for sensor in ("depth", "lidar"):
+            lo, hi = getattr(self.sensors, sensor).range
+            if not lo < hi:
+                raise Problem(("sensors", sensor, "range"), f"low {lo} must be below high {hi}")
+        return self
+
+    def profile(self, source: str) -> ChairProfile:
+        return ChairProfile(
+            self.name if self.name is not None else Path(source).stem,
+            DriveProfile(**self.drive.model_dump()),
+            tuple(lp.profile() for lp in self.layers),
+            self.sensors.depth.profile(),
+            self.sensors.lidar.profile(),
+            self.perception.profile(),
+            source,
+        )
+
+
+def check_layer(lp: LayerProfile, path: Sequence[str | int]) -> None:
+    """The paper's bounds on one layer: 0 <= e < 1 (eq 9) and x at least the eq 19 bound."""
+    path = tuple(path)
+    if not (lp.a <= lp.l < 2 * lp.a):
+        raise Problem(
+            (*path, "l"),
+            f"{lp.l} is outside [a, 2a) = [{lp.a}, {2 * lp.a}) (eq 9 needs 0 <= e < 1)",
+        )
+    if lp.x < lp.x_min:
+        raise Problem(
+            (*path, "x"),
+            f"{lp.x} is below the eq 19 bound 10*speed_coeff/((a-b)+speed_coeff) = {lp.x_min:.4f}",
+        )
 
 
 def validate_layer(lp: LayerProfile, source: str, index: int) -> None:
-    """Check one layer against the paper's bounds (eq 9 and eq 19)."""
-    where = f"{source}: layers[{index}] ({lp.name})"
+    """Check one layer built in code (not read from a file) against the paper's bounds."""
     for fname in ("a", "l", "friction", "x", "k_f"):
         v = getattr(lp, fname)
         if not v > 0:
-            raise ConfigError(f"{where}.{fname}: must be > 0, got {v}")
-    if not (lp.a <= lp.l < 2 * lp.a):
-        raise ConfigError(
-            f"{where}.l: {lp.l} is outside [a, 2a) = [{lp.a}, {2 * lp.a}) (eq 9 needs 0 <= e < 1)"
-        )
-    if lp.x < lp.x_min:
-        raise ConfigError(
-            f"{where}.x: {lp.x} is below the eq 19 bound 10*speed_coeff/((a-b)+speed_coeff)"
-            f" = {lp.x_min:.4f}"
-        )
+            raise ConfigError(
+                f"{source}: layers[{index}] ({lp.name}).{fname}: must be > 0, got {v}"
+            )
+    try:
+        check_layer(lp, ("layers", index))
+    except Problem as p:
+        doc = Document({"layers": [{"name": lp.name}] * (index + 1)}, source)
+        raise doc.error(p.path, p.message) from None
 
 
 def parse_chair(data: Any, source: str = "<chair profile>") -> ChairProfile:
-    """Build and validate a chair profile from parsed YAML."""
-    d = _mapping(data, source)
-    name = d.get("name", Path(source).stem)
-    dr = _mapping(d.get("drive"), source, "drive")
-    drive = DriveProfile(
-        track=_num(dr, "track", source, "drive", positive=True),
-        max_speed=_num(dr, "max_speed", source, "drive", positive=True),
-        max_turn=_num(dr, "max_turn", source, "drive", positive=True),
-        accel=_num(dr, "accel", source, "drive", positive=True),
-        decel=_num(dr, "decel", source, "drive", positive=True),
-        motor_lag=_num(dr, "motor_lag", source, "drive", non_negative=True),
-        mass=_num(dr, "mass", source, "drive", positive=True, default=150.0),
-    )
-    raw_layers = d.get("layers")
-    if not isinstance(raw_layers, list) or not raw_layers:
-        raise ConfigError(f"{_where(source, 'layers')}: expected a non-empty list of layers")
-    layers = []
-    for i, raw in enumerate(raw_layers):
-        ld = _mapping(raw, source, f"layers[{i}]")
-        lname = ld.get("name")
-        if not isinstance(lname, str) or not lname:
-            raise ConfigError(f"{source}: layers[{i}].name: expected a non-empty string")
-        path = f"layers[{i}] ({lname})"
-        z_min, z_max = _pair(ld, "z", source, path)
-        fp_raw = ld.get("footprint", [])
-        if not isinstance(fp_raw, list):
-            raise ConfigError(f"{_where(source, path, 'footprint')}: expected a list of polygons")
-        footprint = tuple(_polygon(p, source, path, "footprint", j) for j, p in enumerate(fp_raw))
-        lp = LayerProfile(
-            name=lname,
-            z_min=z_min,
-            z_max=z_max,
-            a=_num(ld, "a", source, path),
-            l=_num(ld, "l", source, path),
-            friction=_num(ld, "friction", source, path),
-            x=_num(ld, "x", source, path),
-            k_f=_num(ld, "k_f", source, path),
-            footprint=footprint,
-        )
-        validate_layer(lp, source, i)
-        layers.append(lp)
-    names = [lp.name for lp in layers]
-    if len(set(names)) != len(names):
-        raise ConfigError(f"{source}: layers: duplicate layer names {names}")
-    for i in range(1, len(layers)):
-        prev, cur = layers[i - 1], layers[i]
-        if cur.z_min < prev.z_max:
-            raise ConfigError(
-                f"{source}: layers[{i}] ({cur.name}).z: band [{cur.z_min}, {cur.z_max}] overlaps"
-                f" or is below layers[{i - 1}] ({prev.name}) [{prev.z_min}, {prev.z_max}];"
-                " bands must be ordered bottom to top without overlap"
-            )
-    sensors = _mapping(d.get("sensors"), source, "sensors")
-    dc = _mapping(sensors.get("depth"), source, "sensors", "depth")
-    dnoise = _mapping(dc.get("noise", {}), source, "sensors", "depth", "noise")
-    dmin, dmax = _pair(dc, "range", source, "sensors", "depth")
-    depth = DepthCameraProfile(
-        width=int(_num(dc, "width", source, "sensors", "depth", positive=True)),
-        height=int(_num(dc, "height", source, "sensors", "depth", positive=True)),
-        hfov_deg=_num(dc, "hfov_deg", source, "sensors", "depth", positive=True),
-        vfov_deg=_num(dc, "vfov_deg", source, "sensors", "depth", positive=True),
-        range_min=dmin,
-        range_max=dmax,
-        rate_hz=_num(dc, "rate_hz", source, "sensors", "depth", positive=True),
-        mount=_mount(dc.get("mount"), source, "sensors", "depth", "mount"),
-        noise_sigma_at_1m=_num(
-            dnoise, "sigma_at_1m", source, "sensors.depth.noise", non_negative=True, default=0.0
-        ),
-        dropout=_num(
-            dnoise, "dropout", source, "sensors.depth.noise", non_negative=True, default=0.0
-        ),
-    )
-    lc = _mapping(sensors.get("lidar"), source, "sensors", "lidar")
-    lnoise = _mapping(lc.get("noise", {}), source, "sensors", "lidar", "noise")
-    lmin, lmax = _pair(lc, "range", source, "sensors", "lidar")
-    lidar = LidarProfile(
-        fov_deg=_num(lc, "fov_deg", source, "sensors", "lidar", positive=True),
-        step_deg=_num(lc, "step_deg", source, "sensors", "lidar", positive=True),
-        range_min=lmin,
-        range_max=lmax,
-        rate_hz=_num(lc, "rate_hz", source, "sensors", "lidar", positive=True),
-        mount=_mount(lc.get("mount"), source, "sensors", "lidar", "mount"),
-        noise_sigma=_num(
-            lnoise, "sigma", source, "sensors.lidar.noise", non_negative=True, default=0.0
-        ),
-        dropout=_num(
-            lnoise, "dropout", source, "sensors.lidar.noise", non_negative=True, default=0.0
-        ),
-    )
-    pc = _mapping(d.get("perception", {}), source, "perception")
-    perception = PerceptionProfile(
-        bins=int(_num(pc, "bins", source, "perception", positive=True, default=180)),
-        floor_clearance=_num(
-            pc, "floor_clearance", source, "perception", non_negative=True, default=0.05
-        ),
-        max_range=_num(pc, "max_range", source, "perception", positive=True, default=6.0),
-        drop_threshold=_num(
-            pc, "drop_threshold", source, "perception", positive=True, default=0.04
-        ),
-        despeckle=int(_num(pc, "despeckle", source, "perception", non_negative=True, default=3)),
-        downsample=int(_num(pc, "downsample", source, "perception", positive=True, default=1)),
-    )
-    if perception.despeckle not in (0, 1, 3, 5):
+    """Build and validate a chair profile from parsed YAML (no line numbers)."""
+    return chair_from(Document(data, source))
+
+
+def chair_from(doc: Document) -> ChairProfile:
+    if not isinstance(doc.data, dict):
         raise ConfigError(
-            f"{source}: perception.despeckle: must be 0, 1, 3 or 5, got {perception.despeckle}"
+            f"{doc.source}: expected a mapping (a chair profile), got {doc.data!r:.60}"
         )
-    return ChairProfile(str(name), drive, tuple(layers), depth, lidar, perception, source)
+    return validate(ChairSpec, doc).profile(doc.source)
 
 
 def load_yaml(path: str | Path) -> Any:
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
+    """A YAML file's data; a file that cannot be read or parsed is a ConfigError naming it."""
+    return read_yaml(path).data
 
 
 def load_chair(
     path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
 ) -> ChairProfile:
-    """Load a chair profile file (default: deploy/chairs/default.yaml) and validate it."""
-    p = Path(path) if path else DEFAULT_CHAIR
-    data = load_yaml(p)
+    """Load a chair profile file (default: deploy/chairs/default.yaml) and validate it.
+
+    `overrides` are `--set chair.<key>=<value>` items without the `chair.` prefix."""
+    doc = read_yaml(Path(path) if path else DEFAULT_CHAIR)
     if overrides:
-        data = apply_overrides(data, overrides, str(p))
-    return parse_chair(data, str(p))
+        doc = override(doc, overrides)
+    return chair_from(doc)
 
 
 def parse_value(text: str) -> Any:
@@ -403,36 +453,58 @@ def parse_sets(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def apply_overrides(data: Any, overrides: Mapping[str, Any], source: str) -> Any:
-    """Set dotted keys (`drive.max_speed`, `layers.0.a`) in a parsed document."""
-    import copy
+def _override_path(data: Any, dotted: str, source: str) -> tuple[str | int, ...]:
+    """`layers.0.a` as a path into `data`: list items by index, every parent must exist."""
+    path: list[str | int] = []
+    node = data
+    parts = dotted.split(".")
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        if isinstance(node, list):
+            try:
+                idx = int(part)
+                node[idx]  # noqa: B018
+            except (ValueError, IndexError):
+                raise ConfigError(
+                    f"{source}: --set {dotted}: no item {part!r} (items 0 to {len(node) - 1})"
+                ) from None
+            path.append(idx)
+            node = node[idx]
+        elif isinstance(node, dict):
+            if not last and part not in node:
+                raise ConfigError(
+                    f"{source}: --set {dotted}: no key {part!r}"
+                    f"{did_you_mean(part, [str(k) for k in node])}"
+                )
+            path.append(part)
+            node = node.get(part)
+        else:
+            raise ConfigError(f"{source}: --set {dotted}: {parts[i - 1]!r} is not a container")
+    return tuple(path)
 
-    data = copy.deepcopy(data)
+
+def _set(data: Any, path: tuple[str | int, ...], value: Any) -> None:
+    node = data
+    for part in path[:-1]:
+        node = node[part]
+    node[path[-1]] = value
+
+
+def override(doc: Document, overrides: Mapping[str, Any], prefix: str = "chair.") -> Document:
+    """A copy of `doc` with dotted keys set (`drive.max_speed`, `layers.0.a`); errors in
+    what was set name the `--set` item rather than a line of the file."""
+    data = copy.deepcopy(doc.data)
+    out = Document(data, doc.source, dict(doc.lines), dict(doc.overridden))
     for dotted, value in overrides.items():
-        node = data
-        parts = dotted.split(".")
-        for i, part in enumerate(parts):
-            last = i == len(parts) - 1
-            if isinstance(node, list):
-                try:
-                    idx = int(part)
-                    node[idx]  # noqa: B018
-                except (ValueError, IndexError):
-                    raise ConfigError(f"{source}: override {dotted}: no item {part!r}") from None
-                if last:
-                    node[idx] = value
-                else:
-                    node = node[idx]
-            elif isinstance(node, dict):
-                if last:
-                    node[part] = value
-                else:
-                    if part not in node:
-                        raise ConfigError(f"{source}: override {dotted}: no key {part!r}")
-                    node = node[part]
-            else:
-                raise ConfigError(f"{source}: override {dotted}: {part!r} is not a container")
-    return data
+        path = _override_path(data, dotted, doc.source)
+        _set(data, path, value)
+        out.overridden[path] = f"--set {prefix}{dotted}={json.dumps(value)}"
+    return out
+
+
+def apply_overrides(data: Any, overrides: Mapping[str, Any], source: str) -> Any:
+    """Set dotted keys (`drive.max_speed`, `layers.0.a`) in a copy of a parsed document."""
+    return override(Document(data, source), overrides).data
 
 
 @dataclass

@@ -12,7 +12,23 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from shared.config import REPO_ROOT, ConfigError, load_yaml
+from pydantic import Field, model_validator
+
+from shared.config import REPO_ROOT
+from shared.schema import (
+    Band,
+    ConfigError,
+    Document,
+    Finite,
+    Point,
+    Polygon,
+    Positive,
+    Problem,
+    Strict,
+    Triple,
+    read_yaml,
+    validate,
+)
 
 SCENARIO_DIR = REPO_ROOT / "scenarios"
 WALL_HEIGHT = 2.0
@@ -69,35 +85,8 @@ class Scenario:
         return (0.0, -self.size[1] / 2.0, self.size[0], self.size[1] / 2.0)
 
 
-def _err(source: str, where: str, msg: str) -> ConfigError:
-    return ConfigError(f"{source}: {where}: {msg}")
-
-
-def _number(v: Any, source: str, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise _err(source, where, f"expected a finite number, got {v!r}")
-    return float(v)
-
-
-def _point(v: Any, source: str, where: str) -> tuple[float, float]:
-    if not isinstance(v, list | tuple) or len(v) != 2:
-        raise _err(source, where, f"expected [x, y], got {v!r}")
-    return (_number(v[0], source, where), _number(v[1], source, where))
-
-
 def _ccw(pts: list[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
-    area = sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1], strict=True))
-    return tuple(pts if area > 0 else pts[::-1])
-
-
-def _polygon(v: Any, source: str, where: str) -> tuple[tuple[float, float], ...]:
-    if not isinstance(v, list | tuple) or len(v) < 3:
-        raise _err(source, where, "a polygon needs at least 3 [x, y] points")
-    pts = [_point(p, source, f"{where}[{i}]") for i, p in enumerate(v)]
-    area = sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1], strict=True))
-    if abs(area) < 1e-9:
-        raise _err(source, where, "polygon has zero area")
-    return _ccw(pts)
+    return tuple(pts if _area(pts) > 0 else pts[::-1])
 
 
 def box_polygon(
@@ -122,55 +111,6 @@ def circle_polygon(
     )
 
 
-def _obstacle(raw: Any, index: int, source: str) -> Obstacle:
-    if not isinstance(raw, dict):
-        raise _err(source, f"obstacles[{index}]", "expected a mapping")
-    name = raw.get("name", f"obstacle{index}")
-    if not isinstance(name, str) or not name:
-        raise _err(source, f"obstacles[{index}].name", "expected a non-empty string")
-    where = f"obstacles[{index}] ({name})"
-    z = raw.get("z")
-    if not isinstance(z, list | tuple) or len(z) != 2:
-        raise _err(source, f"{where}.z", f"expected [bottom, top], got {z!r}")
-    z_min, z_max = _number(z[0], source, f"{where}.z"), _number(z[1], source, f"{where}.z")
-    if not (0.0 <= z_min < z_max):
-        raise _err(source, f"{where}.z", f"need 0 <= bottom < top, got [{z_min}, {z_max}]")
-    kinds = [k for k in ("box", "circle", "polygon") if k in raw]
-    if len(kinds) != 1:
-        raise _err(source, where, "needs exactly one of box, circle, polygon")
-    kind = kinds[0]
-    spec = raw[kind]
-    if kind == "box":
-        if not isinstance(spec, dict):
-            raise _err(source, f"{where}.box", "expected {center, size, yaw}")
-        center = _point(spec.get("center"), source, f"{where}.box.center")
-        size = _point(spec.get("size"), source, f"{where}.box.size")
-        if size[0] <= 0 or size[1] <= 0:
-            raise _err(source, f"{where}.box.size", f"sizes must be > 0, got {list(size)}")
-        yaw = _number(spec.get("yaw", 0.0), source, f"{where}.box.yaw")
-        return Obstacle(
-            name,
-            kind,
-            z_min,
-            z_max,
-            box_polygon(center, size, yaw),
-            center=center,
-            size=size,
-            yaw=yaw,
-        )
-    if kind == "circle":
-        if not isinstance(spec, dict):
-            raise _err(source, f"{where}.circle", "expected {center, radius}")
-        center = _point(spec.get("center"), source, f"{where}.circle.center")
-        radius = _number(spec.get("radius"), source, f"{where}.circle.radius")
-        if radius <= 0:
-            raise _err(source, f"{where}.circle.radius", f"must be > 0, got {radius}")
-        return Obstacle(
-            name, kind, z_min, z_max, circle_polygon(center, radius), center=center, radius=radius
-        )
-    return Obstacle(name, kind, z_min, z_max, _polygon(spec, source, f"{where}.polygon"))
-
-
 def _walls(size: tuple[float, float]) -> tuple[Obstacle, ...]:
     sx, sy = size
     t = WALL_THICKNESS
@@ -186,86 +126,174 @@ def _walls(size: tuple[float, float]) -> tuple[Obstacle, ...]:
     )
 
 
-def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a mapping at the top level")
-    name = data.get("name", Path(source).stem)
-    if not isinstance(name, str):
-        raise _err(source, "name", "expected a string")
-    world = data.get("world")
-    if not isinstance(world, dict):
-        raise _err(source, "world", "expected {size: [x, y], walls: bool}")
-    size = _point(world.get("size"), source, "world.size")
-    if size[0] <= 0 or size[1] <= 0:
-        raise _err(source, "world.size", f"sizes must be > 0, got {list(size)}")
-    walls = world.get("walls", True)
-    if not isinstance(walls, bool):
-        raise _err(source, "world.walls", f"expected true or false, got {walls!r}")
-    raw_obs = data.get("obstacles", []) or []
-    if not isinstance(raw_obs, list):
-        raise _err(source, "obstacles", "expected a list")
-    obstacles = [_obstacle(o, i, source) for i, o in enumerate(raw_obs)]
-    names = [o.name for o in obstacles]
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        raise _err(source, "obstacles", f"duplicate obstacle names {dup}")
-    if walls:
-        obstacles.extend(_walls(size))
-    raw_floor = data.get("floor", []) or []
-    if not isinstance(raw_floor, list):
-        raise _err(source, "floor", "expected a list")
-    floor = []
-    for i, fr in enumerate(raw_floor):
-        if not isinstance(fr, dict):
-            raise _err(source, f"floor[{i}]", "expected {polygon, height}")
-        h = _number(fr.get("height"), source, f"floor[{i}].height")
-        if h >= 0:
-            raise _err(source, f"floor[{i}].height", f"must be below the floor (< 0), got {h}")
-        floor.append(FloorRegion(_polygon(fr.get("polygon"), source, f"floor[{i}].polygon"), h))
-    start = data.get("start")
-    if not isinstance(start, list | tuple) or len(start) != 3:
-        raise _err(source, "start", f"expected [x, y, yaw], got {start!r}")
-    start_t = tuple(_number(v, source, "start") for v in start)
-    raw_route = data.get("route")
-    if not isinstance(raw_route, list) or len(raw_route) < 2:
-        raise _err(source, "route", "expected a list of at least two [x, y] points")
-    route = tuple(_point(p, source, f"route[{i}]") for i, p in enumerate(raw_route))
-    g = data.get("goal")
-    if not isinstance(g, dict):
-        raise _err(source, "goal", "expected {center: [x, y], radius: r}")
-    goal = Goal(
-        _point(g.get("center"), source, "goal.center"),
-        _number(g.get("radius"), source, "goal.radius"),
+# --- the scenario file (scenarios/*.yaml), as people write it ---------------------------
+
+
+class WorldSpec(Strict):
+    size: Point = Field(
+        description="[x, y] in metres: x from 0 to size x, y from -size y/2 to size y/2"
     )
-    if goal.radius <= 0:
-        raise _err(source, "goal.radius", f"must be > 0, got {goal.radius}")
-    time_limit = _number(data.get("time_limit", 120), source, "time_limit")
-    if time_limit <= 0:
-        raise _err(source, "time_limit", f"must be > 0, got {time_limit}")
-    x0, y0, x1, y1 = 0.0, -size[1] / 2, size[0], size[1] / 2
-    for label, (px, py) in [("start", start_t[:2]), ("goal.center", goal.center)] + [
-        (f"route[{i}]", p) for i, p in enumerate(route)
-    ]:
-        if not (x0 <= px <= x1 and y0 <= py <= y1):
-            raise _err(
-                source,
-                label,
-                f"point ({px}, {py}) is outside the world [{x0}, {x1}] x [{y0}, {y1}]",
-            )
-    desc = data.get("description", "")
-    return Scenario(
-        name,
-        str(desc),
-        size,
-        walls,
-        tuple(obstacles),
-        tuple(floor),
-        start_t,
-        route,
-        goal,
-        time_limit,
-        source,
-    )  # type: ignore[arg-type]
+    walls: bool = Field(True, description="a 2 m high wall around the world")
+
+
+class BoxSpec(Strict):
+    center: Point = Field(description="[x, y] of the centre, m")
+    size: Point = Field(description="[x, y] side lengths, m")
+    yaw: Finite = Field(0.0, description="rotation, rad")
+
+
+class CircleSpec(Strict):
+    center: Point = Field(description="[x, y] of the centre, m")
+    radius: Positive = Field(description="the circle's radius, m")
+
+
+class ObstacleSpec(Strict):
+    """A footprint (exactly one of box, circle, polygon) and its z band above the floor."""
+
+    name: str | None = Field(None, min_length=1, description="unique; default obstacle<index>")
+    box: BoxSpec | None = None
+    circle: CircleSpec | None = None
+    polygon: Polygon | None = None
+    z: Band = Field(description="[bottom, top] above the floor, m")
+
+
+class FloorSpec(Strict):
+    """A region whose floor is lower than z = 0 (a kerb, a step down)."""
+
+    polygon: Polygon
+    height: Finite = Field(description="m below the floor: negative, e.g. -0.15")
+
+
+class GoalSpec(Strict):
+    center: Point = Field(description="[x, y] that the axle centre f1 must reach, m")
+    radius: Positive = Field(description="how near f1 must come to the centre, m")
+
+
+class ScenarioSpec(Strict):
+    """A scenario: the world, its obstacles and floor, where the chair starts and must go."""
+
+    name: str | None = Field(None, description="default: the file's stem")
+    description: str = ""
+    world: WorldSpec
+    obstacles: list[ObstacleSpec] | None = Field(None, description="footprints with z bands")
+    floor: list[FloorSpec] | None = Field(None, description="regions of lower floor")
+    start: Triple = Field(description="[x, y, yaw] of the chair at the start (m, m, rad)")
+    route: list[Point] = Field(
+        min_length=2, description="[x, y] points that a virtual driver follows, at least two"
+    )
+    goal: GoalSpec
+    time_limit: Positive = Field(120.0, description="s; past it the run is not completed")
+
+    @model_validator(mode="after")
+    def _checks(self) -> ScenarioSpec:
+        if self.world.size[0] <= 0 or self.world.size[1] <= 0:
+            raise Problem(("world", "size"), f"sizes must be > 0, got {list(self.world.size)}")
+        names: list[str] = []
+        for i, ob in enumerate(self.obstacles or []):
+            names.append(ob.name or f"obstacle{i}")
+            kinds = [k for k in ("box", "circle", "polygon") if getattr(ob, k) is not None]
+            if len(kinds) != 1:
+                raise Problem(("obstacles", i), "needs exactly one of box, circle, polygon")
+            if not (0.0 <= ob.z[0] < ob.z[1]):
+                raise Problem(
+                    ("obstacles", i, "z"), f"need 0 <= bottom < top, got [{ob.z[0]}, {ob.z[1]}]"
+                )
+            if ob.box is not None and (ob.box.size[0] <= 0 or ob.box.size[1] <= 0):
+                raise Problem(
+                    ("obstacles", i, "box", "size"), f"sizes must be > 0, got {list(ob.box.size)}"
+                )
+            if ob.polygon is not None:
+                _area_check(ob.polygon, ("obstacles", i, "polygon"))
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise Problem(("obstacles",), f"duplicate obstacle names {dup}")
+        for i, fr in enumerate(self.floor or []):
+            if fr.height >= 0:
+                raise Problem(
+                    ("floor", i, "height"), f"must be below the floor (< 0), got {fr.height}"
+                )
+            _area_check(fr.polygon, ("floor", i, "polygon"))
+        sx, sy = self.world.size
+        x0, y0, x1, y1 = 0.0, -sy / 2, sx, sy / 2
+        points: list[tuple[tuple[str | int, ...], tuple[float, float]]] = [
+            (("start",), self.start[:2]),
+            (("goal", "center"), self.goal.center),
+        ]
+        points += [(("route", i), p) for i, p in enumerate(self.route)]
+        for path, (px, py) in points:
+            if not (x0 <= px <= x1 and y0 <= py <= y1):
+                raise Problem(
+                    path, f"point ({px}, {py}) is outside the world [{x0}, {x1}] x [{y0}, {y1}]"
+                )
+        return self
+
+    def scenario(self, source: str) -> Scenario:
+        obstacles = [_obstacle(ob, i) for i, ob in enumerate(self.obstacles or [])]
+        if self.world.walls:
+            obstacles.extend(_walls(self.world.size))
+        return Scenario(
+            self.name if self.name is not None else Path(source).stem,
+            self.description,
+            self.world.size,
+            self.world.walls,
+            tuple(obstacles),
+            tuple(FloorRegion(_ccw(list(fr.polygon)), fr.height) for fr in self.floor or []),
+            self.start,
+            tuple(self.route),
+            Goal(self.goal.center, self.goal.radius),
+            self.time_limit,
+            source,
+        )
+
+
+def _area(pts: list[tuple[float, float]]) -> float:
+    return sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1], strict=True))
+
+
+def _area_check(pts: list[tuple[float, float]], path: tuple[str | int, ...]) -> None:
+    if abs(_area(list(pts))) < 1e-9:
+        raise Problem(path, "polygon has zero area")
+
+
+def _obstacle(ob: ObstacleSpec, index: int) -> Obstacle:
+    name = ob.name or f"obstacle{index}"
+    z_min, z_max = ob.z
+    if ob.box is not None:
+        b = ob.box
+        return Obstacle(
+            name,
+            "box",
+            z_min,
+            z_max,
+            box_polygon(b.center, b.size, b.yaw),
+            center=b.center,
+            size=b.size,
+            yaw=b.yaw,
+        )
+    if ob.circle is not None:
+        c = ob.circle
+        return Obstacle(
+            name,
+            "circle",
+            z_min,
+            z_max,
+            circle_polygon(c.center, c.radius),
+            center=c.center,
+            radius=c.radius,
+        )
+    assert ob.polygon is not None
+    return Obstacle(name, "polygon", z_min, z_max, _ccw(list(ob.polygon)))
+
+
+def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
+    """Build and validate a scenario from parsed YAML (no line numbers)."""
+    return scenario_from(Document(data, source))
+
+
+def scenario_from(doc: Document) -> Scenario:
+    if not isinstance(doc.data, dict):
+        raise ConfigError(f"{doc.source}: expected a mapping at the top level")
+    return validate(ScenarioSpec, doc).scenario(doc.source)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -276,7 +304,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if not p.exists():
         known = sorted(q.stem for q in SCENARIO_DIR.glob("*.yaml"))
         raise ConfigError(f"{name_or_path}: no such scenario file (known: {', '.join(known)})")
-    return parse_scenario(load_yaml(p), str(p))
+    return scenario_from(read_yaml(p))
 
 
 def list_scenarios() -> list[str]:

@@ -83,7 +83,7 @@ def test_unreadable_and_invalid_files_name_the_file(tmp_path) -> None:  # noqa: 
         load_chair(tmp_path / "nope.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("layers: [unclosed")
-    with pytest.raises(ConfigError, match="bad.yaml: not valid YAML"):
+    with pytest.raises(ConfigError, match=r"bad.yaml:1: not valid YAML: expected ',' or '\]'"):
         load_chair(bad)
 
 

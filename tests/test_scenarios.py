@@ -250,10 +250,40 @@ def test_bad_obstacles_name_file_obstacle_and_field(
 def test_bad_route_and_unknown_names(tmp_path: Path) -> None:
     f = tmp_path / "bad-route.yaml"
     f.write_text(BASE.replace("  - OBSTACLE\n", "").replace("[5.0, 0.0]]", "[7.5, 0.0]]"))
-    with pytest.raises(ConfigError, match=r"bad-route\.yaml: route\[1\]: .*outside the world"):
+    with pytest.raises(ConfigError, match=r"bad-route\.yaml:6: route\[1\]: .*outside the world"):
         load_scenario(f)
     with pytest.raises(ConfigError, match="known: .*desk-approach"):
         load_scenario("no-such-scenario")
+
+
+def test_typos_are_refused_with_the_line_and_the_nearest_name(tmp_path: Path) -> None:
+    f = tmp_path / "typo.yaml"
+    text = BASE.replace("  - OBSTACLE\n", "").replace("obstacles:", "obstacels:")
+    f.write_text(text.replace("radius: 0.3", "radus: 0.3"))
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(f)
+    lines = str(exc.value).splitlines()
+    # every problem, each with the file, its line and the key; the nearest valid name
+    assert f"{f}:3: obstacels: unknown key (did you mean 'obstacles'?)" in lines[0]
+    assert any(
+        line.startswith(f"{f}:7: goal.radus: unknown key (did you mean 'radius'?)")
+        for line in lines
+    ), lines
+    assert any(line.startswith(f"{f}:7: goal.radius: missing") for line in lines), lines
+
+
+def test_a_value_of_the_wrong_kind_names_its_line_and_what_was_expected(tmp_path: Path) -> None:
+    f = tmp_path / "kind.yaml"
+    f.write_text(
+        BASE.replace("OBSTACLE", "{name: bin, circle: {center: [2, 1], radius: 0.2}, z: [0, 1]}")
+        .replace("walls: true", "walls: yes please")
+        .replace("[1.0, 0.0, 0.0]", "[1.0, zero, 0.0]")
+    )
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(f)
+    msg = str(exc.value)
+    assert f"{f}:2: world.walls: expected true or false, got 'yes please'" in msg
+    assert f"{f}:6: start[1]: expected a finite number, got 'zero'" in msg
 
 
 def test_collision_events_are_the_shared_type() -> None:
