@@ -526,7 +526,10 @@ class Params:
         trial = dataclasses.replace(self)
         for key, value in changes.items():
             if key not in fields:
-                raise ConfigError(f"{key}: unknown parameter (known: {', '.join(sorted(fields))})")
+                raise ConfigError(
+                    f"{key}: unknown parameter{did_you_mean(key, fields)}"
+                    f" (known: {', '.join(sorted(fields))})"
+                )
             current = getattr(self, key)
             setattr(trial, key, _coerce(key, value, current))
         trial.validate()

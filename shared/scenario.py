@@ -26,6 +26,7 @@ from shared.schema import (
     Problem,
     Strict,
     Triple,
+    did_you_mean,
     read_yaml,
     validate,
 )
@@ -302,8 +303,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if not p.suffix:
         p = SCENARIO_DIR / f"{name_or_path}.yaml"
     if not p.exists():
-        known = sorted(q.stem for q in SCENARIO_DIR.glob("*.yaml"))
-        raise ConfigError(f"{name_or_path}: no such scenario file (known: {', '.join(known)})")
+        known = list_scenarios()
+        raise ConfigError(
+            f"{name_or_path}: no such scenario{did_you_mean(str(name_or_path), known)}"
+            f" (known: {', '.join(known)})"
+        )
     return scenario_from(read_yaml(p))
 
 

@@ -166,15 +166,24 @@ def parse_yaml(text: str, source: str) -> Document:
     return Document(data, source, lines)
 
 
+def shown(path: str | Path) -> str:
+    """A path as people would type it here: relative to the working folder when inside it."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve())) if p.is_absolute() else str(p)
+    except ValueError:
+        return str(p)
+
+
 def read_yaml(path: str | Path) -> Document:
     p = Path(path)
     try:
         text = p.read_text()
     except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+        raise ConfigError(f"{shown(p)}: cannot read: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:
-        raise ConfigError(f"{p}: not a text file ({exc.reason})") from None
-    return parse_yaml(text, str(p))
+        raise ConfigError(f"{shown(p)}: not a text file ({exc.reason})") from None
+    return parse_yaml(text, shown(p))
 
 
 def get(data: Any, path: Sequence[str | int]) -> Any:
@@ -287,7 +296,9 @@ def _message(model: type[BaseModel], err: dict[str, Any]) -> str:
     }
     if kind in bounds:
         op, k = bounds[kind]
-        return f"must be {op} {ctx.get(k)!s}, got {got!r}"
+        bound = ctx.get(k)
+        shown = f"{bound:g}" if isinstance(bound, float) else str(bound)
+        return f"must be {op} {shown}, got {got!r}"
     if kind in ("literal_error", "enum"):
         expected = ctx.get("expected", "")
         choices = [c.strip().strip("'\"") for c in str(expected).replace(" or ", ",").split(",")]

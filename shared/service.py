@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pydantic import ConfigDict, Field
+
 from shared.bus import DEFAULT_CHAIR_ID, DEFAULT_ZENOH_CONFIG, Bus, BusConfig
 from shared.config import (
     DEFAULT_CHAIR,
@@ -28,9 +30,9 @@ from shared.config import (
     ConfigError,
     Params,
     load_chair,
-    load_yaml,
     parse_sets,
 )
+from shared.schema import Document, Strict, did_you_mean, read_yaml, validate
 
 LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s"
 LOG_DATEFMT = "%Y-%m-%dT%H:%M:%S"
@@ -106,7 +108,17 @@ def common_parser(name: str, description: str) -> argparse.ArgumentParser:
         metavar="ENDPOINT",
         help="Zenoh endpoint to listen on (the router: default tcp/127.0.0.1:7447)",
     )
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument(
+        "--log-level",
+        default="INFO",
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        help="least severe log messages shown (default: %(default)s)",
+    )
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="check the configuration (files, --set keys and values) and exit: 0 if good",
+    )
     return p
 
 
@@ -117,9 +129,39 @@ class Settings:
     bus: BusConfig
     options: dict[str, Any]
     param_sets: dict[str, Any]
+    config: Document | None = None  # the --config file, with its lines
 
 
 ParamsSource = Params | Callable[[ChairProfile], Params]
+FILE_KEYS = ("params", "chair_id", "chair", "zenoh", "connect", "listen")
+
+
+class ServiceFile(Strict):
+    """A service's `--config` file: these keys, plus the service's own options."""
+
+    model_config = ConfigDict(extra="allow")
+    chair_id: str | None = Field(None, description="chair id in every key (default chair0)")
+    chair: str | None = Field(None, description="chair profile file")
+    zenoh: str | None = Field(None, description="Zenoh config file")
+    connect: list[str] | None = Field(None, description="Zenoh endpoints to connect to")
+    listen: list[str] | None = Field(None, description="Zenoh endpoints to listen on")
+    params: dict[str, Any] | None = Field(None, description="run-time parameters by name")
+
+
+def service_file(doc: Document, options: set[str]) -> dict[str, Any]:
+    """A `--config` file's keys, checked: the common ones typed, others must be options."""
+    if doc.data is None:
+        return {}
+    if not isinstance(doc.data, dict):
+        raise doc.error((), "expected a mapping at the top level")
+    known = [*FILE_KEYS, *sorted(options)]
+    for k in doc.data:
+        if k not in known:
+            raise doc.error(
+                (k,), f"unknown key{did_you_mean(str(k), known)} (known: {', '.join(known)})"
+            )
+    validate(ServiceFile, doc)
+    return dict(doc.data)
 
 
 def resolve(
@@ -128,22 +170,23 @@ def resolve(
     defaults: dict[str, Any] | None = None,
 ) -> tuple[Settings, Params]:
     """Merge config file, --set and flags (later wins) and validate everything once."""
-    file_cfg: dict[str, Any] = {}
-    if args.config:
-        loaded = load_yaml(args.config)
-        if loaded is not None and not isinstance(loaded, dict):
-            raise ConfigError(f"{args.config}: expected a mapping at the top level")
-        file_cfg = loaded or {}
     sets = parse_sets(args.set)
     chair_sets = {k[len("chair.") :]: v for k, v in sets.items() if k.startswith("chair.")}
     options: dict[str, Any] = dict(defaults or {})
-    param_sets: dict[str, Any] = dict(file_cfg.get("params") or {})
+    doc = read_yaml(args.config) if args.config else None
+    file_cfg = service_file(doc, set(options)) if doc else {}
     chair = load_chair(args.chair or file_cfg.get("chair"), chair_sets)
     params = params_source if isinstance(params_source, Params) else params_source(chair)
     fields = set(params.as_dict())
-    for k, v in file_cfg.items():
-        if k not in ("params", "chair_id", "chair", "zenoh", "connect", "listen"):
-            options[k] = v
+    param_sets: dict[str, Any] = dict(file_cfg.get("params") or {})
+    if doc is not None:
+        for k in param_sets:
+            if k not in fields:
+                raise doc.error(
+                    ("params", k),
+                    f"unknown parameter{did_you_mean(k, fields)} (known: {', '.join(sorted(fields))})",
+                )
+    options.update({k: v for k, v in file_cfg.items() if k not in FILE_KEYS})
     for k, v in sets.items():
         if k.startswith("chair."):
             continue
@@ -154,7 +197,7 @@ def resolve(
         else:
             known = sorted(fields | set(options))
             raise ConfigError(
-                f"--set {k}: unknown key (parameters and options: "
+                f"--set {k}: unknown key{did_you_mean(k, known)} (parameters and options: "
                 f"{', '.join(known) or 'none'}; chair.* for the chair profile)"
             )
     params.update(param_sets)
@@ -170,7 +213,7 @@ def resolve(
         connect=tuple(args.connect or file_cfg.get("connect") or ()),
         listen=tuple(args.listen or file_cfg.get("listen") or ()),
     )
-    return Settings(str(chair_id), chair, bus, options, param_sets), params
+    return Settings(str(chair_id), chair, bus, options, param_sets, doc), params
 
 
 STOP_GRACE_S = 5.0
@@ -207,17 +250,33 @@ def run_service(
     description: str = "",
     add_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
     options: dict[str, Any] | None = None,
+    check: Callable[[Settings, Params], None] | None = None,
 ) -> int:
-    """Parse, validate, join the bus, run `main(ctx)`, close cleanly. Returns the exit code."""
+    """Parse, validate, join the bus, run `main(ctx)`, close cleanly. Returns the exit code.
+
+    `check(settings, params)` validates what the service reads at start (a scenario, a
+    devices profile), so that `--check` and `forcefield up` refuse it before anything runs.
+    """
     parser = common_parser(name, description)
     if add_arguments:
         add_arguments(parser)
     args = parser.parse_args(argv)
+    if args.check:
+        try:
+            settings, params = resolve(args, params, options)
+            if check:
+                check(settings, params)
+        except ConfigError as exc:
+            print(f"forcefield {name}: {exc}", file=sys.stderr)
+            return 2
+        return 0
     stop = threading.Event()
     install_signal_handlers(stop, name)
     log = setup_logging(name, args.chair_id or DEFAULT_CHAIR_ID, args.log_level)
     try:
         settings, params = resolve(args, params, options)
+        if check:
+            check(settings, params)
     except ConfigError as exc:
         log.error("bad configuration: %s", exc)
         return 2

@@ -108,7 +108,7 @@ def test_depth_device_config_errors_name_the_key() -> None:
         DepthDevice.from_mapping({"intrinsics": {"fx": 1.0, "fy": 1.0, "cx": 0.0, "cy": 0.0}})
     with pytest.raises(ConfigError, match="fourcc"):
         DepthDevice.from_mapping({"fourcc": "Z16XX"})
-    with pytest.raises(ConfigError, match="unknown keys"):
+    with pytest.raises(ConfigError, match="unknown key"):
         DepthDevice.from_mapping({"widht": 640})
 
 

@@ -275,7 +275,7 @@ def test_lidar_device_config_errors_name_the_key() -> None:
         LidarDevice.from_mapping({"port": "/dev/x", "motor": "fast"})
     with pytest.raises(ConfigError, match="pwm"):
         LidarDevice.from_mapping({"port": "/dev/x", "pwm": 5000})
-    with pytest.raises(ConfigError, match="unknown keys"):
+    with pytest.raises(ConfigError, match="unknown key"):
         LidarDevice.from_mapping({"port": "/dev/x", "bauds": 1})
 
 

@@ -42,6 +42,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def services() -> list[str]:
+    """The commands that are services of the stack (the rest are tools)."""
+    return [c for c, (module, _) in COMMANDS.items() if module.startswith("services.")]
+
+
 def usage() -> str:
     width = max(len(c) for c in COMMANDS)
     lines = [

@@ -16,6 +16,7 @@ import ctypes
 import datetime
 import json
 import signal
+import string
 import subprocess
 import sys
 import threading
@@ -23,13 +24,15 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import zenoh
+from pydantic import Field, model_validator
 
 from shared import messages
 from shared.bus import DEFAULT_ENDPOINT, DEFAULT_ZENOH_CONFIG, BusConfig, key, topic_of
-from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError, load_yaml
+from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError
+from shared.schema import Problem, Strict, did_you_mean, read_yaml, shown, validate
 
 STACK_DIR = DEPLOY_DIR / "stacks"
 START_TIMEOUT_S = 20.0
@@ -43,45 +46,103 @@ class ServiceSpec:
     name: str
     args: tuple[str, ...]
     ends_run: bool = False  # its clean exit (code 0) is the end of the run, not a failure
+    on_exit: str | None = None  # the profile's policy when it exits (see StackEntry)
 
 
-def load_stack(profile: str, values: dict[str, str]) -> list[ServiceSpec]:
+# What `{name}` fields in a profile's args (and `when`, `needs`) may name: up's options.
+VALUES = ("scenario", "driver", "assist", "record", "view", "view_flag", "file", "chair_id")
+
+
+class StackEntry(Strict):
+    """One service of a stack profile, started in the order listed."""
+
+    name: str = Field(description="a forcefield command: router, sim, perception, arbiter, ...")
+    args: list[str] = Field(
+        default_factory=list,
+        description="its arguments; {scenario}, {driver}, {assist}, {record}, {view_flag},"
+        " {file}, {chair_id} are filled from up's options",
+    )
+    when: str | None = Field(None, description="start it only when this option is set")
+    needs: str | None = Field(None, description="refuse to start the stack unless this is set")
+    ends_run: bool = Field(False, description="its clean exit ends the run (replay)")
+    on_exit: Literal["stop", "restart", "respawn"] | None = Field(
+        None,
+        description="when it exits: stop the stack, or start it again (restart, respawn)",
+    )
+
+    @model_validator(mode="after")
+    def _known(self) -> StackEntry:
+        from tools.cli import services
+
+        if self.name not in services():
+            raise Problem(
+                ("name",),
+                f"no service {self.name!r}{did_you_mean(self.name, services())}"
+                f" (services: {', '.join(services())})",
+            )
+        for option in ("when", "needs"):
+            v = getattr(self, option)
+            if v is not None and v not in VALUES:
+                raise Problem(
+                    (option,),
+                    f"{v!r} is not an option of up{did_you_mean(v, VALUES)} ({', '.join(VALUES)})",
+                )
+        for i, a in enumerate(self.args):
+            for _, field_name, _, _ in string.Formatter().parse(a):
+                if field_name is not None and field_name not in VALUES:
+                    raise Problem(
+                        ("args", i),
+                        f"unknown field {{{field_name}}}{did_you_mean(field_name, VALUES)}"
+                        f" ({', '.join(VALUES)})",
+                    )
+        return self
+
+
+class StackProfile(Strict):
+    """A stack profile (deploy/stacks/*.yaml): which services `forcefield up` starts."""
+
+    name: str | None = Field(None, description="the profile's name (default: the file's stem)")
+    monitor_zenoh: str | None = Field(
+        None, description="Zenoh config of up's own status session (secure profiles)"
+    )
+    services: list[StackEntry] = Field(min_length=1, description="started in this order")
+
+
+def stack_path(profile: str) -> Path:
     path = Path(profile) if profile.endswith(".yaml") else STACK_DIR / f"{profile}.yaml"
     if not path.exists():
         known = sorted(p.stem for p in STACK_DIR.glob("*.yaml"))
-        raise ConfigError(f"PROFILE={profile}: no stack profile {path} (known: {', '.join(known)})")
-    data = load_yaml(path)
-    if not isinstance(data, dict) or not isinstance(data.get("services"), list):
-        raise ConfigError(f"{path}: expected a mapping with a list `services`")
+        raise ConfigError(
+            f"--profile {profile}: no stack profile {shown(path)}{did_you_mean(profile, known)}"
+            f" (known: {', '.join(known)})"
+        )
+    return path
+
+
+def read_stack(profile: str) -> StackProfile:
+    return validate(StackProfile, read_yaml(stack_path(profile)))
+
+
+def load_stack(profile: str, values: dict[str, str]) -> list[ServiceSpec]:
+    stack = read_stack(profile)
     specs = []
-    for i, entry in enumerate(data["services"]):
-        if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
-            raise ConfigError(f"{path}: services[{i}]: expected {{name: ..., args: [...]}}")
-        when = entry.get("when")
-        if when and not values.get(when):
+    for entry in stack.services:
+        if entry.when and not values.get(entry.when):
             continue
-        need = entry.get("needs")
-        if need and not values.get(need):
+        if entry.needs and not values.get(entry.needs):
             raise ConfigError(
-                f"PROFILE={profile}: {entry['name']} needs {need.upper()}=..."
-                f" (forcefield up --{need} ...)"
+                f"--profile {profile}: {entry.name} needs {entry.needs.upper()}=..."
+                f" (forcefield up --{entry.needs} ...)"
             )
-        try:
-            args = tuple(str(a).format(**values) for a in entry.get("args", []))
-        except KeyError as exc:
-            raise ConfigError(
-                f"{path}: services[{i}] ({entry['name']}): unknown field {exc}"
-            ) from None
-        specs.append(ServiceSpec(entry["name"], args, bool(entry.get("ends_run", False))))
+        args = tuple(a.format(**values) for a in entry.args)
+        specs.append(ServiceSpec(entry.name, args, entry.ends_run, entry.on_exit))
     return specs
 
 
 def monitor_zenoh(profile: str) -> Path:
     """The Zenoh config of `up`'s own status session: the profile's `monitor_zenoh`
     (an identity the secure router admits, read-only by its ACL) or the default client."""
-    path = Path(profile) if profile.endswith(".yaml") else STACK_DIR / f"{profile}.yaml"
-    data = load_yaml(path) if path.exists() else {}
-    conf = data.get("monitor_zenoh") if isinstance(data, dict) else None
+    conf = read_stack(profile).monitor_zenoh
     return REPO_ROOT / conf if conf else DEFAULT_ZENOH_CONFIG
 
 
@@ -154,39 +215,122 @@ def status_line(mon: Monitor, counts: dict[str, int], dt: float, expected: list[
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="forcefield up", description=__doc__)
+def parser() -> argparse.ArgumentParser:
+    from services.arbiter.dlaff import MODES
+    from services.joystick.virtual import PROFILES
+    from shared.scenario import list_scenarios
+
+    p = argparse.ArgumentParser(
+        prog="forcefield up",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    stacks = sorted(q.stem for q in STACK_DIR.glob("*.yaml"))
     p.add_argument(
         "--profile",
         default="sim",
-        help="stack profile in deploy/stacks (sim, chair, replay) or a path",
+        metavar="PROFILE",
+        help=f"which stack: {', '.join(stacks)} (deploy/stacks/), or a stack profile's path"
+        " (default: %(default)s)",
     )
-    p.add_argument("--scenario", default="desk-approach")
-    p.add_argument("--driver", default="proficient")
-    p.add_argument("--assist", default="dlaff3d")
-    p.add_argument("--duration", type=float, help="stop cleanly after this many seconds")
     p.add_argument(
-        "--record", help="MCAP path (default recordings/<time>.mcap); 'off' to not record"
+        "--scenario",
+        default="desk-approach",
+        help=f"the course: {', '.join(list_scenarios())}, or a scenario file's path"
+        " (default: %(default)s)",
+    )
+    p.add_argument(
+        "--driver",
+        default="proficient",
+        help=f"who drives: a virtual driver ({', '.join(PROFILES)}), keyboard, joystick,"
+        " js:/dev/input/js0 or serial:/dev/ttyUSB0 (default: %(default)s)",
+    )
+    p.add_argument(
+        "--assist",
+        default="dlaff3d",
+        choices=MODES,
+        help="assistance mode: none (the joystick straight to the motors), dlaff2d (the"
+        " original 2D method), dlaff3d (three height layers) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="SECONDS",
+        help="stop cleanly after this many seconds (default: run until Ctrl-C)",
+    )
+    p.add_argument(
+        "--record",
+        metavar="FILE",
+        help="record everything to this MCAP file, or 'off' (default: recordings/<time>.mcap)",
     )
     p.add_argument(
         "--view",
-        help="Rerun: a path for an .rrd file (default recordings/<time>.rrd), 'live' for a"
-        " viewer here, a viewer's URL, 'off'",
+        metavar="WHERE",
+        help="the Rerun view: an .rrd file to write, 'live' for a viewer on this computer,"
+        " a viewer's URL, or 'off' (default: recordings/<time>.rrd)",
     )
-    p.add_argument("--file", default="", help="the recording to replay (PROFILE=replay)")
-    p.add_argument("--chair-id", default="chair0")
+    p.add_argument("--file", default="", help="the recording to play back (with --profile replay)")
+    p.add_argument(
+        "--chair-id",
+        default="chair0",
+        help="the chair's name on the network; one stack per chair (default: %(default)s)",
+    )
     p.add_argument(
         "--endpoint",
         default=DEFAULT_ENDPOINT,
-        help="where the router listens and every service connects (loopback)",
+        help="where the router listens and every service connects (default: %(default)s,"
+        " this computer only)",
     )
     p.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="SERVICE.KEY=VALUE",
-        help="a parameter for one service, e.g. sim.depth_scale=0.5 (repeatable)",
+        help="a setting for one service, e.g. --set sim.depth_scale=0.5 or"
+        " --set arbiter.chair.drive.max_speed=0.8 (repeatable; `forcefield SERVICE --help`"
+        " and `forcefield params SERVICE` list them)",
     )
+    return p
+
+
+def service_sets(items: list[str], specs: list[ServiceSpec]) -> dict[str, list[str]]:
+    """`--set SERVICE.KEY=VALUE` items as each service's own `--set KEY=VALUE` arguments;
+    a service that is not in the stack is refused, with the nearest one."""
+    names = [s.name for s in specs]
+    sets: dict[str, list[str]] = defaultdict(list)
+    for item in items:
+        svc, dot, rest = item.partition(".")
+        if not dot or "=" not in rest:
+            raise ConfigError(f"--set {item}: expected SERVICE.KEY=VALUE, e.g. arbiter.mode=none")
+        if svc not in names:
+            raise ConfigError(
+                f"--set {item}: no service {svc!r} in this stack{did_you_mean(svc, names)}"
+                f" (services: {', '.join(names)})"
+            )
+        sets[svc] += ["--set", rest]
+    return sets
+
+
+def preflight(specs: list[ServiceSpec], sets: dict[str, list[str]]) -> bool:
+    """Every service's configuration checked (`forcefield SERVICE --check`, in this process)
+    before anything starts; each one's errors go to stderr. True when all are good."""
+    import importlib
+
+    from tools.cli import COMMANDS
+
+    good = True
+    for spec in specs:
+        module = importlib.import_module(COMMANDS[spec.name][0])
+        try:
+            rc = module.main([*spec.args, *sets.get(spec.name, []), "--check"])
+        except SystemExit as exc:  # argparse: a bad argument, already explained on stderr
+            rc = exc.code if isinstance(exc.code, int) else 2
+        good = good and rc == 0
+    return good
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = parser()
     args = p.parse_args(argv)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     record = args.record or f"recordings/{stamp}.mcap"
@@ -212,14 +356,12 @@ def main(argv: list[str] | None = None) -> int:
     }
     try:
         specs = load_stack(args.profile, values)
+        sets = service_sets(args.set, specs)
     except ConfigError as exc:
         print(f"forcefield up: {exc}", file=sys.stderr)
         return 2
-    from tools.cli import COMMANDS
-
-    missing = [s.name for s in specs if s.name not in COMMANDS]
-    if missing:
-        print(f"forcefield up: unknown services in the profile: {missing}", file=sys.stderr)
+    if not preflight(specs, sets):
+        print("forcefield up: not starting the stack (the errors above)", file=sys.stderr)
         return 2
 
     stop = threading.Event()
@@ -231,14 +373,6 @@ def main(argv: list[str] | None = None) -> int:
     tty = sys.stderr.isatty()
     session = None
     t_start = time.monotonic()
-
-    sets: dict[str, list[str]] = defaultdict(list)
-    for item in args.set:
-        svc, dot, rest = item.partition(".")
-        if not dot or "=" not in rest:
-            print(f"forcefield up: --set {item!r}: expected SERVICE.KEY=VALUE", file=sys.stderr)
-            return 2
-        sets[svc] += ["--set", rest]
 
     def launch(spec: ServiceSpec) -> subprocess.Popen:
         where = ["--listen" if spec.name == "router" else "--connect", args.endpoint]

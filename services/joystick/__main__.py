@@ -25,6 +25,7 @@ from shared.bus import Publisher
 from shared.config import ConfigError, Params, require
 from shared.freshness import SequenceGuard
 from shared.scenario import load_scenario
+from shared.schema import did_you_mean
 from shared.service import ServiceContext, run_service
 from shared.types import JoystickDemand, Pose2D
 
@@ -47,7 +48,8 @@ class JoystickParams(Params):
         require(
             self.source in PROFILES or self.source.startswith(kinds),
             "source",
-            f"unknown source {self.source!r} (virtual: {', '.join(PROFILES)}; or"
+            f"unknown source {self.source!r}{did_you_mean(self.source, PROFILES)}"
+            f" (virtual: {', '.join(PROFILES)}; or"
             " serial:<port>, js:<path>, joystick, keyboard, replay:<file>)",
         )
 
@@ -177,7 +179,13 @@ def replay_joystick(ctx: ServiceContext, params: JoystickParams, pub: Publisher)
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("joystick", serve, JoystickParams(), argv, __doc__)
+    return run_service("joystick", serve, JoystickParams(), argv, __doc__, check=check)
+
+
+def check(_settings: object, params: JoystickParams) -> None:
+    """A virtual driver's route: its scenario must load."""
+    if params.source in PROFILES or params.source.startswith("virtual:"):
+        load_scenario(params.scenario)
 
 
 if __name__ == "__main__":

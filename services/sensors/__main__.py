@@ -30,7 +30,8 @@ from services.sensors.depthcam import (
 )
 from services.sensors.rplidar import LidarDevice, RplidarDriver, revolution_ranges
 from shared import messages
-from shared.config import ChairProfile, ConfigError, Params, load_yaml, require
+from shared.config import ChairProfile, ConfigError, Params, require
+from shared.schema import Document, did_you_mean, read_yaml
 from shared.service import ServiceContext, run_service
 
 OPTIONS: dict[str, Any] = {"devices": "", "lidar": None, "depth": None}
@@ -50,26 +51,37 @@ def _off(v: Any) -> bool:
     return v is None or v is False or (isinstance(v, str) and v.lower() in ("off", "none", ""))
 
 
-def device_config(options: Mapping[str, Any]) -> tuple[LidarDevice | None, DepthDevice | None]:
-    """The lidar and depth entries: a `devices` file, overridden by `lidar`/`depth` keys."""
-    merged: dict[str, Any] = {}
+def device_config(
+    options: Mapping[str, Any], config: Document | None = None
+) -> tuple[LidarDevice | None, DepthDevice | None]:
+    """The lidar and depth entries: a `devices` file, overridden by `lidar`/`depth` keys
+    (of the `--config` file, `config`, or of `--set`). Errors name the file and line."""
+    entries: dict[str, tuple[Any, Document]] = {}
     source = "--config"
     if options.get("devices"):
-        source = str(options["devices"])
-        data = load_yaml(source)
-        if not isinstance(data, dict):
-            raise ConfigError(f"{source}: expected a mapping with lidar and depth entries")
-        merged.update({k: data.get(k) for k in ("lidar", "depth")})
+        doc = read_yaml(str(options["devices"]))
+        source = doc.source
+        if not isinstance(doc.data, dict):
+            raise doc.error((), "expected a mapping with lidar and depth entries")
+        known = ("lidar", "depth")
+        for k in doc.data:
+            if k not in known:
+                raise doc.error(
+                    (k,), f"unknown key{did_you_mean(str(k), known)} (known: lidar, depth)"
+                )
+        entries.update({k: (doc.data.get(k), doc) for k in known})
     for k in ("lidar", "depth"):
-        if options.get(k) is not None:
-            merged[k] = options[k]
+        v = options.get(k)
+        if v is not None:
+            ours = config is not None and isinstance(config.data, dict) and config.data.get(k) is v
+            entries[k] = (v, config if ours and config is not None else Document({k: v}, "--set"))
     out: list[Any] = []
     for k, cls in (("lidar", LidarDevice), ("depth", DepthDevice)):
-        v = merged.get(k)
+        v, doc = entries.get(k, (None, None))
         if _off(v):
             out.append(None)
-        elif isinstance(v, Mapping):
-            out.append(cls.from_mapping(v, f"{source}: {k}"))
+        elif isinstance(v, Mapping) and doc is not None:
+            out.append(cls.from_doc(doc, (k,)))
         else:
             raise ConfigError(f"{source}: {k}: expected a mapping or off, got {v!r}")
     if out[0] is None and out[1] is None:
@@ -220,7 +232,15 @@ def serve(ctx: ServiceContext) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("sensors", serve, SensorsParams(), argv, __doc__, options=dict(OPTIONS))
+    return run_service(
+        "sensors",
+        serve,
+        SensorsParams(),
+        argv,
+        __doc__,
+        options=dict(OPTIONS),
+        check=lambda s, _p: device_config(s.options, s.config),
+    )
 
 
 if __name__ == "__main__":

@@ -24,19 +24,20 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
-import math
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import cv2
 import numpy as np
+from pydantic import Field, model_validator
 
 from shared import messages
 from shared.config import ConfigError, DepthCameraProfile
+from shared.schema import Document, Positive, PositiveInt, Problem, Strict, validate
 
 log = logging.getLogger("forcefield.depthcam")
 
@@ -151,60 +152,27 @@ class DepthDevice:
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any], source: str = "depth") -> DepthDevice:
-        known = set(cls.__dataclass_fields__) | {"path", "rate_hz"}
-        extra = sorted(set(d) - known)
-        if extra:
-            raise ConfigError(f"{source}: unknown keys {extra} (known: {', '.join(sorted(known))})")
-        kw: dict[str, Any] = {}
-        driver = d.get("driver", "v4l2")
-        if driver not in DRIVERS:
-            raise ConfigError(f"{source}.driver: expected one of {DRIVERS}, got {driver!r}")
-        kw["driver"] = driver
-        dev = d.get("device", d.get("path"))
+        return cls.from_doc(Document(d, source))
+
+    @classmethod
+    def from_doc(cls, doc: Document, at: Sequence[str | int] = ()) -> DepthDevice:
+        """The entry at `at` in a devices profile, checked against DepthSpec."""
+        s = validate(DepthSpec, doc, at)
+        kw: dict[str, Any] = {"driver": s.driver, "fourcc": s.fourcc.ljust(4)}
+        dev = s.device if s.device is not None else s.path
         if dev is not None:
-            if isinstance(dev, bool) or not isinstance(dev, str | int) or dev == "":
-                raise ConfigError(f"{source}.device: expected a path or an index, got {dev!r}")
             kw["device"] = str(dev)
-        elif driver == "file":
-            raise ConfigError(f"{source}.device: the recorded frames (.npy, .png or a directory)")
-        elif driver == "realsense":
+        elif s.driver == "realsense":
             kw["device"] = ""
-        fourcc = d.get("fourcc", "Z16 ")
-        if not isinstance(fourcc, str) or len(fourcc.ljust(4)) != 4:
-            raise ConfigError(f"{source}.fourcc: expected four characters, got {fourcc!r}")
-        kw["fourcc"] = fourcc.ljust(4)
-        for name, positive in (("width", True), ("height", True)):
-            v = d.get(name)
+        fps = s.fps if s.fps is not None else s.rate_hz
+        for name, v in (("width", s.width), ("height", s.height), ("fps", fps)):
             if v is not None:
-                if isinstance(v, bool) or not isinstance(v, int) or (positive and v <= 0):
-                    raise ConfigError(f"{source}.{name}: expected a whole number > 0, got {v!r}")
                 kw[name] = v
-        for name in ("fps", "depth_scale_mm", "stale_s", "reopen_interval", "reopen_max"):
-            v = d.get("rate_hz" if name == "fps" and "fps" not in d else name)
-            if v is None:
-                continue
-            if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
-                raise ConfigError(f"{source}.{name}: expected a number > 0, got {v!r}")
-            kw[name] = float(v)
-        if "loop" in d:
-            kw["loop"] = bool(d["loop"])
-        if "frame_id" in d:
-            kw["frame_id"] = str(d["frame_id"])
-        intr = d.get("intrinsics")
-        if intr is not None:
-            if not isinstance(intr, Mapping):
-                raise ConfigError(f"{source}.intrinsics: expected {{fx, fy, cx, cy}}")
-            vals = {}
-            for k in ("fx", "fy", "cx", "cy"):
-                v = intr.get(k)
-                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                    raise ConfigError(f"{source}.intrinsics.{k}: expected a number, got {v!r}")
-                vals[k] = float(v)
-            if vals["fx"] <= 0 or vals["fy"] <= 0:
-                raise ConfigError(f"{source}.intrinsics: fx and fy must be > 0")
-            if "width" not in kw or "height" not in kw:
-                raise ConfigError(f"{source}.intrinsics: give width and height they belong to")
-            kw["intrinsics"] = Intrinsics(kw["width"], kw["height"], **vals)
+        for name in ("depth_scale_mm", "stale_s", "reopen_interval", "reopen_max", "loop"):
+            kw[name] = getattr(s, name)
+        kw["frame_id"] = s.frame_id
+        if s.intrinsics is not None and s.width is not None and s.height is not None:
+            kw["intrinsics"] = Intrinsics(s.width, s.height, **s.intrinsics.model_dump())
         return cls(**kw)
 
     def size(self, profile: DepthCameraProfile) -> tuple[int, int, float]:
@@ -214,6 +182,50 @@ class DepthDevice:
             self.height or profile.height,
             self.fps or profile.rate_hz,
         )
+
+
+class IntrinsicsSpec(Strict):
+    fx: Positive = Field(description="focal length in pixels")
+    fy: Positive = Field(description="focal length in pixels")
+    cx: float = Field(description="principal point, pixels")
+    cy: float = Field(description="principal point, pixels")
+
+
+class DepthSpec(Strict):
+    """The `depth:` entry of a devices profile, as people write it."""
+
+    driver: Literal["v4l2", "file", "realsense"] = Field(
+        "v4l2", description="v4l2 (OpenCV), realsense (needs pyrealsense2), file (recorded frames)"
+    )
+    device: str | int | None = Field(
+        None,
+        description="v4l2: a path or an index; file: .npy, .png or a folder; realsense: serial",
+    )
+    path: str | None = Field(None, description="the same as device")
+    fourcc: str = Field("Z16 ", min_length=1, max_length=4, description="a 16-bit depth stream")
+    width: PositiveInt | None = Field(None, description="pixels (default: the chair profile's)")
+    height: PositiveInt | None = Field(None, description="pixels (default: the chair profile's)")
+    fps: Positive | None = Field(None, description="frames per second (default: chair profile's)")
+    rate_hz: Positive | None = Field(None, description="the same as fps")
+    depth_scale_mm: Positive = Field(1.0, description="millimetres per count")
+    intrinsics: IntrinsicsSpec | None = Field(
+        None, description="a calibration at width x height; without it the chair profile's fov"
+    )
+    loop: bool = Field(True, description="file: play the frames again from the start")
+    stale_s: Positive = Field(1.0, description="s without a frame before the camera is reopened")
+    reopen_interval: Positive = Field(0.5, description="s before the first reopen")
+    reopen_max: Positive = Field(5.0, description="s, the longest wait between reopens")
+    frame_id: str = "depth_optical"
+
+    @model_validator(mode="after")
+    def _needs(self) -> DepthSpec:
+        if self.device == "":
+            raise Problem(("device",), "expected a path or an index, got ''")
+        if self.driver == "file" and self.device is None and self.path is None:
+            raise Problem(("device",), "missing: the recorded frames (.npy, .png or a directory)")
+        if self.intrinsics is not None and (self.width is None or self.height is None):
+            raise Problem(("intrinsics",), "give width and height they belong to")
+        return self
 
 
 def intrinsics_for(

@@ -39,14 +39,25 @@ import os
 import select
 import struct
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import serial
+from pydantic import Field, model_validator
 
-from shared.config import ConfigError, LidarProfile
+from shared.config import LidarProfile
+from shared.schema import (
+    Document,
+    NonNegative,
+    Positive,
+    PositiveInt,
+    Problem,
+    Span,
+    Strict,
+    validate,
+)
 from shared.serial_link import device_identity
 
 log = logging.getLogger("forcefield.rplidar")
@@ -535,17 +546,6 @@ def revolution_ranges(
 # --- the device -----------------------------------------------------------------------
 
 MOTOR_MODES = ("auto", "dtr", "pwm", "none")
-_INT_KEYS = ("baud", "pwm")
-_FLOAT_KEYS = (
-    "angle_offset_deg",
-    "fov_deg",
-    "step_deg",
-    "min_coverage",
-    "reopen_interval",
-    "reopen_max",
-    "request_timeout",
-    "reset_settle",
-)
 
 
 @dataclass(frozen=True)
@@ -570,61 +570,57 @@ class LidarDevice:
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any], source: str = "lidar") -> LidarDevice:
-        known = {f for f in cls.__dataclass_fields__}
-        extra = sorted(set(d) - known - {"driver"})
-        if extra:
-            raise ConfigError(f"{source}: unknown keys {extra} (known: {', '.join(sorted(known))})")
-        driver = d.get("driver", "rplidar")
-        if driver != "rplidar":
-            raise ConfigError(f"{source}.driver: only 'rplidar' is supported, got {driver!r}")
-        if not isinstance(d.get("port"), str) or not d["port"]:
-            raise ConfigError(f"{source}.port: expected a device path, e.g. /dev/forcefield-lidar")
-        kw: dict[str, Any] = {"port": d["port"]}
-        for name in _FLOAT_KEYS + _INT_KEYS:
-            v = d.get(name)
-            if v is None:
-                continue
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ConfigError(f"{source}.{name}: expected a number, got {v!r}")
-            if name in _INT_KEYS and not float(v).is_integer():
-                raise ConfigError(f"{source}.{name}: expected a whole number, got {v!r}")
-            kw[name] = int(v) if name in _INT_KEYS else float(v)
-        motor = d.get("motor", "auto")
-        if motor is False:
-            motor = "none"
-        if motor not in MOTOR_MODES:
-            raise ConfigError(f"{source}.motor: expected one of {MOTOR_MODES}, got {motor!r}")
-        kw["motor"] = motor
-        if not 0 <= kw.get("pwm", DEFAULT_PWM) <= MAX_PWM:
-            raise ConfigError(f"{source}.pwm: must be in [0, {MAX_PWM}], got {kw['pwm']}")
-        if "range" in d and d["range"] is not None:
-            r = d["range"]
-            if not isinstance(r, list | tuple) or len(r) != 2 or not 0 <= r[0] < r[1]:
-                raise ConfigError(f"{source}.range: expected [min, max] metres, got {r!r}")
-            kw["range"] = (float(r[0]), float(r[1]))
-        for name in ("force_scan",):
-            if name in d:
-                kw[name] = bool(d[name])
-        if "frame_id" in d:
-            kw["frame_id"] = str(d["frame_id"])
-        dev = cls(**kw)
-        if not 0.0 < dev.min_coverage <= 1.0:
-            raise ConfigError(f"{source}.min_coverage: must be in (0, 1], got {dev.min_coverage}")
-        for name in ("reopen_interval", "reopen_max", "request_timeout"):
-            if getattr(dev, name) <= 0:
-                raise ConfigError(f"{source}.{name}: must be > 0")
-        if dev.fov_deg is not None or dev.step_deg is not None:
+        return cls.from_doc(Document(d, source))
+
+    @classmethod
+    def from_doc(cls, doc: Document, at: Sequence[str | int] = ()) -> LidarDevice:
+        """The entry at `at` in a devices profile, checked against LidarSpec."""
+        spec = validate(LidarSpec, doc, at)
+        kw = spec.model_dump(exclude={"driver"}, exclude_none=True)
+        kw["motor"] = "none" if spec.motor is False else spec.motor
+        if spec.fov_deg is not None or spec.step_deg is not None:
             try:
-                ScanGrid.from_fov(dev.fov_deg or 360.0, dev.step_deg or 1.0)
+                ScanGrid.from_fov(spec.fov_deg or 360.0, spec.step_deg or 1.0)
             except ValueError as exc:
-                raise ConfigError(f"{source}: {exc}") from None
-        return dev
+                raise doc.error(tuple(at), str(exc)) from None
+        return cls(**kw)
 
     def grid(self, profile: LidarProfile) -> ScanGrid:
         return ScanGrid.from_fov(self.fov_deg or profile.fov_deg, self.step_deg or profile.step_deg)
 
     def ranges(self, profile: LidarProfile) -> tuple[float, float]:
         return self.range or (profile.range_min, profile.range_max)
+
+
+class LidarSpec(Strict):
+    """The `lidar:` entry of a devices profile, as people write it."""
+
+    driver: Literal["rplidar"] = Field("rplidar", description="the LIDAR's protocol")
+    port: str = Field(min_length=1, description="a device path, e.g. /dev/forcefield-lidar")
+    baud: PositiveInt = Field(115200, description="A1, A2M8: 115200; A2M12, A3: 256000")
+    motor: Literal["auto", "dtr", "pwm", "none", False] = Field(
+        "auto", description="how the motor is started: DTR, SET_MOTOR_PWM (A2/A3), both, none"
+    )
+    pwm: int = Field(DEFAULT_PWM, ge=0, le=MAX_PWM, description="A2/A3 motor duty, 0..1023")
+    angle_offset_deg: float = Field(
+        0.0, description="where the device's 0 deg points, ccw from the laser frame's +x"
+    )
+    fov_deg: Positive | None = Field(None, description="published field of view (default: chair's)")
+    step_deg: Positive | None = Field(None, description="published beam step (default: chair's)")
+    range: Span | None = Field(None, description="published [min, max] m (default: chair's)")
+    min_coverage: float = Field(0.8, gt=0, le=1, description="share of a turn that makes a scan")
+    reopen_interval: Positive = Field(0.2, description="s before the first reopen")
+    reopen_max: Positive = Field(2.0, description="s, the longest wait between reopens")
+    request_timeout: Positive = Field(0.5, description="s for the device to answer")
+    reset_settle: NonNegative = Field(0.5, description="s after a reset")
+    force_scan: bool = Field(False, description="FORCE_SCAN instead of SCAN")
+    frame_id: str = "laser"
+
+    @model_validator(mode="after")
+    def _range(self) -> LidarSpec:
+        if self.range is not None and not 0 <= self.range[0] < self.range[1]:
+            raise Problem(("range",), f"expected 0 <= min < max metres, got {list(self.range)}")
+        return self
 
 
 @dataclass

@@ -191,7 +191,9 @@ def serve(ctx: ServiceContext) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("sim", serve, SimParams(), argv, __doc__)
+    return run_service(
+        "sim", serve, SimParams(), argv, __doc__, check=lambda _s, p: load_scenario(p.scenario)
+    )
 
 
 if __name__ == "__main__":
