@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: clutter
 description: >-
   A cluttered 8 x 6 m room: tables and chairs on thin legs, a sofa, a bookcase, boxes,

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: corridor
 description: >-
   A 1.0 m corridor (0.19 m each side of the chair) that bends 45 degrees to the left

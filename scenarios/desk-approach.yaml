@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: desk-approach
 description: Drive up to a desk. The legs pass under it; the body stops at the edge.
 world: {size: [8.0, 5.0], walls: true}

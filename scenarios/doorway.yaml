@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: doorway
 description: >-
   A 0.80 m doorway in a wall across the room; the route goes straight through it.

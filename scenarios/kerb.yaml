@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: kerb
 description: >-
   A pavement ending in a 0.15 m drop kerb across the route's end (x = 6). The goal is

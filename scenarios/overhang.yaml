@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: overhang
 description: >-
   A passage beside a low counter, with a wall-mounted shelf at head height

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: paper-course
 description: >-
   The paper's course (Fig. 6): a 10 x 8 m maze of three lanes joined by two U-turns,

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, model_validator
+from pydantic import ConfigDict, Field, model_validator
 
 from shared.config import REPO_ROOT
 from shared.schema import (
@@ -150,6 +150,10 @@ class CircleSpec(Strict):
 
 class ObstacleSpec(Strict):
     """A footprint (exactly one of box, circle, polygon) and its z band above the floor."""
+
+    model_config = ConfigDict(
+        json_schema_extra={"oneOf": [{"required": [k]} for k in ("box", "circle", "polygon")]}
+    )
 
     name: str | None = Field(None, min_length=1, description="unique; default obstacle<index>")
     box: BoxSpec | None = None

@@ -39,6 +39,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "status": ("tools.status", "live services, topic rates and ages, error counters"),
     "params": ("tools.params", "read or set a running service's parameters"),
     "up": ("tools.up", "launch the whole stack (what `make up` runs)"),
+    "schema": ("tools.schemas", "JSON Schemas of scenarios and profiles, for editors"),
 }
 
 

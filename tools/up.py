@@ -27,12 +27,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 import zenoh
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator
 
 from shared import messages
 from shared.bus import DEFAULT_ENDPOINT, DEFAULT_ZENOH_CONFIG, BusConfig, key, topic_of
 from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError
-from shared.schema import Problem, Strict, did_you_mean, read_yaml, shown, validate
+from shared.schema import Strict, did_you_mean, read_yaml, shown, validate
 
 STACK_DIR = DEPLOY_DIR / "stacks"
 START_TIMEOUT_S = 20.0
@@ -53,10 +53,19 @@ class ServiceSpec:
 VALUES = ("scenario", "driver", "assist", "record", "view", "view_flag", "file", "chair_id")
 
 
+def _services() -> list[str]:
+    from tools.cli import services
+
+    return services()
+
+
 class StackEntry(Strict):
     """One service of a stack profile, started in the order listed."""
 
-    name: str = Field(description="a forcefield command: router, sim, perception, arbiter, ...")
+    name: str = Field(
+        description="the service: a forcefield command",
+        json_schema_extra={"enum": _services()},
+    )
     args: list[str] = Field(
         default_factory=list,
         description="its arguments; {scenario}, {driver}, {assist}, {record}, {view_flag},"
@@ -70,32 +79,36 @@ class StackEntry(Strict):
         description="when it exits: stop the stack, or start it again (restart, respawn)",
     )
 
-    @model_validator(mode="after")
-    def _known(self) -> StackEntry:
-        from tools.cli import services
-
-        if self.name not in services():
-            raise Problem(
-                ("name",),
-                f"no service {self.name!r}{did_you_mean(self.name, services())}"
-                f" (services: {', '.join(services())})",
+    @field_validator("name")
+    @classmethod
+    def _service(cls, v: str) -> str:
+        names = _services()
+        if v not in names:
+            raise ValueError(
+                f"no service {v!r}{did_you_mean(v, names)} (services: {', '.join(names)})"
             )
-        for option in ("when", "needs"):
-            v = getattr(self, option)
-            if v is not None and v not in VALUES:
-                raise Problem(
-                    (option,),
-                    f"{v!r} is not an option of up{did_you_mean(v, VALUES)} ({', '.join(VALUES)})",
-                )
-        for i, a in enumerate(self.args):
-            for _, field_name, _, _ in string.Formatter().parse(a):
-                if field_name is not None and field_name not in VALUES:
-                    raise Problem(
-                        ("args", i),
-                        f"unknown field {{{field_name}}}{did_you_mean(field_name, VALUES)}"
-                        f" ({', '.join(VALUES)})",
+        return v
+
+    @field_validator("when", "needs")
+    @classmethod
+    def _option(cls, v: str | None) -> str | None:
+        if v is not None and v not in VALUES:
+            raise ValueError(
+                f"{v!r} is not an option of up{did_you_mean(v, VALUES)} ({', '.join(VALUES)})"
+            )
+        return v
+
+    @field_validator("args")
+    @classmethod
+    def _fields(cls, v: list[str]) -> list[str]:
+        for a in v:
+            for _, name, _, _ in string.Formatter().parse(a):
+                if name is not None and name not in VALUES:
+                    raise ValueError(
+                        f"unknown field {{{name}}} in {a!r}{did_you_mean(name, VALUES)}"
+                        f" ({', '.join(VALUES)})"
                     )
-        return self
+        return v
 
 
 class StackProfile(Strict):

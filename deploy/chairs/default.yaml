@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/chair.schema.json
 # Default chair profile: a typical rear-wheel-drive powered wheelchair.
 # Body frame: origin f1 at the centre of the drive axle, x forward, y left, z up (metres).
 name: rwd-standard

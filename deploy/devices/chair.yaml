@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/devices.schema.json
 # Devices of the chair's computer, read by `forcefield sensors --config` (deploy/stacks/chair.yaml).
 # The /dev/forcefield-* names are stable links made by the udev rules in docs/hardware.md;
 # a USB device keeps its name whichever port it is plugged into and after a replug.

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # The real chair with a single-port bridge module (most USB-serial modules): as
 # `chair.yaml`, plus `forcefield bridge`, which owns the module's port and serves it to
 # the joystick gateway and the motor driver as two links (docs/hardware.md, "One bridge,

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # The real chair: its sensors and the chair controller's serial bridge instead of the sim
 # (`make up PROFILE=chair`). Everything between them is the same processes and code as
 # PROFILE=sim. Device paths: deploy/devices/chair.yaml for the sensors, the bridge below;

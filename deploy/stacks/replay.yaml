@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # A recording in place of the sim: `make up PROFILE=replay FILE=run.mcap` (up --file).
 # The replay publishes the recorded sensors, joystick, motor/state and sim/truth with
 # their original timing and fresh stamps; perception, arbiter and motor run live on them,

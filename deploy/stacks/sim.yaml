@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # The default stack: the sim world, a virtual driver, the local router.
 # Services start in this order and stop in the reverse. `{name}` fields are filled from
 # `make up` variables (SCENARIO, DRIVER, ASSIST, RECORD, VIEW); `when` skips an entry

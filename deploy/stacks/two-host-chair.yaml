@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # The chair's half of the two-host stack: the router every session authenticates to, with
 # access control (deploy/zenoh/secure/router.json5), and the services that decide what the
 # wheels do. The laptop runs two-host-laptop.yaml and reaches this router over the link

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # The laptop's half of the two-host stack: the sim world (sensors and the chair's wheels),
 # the joystick and the viewer, each a client of the chair's router under the one identity
 # `laptop` (deploy/zenoh/secure/laptop.json5), which may put the joystick, the sensors and

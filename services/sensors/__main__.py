@@ -19,19 +19,22 @@ import sys
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
+
+from pydantic import Field
 
 from services.sensors.depthcam import (
     DepthDevice,
     DepthSource,
+    DepthSpec,
     depth_messages,
     intrinsics_for,
     open_depth_source,
 )
-from services.sensors.rplidar import LidarDevice, RplidarDriver, revolution_ranges
+from services.sensors.rplidar import LidarDevice, LidarSpec, RplidarDriver, revolution_ranges
 from shared import messages
 from shared.config import ChairProfile, ConfigError, Params, require
-from shared.schema import Document, did_you_mean, read_yaml
+from shared.schema import Document, Strict, did_you_mean, read_yaml
 from shared.service import ServiceContext, run_service
 
 OPTIONS: dict[str, Any] = {"devices": "", "lidar": None, "depth": None}
@@ -45,6 +48,21 @@ class SensorsParams(Params):
     def validate(self) -> None:
         require(self.stall_timeout > 0, "stall_timeout", "must be > 0")
         require(0 <= self.min_quality <= 63, "min_quality", "must be in [0, 63]")
+
+
+class DevicesProfile(Strict):
+    """A devices profile (deploy/devices/*.yaml): the chair computer's LIDAR and depth camera.
+
+    Read by `forcefield sensors --config FILE` (so a service config's keys are allowed too)."""
+
+    lidar: LidarSpec | Literal["off"] | None = Field(None, description="the LIDAR, or off")
+    depth: DepthSpec | Literal["off"] | None = Field(None, description="the depth camera, or off")
+    chair_id: str | None = None
+    chair: str | None = Field(None, description="chair profile file")
+    zenoh: str | None = Field(None, description="Zenoh config file")
+    connect: list[str] | None = None
+    listen: list[str] | None = None
+    params: dict[str, Any] | None = Field(None, description="stall_timeout, min_quality")
 
 
 def _off(v: Any) -> bool:
