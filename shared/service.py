@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import signal
@@ -70,43 +71,60 @@ class ServiceContext:
         self.stop.wait(seconds)
 
 
-def common_parser(name: str, description: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"forcefield {name}", description=description)
+def common_parser(name: str, description: str, epilog: str = "") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=f"forcefield {name}",
+        description=description,
+        epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument(
         "--config",
         type=Path,
-        help="service config YAML (chair_id, chair, zenoh, connect, params, and service options)",
+        metavar="FILE",
+        help="a YAML file of settings: chair_id, chair, zenoh, connect, listen, params"
+        " (parameters by name) and the service's options (default: none)",
     )
     p.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a parameter or option (repeatable); chair.* keys override"
+        help="set a parameter or option (repeatable; the list is below); chair.<key> changes"
         " the chair profile, e.g. --set chair.drive.max_speed=0.8",
     )
-    p.add_argument("--chair-id", help=f"chair id in every key (default {DEFAULT_CHAIR_ID})")
     p.add_argument(
-        "--chair", type=Path, help=f"chair profile (default {DEFAULT_CHAIR.relative_to(REPO_ROOT)})"
+        "--chair-id",
+        metavar="ID",
+        help=f"the chair's name on the network (default: {DEFAULT_CHAIR_ID})",
+    )
+    p.add_argument(
+        "--chair",
+        type=Path,
+        metavar="FILE",
+        help=f"chair profile (default: {DEFAULT_CHAIR.relative_to(REPO_ROOT)})",
     )
     p.add_argument(
         "--zenoh",
         type=Path,
-        help=f"Zenoh config file (default {DEFAULT_ZENOH_CONFIG.relative_to(REPO_ROOT)})",
+        metavar="FILE",
+        help=f"Zenoh config file (default: {DEFAULT_ZENOH_CONFIG.relative_to(REPO_ROOT)})",
     )
     p.add_argument(
         "--connect",
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447",
+        help="where the router is, e.g. tcp/192.168.1.10:7447 (repeatable; default: the Zenoh"
+        " config's, tcp/127.0.0.1:7447)",
     )
     p.add_argument(
         "--listen",
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on (the router: default tcp/127.0.0.1:7447)",
+        help="an endpoint to listen on, e.g. tcp/192.168.1.10:7447 (repeatable; default: the"
+        " Zenoh config's; the router's is tcp/127.0.0.1:7447)",
     )
     p.add_argument(
         "--log-level",
@@ -242,6 +260,26 @@ def install_signal_handlers(stop: threading.Event, name: str = "service") -> Non
     signal.signal(signal.SIGTERM, handler)
 
 
+def settings_help(params: ParamsSource, options: dict[str, Any] | None) -> str:
+    """The epilog of a service's --help: its parameters and options with their defaults."""
+    if not isinstance(params, Params):
+        try:
+            params = params(load_chair())
+        except ConfigError:
+            return ""
+    values = {**params.as_dict(), **{k: v for k, v in (options or {}).items()}}
+    if not values:
+        return "This service has no parameters."
+    width = max(len(k) for k in values)
+    lines = ["parameters and options (--set KEY=VALUE; default shown):"]
+    lines += [
+        f"  {k:<{width}}  {f'{v:.6g}' if isinstance(v, float) else json.dumps(v)}"
+        for k, v in values.items()
+    ]
+    lines.append("A running service's are read and set with `forcefield params <service>`.")
+    return "\n".join(lines)
+
+
 def run_service(
     name: str,
     main: Callable[[ServiceContext], None],
@@ -257,7 +295,7 @@ def run_service(
     `check(settings, params)` validates what the service reads at start (a scenario, a
     devices profile), so that `--check` and `forcefield up` refuse it before anything runs.
     """
-    parser = common_parser(name, description)
+    parser = common_parser(name, description, settings_help(params, options))
     if add_arguments:
         add_arguments(parser)
     args = parser.parse_args(argv)

@@ -1,12 +1,13 @@
-"""`forcefield bench`: the figures of the brief, each beside its baseline from the same run.
+"""`forcefield bench`: how fast the stack is here, each figure beside its baseline from the same run.
 
 - perception_ms: one 640x480 depth frame + a 720-beam scan, median; beside frame_period_ms.
 - arbiter_ms: one DLAFF step (3 layers + scan, 180 bins), median.
 - raycast_ms: a 640x480 depth frame of a cluttered room, median.
-- sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time, median of 3.
+- sim_rtf: a whole simulated trial in one process (paper course, novice, dlaff3d):
+  simulated / wall time, median of 3.
 - bus_p50_ms / bus_p99_ms: a joystick sample to the motor demand it causes, through the
   router, the arbiter and the motor driver as real processes; bare_p99_ms: the same two
-  hops through two bare relays (tools/relay.py), measured in the same run.
+  hops through two bare relays, measured in the same run.
 - recorder_dropped: messages published minus messages in the MCAP file, with 30 Hz
   full-resolution depth plus every other topic at its rate for `--record-s` seconds.
 Medians, not bests. JSON on stdout with --json; a summary on stderr.
@@ -300,10 +301,25 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--only", help=f"comma-separated sections of {', '.join(SECTIONS)}")
-    p.add_argument("--record-s", type=float, default=10.0)
-    p.add_argument("--samples", type=int, default=400, help="bus latency samples")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument(
+        "--only",
+        metavar="SECTIONS",
+        help=f"comma-separated, of {', '.join(SECTIONS)} (default: all)",
+    )
+    p.add_argument(
+        "--record-s",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="how long the recorder is fed (default: %(default)s)",
+    )
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=400,
+        help="joystick-to-motor latency samples (default: %(default)s)",
+    )
     args = p.parse_args(argv)
     only = set(args.only.split(",")) if args.only else set(SECTIONS)
     unknown = only - set(SECTIONS)

@@ -1,9 +1,11 @@
-"""`forcefield <command>`: one entry point for every service and tool of the brief's CLI."""
+"""`forcefield <command>`: one entry point for every service and tool."""
 
 from __future__ import annotations
 
 import importlib
 import sys
+
+from shared.schema import did_you_mean
 
 # command -> (module with main(argv) -> int, one line of help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -48,14 +50,29 @@ def services() -> list[str]:
     return [c for c, (module, _) in COMMANDS.items() if module.startswith("services.")]
 
 
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("forcefield")
+    except PackageNotFoundError:  # a checkout that was not installed
+        return "unknown (not installed)"
+
+
 def usage() -> str:
     width = max(len(c) for c in COMMANDS)
     lines = [
         "usage: forcefield <command> [options]   (forcefield <command> --help)",
+        "       forcefield --version",
         "",
-        "commands:",
+        "Collision avoidance for powered wheelchairs (3D DLAFF), as services on a Zenoh bus.",
+        "",
+        "services (each its own process; `forcefield up` starts a whole stack):",
     ]
-    lines += [f"  {c:<{width}}  {h}" for c, (_, h) in COMMANDS.items()]
+    lines += [f"  {c:<{width}}  {h}" for c, (_, h) in COMMANDS.items() if c in services()]
+    lines += ["", "tools:"]
+    lines += [f"  {c:<{width}}  {h}" for c, (_, h) in COMMANDS.items() if c not in services()]
     return "\n".join(lines)
 
 
@@ -64,9 +81,15 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())
         return 0 if argv else 2
+    if argv[0] in ("-V", "--version", "version"):
+        print(f"forcefield {version()}")
+        return 0
     cmd, rest = argv[0], argv[1:]
     if cmd not in COMMANDS:
-        print(f"forcefield: unknown command {cmd!r}\n\n{usage()}", file=sys.stderr)
+        print(
+            f"forcefield: unknown command {cmd!r}{did_you_mean(cmd, COMMANDS)}\n\n{usage()}",
+            file=sys.stderr,
+        )
         return 2
     module_name = COMMANDS[cmd][0]
     try:

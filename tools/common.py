@@ -18,14 +18,25 @@ from shared.config import REPO_ROOT
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--chair-id", default=DEFAULT_CHAIR_ID, help="chair id (default chair0)")
-    p.add_argument("--zenoh", type=Path, default=DEFAULT_ZENOH_CONFIG, help="Zenoh config file")
+    p.add_argument(
+        "--chair-id",
+        default=DEFAULT_CHAIR_ID,
+        metavar="ID",
+        help="the chair's name on the network (default: %(default)s)",
+    )
+    p.add_argument(
+        "--zenoh",
+        type=Path,
+        default=DEFAULT_ZENOH_CONFIG,
+        metavar="FILE",
+        help=f"Zenoh config file (default: {DEFAULT_ZENOH_CONFIG.relative_to(REPO_ROOT)})",
+    )
     p.add_argument(
         "--connect",
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help="router endpoint (default from the Zenoh config: tcp/127.0.0.1:7447)",
+        help="where the router is (default: the Zenoh config's, tcp/127.0.0.1:7447)",
     )
 
 

@@ -4,7 +4,7 @@ Six virtual participants (A proficient, B-F novice, each with its own seeds) dri
 paper's course four times in each mode: `none` (unassisted), `dlaff2d` (the original
 2D method) and `dlaff3d` (the paper's). Then the same three modes across the rest of
 the scenario library, one row per scenario. The participants are simulated: they follow
-the route and never see obstacles (services/joystick/virtual.py, docs/drivers.md).
+the route and never see obstacles (docs/drivers.md).
 
 Human text (the table, the headline beside the paper's figures) goes to stderr; `--json`
 puts one object on stdout with one key per mode (`collisions`, `completion_rate`,
@@ -240,15 +240,39 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--runs", type=int, default=4, help="runs per participant (paper: 4)")
     p.add_argument(
-        "--library-runs", type=int, default=1, help="runs per participant per library scenario"
+        "--runs",
+        type=int,
+        default=4,
+        help="runs per participant and mode on the paper's course (default: %(default)s, as"
+        " in the paper)",
     )
-    p.add_argument("--no-library", action="store_true", help="only the paper's course")
-    p.add_argument("--jobs", type=int, default=default_workers())
-    p.add_argument("--chair", help="chair profile (default deploy/chairs/default.yaml)")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--report", type=Path, help="folder for Markdown, CSV and path pictures")
+    p.add_argument(
+        "--library-runs",
+        type=int,
+        default=1,
+        help="runs per participant and mode on each other scenario; 0 = none"
+        " (default: %(default)s)",
+    )
+    p.add_argument(
+        "--no-library", action="store_true", help="only the paper's course (= --library-runs 0)"
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=default_workers(),
+        help="runs in parallel, one process each (default: %(default)s, this computer's cores)",
+    )
+    p.add_argument(
+        "--chair", metavar="FILE", help="chair profile (default: deploy/chairs/default.yaml)"
+    )
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument(
+        "--report",
+        type=Path,
+        metavar="DIR",
+        help="write the tables (Markdown, CSV), the JSON and the path pictures into DIR",
+    )
     args = p.parse_args(argv)
     if args.runs < 1 or args.library_runs < 0:
         print("forcefield evaluate: --runs must be >= 1 and --library-runs >= 0", file=sys.stderr)

@@ -20,9 +20,15 @@ from tools.common import add_bus_arguments, tool_zenoh_config
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="forcefield params", description=__doc__)
-    p.add_argument("service")
-    p.add_argument("sets", nargs="*", metavar="key=value")
-    p.add_argument("--timeout", type=float, default=2.0)
+    p.add_argument("service", help="a running service: arbiter, motor, sim, perception, ...")
+    p.add_argument("sets", nargs="*", metavar="key=value", help="parameters to set (none: read)")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=2.0,
+        metavar="SECONDS",
+        help="how long to wait for the service's answer (default: %(default)s)",
+    )
     add_bus_arguments(p)
     args = p.parse_intermixed_args(argv)
     try:

@@ -94,7 +94,13 @@ def render(snap: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="forcefield status", description=__doc__)
-    p.add_argument("--window", type=float, default=2.0, help="seconds to listen (default 2)")
+    p.add_argument(
+        "--window",
+        type=float,
+        default=2.0,
+        metavar="SECONDS",
+        help="how long to listen for the rates (default: %(default)s)",
+    )
     p.add_argument("--watch", action="store_true", help="repeat until Ctrl-C")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     add_bus_arguments(p)

@@ -23,6 +23,7 @@ from services.arbiter.dlaff import MODES
 from services.joystick.virtual import PROFILES
 from shared.config import ConfigError, load_chair
 from shared.scenario import list_scenarios, load_scenario
+from shared.schema import did_you_mean
 from tools.lockstep import TrialSpec, run_trial, summarize
 
 
@@ -104,27 +105,82 @@ def default_workers() -> int:
 
 def validate_choice(value: str, allowed: list[str] | tuple[str, ...], what: str) -> None:
     if value not in allowed:
-        raise ConfigError(f"--{what} {value!r}: expected one of {', '.join(allowed)}")
+        raise ConfigError(
+            f"--{what} {value!r}: expected one of {', '.join(allowed)}"
+            f"{did_you_mean(value, allowed)}"
+        )
+
+
+HELP = """Runs of one scenario with one virtual driver and one assistance mode.
+
+Each run is measured as in the paper: completed or not (the goal reached within the time
+limit), the time, every collision (layer, obstacle, where on the chair, whether in a
+sensor's view), the smallest clearance per layer and how much the assistance overrode the
+joystick. A summary goes to stderr; --json prints {"runs": [...], "summary": {...}} on
+stdout. The same seed gives the same runs."""
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="forcefield trial", description=__doc__)
-    p.add_argument("--scenario", default="paper-course", help="a name in scenarios/ or a path")
-    p.add_argument("--driver", default="novice", help=f"virtual driver ({', '.join(PROFILES)})")
-    p.add_argument("--assist", default="dlaff3d", help=f"assistance mode ({', '.join(MODES)})")
-    p.add_argument("--runs", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0, help="run i uses seed K + i")
-    p.add_argument("--chair", help="chair profile (default deploy/chairs/default.yaml)")
+    p = argparse.ArgumentParser(
+        prog="forcefield trial",
+        description=HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--scenario",
+        default="paper-course",
+        help=f"the course: {', '.join(list_scenarios())}, or a scenario file's path"
+        " (default: %(default)s)",
+    )
+    p.add_argument(
+        "--driver",
+        default="novice",
+        metavar="{" + ",".join(PROFILES) + "}",
+        help="the virtual driver (docs/drivers.md) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--assist",
+        default="dlaff3d",
+        metavar="{" + ",".join(MODES) + "}",
+        help="assistance mode: none (unassisted), dlaff2d (the original 2D method), dlaff3d"
+        " (three height layers) (default: %(default)s)",
+    )
+    p.add_argument("--runs", type=int, default=1, help="how many runs (default: %(default)s)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="run i uses seed SEED + i; the same seed gives the same run (default: %(default)s)",
+    )
+    p.add_argument(
+        "--chair",
+        metavar="FILE",
+        help="chair profile (default: deploy/chairs/default.yaml)",
+    )
     p.add_argument(
         "--depth-scale",
         type=float,
         default=0.25,
-        help="depth resolution factor in lockstep (0.25 = 160x120)",
+        metavar="FACTOR",
+        help="depth camera resolution, 0.25 = 160x120, 1 = the profile's 640x480"
+        " (default: %(default)s; not with --bus)",
     )
-    p.add_argument("--jobs", type=int, default=default_workers(), help="worker processes")
-    p.add_argument("--bus", action="store_true", help="run through the real processes")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=default_workers(),
+        help="runs in parallel, one process each (default: %(default)s, this computer's cores)",
+    )
+    p.add_argument(
+        "--bus",
+        action="store_true",
+        help="run through the real services on the bus, in real time (default: in this"
+        " process on a simulated clock, far faster than real time)",
+    )
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    p.add_argument("--report", type=Path, help="write path pictures (PNG) into this folder")
+    p.add_argument(
+        "--report", type=Path, metavar="DIR", help="write a picture of each run's path into DIR"
+    )
     args = p.parse_args(argv)
     try:
         validate_choice(args.driver, list(PROFILES), "driver")

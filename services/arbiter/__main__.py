@@ -117,8 +117,15 @@ def take(inp: Inputs, r: Received) -> bool:
     return False
 
 
+HELP = """The assistance: takes the joystick, the obstacles around the chair (perception) and
+the chair's motion, and damps each drive wheel by the force field of the assistance mode
+(mode: none, dlaff2d, dlaff3d). It commands zero when the joystick is older than
+joystick_timeout or the obstacles older than perception_timeout, and publishes the field
+it acted on for the view."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("arbiter", serve, ArbiterParams(), argv, __doc__)
+    return run_service("arbiter", serve, ArbiterParams(), argv, HELP)
 
 
 if __name__ == "__main__":

@@ -172,8 +172,15 @@ def serve(ctx: ServiceContext) -> None:
             link.close()
 
 
+HELP = """For a bridge module with a single serial port: this service owns the port and
+offers it to the joystick gateway and the motor driver as two links (joystick_link and
+motor_link), as a two-port adapter would. It reconnects after an unplug; meanwhile the
+links carry nothing, so the joystick goes neutral and the controller's own watchdog stops
+the chair."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("bridge", serve, BridgeParams(), argv, __doc__)
+    return run_service("bridge", serve, BridgeParams(), argv, HELP)
 
 
 if __name__ == "__main__":

@@ -178,8 +178,15 @@ def replay_joystick(ctx: ServiceContext, params: JoystickParams, pub: Publisher)
         ctx.bus.poll(0)
 
 
+HELP = """The joystick gateway, at 50 Hz. source: a virtual driver (proficient, novice,
+cautious: follows the scenario's route and never sees obstacles), serial:<port> (the
+chair controller's bridge), js:<path> or joystick (/dev/input/js0), keyboard, or
+replay:<file> (the joystick of a recording). A source that falls silent for silence_s
+gives a neutral stick, and says why in the log."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("joystick", serve, JoystickParams(), argv, __doc__, check=check)
+    return run_service("joystick", serve, JoystickParams(), argv, HELP, check=check)
 
 
 def check(_settings: object, params: JoystickParams) -> None:

@@ -127,8 +127,14 @@ def serve(ctx: ServiceContext) -> None:
             bridge.close()
 
 
+HELP = """The motor driver: follows only fresh assistance commands, with the chair's
+acceleration limits; without a fresh one for command_timeout (at most 150 ms) the wheels
+ramp to a stop. output=sim drives the simulated chair; output=serial:<port> drives the
+chair controller's serial bridge and reports the wheels' speeds from it."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("motor", serve, make_params, argv, __doc__)
+    return run_service("motor", serve, make_params, argv, HELP)
 
 
 if __name__ == "__main__":

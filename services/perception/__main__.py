@@ -117,8 +117,14 @@ def serve(ctx: ServiceContext) -> None:
         out.put(messages.layers_msg(layers))
 
 
+HELP = """Turns the depth camera's frames and the LIDAR's scans into the nearest obstacle per
+direction around the chair in each height layer (legs, body, head), the assistance's one
+input. Its output carries the age of its oldest input, so a sensor that stops makes it
+stale and the chair stops."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("perception", serve, PerceptionParams(), argv, __doc__)
+    return run_service("perception", serve, PerceptionParams(), argv, HELP)
 
 
 if __name__ == "__main__":

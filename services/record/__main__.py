@@ -38,9 +38,20 @@ class RecordParams(Params):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", help="MCAP path (default recordings/<time>.mcap)")
-    p.add_argument("--recover", metavar="FILE", help="rewrite a cut-off recording and exit")
-    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
+    p.add_argument(
+        "--out", metavar="FILE", help="the MCAP file to write (default: recordings/<time>.mcap)"
+    )
+    p.add_argument(
+        "--recover",
+        metavar="FILE",
+        help="rewrite a recording cut off by a crash into a whole file, and exit",
+    )
+    p.add_argument(
+        "--compression",
+        choices=["zstd", "lz4", "none"],
+        default="zstd",
+        help="how the file's chunks are compressed (default: %(default)s)",
+    )
 
 
 def serve(ctx: ServiceContext) -> None:
@@ -134,7 +145,15 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 0
-    return run_service("record", serve, RecordParams(), argv, __doc__, add_arguments)
+    return run_service("record", serve, RecordParams(), argv, HELP, add_arguments)
+
+
+HELP = """Record everything on the chair's bus into an MCAP file, which Foxglove, Rerun
+(`rerun mcap convert`) and ROS 2 tools read.
+
+A crash loses at most the last flush_s of data; `forcefield record --recover FILE` makes a
+cut-off file whole again. If the disk fills up the recorder says so and the chair drives
+on."""
 
 
 if __name__ == "__main__":

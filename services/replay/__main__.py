@@ -47,7 +47,12 @@ WARM_UP_S = 0.5
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("files", nargs="+", metavar="FILE", help="the recording (.mcap); parts in order")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed (2 = twice as fast)")
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=1.0,
+        help="playback speed, 2 = twice as fast (default: %(default)s)",
+    )
     p.add_argument(
         "--topics",
         action="append",
@@ -218,7 +223,17 @@ def main(argv: list[str] | None = None) -> int:
     except (RecordingError, ValueError) as exc:
         print(f"forcefield replay: {exc}", file=sys.stderr)
         return 1
-    return run_service("replay", serve, NoParams(), argv, __doc__, add_arguments)
+    return run_service("replay", serve, NoParams(), argv, HELP, add_arguments)
+
+
+HELP = """Play a recording back onto the bus, at its original pace (or --rate times faster).
+
+Each message keeps the age it had when it was recorded, so the rest of the stack takes it
+as it took the live one. By default the sensors, the joystick, motor/state and sim/truth
+are played, never the recorded motor commands (they would fight the live ones). Several
+FILEs (the parts of a split recording) play in order; a recording cut off by a crash plays
+up to its last complete chunk. Exit 0 at the end (or on Ctrl-C), 1 when a FILE is not a
+recording."""
 
 
 if __name__ == "__main__":

@@ -10,11 +10,15 @@ import argparse
 import sys
 
 from shared.bus import ROUTER_ZENOH_CONFIG
+from shared.schema import shown
 from shared.service import NoParams, ServiceContext, run_service
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.set_defaults(zenoh=ROUTER_ZENOH_CONFIG)
+    for action in p._actions:
+        if action.dest == "zenoh":
+            action.help = f"Zenoh config file (default: {shown(ROUTER_ZENOH_CONFIG)})"
 
 
 def serve(ctx: ServiceContext) -> None:

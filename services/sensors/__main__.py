@@ -249,13 +249,20 @@ def serve(ctx: ServiceContext) -> None:
         raise SystemExit(1)
 
 
+HELP = """The chair's real LIDAR and depth camera on the bus, instead of the sim, for
+everything after them to run unchanged. The devices come from a devices profile
+(--config deploy/devices/chair.yaml, or --set devices=FILE) with a lidar and a depth
+entry, either of which may be off. A device that is unplugged, stalls or sends garbage is
+reported and reopened; meanwhile its data stops, so the chair stops."""
+
+
 def main(argv: list[str] | None = None) -> int:
     return run_service(
         "sensors",
         serve,
         SensorsParams(),
         argv,
-        __doc__,
+        HELP,
         options=dict(OPTIONS),
         check=lambda s, _p: device_config(s.options, s.config),
     )

@@ -190,9 +190,15 @@ def serve(ctx: ServiceContext) -> None:
             t0 += lag
 
 
+HELP = """A simulated room in place of a real chair: the chair's motion (physics of its
+footprint), its depth camera and LIDAR (rendered, with noise), the ground truth and the
+run's events (collisions, goal). Like a real chair controller it stops driving the
+wheels when no motor command came for command_timeout."""
+
+
 def main(argv: list[str] | None = None) -> int:
     return run_service(
-        "sim", serve, SimParams(), argv, __doc__, check=lambda _s, p: load_scenario(p.scenario)
+        "sim", serve, SimParams(), argv, HELP, check=lambda _s, p: load_scenario(p.scenario)
     )
 
 

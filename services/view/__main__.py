@@ -48,13 +48,18 @@ class ViewParams(Params):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--out", help="record to this .rrd file (default recordings/<time>.rrd)")
+    g.add_argument(
+        "--out",
+        metavar="FILE",
+        help="write the view to this .rrd file (default: recordings/<time>.rrd)",
+    )
     g.add_argument(
         "--live",
         nargs="?",
         const="spawn",
         metavar="URL",
-        help="show in a viewer: spawn one here (needs a screen) or stream to URL",
+        help="show it in a viewer: one on this computer (needs a screen), or the one at URL"
+        " (default: write the file)",
     )
 
 
@@ -144,7 +149,16 @@ def serve(ctx: ServiceContext) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("view", serve, ViewParams(), argv, __doc__, add_arguments)
+    return run_service("view", serve, ViewParams(), argv, HELP, add_arguments)
+
+
+HELP = """The stack in Rerun: the chair, its three layers' force fields, the obstacles each
+layer sees, the depth image and the speeds over time.
+
+--out FILE.rrd writes the view to a file (the default, recordings/<time>.rrd; open it
+with `rerun FILE.rrd`); --live opens a viewer on this computer (or joins one already
+running), --live URL streams to a viewer elsewhere, e.g. rerun+http://laptop:9876/proxy.
+Without a screen --live says so and writes the file instead."""
 
 
 if __name__ == "__main__":
