@@ -97,9 +97,8 @@ def test_the_default_chair_passes_the_0_80_m_doorway_assisted() -> None:
 
 def test_report_draws_the_path_and_the_collisions_by_layer(tmp_path) -> None:  # noqa: ANN001
     import cv2
-    import numpy as np
 
-    from tools.report import LAYER_BGR, draw_trials, write_side_by_side
+    from tools.report import draw_trials, picture, write_side_by_side
 
     none = _run("desk-approach", "proficient", "none", 1) | {
         "scenario": "desk-approach",
@@ -113,10 +112,68 @@ def test_report_draws_the_path_and_the_collisions_by_layer(tmp_path) -> None:  #
         "mode": "dlaff3d",
         "seed": 1,
     }
+    assert none["collisions"], "the unassisted run meets the desk"
+    fig = picture(none, CHAIR)
+    [ax] = fig.axes
+    marks = [a for a in ax.get_lines() if a.get_gid() == "collision"]
+    assert len(marks) == len(none["collisions"])
+    assert "none (unassisted)" in ax.get_title() and "collision" in ax.get_title()
+    assert ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)"
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "collision of the body" in labels and "goal" in labels
     [png] = draw_trials([none], tmp_path)
     img = cv2.imread(str(png))
     assert img is not None and img.shape[0] > 100
-    body = np.array(LAYER_BGR["body"])
-    assert (np.abs(img.astype(int) - body).sum(axis=2) < 10).sum() > 20, "a body collision dot"
     both = cv2.imread(str(write_side_by_side([none, d3], tmp_path / "pair.png", CHAIR)))
-    assert both.shape[1] == 2 * img.shape[1]
+    assert both.shape[1] > 1.8 * img.shape[1]
+
+
+def test_every_collision_is_its_own_marker_even_at_one_spot() -> None:
+    """Seven collisions at two door jambs: seven numbered markers, none on top of another."""
+    import numpy as np
+
+    from tools.report import picture
+
+    jambs = [
+        (3.94, -0.4),
+        (3.94, 0.4),
+        (3.94, -0.4),
+        (3.94, 0.4),
+        (3.94, -0.4),
+        (3.94, 0.4),
+        (3.95, 0.41),
+    ]
+    run = {
+        "scenario": "doorway",
+        "driver": "novice",
+        "mode": "none",
+        "seed": 1,
+        "completed": True,
+        "reason": "goal",
+        "time_s": 50.09,
+        "path": [[1.0, 0.0, 0.0], [3.5, 0.0, 0.0], [6.0, 0.0, 0.0]],
+        "collisions": [
+            {
+                "layer": "legs",
+                "obstacle": "jamb",
+                "where": "front",
+                "in_view": True,
+                "point": list(p),
+            }
+            for p in jambs
+        ],
+    }
+    fig = picture(run, CHAIR)
+    [ax] = fig.axes
+    fig.canvas.draw()
+    marks = [a for a in ax.get_lines() if a.get_gid() == "collision"]
+    assert len(marks) == 7
+    px = np.array([ax.transData.transform(m.get_xydata()[0]) for m in marks])
+    gaps = np.linalg.norm(px[:, None, :] - px[None, :, :], axis=2) + np.eye(7) * 1e9
+    size_px = marks[0].get_markersize() * fig.dpi / 72
+    assert gaps.min() >= size_px, "markers overlap"
+    numbers = sorted(t.get_text() for t in ax.texts)
+    assert numbers == [str(i) for i in range(1, 8)]
+    assert "50.1 s, 7 collisions (legs 7)" in ax.get_title()
+    one = picture(run | {"collisions": run["collisions"][:1]}, CHAIR)
+    assert "1 collision (legs 1)" in one.axes[0].get_title()

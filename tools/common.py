@@ -10,6 +10,7 @@ import sys
 import time
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -160,3 +161,27 @@ def wait_alive(s: zenoh.Session, chair_id: str, names: set[str], timeout: float 
             return
         time.sleep(0.1)
     raise RuntimeError(f"bench: services not up: {names}")
+
+
+def tidy(value: Any) -> Any:  # noqa: ANN401
+    """Floats without binary noise (1.6320000000000001 -> 1.632), in nested data too."""
+    if isinstance(value, float):
+        return float(f"{value:.12g}")
+    if isinstance(value, dict):
+        return {k: tidy(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [tidy(v) for v in value]
+    return value
+
+
+def plural(n: int, word: str, words: str | None = None) -> str:
+    """`1 collision`, `0 collisions`, `2 runs`."""
+    return f"{n} {word if n == 1 else (words or word + 's')}"
+
+
+def mean_sd(mean: float | None, sd: float | None, digits: int = 1, unit: str = "") -> str:
+    """`22.0 ± 24.4 s`, rounded to what the figure means; `-` when there is none."""
+    if mean is None:
+        return "-"
+    text = f"{mean:.{digits}f}" + (f" ± {sd:.{digits}f}" if sd is not None else "")
+    return text + (f" {unit}" if unit else "")

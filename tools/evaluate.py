@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -25,8 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from shared.config import load_chair
+from shared.config import DEFAULT_CHAIR, load_chair
 from shared.scenario import list_scenarios
+from shared.schema import shown
+from tools.cli import version
+from tools.common import plural
 from tools.lockstep import summarize
 from tools.trial import Job, default_workers, run_jobs
 
@@ -273,7 +278,10 @@ def main(argv: list[str] | None = None) -> int:
         metavar="DIR",
         help="write the tables (Markdown, CSV), the JSON and the path pictures into DIR",
     )
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = p.parse_args(argv)
+    args.typed = shlex.join(["forcefield", "evaluate", *argv])
+    args.full = full_command(args)
     if args.runs < 1 or args.library_runs < 0:
         print("forcefield evaluate: --runs must be >= 1 and --library-runs >= 0", file=sys.stderr)
         return 2
@@ -339,21 +347,23 @@ def main(argv: list[str] | None = None) -> int:
     )
     cells = render_table(rows)
     print(
-        f"Table I with simulated participants on {COURSE} ({args.runs} runs each):", file=sys.stderr
+        f"Table I with simulated participants on {COURSE}"
+        f" ({plural(args.runs, 'run')} each per mode):",
+        file=sys.stderr,
     )
     print(text_table(cells), file=sys.stderr)
     print("", file=sys.stderr)
     print(headline(result), file=sys.stderr)
     if lib:
         print(
-            "\nThe scenario library (6 simulated participants x"
-            f" {args.library_runs} run per mode):",
+            f"\nThe scenario library ({len(PARTICIPANTS)} simulated participants,"
+            f" {plural(args.library_runs, 'run')} each per mode):",
             file=sys.stderr,
         )
         print(text_table(library_table(lib)), file=sys.stderr)
     print(
-        f"\n{len(runs)} runs in {elapsed:.0f} s on {args.jobs} workers; simulator real-time"
-        f" factor {result['sim_rtf']} per worker",
+        f"\n{plural(len(runs), 'run')} in {elapsed:.0f} s on {plural(args.jobs, 'worker')};"
+        f" the simulator ran {result['sim_rtf']:.1f}x real time per worker",
         file=sys.stderr,
     )
     if args.report:
@@ -361,6 +371,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result))
     return 0
+
+
+def full_command(args: argparse.Namespace) -> str:
+    """The command with every option that shapes the result spelt out, to run it again."""
+    parts = ["forcefield", "evaluate", "--runs", str(args.runs)]
+    parts += ["--library-runs", str(0 if args.no_library else args.library_runs)]
+    parts += ["--chair", str(args.chair or shown(DEFAULT_CHAIR))]
+    if args.report:
+        parts += ["--report", str(args.report)]
+    return shlex.join(parts)
 
 
 def write_report(
@@ -378,9 +398,13 @@ def write_report(
     md = [
         "# Evaluation (simulated participants)",
         "",
-        "Command: `forcefield evaluate --report " + str(folder) + "`",
+        f"Command: `{args.typed}`, that is `{args.full}`"
+        f" (forcefield {version()}, {plural(len(PARTICIPANTS), 'participant')},"
+        f" {plural(args.jobs, 'worker')}, {result['elapsed_s']:.0f} s,"
+        f" {datetime.datetime.now():%Y-%m-%d %H:%M}).",
         "",
-        f"Table I with simulated participants on `{COURSE}`:",
+        f"Table I with simulated participants on `{COURSE}`"
+        f" ({plural(args.runs, 'run')} each per mode; times in s, N/C = not completed):",
         "",
         markdown_table(cells),
         "",

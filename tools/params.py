@@ -15,7 +15,7 @@ import zenoh
 
 from shared.bus import key
 from shared.config import ConfigError, parse_sets
-from tools.common import add_bus_arguments, tool_zenoh_config
+from tools.common import add_bus_arguments, tidy, tool_zenoh_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     rep = replies[0]
     if rep.ok is not None:
-        print(json.dumps(json.loads(rep.ok.payload.to_bytes()), indent=2, sort_keys=True))
+        print(json.dumps(tidy(json.loads(rep.ok.payload.to_bytes())), indent=2, sort_keys=True))
         return 0
     body = rep.err.payload.to_bytes().decode(errors="replace")
     with contextlib.suppress(json.JSONDecodeError, AttributeError):

@@ -24,6 +24,7 @@ from services.joystick.virtual import PROFILES
 from shared.config import ConfigError, load_chair
 from shared.scenario import list_scenarios, load_scenario
 from shared.schema import did_you_mean
+from tools.common import mean_sd, plural
 from tools.lockstep import TrialSpec, run_trial, summarize
 
 
@@ -101,6 +102,25 @@ def run_jobs(jobs: list[Job], workers: int, what: str = "runs") -> list[dict[str
 
 def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
+
+
+def summary_line(scenario: str, driver: str, assist: str, result: dict[str, Any]) -> str:
+    """One line for people: counts with their plurals, times to a tenth of a second."""
+    s = result["summary"]
+    n, done = s["runs"], s["completed"]
+    c = s["collisions"]
+    parts = [
+        f"{scenario}, {driver} driver, {assist}: {done} of {plural(n, 'run')} completed",
+        f"{plural(s['collisions_total'], 'collision')}"
+        + (f" ({mean_sd(c['mean'], c['sd'])} per run)" if n > 1 else ""),
+        f"time {mean_sd(s['time_s']['mean'], s['time_s']['sd'] if done > 1 else None, unit='s')}"
+        + (" over the completed runs" if 0 < done < n else "")
+        if done
+        else "no time (no run completed)",
+    ]
+    if result.get("sim_rtf"):
+        parts.append(f"{result['sim_rtf']:.1f}x real time")
+    return "; ".join(parts)
 
 
 def validate_choice(value: str, allowed: list[str] | tuple[str, ...], what: str) -> None:
@@ -229,14 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        s = result["summary"]
-        print(
-            f"{args.scenario} / {args.driver} / {args.assist}: {s['completed']}/{s['runs']}"
-            f" completed, collisions {s['collisions']['mean']} +- {s['collisions']['sd']}"
-            f" per run, time {s['time_s']['mean']} +- {s['time_s']['sd']} s,"
-            f" real-time factor {result['sim_rtf']}",
-            file=sys.stderr,
-        )
+        print(summary_line(args.scenario, args.driver, args.assist, result), file=sys.stderr)
     return 0
 
 
