@@ -44,6 +44,10 @@ def test_recorder_writes_every_topic_with_ros2_schemas(stack: Stack, tmp_path: P
     counts, schemas = _read(out)
     # the arbiter publishes a command every 20 ms: about 50 in a second
     assert counts["/arbiter/command"] >= 30
+    # the log gives the file's real size on disk, not the bytes as sent
+    line = next(x for x in stack.log("record").splitlines() if "MB on disk" in x)
+    logged = float(line.split(": ", 2)[-1].split(" MB on disk")[0].split()[-1])
+    assert logged == pytest.approx(out.stat().st_size / 1e6, abs=0.05), line
     assert schemas["/arbiter/command"] == "ros2msg:forcefield_msgs/msg/WheelCommand:cdr"
     info = subprocess.run(
         [RERUN, "mcap", "info", str(out)], capture_output=True, text=True, timeout=60
@@ -150,7 +154,7 @@ def test_rerun_reads_and_decodes_every_channel(stack: Stack, tmp_path: Path) -> 
 
     out = tmp_path / "all.mcap"
     stack.start("router")
-    stack.start("record", "--out", str(out))
+    stack.start("record", "--out", str(out), "--set", "depth_hz=0")  # 3 depth frames in 0.1 s
     stack.wait_alive("record")
     time.sleep(0.5)
     for i in range(3):
@@ -193,3 +197,65 @@ def test_rerun_reads_and_decodes_every_channel(stack: Stack, tmp_path: Path) -> 
     assert conv.returncode == 0, conv.stderr
     for t in messages.TOPICS:  # decoded from the ros2msg schemas alone, no raw fallback
         assert f"/{t}," in conv.stderr or f"/{t}/" in conv.stderr, (t, conv.stderr[-2000:])
+
+
+def _depth(now: int) -> bytes:
+    import numpy as np
+
+    rng = np.random.default_rng(now % 1000)
+    img = rng.integers(0, 65535, size=(240, 320), dtype=np.uint16)  # does not compress
+    return messages.encode("sensors/depth", messages.depth_image_msg(now, img))
+
+
+def test_depth_is_kept_at_depth_hz_and_everything_else_whole(tmp_path: Path) -> None:
+    from services.record.writer import McapSink
+    from shared.types import JoystickDemand
+
+    out = tmp_path / "rate.mcap"
+    sink = McapSink(out, "c", depth_hz=10.0)
+    t0 = 1_000_000_000_000
+    for i in range(90):  # 3 s of a 30 Hz camera, 2 ms of jitter
+        t = t0 + i * 33_333_333 + (i % 3) * 2_000_000
+        sink.write("sensors/depth", _depth(t), None, t)
+        sink.write(
+            "joystick", messages.encode("joystick", messages.joy(JoystickDemand(0, 0), t)), None, t
+        )
+    sink.close()
+    counts, _ = _read(out)
+    assert counts["/joystick"] == 90
+    assert counts["/sensors/depth"] == 30, "every third frame of 30 Hz at depth_hz=10"
+    assert sink.stats.depth_skipped == 60
+    sink = McapSink(tmp_path / "all.mcap", "c", depth_hz=0.0)
+    for i in range(9):
+        sink.write("sensors/depth", _depth(t0 + i * 33_333_333), None, t0 + i * 33_333_333)
+    sink.close()
+    assert _read(tmp_path / "all.mcap")[0]["/sensors/depth"] == 9
+
+
+def test_a_budget_keeps_the_recording_within_it_by_removing_the_oldest_parts(
+    tmp_path: Path,
+) -> None:
+    from services.record.writer import McapSink
+
+    said: list[str] = []
+    out = tmp_path / "long.mcap"
+    budget = 3_000_000
+    sink = McapSink(out, "c", budget_bytes=budget, compression="none", log=said.append)
+    assert sink.split_bytes == 1_000_000, "parts of a tenth of the budget, at least 1 MB"
+    t0 = 1_000_000_000_000
+    peak = 0
+    for i in range(70):  # 70 frames of 154 kB: about 10.8 MB, more than three budgets
+        t = t0 + i * 100_000_000
+        sink.write("sensors/depth", _depth(t), None, t)
+        sink.flush()
+        peak = max(peak, sink.stats.disk_bytes())
+    sink.close()
+    kept = [Path(f) for f in sink.stats.files if f not in sink.stats.removed]
+    assert sink.stats.removed and all(not Path(f).exists() for f in sink.stats.removed)
+    assert all(p.exists() for p in kept) and len(kept) >= 2
+    assert peak <= budget * 1.1, f"{peak} bytes on disk at most, budget {budget}"
+    assert sum(p.stat().st_size for p in kept) <= budget * 1.1
+    # what is left is the newest stretch, whole and readable
+    seen = sum(_read(p)[0]["/sensors/depth"] for p in kept)
+    assert 10 <= seen < 70
+    assert said and "removed the oldest part" in said[0] and str(out) in said[0]

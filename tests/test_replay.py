@@ -192,7 +192,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     s = Stack(tmp)
     try:
         s.start("router")
-        s.start("record", "--out", str(out))
+        s.start("record", "--out", str(out), "--set", "depth_hz=0")  # every frame, to compare
         s.start("sim", "--set", "depth_scale=0.5", "--set", "scenario=desk-approach")
         s.start("perception")
         s.start("arbiter")

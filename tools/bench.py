@@ -161,7 +161,7 @@ def bench_recorder(seconds: float = 10.0) -> dict[str, Any]:
         published = 0
         with Procs("benchrec", endpoint) as procs:
             procs.service("router")
-            procs.service("record", "--out", str(path))
+            procs.service("record", "--out", str(path), "--set", "depth_hz=0")  # every frame
             with open_client(endpoint) as s:
                 wait_alive(s, "benchrec", {"record"})
                 time.sleep(0.5)

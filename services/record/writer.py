@@ -4,12 +4,19 @@ The ROS 2 profile of MCAP: schema encoding `ros2msg`, message encoding `cdr`, to
 names `/<topic>`, channel metadata `offered_qos_profiles`, so that Foxglove and
 `rerun mcap` read the files. Chunks are closed at least every `flush_s` (default
 0.5 s), so a SIGKILL loses at most the open chunk; `recover()` rewrites the complete
-chunks of a cut-off file into a whole one. Files split by size or duration.
+chunks of a cut-off file into a whole one.
+
+A recording that can be left on: depth frames are kept at `depth_hz` (by default a third
+of a 30 Hz camera's frames; measured in README), files split by size on disk or by
+duration, and past a size budget the oldest part is removed, so the recording never holds
+more than the budget. Sizes are what is on disk (chunks compressed), not what was sent.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
@@ -35,9 +42,19 @@ class RecorderStats:
     recorded: int = 0
     unknown_topic: int = 0
     lost: int = 0
-    bytes: int = 0
-    files: list[str] = field(default_factory=list)
+    bytes: int = 0  # payload bytes as sent on the bus
+    depth_skipped: int = 0  # depth frames not kept (depth_hz)
+    files: list[str] = field(default_factory=list)  # every part written, removed ones too
+    removed: list[str] = field(default_factory=list)  # parts removed to keep within the budget
     error: str = ""
+
+    def disk_bytes(self) -> int:
+        """The recording's size on disk now: its parts that are still there."""
+        total = 0
+        for f in self.files:
+            with contextlib.suppress(OSError):
+                total += os.path.getsize(f)
+        return total
 
 
 class McapSink:
@@ -50,11 +67,22 @@ class McapSink:
         split_bytes: int = 0,
         split_s: float = 0.0,
         compression: str = "zstd",
+        budget_bytes: int = 0,
+        depth_hz: float = 0.0,
+        log: Callable[[str], None] = lambda _m: None,
     ) -> None:
         self.base = Path(path)
         self.chair_id = chair_id
-        self.split_bytes = split_bytes
+        # with a budget, parts of a tenth of it (at least 1 MB), so the oldest can go
+        self.split_bytes = split_bytes or (
+            max(budget_bytes // 10, 1_000_000) if budget_bytes else 0
+        )
         self.split_ns = int(split_s * 1e9)
+        self.budget_bytes = budget_bytes
+        # a frame is kept once 0.8 of the period has passed (camera timing jitters)
+        self.depth_gap_ns = int(0.8e9 / depth_hz) if depth_hz > 0 else 0
+        self._last_depth_ns: int | None = None
+        self.log = log
         self.compression = {
             "zstd": CompressionType.ZSTD,
             "lz4": CompressionType.LZ4,
@@ -66,7 +94,6 @@ class McapSink:
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
         self._file_start_ns = 0
-        self._file_bytes = 0
 
     def _path(self) -> Path:
         if self._index == 0:
@@ -86,7 +113,6 @@ class McapSink:
         )
         self._channels = {}
         self._file_start_ns = first_ns
-        self._file_bytes = 0
         self.stats.files.append(str(path))
 
     def _channel(self, topic: str) -> int:
@@ -113,14 +139,21 @@ class McapSink:
         if attachment is not None and len(attachment) == messages.ATTACHMENT.size:
             env = messages.Envelope.unpack(topic, attachment)
             seq, sent_ns = env.seq, env.sent_ns
+        if topic == "sensors/depth" and self.depth_gap_ns:
+            last = self._last_depth_ns
+            if last is not None and 0 <= recv_ns - last < self.depth_gap_ns:
+                self.stats.depth_skipped += 1
+                return
+            self._last_depth_ns = recv_ns
         if self._writer is None:
             self._open(recv_ns)
-        elif (self.split_bytes and self._file_bytes >= self.split_bytes) or (
+        elif (self.split_bytes and self.file_bytes() >= self.split_bytes) or (
             self.split_ns and recv_ns - self._file_start_ns >= self.split_ns
         ):
             self._close()
             self._index += 1
             self._open(recv_ns)
+            self._keep_within_budget()
         assert self._writer is not None
         self._writer.add_message(
             self._channel(topic),
@@ -129,9 +162,30 @@ class McapSink:
             publish_time=sent_ns,
             sequence=seq & 0xFFFFFFFF,
         )
-        self._file_bytes += len(payload)
         self.stats.recorded += 1
         self.stats.bytes += len(payload)
+
+    def file_bytes(self) -> int:
+        """The open part's size on disk (with what is buffered for it)."""
+        return self._stream.tell() if self._stream is not None else 0
+
+    def _keep_within_budget(self) -> None:
+        """At a new part: remove the oldest while the rest leave less room than a part takes,
+        so that with the new part full the recording is still within its budget."""
+        if not self.budget_bytes:
+            return
+        live = [f for f in self.stats.files if f not in self.stats.removed]
+        while len(live) > 1 and self.stats.disk_bytes() > self.budget_bytes - self.split_bytes:
+            oldest = live.pop(0)
+            size = 0
+            with contextlib.suppress(OSError):
+                size = os.path.getsize(oldest)
+                os.remove(oldest)
+            self.stats.removed.append(oldest)
+            self.log(
+                f"recording budget {self.budget_bytes / 1e6:.0f} MB reached: removed the oldest"
+                f" part {oldest} ({size / 1e6:.1f} MB)"
+            )
 
     def flush(self) -> None:
         """Close the open chunk and push it to the file: what a SIGKILL cannot take."""
