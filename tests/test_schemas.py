@@ -120,12 +120,11 @@ def test_service_check_refuses_typos_in_its_config_file_and_sets(
     assert arbiter(["--set", "mode=dlaff2d", "--check"]) == 0
 
 
-def test_up_refuses_a_set_for_a_service_not_in_the_stack_before_starting_anything() -> None:
+def _up(*args: str):  # noqa: ANN202
     port = free_port()
-    r = forcefield(
+    return forcefield(
         "up",
-        "--set",
-        "arbitr.mode=none",
+        *args,
         "--endpoint",
         f"tcp/127.0.0.1:{port}",
         "--chair-id",
@@ -135,6 +134,10 @@ def test_up_refuses_a_set_for_a_service_not_in_the_stack_before_starting_anythin
         "--view",
         "off",
     )
+
+
+def test_up_refuses_a_set_for_a_service_not_in_the_stack_before_starting_anything() -> None:
+    r = _up("--set", "arbitr.mode=none")
     assert r.returncode == 2
     assert "--set arbitr.mode=none: no service 'arbitr' in this stack" in r.stderr
     assert "did you mean 'arbiter'?" in r.stderr
@@ -144,22 +147,7 @@ def test_up_refuses_a_set_for_a_service_not_in_the_stack_before_starting_anythin
 def test_up_and_trial_refuse_a_typod_scenario_with_the_error(tmp_path: Path) -> None:
     f = tmp_path / "typo.yaml"
     f.write_text(TYPO_SCENARIO)
-    port = free_port()
-    r = forcefield(
-        "up",
-        "--scenario",
-        str(f),
-        "--set",
-        "arbiter.mod=none",
-        "--endpoint",
-        f"tcp/127.0.0.1:{port}",
-        "--chair-id",
-        f"schema{port}",
-        "--record",
-        "off",
-        "--view",
-        "off",
-    )
+    r = _up("--scenario", str(f), "--set", "arbiter.mod=none")
     assert r.returncode == 2
     assert f"{f}:3: obstacels: unknown key (did you mean 'obstacles'?)" in r.stderr
     assert "--set mod: unknown key (did you mean 'mode'?)" in r.stderr

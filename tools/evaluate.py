@@ -33,7 +33,7 @@ from shared.schema import shown
 from tools.cli import version
 from tools.common import plural
 from tools.lockstep import summarize
-from tools.trial import Job, default_workers, run_jobs
+from tools.trial import Job, add_jobs_and_chair, run_jobs
 
 MODES = ("none", "dlaff2d", "dlaff3d")
 PARTICIPANTS = (
@@ -262,15 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--no-library", action="store_true", help="only the paper's course (= --library-runs 0)"
     )
-    p.add_argument(
-        "--jobs",
-        type=int,
-        default=default_workers(),
-        help="runs in parallel, one process each (default: %(default)s, this computer's cores)",
-    )
-    p.add_argument(
-        "--chair", metavar="FILE", help="chair profile (default: deploy/chairs/default.yaml)"
-    )
+    add_jobs_and_chair(p)
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument(
         "--report",

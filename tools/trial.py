@@ -104,6 +104,19 @@ def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
+def add_jobs_and_chair(p: argparse.ArgumentParser) -> None:
+    """--jobs and --chair, as trial and evaluate take them."""
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=default_workers(),
+        help="runs in parallel, one process each (default: %(default)s, this computer's cores)",
+    )
+    p.add_argument(
+        "--chair", metavar="FILE", help="chair profile (default: deploy/chairs/default.yaml)"
+    )
+
+
 def summary_line(scenario: str, driver: str, assist: str, result: dict[str, Any]) -> str:
     """One line for people: counts with their plurals, times to a tenth of a second."""
     s = result["summary"]
@@ -173,11 +186,6 @@ def main(argv: list[str] | None = None) -> int:
         help="run i uses seed SEED + i; the same seed gives the same run (default: %(default)s)",
     )
     p.add_argument(
-        "--chair",
-        metavar="FILE",
-        help="chair profile (default: deploy/chairs/default.yaml)",
-    )
-    p.add_argument(
         "--depth-scale",
         type=float,
         default=0.25,
@@ -185,12 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         help="depth camera resolution, 0.25 = 160x120, 1 = the profile's 640x480"
         " (default: %(default)s; not with --bus)",
     )
-    p.add_argument(
-        "--jobs",
-        type=int,
-        default=default_workers(),
-        help="runs in parallel, one process each (default: %(default)s, this computer's cores)",
-    )
+    add_jobs_and_chair(p)
     p.add_argument(
         "--bus",
         action="store_true",
