@@ -1,7 +1,10 @@
 """Configuration as data: chair profiles and service parameters, validated once at load.
 
-Every error names the file, the entry and the field, and for a bound the bound itself,
-so that a set-up person can fix a profile without reading the code.
+A chair profile file is checked against `ChairSpec` (pydantic, unknown keys refused, see
+shared/schema.py) and then against the paper's bounds; it becomes the frozen
+`ChairProfile` that the code reads. Every error names the file, the line and the key, and
+for a bound the bound itself, so that a set-up person can fix a profile without reading
+the code.
 """
 
 from __future__ import annotations
@@ -565,6 +568,7 @@ def require(cond: bool, key: str, message: str) -> None:
 
 __all__ = [
     "ChairProfile",
+    "ChairSpec",
     "ConfigError",
     "DepthCameraProfile",
     "DriveProfile",
@@ -576,6 +580,7 @@ __all__ = [
     "apply_overrides",
     "load_chair",
     "load_yaml",
+    "override",
     "parse_chair",
     "parse_sets",
     "require",
