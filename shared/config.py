@@ -299,8 +299,8 @@ class LidarSpec(Strict):
 
 
 class SensorsSpec(Strict):
-    depth: DepthSpec
-    lidar: LidarSpec
+    depth: DepthSpec = Field(description="the depth camera")
+    lidar: LidarSpec = Field(description="the LIDAR")
 
 
 class PerceptionSpec(Strict):
@@ -334,9 +334,9 @@ class ChairSpec(Strict):
     """A chair profile: the drive, the DLAFF layers (lowest first), the sensors, perception."""
 
     name: str | None = Field(None, description="the profile's name (default: the file's stem)")
-    drive: DriveSpec
+    drive: DriveSpec = Field(description="track, max_speed, max_turn, accel, decel, motor_lag")
     layers: list[LayerSpec] = Field(min_length=1, description="one entry per layer, lowest first")
-    sensors: SensorsSpec
+    sensors: SensorsSpec = Field(description="the depth camera and the LIDAR")
     perception: PerceptionSpec = Field(default_factory=PerceptionSpec)
 
     @model_validator(mode="after")

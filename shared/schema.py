@@ -324,6 +324,14 @@ def _jsonable(data: Any) -> Any:
     return str(data)  # a YAML date or the like: a string, which the schema then judges
 
 
+def _short_list(err: dict[str, Any], data: Any) -> dict[str, Any]:
+    """A missing item of a fixed-length list ([x, y] given as [x]) is the list's error."""
+    loc = tuple(err["loc"])
+    if err["type"] == "missing" and loc and isinstance(loc[-1], int):
+        return {**err, "type": "too_short", "loc": loc[:-1], "input": get(data, loc[:-1])}
+    return err
+
+
 def validate(model: type[M], doc: Document, at: Sequence[str | int] = ()) -> M:
     """`doc`'s data (or its part at `at`) as `model`, or a ConfigError naming every problem."""
     at = tuple(at)
@@ -333,11 +341,13 @@ def validate(model: type[M], doc: Document, at: Sequence[str | int] = ()) -> M:
         text = json.dumps(_jsonable(data), allow_nan=True)
         return model.model_validate_json(text, strict=True)
     except pydantic.ValidationError as exc:
-        errs = exc.errors(include_url=False)
+        errs = [_short_list(e, data) for e in exc.errors(include_url=False)]
         errs.sort(key=lambda e: doc.line(at + tuple(e["loc"])) or 0)  # as they come in the file
-        lines = [
-            f"{doc.where(at + tuple(e['loc']))}: {_message(model, e)}" for e in errs[:MAX_ERRORS]
-        ]
+        lines = []
+        for e in errs[:MAX_ERRORS]:
+            line = f"{doc.where(at + tuple(e['loc']))}: {_message(model, e)}"
+            if line not in lines:
+                lines.append(line)
         if len(errs) > MAX_ERRORS:
             lines.append(f"... and {len(errs) - MAX_ERRORS} more")
         raise ConfigError("\n".join(lines)) from None
