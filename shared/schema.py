@@ -47,7 +47,9 @@ class Problem(Exception):  # noqa: N818 - not a ValueError on purpose: pydantic 
 class Strict(BaseModel):
     """Base of every file model: unknown keys refused, no NaN or inf, values immutable."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+    model_config = ConfigDict(
+        extra="forbid", strict=True, allow_inf_nan=False, frozen=True, defer_build=True
+    )
 
 
 # Shapes people type, with the wording errors use ("expected [x, y], got ...").
