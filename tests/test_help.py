@@ -29,7 +29,7 @@ def _parser_of(command: str, monkeypatch: pytest.MonkeyPatch) -> argparse.Argume
         monkeypatch.setattr(argparse.ArgumentParser, name, catch)
     module = importlib.import_module(COMMANDS[command][0])
     with pytest.raises(_Captured) as got:
-        module.main([])
+        module.main(["--help"])  # caught before it prints; --help passes ros2's extra check
     return got.value.parser
 
 

@@ -40,11 +40,12 @@ def test_every_shipped_file_names_its_schema_for_editors() -> None:
         "stack": sorted((REPO / "deploy" / "stacks").glob("*.yaml")),
         "devices": sorted((REPO / "deploy" / "devices").glob("*.yaml")),
     }
+    own = {REPO / "deploy" / "devices" / "ros2.yaml": "ros2"}  # a service's own settings
     for kind, paths in files.items():
         assert paths
         for p in paths:
             first = p.read_text().splitlines()[0]
-            rel = os.path.relpath(path_of(kind), p.parent)
+            rel = os.path.relpath(path_of(own.get(p, kind)), p.parent)
             assert first == f"# yaml-language-server: $schema={rel}", (
                 f"{p}: first line should be `# yaml-language-server: $schema={rel}`"
             )

@@ -54,11 +54,34 @@ def _devices() -> dict[str, Any]:
     )
 
 
+def _ros2() -> dict[str, Any]:
+    """`forcefield ros2 --config FILE`: the service file's keys and the bridge's options,
+    typed by their defaults (core.BridgeSettings checks the values at start)."""
+    from pydantic import Field, create_model
+
+    from services.ros2.core import OPTIONS
+    from shared.schema import Strict
+    from shared.service import ServiceFile
+
+    fields: dict[str, Any] = {
+        k: (type(v) | None, Field(None, description=f"default: {v!r}")) for k, v in OPTIONS.items()
+    }
+    model = create_model("Ros2Settings", __base__=Strict, **fields)
+    common = {k: (f.annotation, f) for k, f in ServiceFile.model_fields.items()}
+    model = create_model("Ros2Settings", __base__=model, **common)
+    return json_schema(
+        model,
+        "forcefield ros2 settings",
+        "ROS 2 topics in place of the sensors, for `forcefield ros2 --config`: deploy/devices/ros2.yaml",
+    )
+
+
 SCHEMAS: dict[str, Callable[[], dict[str, Any]]] = {
     "scenario": _scenario,
     "chair": _chair,
     "stack": _stack,
     "devices": _devices,
+    "ros2": _ros2,
 }
 
 

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/ros2.schema.json
 # ROS 2 sensor drivers in place of the sim's or `forcefield sensors`' devices, read by
 # `forcefield ros2 --config deploy/devices/ros2.yaml` (deploy/stacks/ros2-*.yaml). Each key
 # names the ROS 2 topic whose messages become that bus topic, unchanged (CDR bytes):
