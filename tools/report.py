@@ -25,8 +25,8 @@ from matplotlib.patches import Circle, Patch
 from matplotlib.patches import Polygon as PolygonPatch
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
-from services.view.scene import LAYER_COLOURS, OTHER_COLOUR
 from shared.config import ChairProfile, load_chair
+from shared.palette import layer_colour as layer_rgb
 from shared.scenario import Scenario, load_scenario
 from tools.common import plural
 
@@ -45,7 +45,8 @@ MODE_NAMES = {
 
 
 def layer_colour(name: str) -> tuple[float, float, float]:
-    return tuple(c / 255 for c in LAYER_COLOURS.get(name, OTHER_COLOUR))  # type: ignore[return-value]
+    """The layer's colour of the view (shared/palette.py) for matplotlib."""
+    return tuple(c / 255 for c in layer_rgb(name))  # type: ignore[return-value]
 
 
 def _obstacle_class(ob: Any, chair: ChairProfile) -> str:  # noqa: ANN401
