@@ -326,8 +326,30 @@ def _jsonable(data: Any) -> Any:
     return str(data)  # a YAML date or the like: a string, which the schema then judges
 
 
+def _data_loc(loc: Sequence[str | int], data: Any) -> tuple[str | int, ...]:
+    """pydantic's error location as a path into the data: without the names it gives the
+    members of a union ('tuple[float, float]', a tag) on the way."""
+    out: list[str | int] = []
+    node = data
+    for i, part in enumerate(loc):
+        last = i == len(loc) - 1
+        if isinstance(node, dict):
+            if part not in node and not last:
+                continue  # a union member's name: not a key of the document
+            node = node.get(part)
+        elif isinstance(node, list):
+            if not isinstance(part, int):
+                continue
+            node = node[part] if -len(node) <= part < len(node) else None
+        elif not last:
+            continue
+        out.append(part)
+    return tuple(out)
+
+
 def _short_list(err: dict[str, Any], data: Any) -> dict[str, Any]:
     """A missing item of a fixed-length list ([x, y] given as [x]) is the list's error."""
+    err = {**err, "loc": _data_loc(err["loc"], data)}
     loc = tuple(err["loc"])
     if err["type"] == "missing" and loc and isinstance(loc[-1], int):
         return {**err, "type": "too_short", "loc": loc[:-1], "input": get(data, loc[:-1])}
