@@ -4,13 +4,17 @@ Six virtual participants (A proficient, B-F novice, each with its own seeds) dri
 paper's course four times in each mode: `none` (unassisted), `dlaff2d` (the original
 2D method) and `dlaff3d` (the paper's). Then the same three modes across the rest of
 the scenario library, one row per scenario. The participants are simulated: they follow
-the route and never see obstacles (docs/drivers.md).
+the route and never see obstacles (services/joystick/virtual.py, docs/drivers.md).
 
 Human text (the table, the headline beside the paper's figures) goes to stderr; `--json`
 puts one object on stdout with one key per mode (`collisions`, `completion_rate`,
 `mean_time_s`, and for assisted modes `collision_reduction_pct` and `time_overhead_pct`
 against `none`), plus the per-run table and the library rows. `--report DIR` writes the
 table as Markdown and CSV and the path pictures.
+
+The runs go to a local process pool (`--jobs`), or with `--cluster ADDRESS` to a Dask
+cluster (tools/cluster.py), with the same results for the same seeds; `--course` runs the
+protocol on another scenario.
 """
 
 from __future__ import annotations
@@ -27,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from shared.config import DEFAULT_CHAIR, load_chair
-from shared.scenario import list_scenarios
+from shared.config import DEFAULT_CHAIR, ConfigError, load_chair
+from shared.scenario import list_scenarios, load_scenario
 from shared.schema import shown
 from tools.cli import version
 from tools.common import plural
@@ -239,30 +243,83 @@ def library_table(rows: list[dict[str, Any]]) -> list[list[str]]:
     return out
 
 
+def evaluation_jobs(
+    runs: int,
+    library_runs: int,
+    scenarios: list[str],
+    chair: str | None = None,
+    course: str = COURSE,
+    **extra: Any,
+) -> list[Job]:
+    """Every run of one evaluation: the course in each mode per participant, then the
+    library. `extra` goes into each Job (a sweep's `chair_doc`, `arbiter`)."""
+    jobs = []
+    for pid, (name, driver) in enumerate(PARTICIPANTS):
+        for run in range(1, runs + 1):
+            for m in MODES:
+                jobs.append(
+                    Job(course, driver, m, seed_of(pid, run), chair, label=f"{name}:{run}", **extra)
+                )
+        for scn in scenarios:
+            for run in range(1, library_runs + 1):
+                for m in MODES:
+                    jobs.append(
+                        Job(
+                            scn,
+                            driver,
+                            m,
+                            seed_of(pid, 100 + run),
+                            chair,
+                            label=f"{name}:{run}",
+                            **extra,
+                        )
+                    )
+    return jobs
+
+
+def evaluation_result(
+    runs: list[dict[str, Any]], n_runs: int, scenarios: list[str], course: str = COURSE
+) -> tuple[dict[str, Any], dict, dict]:  # type: ignore[type-arg]
+    """The per-mode figures, the table and the library rows of one evaluation's runs;
+    also the runs by (participant, run, mode) and by (scenario, mode)."""
+    by: dict[tuple[str, int, str], dict[str, Any]] = {}
+    by_lib: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in runs:
+        name, run = r["label"].split(":")
+        if r["scenario"] == course:
+            by[(name, int(run), r["mode"])] = r
+        else:
+            by_lib.setdefault((r["scenario"], r["mode"]), []).append(r)
+    course_runs = {
+        m: [by[(n, k, m)] for n, _ in PARTICIPANTS for k in range(1, n_runs + 1)] for m in MODES
+    }
+    result: dict[str, Any] = {m: mode_stats(course_runs[m]) for m in MODES}
+    for m in MODES[1:]:
+        compare(course_runs["none"], course_runs[m], result[m], result["none"])
+    sim = sum(r["sim_s"] for r in runs)
+    wall = sum(r["wall_s"] for r in runs)
+    result.update(
+        {
+            "course": course,
+            "participants": [{"id": n, "experience": e} for n, e in PARTICIPANTS],
+            "simulated_participants": True,
+            "table": table_rows(by, n_runs),
+            "library": library_rows(by_lib, scenarios),
+            "paper": PAPER,
+            "runs_total": len(runs),
+            "sim_rtf": round(sim / wall, 2) if wall else None,
+        }
+    )
+    return result, by, by_lib
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="forcefield evaluate",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument(
-        "--runs",
-        type=int,
-        default=4,
-        help="runs per participant and mode on the paper's course (default: %(default)s, as"
-        " in the paper)",
-    )
-    p.add_argument(
-        "--library-runs",
-        type=int,
-        default=1,
-        help="runs per participant and mode on each other scenario; 0 = none"
-        " (default: %(default)s)",
-    )
-    p.add_argument(
-        "--no-library", action="store_true", help="only the paper's course (= --library-runs 0)"
-    )
-    add_jobs_and_chair(p)
+    add_evaluation_arguments(p)
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument(
         "--report",
@@ -274,72 +331,32 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     args.typed = shlex.join(["forcefield", "evaluate", *argv])
     args.full = full_command(args)
-    if args.runs < 1 or args.library_runs < 0:
-        print("forcefield evaluate: --runs must be >= 1 and --library-runs >= 0", file=sys.stderr)
+    try:
+        scenarios = check_evaluation_arguments(args)
+    except ConfigError as exc:
+        print(f"forcefield evaluate: {exc}", file=sys.stderr)
         return 2
     t0 = time.monotonic()
-    scenarios = (
-        []
-        if args.no_library or not args.library_runs
-        else [s for s in list_scenarios() if s != COURSE]
-    )
-    jobs = []
-    for pid, (name, driver) in enumerate(PARTICIPANTS):
-        for run in range(1, args.runs + 1):
-            for m in MODES:
-                jobs.append(
-                    Job(COURSE, driver, m, seed_of(pid, run), args.chair, label=f"{name}:{run}")
-                )
-        for scn in scenarios:
-            for run in range(1, args.library_runs + 1):
-                for m in MODES:
-                    jobs.append(
-                        Job(
-                            scn,
-                            driver,
-                            m,
-                            seed_of(pid, 100 + run),
-                            args.chair,
-                            label=f"{name}:{run}",
-                        )
-                    )
-    runs = run_jobs(jobs, args.jobs, "evaluate")
+    jobs = evaluation_jobs(args.runs, args.library_runs, scenarios, args.chair, args.course)
+    try:
+        runs = run_jobs(jobs, args.jobs, "evaluate", cluster=args.cluster)
+    except ConfigError as exc:
+        print(f"forcefield evaluate: {exc}", file=sys.stderr)
+        return 2
     elapsed = time.monotonic() - t0
-    by: dict[tuple[str, int, str], dict[str, Any]] = {}
-    by_lib: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for r in runs:
-        name, run = r["label"].split(":")
-        if r["scenario"] == COURSE:
-            by[(name, int(run), r["mode"])] = r
-        else:
-            by_lib.setdefault((r["scenario"], r["mode"]), []).append(r)
-    course = {
-        m: [by[(n, k, m)] for n, _ in PARTICIPANTS for k in range(1, args.runs + 1)] for m in MODES
-    }
-    result: dict[str, Any] = {m: mode_stats(course[m]) for m in MODES}
-    for m in MODES[1:]:
-        compare(course["none"], course[m], result[m], result["none"])
-    rows = table_rows(by, args.runs)
-    lib = library_rows(by_lib, scenarios)
-    sim = sum(r["sim_s"] for r in runs)
-    wall = sum(r["wall_s"] for r in runs)
-    result.update(
-        {
-            "course": COURSE,
-            "participants": [{"id": n, "experience": e} for n, e in PARTICIPANTS],
-            "simulated_participants": True,
-            "table": rows,
-            "library": lib,
-            "paper": PAPER,
-            "elapsed_s": round(elapsed, 1),
-            "runs_total": len(runs),
-            "sim_rtf": round(sim / wall, 2) if wall else None,
-            "workers": args.jobs,
-        }
-    )
+    result, by, by_lib = evaluation_result(runs, args.runs, scenarios, args.course)
+    result["elapsed_s"] = round(elapsed, 1)
+    result["workers"] = args.jobs
+    if args.cluster:
+        from tools.cluster import placement
+
+        result["cluster"] = args.cluster
+        result["placement"] = placement(runs)
+        result["workers"] = len(result["placement"]["workers"])
+    rows, lib = result["table"], result["library"]
     cells = render_table(rows)
     print(
-        f"Table I with simulated participants on {COURSE}"
+        f"Table I with simulated participants on {args.course}"
         f" ({plural(args.runs, 'run')} each per mode):",
         file=sys.stderr,
     )
@@ -353,11 +370,16 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         print(text_table(library_table(lib)), file=sys.stderr)
+    where = f"the cluster at {args.cluster}" if args.cluster else plural(args.jobs, "worker")
     print(
-        f"\n{plural(len(runs), 'run')} in {elapsed:.0f} s on {plural(args.jobs, 'worker')};"
-        f" the simulator ran {result['sim_rtf']:.1f}x real time per worker",
+        f"\n{plural(len(runs), 'run')} in {elapsed:.0f} s on {where}; the simulator ran"
+        f" {result['sim_rtf']:.1f}x real time per worker",
         file=sys.stderr,
     )
+    if args.cluster:
+        from tools.cluster import placement_text
+
+        print(placement_text(result["placement"]), file=sys.stderr)
     if args.report:
         write_report(args.report, result, cells, lib, by, by_lib, args)
     if args.json:
@@ -365,9 +387,54 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def add_evaluation_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of one evaluation (shared with `forcefield sweep`)."""
+    p.add_argument(
+        "--runs",
+        type=int,
+        default=4,
+        help="runs per participant and mode on the course (default: %(default)s, as in the paper)",
+    )
+    p.add_argument(
+        "--library-runs",
+        type=int,
+        default=1,
+        help="runs per participant and mode on each other scenario; 0 = none"
+        " (default: %(default)s)",
+    )
+    p.add_argument("--no-library", action="store_true", help="only the course (= --library-runs 0)")
+    p.add_argument(
+        "--course",
+        default=COURSE,
+        help="the protocol's course: a scenario name or file (default: %(default)s, the paper's)",
+    )
+    add_jobs_and_chair(p)
+    p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="run on a Dask cluster: its scheduler's address (tcp://host:8786); needs .[cluster]"
+        " (default: this computer)",
+    )
+
+
+def check_evaluation_arguments(args: argparse.Namespace) -> list[str]:
+    """Refuse bad options naming them; the library scenarios to run."""
+    if args.runs < 1:
+        raise ConfigError(f"--runs {args.runs}: must be at least 1")
+    if args.library_runs < 0:
+        raise ConfigError(f"--library-runs {args.library_runs}: must be 0 or more")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs {args.jobs}: must be at least 1")
+    load_scenario(args.course)
+    load_chair(args.chair)
+    if args.no_library or not args.library_runs:
+        return []
+    return [s for s in list_scenarios() if s != Path(args.course).stem]
+
+
 def full_command(args: argparse.Namespace) -> str:
     """The command with every option that shapes the result spelt out, to run it again."""
-    parts = ["forcefield", "evaluate", "--runs", str(args.runs)]
+    parts = ["forcefield", "evaluate", "--course", str(args.course), "--runs", str(args.runs)]
     parts += ["--library-runs", str(0 if args.no_library else args.library_runs)]
     parts += ["--chair", str(args.chair or shown(DEFAULT_CHAIR))]
     if args.report:
@@ -386,16 +453,17 @@ def write_report(
 ) -> None:
     from tools.report import write_side_by_side
 
+    course = result["course"]
     folder.mkdir(parents=True, exist_ok=True)
     md = [
         "# Evaluation (simulated participants)",
         "",
         f"Command: `{args.typed}`, that is `{args.full}`"
         f" (forcefield {version()}, {plural(len(PARTICIPANTS), 'participant')},"
-        f" {plural(args.jobs, 'worker')}, {result['elapsed_s']:.0f} s,"
-        f" {datetime.datetime.now():%Y-%m-%d %H:%M}).",
+        f" {plural(args.jobs, 'worker') if not args.cluster else 'the cluster at ' + args.cluster},"
+        f" {result['elapsed_s']:.0f} s, {datetime.datetime.now():%Y-%m-%d %H:%M}).",
         "",
-        f"Table I with simulated participants on `{COURSE}`"
+        f"Table I with simulated participants on `{course}`"
         f" ({plural(args.runs, 'run')} each per mode; times in s, N/C = not completed):",
         "",
         markdown_table(cells),
@@ -407,6 +475,10 @@ def write_report(
     ]
     if lib:
         md += ["The scenario library:", "", markdown_table(library_table(lib)), ""]
+    if "placement" in result:
+        from tools.cluster import placement_markdown
+
+        md += placement_markdown(result["cluster"], result["placement"])
     (folder / "evaluate.md").write_text("\n".join(md))
     with open(folder / "table.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -421,7 +493,9 @@ def write_report(
     for name, _ in PARTICIPANTS:
         for run in range(1, args.runs + 1):
             write_side_by_side(
-                [by[(name, run, m)] for m in MODES], pics / f"{COURSE}-{name}{run}.png", chair
+                [by[(name, run, m)] for m in MODES],
+                pics / f"{Path(course).stem}-{name}{run}.png",
+                chair,
             )
     for scn in sorted({s for s, _ in by_lib}):
         write_side_by_side([by_lib[(scn, m)][0] for m in MODES], pics / f"{scn}.png", chair)
