@@ -310,7 +310,13 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("grid", nargs="*", metavar="PARAM=v1,v2,...")
+    p.add_argument(
+        "grid",
+        nargs="*",
+        metavar="PARAM=v1,v2,...",
+        help="a chair profile key and the values to try, e.g. layers.0.friction=5,10,20"
+        " (repeatable: every combination is run)",
+    )
     add_evaluation_arguments(p)
     p.add_argument("--no-baseline", action="store_true", help="do not run the current tuning")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -318,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
         "--report",
         type=Path,
         default=Path("reports/sweep"),
-        help="folder for the table (Markdown, CSV), JSON and pareto.png (default reports/sweep)",
+        metavar="DIR",
+        help="folder for the table (Markdown, CSV), JSON and pareto.png (default: %(default)s)",
     )
     args = p.parse_args(argv)
     try:
