@@ -13,6 +13,7 @@ DURATION ?=
 RECORD ?=
 VIEW ?=
 FILE ?=
+STAY ?=
 
 .PHONY: setup setup-ros2 up test bench evaluate fuzz lint format clean
 
@@ -35,7 +36,7 @@ $(ROS2_STAMP): $(STAMP) constraints-ros2.txt
 up: $(STAMP)
 	$(BIN)/forcefield up --profile $(PROFILE) --scenario $(SCENARIO) --driver $(DRIVER) \
 	  --assist $(ASSIST) $(if $(DURATION),--duration $(DURATION)) $(if $(RECORD),--record $(RECORD)) \
-	  $(if $(VIEW),--view $(VIEW)) $(if $(FILE),--file $(FILE))
+	  $(if $(VIEW),--view $(VIEW)) $(if $(FILE),--file $(FILE)) $(if $(STAY),--stay)
 
 test: $(STAMP)
 	$(BIN)/ruff check .

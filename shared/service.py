@@ -21,9 +21,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from pydantic import ConfigDict, Field
 
-from shared.bus import DEFAULT_CHAIR_ID, DEFAULT_ZENOH_CONFIG, Bus, BusConfig
+from shared.bus import (
+    DEFAULT_CHAIR_ID,
+    DEFAULT_ZENOH_CONFIG,
+    Bus,
+    BusConfig,
+    OwnershipError,
+    Stopped,
+    zenoh_error_text,
+)
 from shared.config import (
     DEFAULT_CHAIR,
     REPO_ROOT,
@@ -34,6 +43,7 @@ from shared.config import (
     parse_sets,
 )
 from shared.schema import Document, Strict, did_you_mean, read_yaml, validate
+from shared.serial_link import DeviceBusy
 
 LOG_FORMAT = "%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s"
 LOG_DATEFMT = "%Y-%m-%dT%H:%M:%S"
@@ -234,7 +244,7 @@ def resolve(
     return Settings(str(chair_id), chair, bus, options, param_sets, doc), params
 
 
-STOP_GRACE_S = 5.0
+STOP_GRACE_S = 1.5  # every process ends within 2 s of SIGINT/SIGTERM, whatever hangs
 
 
 def _force_exit(name: str) -> None:
@@ -319,7 +329,7 @@ def run_service(
         log.error("bad configuration: %s", exc)
         return 2
     log = logging.getLogger(f"{name}[{settings.chair_id}]")
-    bus = Bus(name, settings.bus, params, log)
+    bus = Bus(name, settings.bus, params, log, stop=stop)
     log.info(
         "%s starting: chair %s, profile %s (%s), zenoh %s",
         name,
@@ -346,6 +356,15 @@ def run_service(
     except ConfigError as exc:
         log.error("bad configuration: %s", exc)
         return 2
+    except (OwnershipError, DeviceBusy) as exc:
+        log.error("%s", exc)
+        return 3
+    except zenoh.ZError as exc:
+        log.error("zenoh: %s (%s)", zenoh_error_text(exc), settings.bus.endpoints())
+        return 1
+    except Stopped:
+        log.info("%s stopped before it reached the router", name)
+        return 0
     except KeyboardInterrupt:
         pass
     log.info("%s stopped after %.1f s", name, time.monotonic() - t0)

@@ -35,6 +35,7 @@ from services.sensors.rplidar import LidarDevice, LidarSpec, RplidarDriver, revo
 from shared import messages
 from shared.config import ChairProfile, ConfigError, Params, require
 from shared.schema import Document, Strict, did_you_mean, read_yaml
+from shared.serial_link import DeviceBusy
 from shared.service import ServiceContext, run_service
 
 OPTIONS: dict[str, Any] = {"devices": "", "lidar": None, "depth": None}
@@ -206,13 +207,33 @@ def depth_loop(
 def serve(ctx: ServiceContext) -> None:
     lidar, depth = device_config(ctx.options)
     bus = ctx.bus
+    bus.claim("sensors", "sensors service")  # one owner of the chair's devices
     outbox = Outbox()
     pubs = {t: bus.publisher(t) for t in ("sensors/scan", "sensors/depth", "sensors/camera_info")}
     devices: dict[str, Any] = {}
     errors: list[BaseException] = []
+
+    def device_states() -> list[dict[str, Any]]:
+        out = []
+        for role, dev in (("lidar", lidar), ("depth", depth)):
+            if dev is None:
+                continue
+            drv = devices.get(role)
+            out.append(
+                {
+                    "role": role,
+                    "path": getattr(dev, "port", None) or getattr(dev, "device", ""),
+                    "connected": bool(drv is not None and getattr(drv, "connected", True)),
+                    "detail": (getattr(drv, "detail", "") or getattr(getattr(drv, "status", None),
+                               "detail", "")) if drv is not None else "not opened yet",
+                }
+            )  # fmt: skip
+        return out
+
     bus.extra_stats = lambda: {
         "lidar": devices["lidar"].snapshot() if "lidar" in devices else None,
         "depth": dict(devices["depth"].counters) if "depth" in devices else None,
+        "devices": device_states(),
     }
 
     def run(name: str, loop: Callable[..., None], dev: Any) -> threading.Thread:
@@ -243,7 +264,7 @@ def serve(ctx: ServiceContext) -> None:
             t.join(3.0)
     if errors:
         exc = errors[0]
-        if isinstance(exc, ConfigError):
+        if isinstance(exc, ConfigError | DeviceBusy):
             raise exc
         ctx.log.error("a device thread failed: %s: %s", type(exc).__name__, exc)
         raise SystemExit(1)
