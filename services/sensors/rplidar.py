@@ -47,7 +47,7 @@ import numpy as np
 import serial
 from pydantic import Field, model_validator
 
-from shared.config import ConfigError, LidarProfile
+from shared.config import LidarProfile
 from shared.schema import (
     Document,
     NonNegative,
