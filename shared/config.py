@@ -501,7 +501,11 @@ def override(doc: Document, overrides: Mapping[str, Any], prefix: str = "chair."
     for dotted, value in overrides.items():
         path = _override_path(data, dotted, doc.source)
         _set(data, path, value)
-        out.overridden[path] = f"--set {prefix}{dotted}={json.dumps(value)}"
+        try:
+            shown_value = json.dumps(value)
+        except (TypeError, ValueError):  # not JSON (a value that contains itself): as Python
+            shown_value = repr(value)
+        out.overridden[path] = f"--set {prefix}{dotted}={shown_value}"
     return out
 
 

@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 Path_ = tuple[str | int, ...]
 M = TypeVar("M", bound=BaseModel)
 MAX_ERRORS = 8
+MAX_DEPTH = 50  # deeper than any file of ours: a YAML alias loop, or junk
 
 
 class ConfigError(ValueError):
@@ -133,16 +134,22 @@ def render(path: Sequence[str | int], data: Any) -> str:
     return out
 
 
-def _lines(node: yaml.Node, path: Path_, out: dict[Path_, int]) -> None:
+def _lines(
+    node: yaml.Node, path: Path_, out: dict[Path_, int], inside: frozenset[int] = frozenset()
+) -> None:
+    """The line of every key and item below `node` (an alias loop is not followed)."""
+    if id(node) in inside or len(path) > MAX_DEPTH:
+        return
+    inside = inside | {id(node)}
     if isinstance(node, yaml.MappingNode):
         for key_node, value_node in node.value:
             sub = (*path, str(key_node.value))
             out.setdefault(sub, key_node.start_mark.line + 1)
-            _lines(value_node, sub, out)
+            _lines(value_node, sub, out, inside)
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
             out.setdefault((*path, i), item.start_mark.line + 1)
-            _lines(item, (*path, i), out)
+            _lines(item, (*path, i), out, inside)
 
 
 def parse_yaml(text: str, source: str) -> Document:
@@ -315,12 +322,22 @@ def _message(model: type[BaseModel], err: dict[str, Any]) -> str:
     return str(err["msg"])
 
 
-def _jsonable(data: Any) -> Any:
-    """YAML data in JSON's data model (what the schema describes): keys as strings."""
-    if isinstance(data, dict):
-        return {str(k): _jsonable(v) for k, v in data.items()}
-    if isinstance(data, list | tuple):
-        return [_jsonable(v) for v in data]
+class _Loop(Exception):  # noqa: N818
+    pass
+
+
+def _jsonable(data: Any, depth: int = 0, inside: frozenset[int] = frozenset()) -> Any:
+    """YAML data in JSON's data model (what the schema describes): keys as strings.
+
+    A document that contains itself (YAML aliases can do that) or nests absurdly deep is
+    refused, not recursed into."""
+    if isinstance(data, dict | list | tuple):
+        if id(data) in inside or depth > MAX_DEPTH:
+            raise _Loop
+        inside = inside | {id(data)}
+        if isinstance(data, dict):
+            return {str(k): _jsonable(v, depth + 1, inside) for k, v in data.items()}
+        return [_jsonable(v, depth + 1, inside) for v in data]
     if isinstance(data, bool | int | float | str) or data is None:
         return data
     return str(data)  # a YAML date or the like: a string, which the schema then judges
@@ -363,6 +380,11 @@ def validate(model: type[M], doc: Document, at: Sequence[str | int] = ()) -> M:
     try:
         # JSON's data model: YAML lists become tuples where the schema says so, ints floats
         text = json.dumps(_jsonable(data), allow_nan=True)
+    except _Loop:
+        raise doc.error(
+            at, f"contains itself or nests deeper than {MAX_DEPTH} levels (a YAML alias loop?)"
+        ) from None
+    try:
         return model.model_validate_json(text, strict=True)
     except pydantic.ValidationError as exc:
         errs = [_short_list(e, data) for e in exc.errors(include_url=False)]

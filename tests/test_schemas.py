@@ -157,3 +157,12 @@ def test_up_and_trial_refuse_a_typod_scenario_with_the_error(tmp_path: Path) -> 
     assert t.returncode == 2
     assert f"{f}:7: goal.radus: unknown key (did you mean 'radius'?)" in t.stderr
     assert "None" not in t.stderr
+
+
+def test_a_yaml_alias_loop_is_an_error_naming_the_file(tmp_path: Path) -> None:
+    from shared.scenario import load_scenario
+
+    f = tmp_path / "loop.yaml"
+    f.write_text(TYPO_SCENARIO.replace("obstacels:\n", "obstacles: &o [*o]\nunused:\n"))
+    with pytest.raises(ConfigError, match=rf"{f}:1: contains itself"):
+        load_scenario(f)
