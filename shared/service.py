@@ -205,6 +205,7 @@ def resolve(
     file_cfg = service_file(doc, set(options)) if doc else {}
     chair = load_chair(args.chair or file_cfg.get("chair"), chair_sets)
     params = params_source if isinstance(params_source, Params) else params_source(chair)
+    params.bind(chair)  # the chair profile's limits apply to every later change too
     fields = set(params.as_dict())
     param_sets: dict[str, Any] = dict(file_cfg.get("params") or {})
     if doc is not None:

@@ -758,12 +758,12 @@ def test_the_ros2_identity_puts_what_it_takes_over_and_no_wheel_command(tmp_path
     from shared.bus import topic_of
     from tests.faults import secure
 
-    files = secure.provision(tmp_path / "secure")
+    files = secure.provision(tmp_path / "zenoh")
     stack = Stack(tmp_path)
     sessions: list[Any] = []
     try:
-        stack.start("router", "--zenoh", str(files["router"]))
-        users = files["users"]
+        stack.start("router", "--zenoh", str(files["router-chair"]))
+        users = files["users-chair"]
         monitor = zenoh.open(
             secure.session_config(stack.endpoint, "monitor", secure.password(users, "monitor"))
         )

@@ -47,6 +47,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "params": ("tools.params", "read or set a running service's parameters"),
     "up": ("tools.up", "launch the whole stack (what `make up` runs)"),
     "schema": ("tools.schemas", "JSON Schemas of scenarios and profiles, for editors"),
+    "credentials": (
+        "tools.credentials",
+        "fresh secrets (and TLS certificates) for the secure two-host deploy",
+    ),
 }
 
 

@@ -15,7 +15,16 @@ from functools import lru_cache
 
 import numpy as np
 
-from shared.config import ChairProfile, ConfigError, DriveProfile, LayerProfile, Params, require
+from shared import contract
+from shared.config import (
+    ChairProfile,
+    ConfigError,
+    DriveProfile,
+    LayerProfile,
+    Params,
+    contract_bounded,
+    require,
+)
 from shared.types import QUADRANTS, JoystickDemand, LayeredRanges, Motion, WheelDemand
 
 MODES = ("none", "dlaff2d", "dlaff3d")
@@ -156,11 +165,21 @@ def damp(demand: WheelDemand, force_q: tuple[float, float, float, float]) -> Whe
 
 @dataclass
 class ArbiterParams(Params):
+    """Timeouts may be lowered, never raised past the safety contract's."""
+
     mode: str = "dlaff3d"
-    joystick_timeout: float = 0.15  # s, older joystick -> zero
-    perception_timeout: float = 0.2  # s, older layers -> zero (assisted modes)
-    state_timeout: float = 0.2  # s, older motor state -> use the command instead
-    future_tolerance: float = 0.05  # s, a stamp further ahead than this is not trusted
+    joystick_timeout: float = contract_bounded(  # s, older joystick -> zero
+        contract.JOYSTICK_TIMEOUT_S, "joystick timeout"
+    )
+    perception_timeout: float = contract_bounded(  # s, older layers -> zero (assisted)
+        contract.PERCEPTION_TIMEOUT_S, "perception timeout"
+    )
+    state_timeout: float = contract_bounded(  # s, older motor state -> use the command
+        contract.PERCEPTION_TIMEOUT_S, "perception timeout"
+    )
+    future_tolerance: float = contract_bounded(  # s, a stamp further ahead is not trusted
+        contract.FUTURE_TOLERANCE_S, "future tolerance"
+    )
 
     def validate(self) -> None:
         require(
@@ -168,9 +187,6 @@ class ArbiterParams(Params):
             "mode",
             f"unknown mode {self.mode!r} (allowed: {', '.join(MODES)})",
         )
-        for key in ("joystick_timeout", "perception_timeout", "state_timeout", "future_tolerance"):
-            v = getattr(self, key)
-            require(v > 0, key, f"must be > 0 s, got {v}")
 
 
 @dataclass(frozen=True)

@@ -15,15 +15,16 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import math
 import sys
 import time
 from dataclasses import dataclass
 
 from services.joystick.sources import neutral, neutral_on_silence, open_source
 from services.joystick.virtual import PROFILES, VirtualDriver, profile_for
-from shared import messages
+from shared import contract, messages
 from shared.bus import Publisher
-from shared.config import ConfigError, Params, require
+from shared.config import ChairProfile, ConfigError, Params, bounded, contract_limit, require
 from shared.freshness import SequenceGuard
 from shared.scenario import load_scenario
 from shared.schema import did_you_mean
@@ -40,12 +41,14 @@ class JoystickParams(Params):
     source: str = "proficient"
     scenario: str = "desk-approach"  # the route a virtual driver follows
     seed: int = 0
-    rate_hz: float = 50.0
-    silence_s: float = 0.1
+    rate_hz: float = bounded(50.0, gt=0.0, le=1000.0)
+    # s of a silent device before neutral: a stick position is never passed on older than
+    # the arbiter would accept the sample that carries it
+    silence_s: float = bounded(
+        0.1, gt=0.0, le=contract_limit(contract.JOYSTICK_TIMEOUT_S, "joystick timeout")
+    )
 
     def validate(self) -> None:
-        require(self.rate_hz > 0, "rate_hz", f"must be > 0, got {self.rate_hz}")
-        require(self.silence_s > 0, "silence_s", f"must be > 0, got {self.silence_s}")
         kinds = ("serial:", "js:", "joystick", "keyboard", "virtual:", "replay:")
         require(
             self.source in PROFILES or self.source.startswith(kinds),
@@ -59,9 +62,9 @@ class JoystickParams(Params):
 class VirtualSource:
     """A virtual driver fed with the sim's ground-truth pose (what a person sees)."""
 
-    def __init__(self, ctx: ServiceContext, params: JoystickParams) -> None:
+    def __init__(self, chair: ChairProfile, params: JoystickParams) -> None:
         scn = load_scenario(params.scenario)
-        d = ctx.chair.drive
+        d = chair.drive
         self.driver = VirtualDriver(
             scn.route,
             profile_for(params.source),
@@ -75,7 +78,6 @@ class VirtualSource:
         self.pose_ns = 0
         self.t0_ns: int | None = None
         self.run_ended = ""  # the run's end (goal, time_limit, ...): the stick is let go
-        ctx.bus.subscribe(["sim/truth", "sim/events"])
 
     def take(self, msg) -> None:  # noqa: ANN001
         self.pose = messages.odometry_pose(msg)
@@ -95,7 +97,10 @@ class VirtualSource:
             return neutral(self.name), "virtual: no pose from sim/truth yet"
         if now_ns - self.pose_ns > POSE_TIMEOUT_S * 1e9:
             return neutral(self.name), "virtual: sim/truth is stale"
-        return self.driver.step((self.pose_ns - self.t0_ns) / 1e9, self.pose, self.motion), None
+        d = self.driver.step((self.pose_ns - self.t0_ns) / 1e9, self.pose, self.motion)
+        if not (math.isfinite(d.speed) and math.isfinite(d.turn)):
+            return neutral(self.name), "virtual: no finite demand for this pose"
+        return d, None
 
 
 def device_state(device, name: str) -> dict:  # noqa: ANN001
@@ -119,7 +124,8 @@ def serve(ctx: ServiceContext) -> None:
     virtual = None
     device = None
     if params.source in PROFILES or params.source.startswith("virtual:"):
-        virtual = VirtualSource(ctx, params)
+        virtual = VirtualSource(ctx.chair, params)
+        bus.subscribe(["sim/truth", "sim/events"])
         name = virtual.name
     else:
         if not params.source.startswith("keyboard"):

@@ -13,21 +13,22 @@ import math
 import sys
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from services.sim.events import RunEvent
 from services.sim.physics import SimWorld
 from services.sim.raycast import Raycaster
-from shared import messages
-from shared.config import Params, require
+from shared import contract, messages
+from shared.config import ChairProfile, Params, contract_bounded, require
 from shared.freshness import SequenceGuard
 from shared.scenario import load_scenario
 from shared.service import ServiceContext, run_service
 from shared.types import CollisionEvent, WheelDemand
 
 STEP_S = 0.01
-FUTURE_TOLERANCE_S = 0.05  # a command stamped further ahead is ignored, as the motor driver does
+FUTURE_TOLERANCE_S = contract.FUTURE_TOLERANCE_S  # further ahead: ignored, as the motor does
 
 
 @dataclass
@@ -36,7 +37,8 @@ class SimParams(Params):
     seed: int = 0
     depth_scale: float = 1.0  # 0.25 renders 160x120 at the same field of view
     noise: bool = True
-    command_timeout: float = 0.15
+    # s: like the chair's own controller, no wheel demand older than the contract's
+    command_timeout: float = contract_bounded(contract.COMMAND_TIMEOUT_S, "command timeout")
     state_hz: float = 50.0
     interactive: bool = False  # a person drives: the run never ends for lack of progress
 
@@ -46,7 +48,6 @@ class SimParams(Params):
             "depth_scale",
             f"must be in [0.05, 1], got {self.depth_scale}",
         )
-        require(self.command_timeout > 0, "command_timeout", "must be > 0")
         require(self.state_hz > 0, "state_hz", "must be > 0")
 
 
@@ -82,6 +83,15 @@ def event_msg(stamp: int, ev: CollisionEvent | RunEvent):  # type: ignore[no-unt
     )
 
 
+def wheel_demand(msg: Any, chair: ChairProfile) -> WheelDemand | None:
+    """The wheel demand of a `motor/command`, or None past the chair's wheel limit (the
+    chair's controller refuses what its own joystick could never ask for)."""
+    left, right = float(msg.left), float(msg.right)
+    if max(abs(left), abs(right)) > chair.drive.wheel_limit + 1e-6:
+        return None
+    return WheelDemand(left, right)
+
+
 def serve(ctx: ServiceContext) -> None:
     params: SimParams = ctx.params  # type: ignore[assignment]
     chair = ctx.chair
@@ -108,9 +118,11 @@ def serve(ctx: ServiceContext) -> None:
     }
     guard = SequenceGuard()
     future = {"motor/command": 0}
+    invalid = {"motor/command": 0}
     bus.extra_stats = lambda: {
         "rejected": guard.counts(),
         "future": dict(future),
+        "invalid": dict(invalid),
         "scenario": scn.name,
         "t": round(world.t, 3),
         "outcome": world.outcome().as_dict(),
@@ -135,8 +147,10 @@ def serve(ctx: ServiceContext) -> None:
                 continue
             if messages.stamp_ns(r.msg) - time.time_ns() > FUTURE_TOLERANCE_S * 1e9:
                 future[r.topic] += 1  # else it would keep the watchdog below fresh for that long
+            elif (d := wheel_demand(r.msg, chair)) is None:
+                invalid[r.topic] += 1  # past the chair's wheel limit: no drive would follow it
             else:
-                demand = WheelDemand(float(r.msg.left), float(r.msg.right))
+                demand = d
                 demand_ns = messages.stamp_ns(r.msg)
         if time.monotonic() < t0 + world.t + STEP_S:
             continue
