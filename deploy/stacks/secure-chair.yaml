@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # A REAL CHAIR with a laptop allowed to watch (chair.yaml's services, each under its own
 # identity, through the chair's authenticating router deploy/zenoh/secure/router-chair.json5).
 # Sensor data only from `sensors`, the joystick only from the chair's own gateway, both over

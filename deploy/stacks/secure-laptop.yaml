@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # A laptop watching a real chair (secure-chair.yaml): the viewer, read-only, as `viewer`
 # (--connect tcp/<chair>:7447). `up`'s status session is the viewer's too. Nothing here can
 # drive, set parameters or put sensor data.

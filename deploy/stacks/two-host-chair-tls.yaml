@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # The TLS variant of two-host-chair.yaml: the same identities, each with a certificate from
 # the chair's own CA (`forcefield credentials --tls --router-host <chair>`), subjects by
 # common name; the router accepts TLS only, so every endpoint is tls/: `forcefield up
