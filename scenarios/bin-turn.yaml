@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: bin-turn
 description: >-
   A 1.4 m corridor turning right by 90 degrees, with a bin (0.2 m radius, 0.65 m high)

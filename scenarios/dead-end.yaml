@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: dead-end
 description: >-
   Drive forward into a 1.0 m wide dead end (0.19 m either side of the chair), stop short

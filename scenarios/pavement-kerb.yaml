@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: pavement-kerb
 description: >-
   A 1.3 m pavement between a building wall (north) and a 0.12 m kerb down to the road

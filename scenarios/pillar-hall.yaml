@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: pillar-hall
 description: >-
   A hall lined with slim pillars (0.05-0.08 m radius, floor to ceiling): the route runs

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: posts-pivot
 description: >-
   Bollards (0.06 m radius, 1.0 m high) along both sides of a 1.3 m lane; at its end the

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../docs/schemas/scenario.schema.json
 name: shelf-turn
 description: >-
   A 1.8 m passage with a wall shelf at head height (z 1.05-1.40, 0.6 m deep) over its

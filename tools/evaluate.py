@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -30,10 +32,13 @@ from typing import Any
 import numpy as np
 
 from services.arbiter.dlaff import MODES
-from shared.config import ConfigError, load_chair
+from shared.config import DEFAULT_CHAIR, ConfigError, load_chair
 from shared.scenario import list_scenarios, load_scenario
+from shared.schema import shown
+from tools.cli import version
+from tools.common import plural
 from tools.lockstep import summarize
-from tools.trial import Job, default_workers, run_jobs
+from tools.trial import Job, add_jobs_and_chair, run_jobs
 
 PARTICIPANTS = (
     ("A", "proficient"),
@@ -329,9 +334,17 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_evaluation_arguments(p)
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--report", type=Path, help="folder for Markdown, CSV and path pictures")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument(
+        "--report",
+        type=Path,
+        metavar="DIR",
+        help="write the tables (Markdown, CSV), the JSON and the path pictures into DIR",
+    )
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = p.parse_args(argv)
+    args.typed = shlex.join(["forcefield", "evaluate", *argv])
+    args.full = full_command(args)
     try:
         scenarios = check_evaluation_arguments(args)
     except ConfigError as exc:
@@ -357,7 +370,8 @@ def main(argv: list[str] | None = None) -> int:
     rows, lib = result["table"], result["library"]
     cells = render_table(rows)
     print(
-        f"Table I with simulated participants on {args.course} ({args.runs} runs each):",
+        f"Table I with simulated participants on {args.course}"
+        f" ({plural(args.runs, 'run')} each per mode):",
         file=sys.stderr,
     )
     print(text_table(cells), file=sys.stderr)
@@ -365,15 +379,15 @@ def main(argv: list[str] | None = None) -> int:
     print(headline(result), file=sys.stderr)
     if lib:
         print(
-            "\nThe scenario library (6 simulated participants x"
-            f" {args.library_runs} run per mode):",
+            f"\nThe scenario library ({len(PARTICIPANTS)} simulated participants,"
+            f" {plural(args.library_runs, 'run')} each per mode):",
             file=sys.stderr,
         )
         print(text_table(library_table(lib)), file=sys.stderr)
-    where = f"the cluster at {args.cluster}" if args.cluster else f"{args.jobs} workers"
+    where = f"the cluster at {args.cluster}" if args.cluster else plural(args.jobs, "worker")
     print(
-        f"\n{len(runs)} runs in {elapsed:.0f} s on {where}; simulator real-time"
-        f" factor {result['sim_rtf']} per worker",
+        f"\n{plural(len(runs), 'run')} in {elapsed:.0f} s on {where}; the simulator ran"
+        f" {result['sim_rtf']:.1f}x real time per worker",
         file=sys.stderr,
     )
     if args.cluster:
@@ -389,21 +403,32 @@ def main(argv: list[str] | None = None) -> int:
 
 def add_evaluation_arguments(p: argparse.ArgumentParser) -> None:
     """The options of one evaluation (shared with `forcefield sweep`)."""
-    p.add_argument("--runs", type=int, default=4, help="runs per participant (paper: 4)")
     p.add_argument(
-        "--library-runs", type=int, default=1, help="runs per participant per library scenario"
+        "--runs",
+        type=int,
+        default=4,
+        help="runs per participant and mode on the course (default: %(default)s, as in the paper)",
     )
-    p.add_argument("--no-library", action="store_true", help="only the course")
     p.add_argument(
-        "--course", default=COURSE, help=f"the protocol's course (default {COURSE}, the paper's)"
+        "--library-runs",
+        type=int,
+        default=1,
+        help="runs per participant and mode on each other scenario; 0 = none"
+        " (default: %(default)s)",
     )
-    p.add_argument("--jobs", type=int, default=default_workers(), help="local worker processes")
+    p.add_argument("--no-library", action="store_true", help="only the course (= --library-runs 0)")
+    p.add_argument(
+        "--course",
+        default=COURSE,
+        help="the protocol's course: a scenario name or file (default: %(default)s, the paper's)",
+    )
+    add_jobs_and_chair(p)
     p.add_argument(
         "--cluster",
         metavar="ADDRESS",
-        help="run on a Dask cluster: its scheduler's address (tcp://host:8786); needs .[cluster]",
+        help="run on a Dask cluster: its scheduler's address (tcp://host:8786); needs .[cluster]"
+        " (default: this computer)",
     )
-    p.add_argument("--chair", help="chair profile (default deploy/chairs/default.yaml)")
 
 
 def check_evaluation_arguments(args: argparse.Namespace) -> list[str]:
@@ -419,6 +444,16 @@ def check_evaluation_arguments(args: argparse.Namespace) -> list[str]:
     if args.no_library or not args.library_runs:
         return []
     return [s for s in list_scenarios() if s != Path(args.course).stem]
+
+
+def full_command(args: argparse.Namespace) -> str:
+    """The command with every option that shapes the result spelt out, to run it again."""
+    parts = ["forcefield", "evaluate", "--course", str(args.course), "--runs", str(args.runs)]
+    parts += ["--library-runs", str(0 if args.no_library else args.library_runs)]
+    parts += ["--chair", str(args.chair or shown(DEFAULT_CHAIR))]
+    if args.report:
+        parts += ["--report", str(args.report)]
+    return shlex.join(parts)
 
 
 def write_report(
@@ -437,9 +472,13 @@ def write_report(
     md = [
         "# Evaluation (simulated participants)",
         "",
-        "Command: `forcefield evaluate --report " + str(folder) + "`",
+        f"Command: `{args.typed}`, that is `{args.full}`"
+        f" (forcefield {version()}, {plural(len(PARTICIPANTS), 'participant')},"
+        f" {plural(args.jobs, 'worker') if not args.cluster else 'the cluster at ' + args.cluster},"
+        f" {result['elapsed_s']:.0f} s, {datetime.datetime.now():%Y-%m-%d %H:%M}).",
         "",
-        f"Table I with simulated participants on `{course}`:",
+        f"Table I with simulated participants on `{course}`"
+        f" ({plural(args.runs, 'run')} each per mode; times in s, N/C = not completed):",
         "",
         markdown_table(cells),
         "",

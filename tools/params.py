@@ -20,6 +20,7 @@ from tools.common import (
     ReplyRefused,
     add_bus_arguments,
     ask_service,
+    tidy,
     tool_session,
     unreachable,
 )
@@ -27,9 +28,15 @@ from tools.common import (
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="forcefield params", description=__doc__)
-    p.add_argument("service")
-    p.add_argument("sets", nargs="*", metavar="key=value")
-    p.add_argument("--timeout", type=float, default=2.0)
+    p.add_argument("service", help="a running service: arbiter, motor, sim, perception, ...")
+    p.add_argument("sets", nargs="*", metavar="key=value", help="parameters to set (none: read)")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=2.0,
+        metavar="SECONDS",
+        help="how long to wait for the service's answer (default: %(default)s)",
+    )
     add_bus_arguments(p)
     args = p.parse_intermixed_args(argv)
     try:
@@ -60,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 1
     if rep.ok is not None:
-        print(json.dumps(json.loads(rep.ok.payload.to_bytes()), indent=2, sort_keys=True))
+        print(json.dumps(tidy(json.loads(rep.ok.payload.to_bytes())), indent=2, sort_keys=True))
         return 0
     body = rep.err.payload.to_bytes().decode(errors="replace")
     with contextlib.suppress(json.JSONDecodeError, AttributeError):

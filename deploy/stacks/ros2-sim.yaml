@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # The sim world driven from ROS 2: teleop_twist_keyboard (or Nav2) publishes /cmd_vel,
 # `forcefield ros2` makes it the joystick, the arbiter damps it and the motor driver
 # drives the simulated chair; the damped command goes back out on /cmd_vel_safe and the

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # DEVELOPMENT, the chair's half of the two-host split: the sim runs on a laptop
 # (two-host-laptop.yaml) and reaches this router over the link between the two. The
 # router authenticates every session and its access control (deploy/zenoh/secure/

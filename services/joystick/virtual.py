@@ -43,6 +43,7 @@ STUCK_TURN = math.radians(5.0)  # rad: turned less than this in the window, and 
 FORWARD_MIN = 0.05  # joystick speed above which the driver "commands forward"
 NOISE_DT = 0.02  # s, grid of the steering noise
 _NOISE_CHUNK = 1024
+MAX_DRIVE_S = 2 * 3600.0  # a virtual run longer than two hours is refused, not computed
 
 
 @dataclass(frozen=True)
@@ -280,6 +281,8 @@ class VirtualDriver:
         p = self.profile
         if p.noise_sigma == 0.0:
             return 0.0
+        if not t <= MAX_DRIVE_S:  # the path is made up to t: a hostile t must not grow it
+            raise ValueError(f"virtual driver: t = {t} s is past {MAX_DRIVE_S:.0f} s of driving")
         k = max(0.0, t) / NOISE_DT
         i = int(k)
         while i + 1 >= len(self._noise):

@@ -19,18 +19,22 @@ import sys
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
+
+from pydantic import Field
 
 from services.sensors.depthcam import (
     DepthDevice,
     DepthSource,
+    DepthSpec,
     depth_messages,
     intrinsics_for,
     open_depth_source,
 )
-from services.sensors.rplidar import LidarDevice, RplidarDriver, revolution_ranges
+from services.sensors.rplidar import LidarDevice, LidarSpec, RplidarDriver, revolution_ranges
 from shared import messages
-from shared.config import ChairProfile, ConfigError, Params, load_yaml, require
+from shared.config import ChairProfile, ConfigError, Params, require
+from shared.schema import Document, Strict, did_you_mean, read_yaml
 from shared.serial_link import DeviceBusy
 from shared.service import ServiceContext, run_service
 
@@ -47,30 +51,56 @@ class SensorsParams(Params):
         require(0 <= self.min_quality <= 63, "min_quality", "must be in [0, 63]")
 
 
+class DevicesProfile(Strict):
+    """A devices profile (deploy/devices/*.yaml): the chair computer's LIDAR and depth camera.
+
+    Read by `forcefield sensors --config FILE` (so a service config's keys are allowed too)."""
+
+    lidar: LidarSpec | Literal["off"] | None = Field(None, description="the LIDAR, or off")
+    depth: DepthSpec | Literal["off"] | None = Field(None, description="the depth camera, or off")
+    chair_id: str | None = None
+    chair: str | None = Field(None, description="chair profile file")
+    zenoh: str | None = Field(None, description="Zenoh config file")
+    connect: list[str] | None = None
+    listen: list[str] | None = None
+    params: dict[str, Any] | None = Field(None, description="stall_timeout, min_quality")
+
+
 def _off(v: Any) -> bool:
     return v is None or v is False or (isinstance(v, str) and v.lower() in ("off", "none", ""))
 
 
-def device_config(options: Mapping[str, Any]) -> tuple[LidarDevice | None, DepthDevice | None]:
-    """The lidar and depth entries: a `devices` file, overridden by `lidar`/`depth` keys."""
-    merged: dict[str, Any] = {}
+def device_config(
+    options: Mapping[str, Any], config: Document | None = None
+) -> tuple[LidarDevice | None, DepthDevice | None]:
+    """The lidar and depth entries: a `devices` file, overridden by `lidar`/`depth` keys
+    (of the `--config` file, `config`, or of `--set`). Errors name the file and line."""
+    entries: dict[str, tuple[Any, Document]] = {}
     source = "--config"
     if options.get("devices"):
-        source = str(options["devices"])
-        data = load_yaml(source)
-        if not isinstance(data, dict):
-            raise ConfigError(f"{source}: expected a mapping with lidar and depth entries")
-        merged.update({k: data.get(k) for k in ("lidar", "depth")})
+        doc = read_yaml(str(options["devices"]))
+        source = doc.source
+        if not isinstance(doc.data, dict):
+            raise doc.error((), "expected a mapping with lidar and depth entries")
+        known = ("lidar", "depth")
+        for k in doc.data:
+            if k not in known:
+                raise doc.error(
+                    (k,), f"unknown key{did_you_mean(str(k), known)} (known: lidar, depth)"
+                )
+        entries.update({k: (doc.data.get(k), doc) for k in known})
     for k in ("lidar", "depth"):
-        if options.get(k) is not None:
-            merged[k] = options[k]
+        v = options.get(k)
+        if v is not None:
+            ours = config is not None and isinstance(config.data, dict) and config.data.get(k) is v
+            entries[k] = (v, config if ours and config is not None else Document({k: v}, "--set"))
     out: list[Any] = []
     for k, cls in (("lidar", LidarDevice), ("depth", DepthDevice)):
-        v = merged.get(k)
+        v, doc = entries.get(k, (None, None))
         if _off(v):
             out.append(None)
-        elif isinstance(v, Mapping):
-            out.append(cls.from_mapping(v, f"{source}: {k}"))
+        elif isinstance(v, Mapping) and doc is not None:
+            out.append(cls.from_doc(doc, (k,)))
         else:
             raise ConfigError(f"{source}: {k}: expected a mapping or off, got {v!r}")
     if out[0] is None and out[1] is None:
@@ -240,8 +270,23 @@ def serve(ctx: ServiceContext) -> None:
         raise SystemExit(1)
 
 
+HELP = """The chair's real LIDAR and depth camera on the bus, instead of the sim, for
+everything after them to run unchanged. The devices come from a devices profile
+(--config deploy/devices/chair.yaml, or --set devices=FILE) with a lidar and a depth
+entry, either of which may be off. A device that is unplugged, stalls or sends garbage is
+reported and reopened; meanwhile its data stops, so the chair stops."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("sensors", serve, SensorsParams(), argv, __doc__, options=dict(OPTIONS))
+    return run_service(
+        "sensors",
+        serve,
+        SensorsParams(),
+        argv,
+        HELP,
+        options=dict(OPTIONS),
+        check=lambda s, _p: device_config(s.options, s.config),
+    )
 
 
 if __name__ == "__main__":
