@@ -346,5 +346,7 @@ def test_a_route_may_reverse(tmp_path: Path) -> None:
     assert load_scenario("doorway").directions == ()  # all forward
     f = tmp_path / "bad-direction.yaml"
     f.write_text(BASE.replace("  - OBSTACLE\n", "").replace("[5.0, 0.0]]", "[5.0, 0.0, sideways]]"))
-    with pytest.raises(ConfigError, match=r"bad-direction\.yaml:\d+: route\[1\].*reverse. or .forward"):
+    with pytest.raises(
+        ConfigError, match=r"bad-direction\.yaml:\d+: route\[1\].*reverse. or .forward"
+    ):
         load_scenario(f)
