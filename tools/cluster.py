@@ -159,22 +159,9 @@ def _gather(client, futures, jobs: list[Job], progress: Progress, workers: dict[
                 fut.release()  # a result held on a worker lost later is not run again
             if finished:
                 progress(len(futures) - len(pending), _n(len(workers), "worker"))
-            if time.monotonic() >= next_check:
+            if time.monotonic() >= next_check or not pending:
                 next_check = time.monotonic() + 2.0
-                now = {
-                    a: str(w.get("name", a)) for a, w in client.scheduler_info()["workers"].items()
-                }
-                for a in sorted(set(workers) - set(now)):
-                    print(
-                        f"\nworker {workers[a]} lost: its unfinished runs go to the others",
-                        file=sys.stderr,
-                        flush=True,
-                    )
-                for a in sorted(set(now) - set(workers)):
-                    print(f"\nworker {now[a]} joined", file=sys.stderr, flush=True)
-                workers.clear()
-                workers.update(now)
-                if not now:
+                if not _membership(client, workers) and pending:
                     progress(len(futures) - len(pending), "no workers: waiting", force=True)
             time.sleep(0.05)
     finally:
@@ -182,6 +169,23 @@ def _gather(client, futures, jobs: list[Job], progress: Progress, workers: dict[
             fut.cancel()
     progress.close()
     return out
+
+
+def _membership(client, workers: dict[str, str]) -> bool:  # type: ignore[no-untyped-def]
+    """Name the workers that left or joined since the last look (also once at the end,
+    so a loss in a run shorter than the look's period is still reported); False: none left."""
+    now = {a: str(w.get("name", a)) for a, w in client.scheduler_info()["workers"].items()}
+    for a in sorted(set(workers) - set(now)):
+        print(
+            f"\nworker {workers[a]} lost: its unfinished runs go to the others",
+            file=sys.stderr,
+            flush=True,
+        )
+    for a in sorted(set(now) - set(workers)):
+        print(f"\nworker {now[a]} joined", file=sys.stderr, flush=True)
+    workers.clear()
+    workers.update(now)
+    return bool(now)
 
 
 def _starts(client, token: str) -> dict[str, list[str]]:  # type: ignore[no-untyped-def]
