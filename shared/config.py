@@ -1,7 +1,10 @@
 """Configuration as data: chair profiles and service parameters, validated once at load.
 
-Every error names the file, the entry and the field, and for a bound the bound itself,
-so that a set-up person can fix a profile without reading the code.
+A chair profile file is checked against `ChairSpec` (pydantic, unknown keys refused, see
+shared/schema.py) and then against the paper's bounds; it becomes the frozen
+`ChairProfile` that the code reads. Every error names the file, the line and the key, and
+for a bound the bound itself, so that a set-up person can fix a profile without reading
+the code.
 """
 
 from __future__ import annotations
@@ -10,75 +13,34 @@ import copy
 import dataclasses
 import json
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-import yaml
+from pydantic import Discriminator, Field, Tag, model_validator
+
+from shared.schema import (
+    Band,
+    ConfigError,
+    Document,
+    NonNegative,
+    Polygon,
+    Positive,
+    PositiveInt,
+    Probability,
+    Problem,
+    Span,
+    Strict,
+    Triple,
+    did_you_mean,
+    read_yaml,
+    validate,
+)
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEPLOY_DIR = REPO_ROOT / "deploy"
 DEFAULT_CHAIR = DEPLOY_DIR / "chairs" / "default.yaml"
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, malformed or out of bounds."""
-
-
-def _where(source: str, *path: object) -> str:
-    parts = ".".join(str(p) for p in path if p != "")
-    return f"{source}: {parts}" if parts else source
-
-
-def _num(
-    d: Mapping[str, Any],
-    key: str,
-    source: str,
-    *path: object,
-    positive: bool = False,
-    non_negative: bool = False,
-    default: float | None = None,
-) -> float:
-    if key not in d:
-        if default is not None:
-            return float(default)
-        raise ConfigError(f"{_where(source, *path, key)}: missing")
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise ConfigError(f"{_where(source, *path, key)}: expected a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise ConfigError(f"{_where(source, *path, key)}: must be > 0, got {v}")
-    if non_negative and v < 0:
-        raise ConfigError(f"{_where(source, *path, key)}: must be >= 0, got {v}")
-    return float(v)
-
-
-def _pair(d: Mapping[str, Any], key: str, source: str, *path: object) -> tuple[float, float]:
-    v = d.get(key)
-    if not isinstance(v, list | tuple) or len(v) != 2:
-        raise ConfigError(f"{_where(source, *path, key)}: expected [low, high], got {v!r}")
-    lo, hi = (_num({"v": x}, "v", source, *path, key) for x in v)
-    if not lo < hi:
-        raise ConfigError(f"{_where(source, *path, key)}: low {lo} must be below high {hi}")
-    return lo, hi
-
-
-def _mapping(v: Any, source: str, *path: object) -> Mapping[str, Any]:
-    if not isinstance(v, Mapping):
-        raise ConfigError(f"{_where(source, *path)}: expected a mapping, got {type(v).__name__}")
-    return v
-
-
-def _polygon(v: Any, source: str, *path: object) -> tuple[tuple[float, float], ...]:
-    if not isinstance(v, list | tuple) or len(v) < 3:
-        raise ConfigError(f"{_where(source, *path)}: a polygon needs at least 3 [x, y] points")
-    pts = []
-    for i, p in enumerate(v):
-        if not isinstance(p, list | tuple) or len(p) != 2:
-            raise ConfigError(f"{_where(source, *path, i)}: expected [x, y], got {p!r}")
-        pts.append(tuple(_num({"v": c}, "v", source, *path, i) for c in p))
-    return tuple(pts)  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -267,221 +229,326 @@ class ChairProfile:
         )
 
 
-def _mount(d: Any, source: str, *path: object) -> Mount:
-    d = _mapping(d, source, *path)
-    xyz = d.get("xyz")
-    rpy = d.get("rpy_deg", [0.0, 0.0, 0.0])
-    for key, v in (("xyz", xyz), ("rpy_deg", rpy)):
-        if not isinstance(v, list | tuple) or len(v) != 3:
-            raise ConfigError(f"{_where(source, *path, key)}: expected three numbers, got {v!r}")
-    xyz_t = tuple(_num({"v": c}, "v", source, *path, "xyz") for c in xyz)
-    rpy_t = tuple(_num({"v": c}, "v", source, *path, "rpy_deg") for c in rpy)
-    return Mount(xyz_t, rpy_t)  # type: ignore[arg-type]
+# --- the chair profile file (deploy/chairs/*.yaml), as people write it ---------------------
+
+
+class DriveSpec(Strict):
+    """The drive: wheel track and the chair's own limits, which no parameter may exceed."""
+
+    track: Positive = Field(description="W, distance between the drive wheels, m (eqs 3-4)")
+    max_speed: Positive = Field(description="v_max at full joystick, m/s")
+    max_turn: Positive = Field(description="w_max at full joystick, rad/s")
+    accel: Positive = Field(description="m/s^2, per wheel")
+    decel: Positive = Field(description="m/s^2, per wheel; also the watchdog's stop ramp")
+    motor_lag: NonNegative = Field(description="s, first-order lag of each drive motor")
+    mass: Positive = Field(150.0, description="kg, chair and user")
+
+
+class LayerSpec(Strict):
+    """One DLAFF height layer: its band, its inner ellipse (eqs 9-10) and its footprint."""
+
+    name: str = Field(min_length=1, description="the layer's name, e.g. legs, body, head")
+    z: Band = Field(description="[bottom, top] of the band above the floor, m")
+    a: Positive = Field(description="half length of the inner ellipse, m")
+    l: Positive = Field(description="forward reach r(0) of the inner ellipse, m; a <= l < 2a")  # noqa: E741
+    friction: Positive = Field(description="speed_coeff = 1/friction (eq 11)")
+    x: Positive = Field(
+        description="turn_coeff = speed_coeff/x (eq 18); at least"
+        " 10*speed_coeff/((a-b)+speed_coeff) (eq 19)"
+    )
+    k_f: Positive = Field(description="steepness of the force, m (eq 5)")
+    footprint: list[Polygon] = Field(
+        default_factory=list, description="the chair's outline in this band: body-frame polygons"
+    )
+
+    def profile(self) -> LayerProfile:
+        return LayerProfile(
+            self.name,
+            self.z[0],
+            self.z[1],
+            self.a,
+            self.l,
+            self.friction,
+            self.x,
+            self.k_f,
+            tuple(tuple(p) for p in self.footprint),
+        )
+
+
+class MountSpec(Strict):
+    xyz: Triple = Field(description="[x, y, z] of the sensor in the body frame, m")
+    rpy_deg: Triple = Field((0.0, 0.0, 0.0), description="[roll, pitch, yaw] in degrees")
+
+    def mount(self) -> Mount:
+        return Mount(self.xyz, self.rpy_deg)
+
+
+class DepthNoiseSpec(Strict):
+    sigma_at_1m: NonNegative = Field(0.0, description="m at 1 m; grows with range squared")
+    dropout: Probability = Field(0.0, description="share of pixels with no return")
+
+
+class MastSpec(Strict):
+    """The pole under a camera: in its own (and the other sensors') view, not a collision."""
+
+    radius: Positive = Field(description="m")
+    z: Band = Field(description="[bottom, top] of the pole above the floor, m")
+
+    def mast(self) -> Mast:
+        return Mast(self.radius, self.z[0], self.z[1])
+
+
+CameraName = Annotated[
+    str, Field(pattern=r"^[A-Za-z0-9_-]+$", description="letters, digits, _ or -")
+]
+
+
+class DepthSpec(Strict):
+    """A depth camera: image size, field of view, range, rate and where it sits."""
+
+    name: CameraName | None = Field(
+        None,
+        description="its topics and frame id (default: depth; in a list depth<i>); the first"
+        " camera is on sensors/depth, a further one on sensors/depth/<name>",
+    )
+    width: PositiveInt = Field(description="pixels")
+    height: PositiveInt = Field(description="pixels")
+    hfov_deg: Positive = Field(description="horizontal field of view, degrees")
+    vfov_deg: Positive = Field(description="vertical field of view, degrees")
+    range: Span = Field(description="[min, max] range, m")
+    rate_hz: Positive = Field(description="frames per second")
+    mount: MountSpec
+    mast: MastSpec | None = Field(None, description="the pole it stands on, if any")
+    noise: DepthNoiseSpec = Field(default_factory=DepthNoiseSpec)
+
+    def profile(self, default_name: str = "depth") -> DepthCameraProfile:
+        return DepthCameraProfile(
+            self.width,
+            self.height,
+            self.hfov_deg,
+            self.vfov_deg,
+            self.range[0],
+            self.range[1],
+            self.rate_hz,
+            self.mount.mount(),
+            self.noise.sigma_at_1m,
+            self.noise.dropout,
+            self.name if self.name is not None else default_name,
+            self.mast.mast() if self.mast is not None else None,
+        )
+
+
+class LidarNoiseSpec(Strict):
+    sigma: NonNegative = Field(0.0, description="range noise, m")
+    dropout: Probability = Field(0.0, description="share of beams with no return")
+
+
+class LidarSpec(Strict):
+    """The LIDAR: its scan (field of view and step), range, rate and where it sits."""
+
+    fov_deg: Positive = Field(description="degrees of the scan, centred ahead")
+    step_deg: Positive = Field(description="degrees between beams")
+    range: Span = Field(description="[min, max] range, m")
+    rate_hz: Positive = Field(description="scans per second")
+    mount: MountSpec
+    noise: LidarNoiseSpec = Field(default_factory=LidarNoiseSpec)
+
+    def profile(self) -> LidarProfile:
+        return LidarProfile(
+            self.fov_deg,
+            self.step_deg,
+            self.range[0],
+            self.range[1],
+            self.rate_hz,
+            self.mount.mount(),
+            self.noise.sigma,
+            self.noise.dropout,
+        )
+
+
+class SensorsSpec(Strict):
+    depth: Annotated[
+        Annotated[DepthSpec, Tag("one")] | Annotated[list[DepthSpec], Tag("list")],
+        Discriminator(lambda v: "list" if isinstance(v, list) else "one"),
+    ] = Field(description="the depth camera, or a list of them (the first on sensors/depth)")
+    lidar: LidarSpec = Field(description="the LIDAR")
+
+    def cameras(self) -> tuple[DepthCameraProfile, ...]:
+        if isinstance(self.depth, list):
+            return tuple(c.profile(f"depth{i}") for i, c in enumerate(self.depth))
+        return (self.depth.profile(),)
+
+
+class OdometrySpec(Strict):
+    """The sim's wheel encoders (docs/odometry.md); all zero = exact odometry."""
+
+    scale_sigma: Annotated[float, Field(ge=0, le=0.2)] = Field(
+        0.0, description="each wheel's radius error, fraction (1 sigma), drawn once per run"
+    )
+    noise_sigma: Annotated[float, Field(ge=0, le=0.5)] = Field(
+        0.0, description="wheel-speed noise, fraction of the wheel's speed (1 sigma)"
+    )
+    noise_tau: Positive = Field(0.2, description="s, the noise's correlation time")
+    slip: Probability = Field(
+        0.0, description="part of the motor's speed beyond the chair's motion the encoder reads"
+    )
+
+    def profile(self) -> OdometryProfile:
+        return OdometryProfile(self.scale_sigma, self.noise_sigma, self.noise_tau, self.slip)
+
+
+class PerceptionSpec(Strict):
+    bins: PositiveInt = Field(180, description="polar bins over 360 degrees around f1")
+    floor_clearance: NonNegative = Field(
+        0.05, description="points lower than this above the floor are floor, m"
+    )
+    max_range: Positive = Field(6.0, description="points further than this from f1 are ignored, m")
+    drop_threshold: Positive = Field(
+        0.04, description="floor more than this below z = 0 counts as a drop, m"
+    )
+    despeckle: Literal[0, 1, 3, 5] = Field(
+        3, description="median filter aperture on the depth image (0 = off)"
+    )
+    downsample: PositiveInt = Field(
+        1, description="keep every n-th pixel in each direction after filtering"
+    )
+
+    def profile(self) -> PerceptionProfile:
+        return PerceptionProfile(
+            self.bins,
+            self.floor_clearance,
+            self.max_range,
+            self.drop_threshold,
+            self.despeckle,
+            self.downsample,
+        )
+
+
+class ChairSpec(Strict):
+    """A chair profile: the drive, the DLAFF layers (lowest first), the sensors, perception."""
+
+    name: str | None = Field(None, description="the profile's name (default: the file's stem)")
+    drive: DriveSpec = Field(description="track, max_speed, max_turn, accel, decel, motor_lag")
+    layers: list[LayerSpec] = Field(min_length=1, description="one entry per layer, lowest first")
+    sensors: SensorsSpec = Field(description="the depth camera(s) and the LIDAR")
+    perception: PerceptionSpec = Field(default_factory=PerceptionSpec)
+    odometry: OdometrySpec = Field(
+        default_factory=OdometrySpec, description="the sim's wheel encoders (motor/state)"
+    )
+
+    @model_validator(mode="after")
+    def _bounds(self) -> ChairSpec:
+        for i, spec in enumerate(self.layers):
+            check_layer(spec.profile(), ("layers", i))
+            if not spec.z[0] < spec.z[1]:
+                raise Problem(
+                    ("layers", i, "z"), f"bottom {spec.z[0]} must be below top {spec.z[1]}"
+                )
+        names = [lp.name for lp in self.layers]
+        if len(set(names)) != len(names):
+            raise Problem(("layers",), f"duplicate layer names {names}")
+        for i in range(1, len(self.layers)):
+            prev, cur = self.layers[i - 1], self.layers[i]
+            if cur.z[0] < prev.z[1]:
+                raise Problem(
+                    ("layers", i, "z"),
+                    f"band [{cur.z[0]}, {cur.z[1]}] overlaps or is below layers[{i - 1}]"
+                    f" ({prev.name}) [{prev.z[0]}, {prev.z[1]}]; bands must be ordered bottom"
+                    " to top without overlap",
+                )
+        depth = self.sensors.depth
+        cams: list[tuple[tuple[str | int, ...], DepthSpec]] = (
+            [(("sensors", "depth", i), c) for i, c in enumerate(depth)]
+            if isinstance(depth, list)
+            else [(("sensors", "depth"), depth)]
+        )
+        if not cams:
+            raise Problem(("sensors", "depth"), "an empty list of cameras")
+        for at, spec in [*cams, (("sensors", "lidar"), self.sensors.lidar)]:
+            lo, hi = spec.range
+            if not lo < hi:
+                raise Problem((*at, "range"), f"low {lo} must be below high {hi}")
+        for at, cam in cams:
+            if cam.mast is not None and not cam.mast.z[0] < cam.mast.z[1]:
+                raise Problem(
+                    (*at, "mast", "z"), f"bottom {cam.mast.z[0]} must be below top {cam.mast.z[1]}"
+                )
+        names = [c.name for c in self.sensors.cameras()]
+        if len(set(names)) != len(names):
+            raise Problem(("sensors", "depth"), f"duplicate camera names {names}")
+        return self
+
+    def profile(self, source: str) -> ChairProfile:
+        return ChairProfile(
+            self.name if self.name is not None else Path(source).stem,
+            DriveProfile(**self.drive.model_dump()),
+            tuple(lp.profile() for lp in self.layers),
+            self.sensors.cameras(),
+            self.sensors.lidar.profile(),
+            self.perception.profile(),
+            source,
+            self.odometry.profile(),
+        )
+
+
+def check_layer(lp: LayerProfile, path: Sequence[str | int]) -> None:
+    """The paper's bounds on one layer: 0 <= e < 1 (eq 9) and x at least the eq 19 bound."""
+    path = tuple(path)
+    if not (lp.a <= lp.l < 2 * lp.a):
+        raise Problem(
+            (*path, "l"),
+            f"{lp.l} is outside [a, 2a) = [{lp.a}, {2 * lp.a}) (eq 9 needs 0 <= e < 1)",
+        )
+    if lp.x < lp.x_min:
+        raise Problem(
+            (*path, "x"),
+            f"{lp.x} is below the eq 19 bound 10*speed_coeff/((a-b)+speed_coeff) = {lp.x_min:.4f}",
+        )
 
 
 def validate_layer(lp: LayerProfile, source: str, index: int) -> None:
-    """Check one layer against the paper's bounds (eq 9 and eq 19)."""
-    where = f"{source}: layers[{index}] ({lp.name})"
+    """Check one layer built in code (not read from a file) against the paper's bounds."""
     for fname in ("a", "l", "friction", "x", "k_f"):
         v = getattr(lp, fname)
         if not v > 0:
-            raise ConfigError(f"{where}.{fname}: must be > 0, got {v}")
-    if not (lp.a <= lp.l < 2 * lp.a):
-        raise ConfigError(
-            f"{where}.l: {lp.l} is outside [a, 2a) = [{lp.a}, {2 * lp.a}) (eq 9 needs 0 <= e < 1)"
-        )
-    if lp.x < lp.x_min:
-        raise ConfigError(
-            f"{where}.x: {lp.x} is below the eq 19 bound 10*speed_coeff/((a-b)+speed_coeff)"
-            f" = {lp.x_min:.4f}"
-        )
+            raise ConfigError(
+                f"{source}: layers[{index}] ({lp.name}).{fname}: must be > 0, got {v}"
+            )
+    try:
+        check_layer(lp, ("layers", index))
+    except Problem as p:
+        doc = Document({"layers": [{"name": lp.name}] * (index + 1)}, source)
+        raise doc.error(p.path, p.message) from None
 
 
 def parse_chair(data: Any, source: str = "<chair profile>") -> ChairProfile:
-    """Build and validate a chair profile from parsed YAML."""
-    d = _mapping(data, source)
-    name = d.get("name", Path(source).stem)
-    dr = _mapping(d.get("drive"), source, "drive")
-    drive = DriveProfile(
-        track=_num(dr, "track", source, "drive", positive=True),
-        max_speed=_num(dr, "max_speed", source, "drive", positive=True),
-        max_turn=_num(dr, "max_turn", source, "drive", positive=True),
-        accel=_num(dr, "accel", source, "drive", positive=True),
-        decel=_num(dr, "decel", source, "drive", positive=True),
-        motor_lag=_num(dr, "motor_lag", source, "drive", non_negative=True),
-        mass=_num(dr, "mass", source, "drive", positive=True, default=150.0),
-    )
-    raw_layers = d.get("layers")
-    if not isinstance(raw_layers, list) or not raw_layers:
-        raise ConfigError(f"{_where(source, 'layers')}: expected a non-empty list of layers")
-    layers = []
-    for i, raw in enumerate(raw_layers):
-        ld = _mapping(raw, source, f"layers[{i}]")
-        lname = ld.get("name")
-        if not isinstance(lname, str) or not lname:
-            raise ConfigError(f"{source}: layers[{i}].name: expected a non-empty string")
-        path = f"layers[{i}] ({lname})"
-        z_min, z_max = _pair(ld, "z", source, path)
-        fp_raw = ld.get("footprint", [])
-        if not isinstance(fp_raw, list):
-            raise ConfigError(f"{_where(source, path, 'footprint')}: expected a list of polygons")
-        footprint = tuple(_polygon(p, source, path, "footprint", j) for j, p in enumerate(fp_raw))
-        lp = LayerProfile(
-            name=lname,
-            z_min=z_min,
-            z_max=z_max,
-            a=_num(ld, "a", source, path),
-            l=_num(ld, "l", source, path),
-            friction=_num(ld, "friction", source, path),
-            x=_num(ld, "x", source, path),
-            k_f=_num(ld, "k_f", source, path),
-            footprint=footprint,
-        )
-        validate_layer(lp, source, i)
-        layers.append(lp)
-    names = [lp.name for lp in layers]
-    if len(set(names)) != len(names):
-        raise ConfigError(f"{source}: layers: duplicate layer names {names}")
-    for i in range(1, len(layers)):
-        prev, cur = layers[i - 1], layers[i]
-        if cur.z_min < prev.z_max:
-            raise ConfigError(
-                f"{source}: layers[{i}] ({cur.name}).z: band [{cur.z_min}, {cur.z_max}] overlaps"
-                f" or is below layers[{i - 1}] ({prev.name}) [{prev.z_min}, {prev.z_max}];"
-                " bands must be ordered bottom to top without overlap"
-            )
-    sensors = _mapping(d.get("sensors"), source, "sensors")
-    raw_depth = sensors.get("depth")
-    if isinstance(raw_depth, list):
-        if not raw_depth:
-            raise ConfigError(f"{_where(source, 'sensors', 'depth')}: an empty list of cameras")
-        cameras = tuple(
-            _depth_camera(c, source, f"sensors.depth[{i}]", f"depth{i}")
-            for i, c in enumerate(raw_depth)
-        )
-    else:
-        cameras = (_depth_camera(raw_depth, source, "sensors.depth", "depth"),)
-    names = [c.name for c in cameras]
-    if len(set(names)) != len(names):
-        raise ConfigError(f"{source}: sensors.depth: duplicate camera names {names}")
-    lc = _mapping(sensors.get("lidar"), source, "sensors", "lidar")
-    lnoise = _mapping(lc.get("noise", {}), source, "sensors", "lidar", "noise")
-    lmin, lmax = _pair(lc, "range", source, "sensors", "lidar")
-    lidar = LidarProfile(
-        fov_deg=_num(lc, "fov_deg", source, "sensors", "lidar", positive=True),
-        step_deg=_num(lc, "step_deg", source, "sensors", "lidar", positive=True),
-        range_min=lmin,
-        range_max=lmax,
-        rate_hz=_num(lc, "rate_hz", source, "sensors", "lidar", positive=True),
-        mount=_mount(lc.get("mount"), source, "sensors", "lidar", "mount"),
-        noise_sigma=_num(
-            lnoise, "sigma", source, "sensors.lidar.noise", non_negative=True, default=0.0
-        ),
-        dropout=_num(
-            lnoise, "dropout", source, "sensors.lidar.noise", non_negative=True, default=0.0
-        ),
-    )
-    pc = _mapping(d.get("perception", {}), source, "perception")
-    perception = PerceptionProfile(
-        bins=int(_num(pc, "bins", source, "perception", positive=True, default=180)),
-        floor_clearance=_num(
-            pc, "floor_clearance", source, "perception", non_negative=True, default=0.05
-        ),
-        max_range=_num(pc, "max_range", source, "perception", positive=True, default=6.0),
-        drop_threshold=_num(
-            pc, "drop_threshold", source, "perception", positive=True, default=0.04
-        ),
-        despeckle=int(_num(pc, "despeckle", source, "perception", non_negative=True, default=3)),
-        downsample=int(_num(pc, "downsample", source, "perception", positive=True, default=1)),
-    )
-    if perception.despeckle not in (0, 1, 3, 5):
-        raise ConfigError(
-            f"{source}: perception.despeckle: must be 0, 1, 3 or 5, got {perception.despeckle}"
-        )
-    od = _mapping(d.get("odometry", {}), source, "odometry")
-    _known(od, ("scale_sigma", "noise_sigma", "noise_tau", "slip"), source, "odometry")
-    odometry = OdometryProfile(
-        scale_sigma=_num(od, "scale_sigma", source, "odometry", non_negative=True, default=0.0),
-        noise_sigma=_num(od, "noise_sigma", source, "odometry", non_negative=True, default=0.0),
-        noise_tau=_num(od, "noise_tau", source, "odometry", positive=True, default=0.2),
-        slip=_num(od, "slip", source, "odometry", non_negative=True, default=0.0),
-    )
-    if odometry.slip > 1.0:
-        raise ConfigError(f"{source}: odometry.slip: must be in [0, 1], got {odometry.slip}")
-    if odometry.scale_sigma > 0.2 or odometry.noise_sigma > 0.5:
-        raise ConfigError(
-            f"{source}: odometry: scale_sigma must be <= 0.2 and noise_sigma <= 0.5"
-            f" (fractions of the wheel speed), got {odometry.scale_sigma}, {odometry.noise_sigma}"
-        )
-    return ChairProfile(
-        str(name), drive, tuple(layers), cameras, lidar, perception, source, odometry
-    )
+    """Build and validate a chair profile from parsed YAML (no line numbers)."""
+    return chair_from(Document(data, source))
 
 
-def _known(d: Mapping[str, Any], keys: tuple[str, ...], source: str, where: str) -> None:
-    unknown = sorted(set(d) - set(keys))
-    if unknown:
+def chair_from(doc: Document) -> ChairProfile:
+    if not isinstance(doc.data, dict):
         raise ConfigError(
-            f"{source}: {where}: unknown key {unknown[0]!r} (known: {', '.join(keys)})"
+            f"{doc.source}: expected a mapping (a chair profile), got {doc.data!r:.60}"
         )
-
-
-def _depth_camera(raw: Any, source: str, where: str, default_name: str) -> DepthCameraProfile:
-    """One `sensors.depth` entry (`where` names it in errors: sensors.depth[1])."""
-    dc = _mapping(raw, source, where)
-    name = dc.get("name", default_name)
-    if not isinstance(name, str) or not name or not all(c.isalnum() or c in "_-" for c in name):
-        raise ConfigError(
-            f"{source}: {where}.name: expected a name of letters, digits, _ or -, got {name!r}"
-        )
-    dnoise = _mapping(dc.get("noise", {}), source, where, "noise")
-    dmin, dmax = _pair(dc, "range", source, where)
-    mount = _mount(dc.get("mount"), source, where, "mount")
-    mast = None
-    if dc.get("mast") is not None:
-        md = _mapping(dc["mast"], source, where, "mast")
-        _known(md, ("radius", "z"), source, f"{where}.mast")
-        z0, z1 = _pair(md, "z", source, where, "mast")
-        mast = Mast(_num(md, "radius", source, where, "mast", positive=True), z0, z1)
-    return DepthCameraProfile(
-        width=int(_num(dc, "width", source, where, positive=True)),
-        height=int(_num(dc, "height", source, where, positive=True)),
-        hfov_deg=_num(dc, "hfov_deg", source, where, positive=True),
-        vfov_deg=_num(dc, "vfov_deg", source, where, positive=True),
-        range_min=dmin,
-        range_max=dmax,
-        rate_hz=_num(dc, "rate_hz", source, where, positive=True),
-        mount=mount,
-        noise_sigma_at_1m=_num(
-            dnoise, "sigma_at_1m", source, f"{where}.noise", non_negative=True, default=0.0
-        ),
-        dropout=_num(dnoise, "dropout", source, f"{where}.noise", non_negative=True, default=0.0),
-        name=name,
-        mast=mast,
-    )
+    return validate(ChairSpec, doc).profile(doc.source)
 
 
 def load_yaml(path: str | Path) -> Any:
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
+    """A YAML file's data; a file that cannot be read or parsed is a ConfigError naming it."""
+    return read_yaml(path).data
 
 
 def load_chair(
     path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
 ) -> ChairProfile:
-    """Load a chair profile file (default: deploy/chairs/default.yaml) and validate it."""
-    p = Path(path) if path else DEFAULT_CHAIR
-    data = load_yaml(p)
+    """Load a chair profile file (default: deploy/chairs/default.yaml) and validate it.
+
+    `overrides` are `--set chair.<key>=<value>` items without the `chair.` prefix."""
+    doc = read_yaml(Path(path) if path else DEFAULT_CHAIR)
     if overrides:
-        data = apply_overrides(data, overrides, str(p))
-    return parse_chair(data, str(p))
+        doc = override(doc, overrides)
+    return chair_from(doc)
 
 
 def parse_value(text: str) -> Any:
@@ -503,34 +570,62 @@ def parse_sets(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def apply_overrides(data: Any, overrides: Mapping[str, Any], source: str) -> Any:
-    """Set dotted keys (`drive.max_speed`, `layers.0.a`) in a parsed document."""
-    data = copy.deepcopy(data)
+def _override_path(data: Any, dotted: str, source: str) -> tuple[str | int, ...]:
+    """`layers.0.a` as a path into `data`: list items by index, every parent must exist."""
+    path: list[str | int] = []
+    node = data
+    parts = dotted.split(".")
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        if isinstance(node, list):
+            try:
+                idx = int(part)
+                node[idx]  # noqa: B018
+            except (ValueError, IndexError):
+                raise ConfigError(
+                    f"{source}: --set {dotted}: no item {part!r} (items 0 to {len(node) - 1})"
+                ) from None
+            path.append(idx)
+            node = node[idx]
+        elif isinstance(node, dict):
+            if not last and part not in node:
+                raise ConfigError(
+                    f"{source}: --set {dotted}: no key {part!r}"
+                    f"{did_you_mean(part, [str(k) for k in node])}"
+                )
+            path.append(part)
+            node = node.get(part)
+        else:
+            raise ConfigError(f"{source}: --set {dotted}: {parts[i - 1]!r} is not a container")
+    return tuple(path)
+
+
+def _set(data: Any, path: tuple[str | int, ...], value: Any) -> None:
+    node = data
+    for part in path[:-1]:
+        node = node[part]
+    node[path[-1]] = value
+
+
+def override(doc: Document, overrides: Mapping[str, Any], prefix: str = "chair.") -> Document:
+    """A copy of `doc` with dotted keys set (`drive.max_speed`, `layers.0.a`); errors in
+    what was set name the `--set` item rather than a line of the file."""
+    data = copy.deepcopy(doc.data)
+    out = Document(data, doc.source, dict(doc.lines), dict(doc.overridden))
     for dotted, value in overrides.items():
-        node = data
-        parts = dotted.split(".")
-        for i, part in enumerate(parts):
-            last = i == len(parts) - 1
-            if isinstance(node, list):
-                try:
-                    idx = int(part)
-                    node[idx]  # noqa: B018
-                except (ValueError, IndexError):
-                    raise ConfigError(f"{source}: override {dotted}: no item {part!r}") from None
-                if last:
-                    node[idx] = value
-                else:
-                    node = node[idx]
-            elif isinstance(node, dict):
-                if last:
-                    node[part] = value
-                else:
-                    if part not in node:
-                        raise ConfigError(f"{source}: override {dotted}: no key {part!r}")
-                    node = node[part]
-            else:
-                raise ConfigError(f"{source}: override {dotted}: {part!r} is not a container")
-    return data
+        path = _override_path(data, dotted, doc.source)
+        _set(data, path, value)
+        try:
+            shown_value = json.dumps(value)
+        except (TypeError, ValueError):  # not JSON (a value that contains itself): as Python
+            shown_value = repr(value)
+        out.overridden[path] = f"--set {prefix}{dotted}={shown_value}"
+    return out
+
+
+def apply_overrides(data: Any, overrides: Mapping[str, Any], source: str) -> Any:
+    """Set dotted keys (`drive.max_speed`, `layers.0.a`) in a copy of a parsed document."""
+    return override(Document(data, source), overrides).data
 
 
 @dataclass(frozen=True)
@@ -658,7 +753,10 @@ class Params:
         trial = copy.copy(self)
         for key, value in changes.items():
             if key not in fields:
-                raise ConfigError(f"{key}: unknown parameter (known: {', '.join(sorted(fields))})")
+                raise ConfigError(
+                    f"{key}: unknown parameter{did_you_mean(key, fields)}"
+                    f" (known: {', '.join(sorted(fields))})"
+                )
             current = getattr(self, key)
             setattr(trial, key, _coerce(key, value, current))
         trial.check_bounds()
@@ -696,6 +794,7 @@ def require(cond: bool, key: str, message: str) -> None:
 __all__ = [
     "Bound",
     "ChairProfile",
+    "ChairSpec",
     "ConfigError",
     "DepthCameraProfile",
     "DriveProfile",
@@ -714,6 +813,7 @@ __all__ = [
     "contract_limit",
     "load_chair",
     "load_yaml",
+    "override",
     "parse_chair",
     "parse_sets",
     "require",

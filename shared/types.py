@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 QUADRANTS = ("FL", "FR", "RL", "RR")
+DROP_LAYER = "drop"  # remembered drop edges: obstacles at the lowest layer's level
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,9 @@ class LayerRanges:
     `seen_from`/`seen_to` (optional, same length): the nearest and farthest range from
     f1 at which a sensor saw the band in the bin, NaN = not at all. `floor_drop`
     (optional, same length): how far the floor lies below z = 0 in the bin (m, > 0 is
-    lower), NaN where the floor was not seen.
+    lower), NaN where the floor was not seen. `drop_range` (optional, same length): the
+    range of the nearest drop edge in the bin (floor lower than the drop threshold),
+    NaN none; in-process only so far (not in the `perception/layers` message yet).
     """
 
     name: str
@@ -57,6 +60,7 @@ class LayerRanges:
     floor_drop: np.ndarray | None = None
     seen_from: np.ndarray | None = None
     seen_to: np.ndarray | None = None
+    drop_range: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -83,7 +83,7 @@ def test_unreadable_and_invalid_files_name_the_file(tmp_path) -> None:  # noqa: 
         load_chair(tmp_path / "nope.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("layers: [unclosed")
-    with pytest.raises(ConfigError, match="bad.yaml: not valid YAML"):
+    with pytest.raises(ConfigError, match=r"bad.yaml:1: not valid YAML: expected ',' or '\]'"):
         load_chair(bad)
 
 
@@ -140,11 +140,13 @@ def test_bad_camera_entries_name_the_camera_and_the_key() -> None:
     two = [cams, dict(cams, name="depth")]
     with pytest.raises(ConfigError, match=r"sensors.depth: duplicate camera names"):
         parse_chair(_with("sensors.depth", two), "test.yaml")
-    with pytest.raises(ConfigError, match=r"sensors.depth\[1\].name: expected a name"):
+    with pytest.raises(
+        ConfigError, match=r"sensors.depth\[1\] \(a/b\).name: expected a string matching"
+    ):
         parse_chair(_with("sensors.depth", [cams, dict(cams, name="a/b")]), "test.yaml")
-    with pytest.raises(ConfigError, match=r"sensors.depth\[1\].range: low"):
+    with pytest.raises(ConfigError, match=r"sensors.depth\[1\] \(b\).range: low"):
         parse_chair(_with("sensors.depth", [cams, dict(cams, name="b", range=[3, 1])]), "test.yaml")
-    with pytest.raises(ConfigError, match=r"sensors.depth.mast: unknown key 'height'"):
+    with pytest.raises(ConfigError, match=r"sensors.depth.mast.height: unknown key"):
         parse_chair(_with("sensors.depth.mast", {"radius": 0.02, "height": 1}), "test.yaml")
     with pytest.raises(ConfigError, match=r"sensors.depth.mast.radius: must be > 0"):
         parse_chair(_with("sensors.depth.mast", {"radius": 0, "z": [0.4, 1.6]}), "test.yaml")
@@ -156,11 +158,11 @@ def test_odometry_noise_is_bounded_and_zero_by_default() -> None:
     raw = copy.deepcopy(RAW)
     del raw["odometry"]
     assert parse_chair(raw, "test.yaml").odometry.exact
-    with pytest.raises(ConfigError, match=r"odometry: unknown key 'drift'"):
+    with pytest.raises(ConfigError, match=r"odometry.drift: unknown key \(known: scale_sigma"):
         parse_chair(_with("odometry.drift", 0.1), "test.yaml")
-    with pytest.raises(ConfigError, match=r"odometry.slip: must be in \[0, 1\]"):
+    with pytest.raises(ConfigError, match=r"odometry.slip: must be <= 1"):
         parse_chair(_with("odometry.slip", 1.5), "test.yaml")
     with pytest.raises(ConfigError, match=r"odometry.noise_sigma: must be >= 0"):
         parse_chair(_with("odometry.noise_sigma", -0.1), "test.yaml")
-    with pytest.raises(ConfigError, match=r"odometry: scale_sigma must be <= 0.2"):
+    with pytest.raises(ConfigError, match=r"odometry.scale_sigma: must be <= 0.2"):
         parse_chair(_with("odometry.scale_sigma", 0.5), "test.yaml")

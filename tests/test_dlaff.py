@@ -11,6 +11,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from services.arbiter.dlaff import (
+    FIELD_MODES,
     MODES,
     ArbiterParams,
     arbitrate,
@@ -204,7 +205,7 @@ def test_without_detail_the_wheels_and_forces_are_the_same(speed, turn, mode, ra
         full.force,
         full.reason,
     )
-    assert bare.layers == () and (mode == "none" or len(full.layers) > 0)
+    assert bare.layers == () and (mode not in FIELD_MODES or len(full.layers) > 0)
 
 
 @FAST
@@ -437,3 +438,20 @@ def test_unknown_mode_refused_naming_the_key():
     assert params.mode == "dlaff2d"
     with pytest.raises(ConfigError, match="^joystick_timeout"):
         params.update({"joystick_timeout": 0})
+
+
+def test_the_predictive_mode_and_its_bounds_are_parameters() -> None:
+    p = ArbiterParams()
+    p.update({"mode": "predictive", "reaction_time": 0.3, "margin": 0.05})
+    assert (p.mode, p.predict_params().reaction_time, p.predict_params().margin) == (
+        "predictive",
+        0.3,
+        0.05,
+    )
+    # below the motor driver's watchdog the stopping trajectory would not cover a dead
+    # arbiter: refused, naming the key and the bound (and nothing changed)
+    with pytest.raises(ConfigError, match=r"reaction_time: 0.05 refused: must be >= 0.1"):
+        p.update({"reaction_time": 0.05})
+    with pytest.raises(ConfigError, match=r"margin: -0.01 refused: must be >= 0"):
+        p.update({"margin": -0.01})
+    assert p.reaction_time == 0.3 and p.margin == 0.05

@@ -87,7 +87,7 @@ def test_several_depth_devices_pair_with_the_profile_cameras() -> None:
         camera_of(wide, [depth[0], DepthDevice(camera="head")])
     with pytest.raises(ConfigError, match=r"depth\[1\]: the chair profile .* has 1 depth"):
         camera_of(load_chair(), [depth[0], depth[0]])
-    with pytest.raises(ConfigError, match=r"depth\[0\].camera: expected a name"):
+    with pytest.raises(ConfigError, match=r"depth\[0\].camera: expected a string, got 3"):
         device_config({"lidar": "off", "depth": [dict(dev, camera=3)]})
 
 

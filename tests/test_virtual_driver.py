@@ -160,3 +160,62 @@ def test_profiles_and_validation() -> None:
         DriverProfile("bad", preferred_speed=1.5)
     with pytest.raises(ValueError, match="route"):
         VirtualDriver([], PROFILES["novice"], seed=0)
+
+
+def test_a_reverse_leg_is_driven_backwards_looking_over_the_shoulder() -> None:
+    # forward to (3, 0), then backwards out and round to (0.5, -1.2): the chair never turns
+    # round, it backs along the route with its rear leading
+    route = [(0.0, 0.0), (3.0, 0.0), (1.5, 0.0), (0.5, -1.2)]
+    for name in ("proficient", "novice", "cautious"):
+        driver = VirtualDriver(route, PROFILES[name], seed=2, directions=(1, -1, -1))
+        demands, poses = drive(driver, Pose2D(0.0, 0.0, 0.0))
+        assert driver.arrived, name
+        assert math.hypot(poses[-1].x - 0.5, poses[-1].y + 1.2) < 0.2
+        back = [i for i, d in enumerate(demands) if d.speed < -0.05]
+        assert back and min(d.speed for d in demands) < -0.2, name
+        # on the way back the heading stays within 90 degrees of east (the rear leads)
+        assert all(math.cos(p.yaw) > 0.0 for p in poses[back[0] :]), name
+        errs = [cross_track(route[1:], p.x, p.y) for p in poses[back[0] :]]
+        assert max(errs) < 0.45, (name, max(errs))
+        assert driver.backups == 0
+
+
+def test_directions_must_match_the_route() -> None:
+    with pytest.raises(ValueError, match="2 directions for 3 route segments"):
+        VirtualDriver(L_ROUTE, PROFILES["novice"], seed=0, directions=(1, -1))
+    with pytest.raises(ValueError, match=r"\+1 or -1"):
+        VirtualDriver(L_ROUTE, PROFILES["novice"], seed=0, directions=(1, 0, 1))
+
+
+def test_a_hostile_run_time_is_refused_not_computed() -> None:
+    """The steering noise is made up to t; a stamp years ahead of the run's start (one
+    hostile `sim/truth`) must not make the driver compute for ever: it is refused."""
+    from services.joystick.virtual import MAX_DRIVE_S
+
+    driver = VirtualDriver(L_ROUTE, profile_for("novice"), seed=1)
+    driver.step(10.0, Pose2D(0.0, 0.0, 0.0), None)
+    with pytest.raises(ValueError, match="past 7200 s"):
+        driver.step(1e9, Pose2D(0.0, 0.0, 0.0), None)
+    assert len(driver._noise) < 2 * 10.0 / 0.02 + 2048  # nothing was made past t = 10 s
+    assert math.isfinite(driver.noise(MAX_DRIVE_S))  # the bound itself is a run
+
+
+def test_the_gateway_starts_the_run_clock_at_a_fresh_pose() -> None:
+    """A stale first `sim/truth` does not become the run's start (its age would be taken for
+    driving time); the gateway says why it is neutral instead."""
+    from services.joystick.__main__ import JoystickParams, VirtualSource
+    from shared import messages
+    from shared.config import load_chair
+    from shared.types import Motion
+
+    src = VirtualSource(load_chair(), JoystickParams(scenario="corridor"))
+    now = 1_700_000_000_000_000_000
+    src.take(messages.odometry(now - 3_600 * 10**9, Pose2D(1.0, 0.0, 0.0), Motion(0.0, 0.0)))
+    d, why = src.demand(now)
+    assert (d.speed, d.turn) == (0.0, 0.0) and "stale" in why and src.t0_ns is None
+    src.take(messages.odometry(now, Pose2D(1.0, 0.0, 0.0), Motion(0.0, 0.0)))
+    d, why = src.demand(now + 10**7)
+    assert why is None and src.t0_ns == now
+    src.take(messages.odometry(now + 10**18, Pose2D(1.0, 0.0, 0.0), Motion(0.0, 0.0)))
+    d, why = src.demand(now + 10**18 + 10**7)
+    assert (d.speed, d.turn) == (0.0, 0.0) and "past 7200 s" in why

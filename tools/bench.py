@@ -1,13 +1,18 @@
-"""`forcefield bench`: the figures of the brief, each beside its baseline from the same run.
+"""`forcefield bench`: how fast the stack is here, each figure beside its baseline from the same run.
 
 - perception_ms: one 640x480 depth frame + a 720-beam scan, median; beside frame_period_ms.
 - arbiter_ms: one DLAFF step (3 layers + scan, 180 bins), median.
+- predictive_ms: one step of the predictive mode with 20,000 remembered points over 3
+  layers, the dearest of a clear path, a deflection and a block (tools/bench_predictive.py),
+  median, beside the DLAFF step in the same run; memory_ms: one frame's update of the
+  obstacle memory at its cap, median, beside the frame period.
 - raycast_ms: a 640x480 depth frame of a cluttered room with the chair in view, median
   (raycast_world_ms: the world alone, every row rendered).
-- sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time, median of 3.
+- sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time,
+  median of 3.
 - bus_p50_ms / bus_p99_ms: a joystick sample to the motor demand it causes, through the
   router, the arbiter and the motor driver as real processes; bare_p99_ms: the same two
-  hops through two bare relays (tools/relay.py), measured in the same run.
+  hops through two bare relays, measured in the same run.
 - ros2_p50_ms / ros2_p99_ms: a geometry_msgs/Twist on cmd_vel from a ROS 2 node to the
   damped command it causes on cmd_vel_safe, through `forcefield ros2` and the arbiter as
   real processes (Fast DDS on either side, Zenoh between); beside bus_p99_ms of the same
@@ -202,7 +207,7 @@ def bench_recorder(seconds: float = 10.0) -> dict[str, Any]:
         published = 0
         with Procs("benchrec", endpoint) as procs:
             procs.service("router")
-            procs.service("record", "--out", str(path))
+            procs.service("record", "--out", str(path), "--set", "depth_hz=0")  # every frame
             with open_client(endpoint) as s:
                 wait_alive(s, "benchrec", {"record"})
                 time.sleep(0.5)
@@ -333,7 +338,7 @@ def bench_sim(repeats: int = 3) -> dict[str, Any]:
     }
 
 
-SECTIONS = ("perception", "arbiter", "raycast", "sim", "bus", "ros2", "recorder")
+SECTIONS = ("perception", "arbiter", "predictive", "raycast", "sim", "bus", "ros2", "recorder")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -342,10 +347,25 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--only", help=f"comma-separated sections of {', '.join(SECTIONS)}")
-    p.add_argument("--record-s", type=float, default=10.0)
-    p.add_argument("--samples", type=int, default=400, help="bus latency samples")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument(
+        "--only",
+        metavar="SECTIONS",
+        help=f"comma-separated, of {', '.join(SECTIONS)} (default: all)",
+    )
+    p.add_argument(
+        "--record-s",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="how long the recorder is fed (default: %(default)s)",
+    )
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=400,
+        help="joystick-to-motor latency samples (default: %(default)s)",
+    )
     p.add_argument(
         "--scaling",
         action="store_true",
@@ -359,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
         "--plot",
         type=Path,
         default=Path("reports/scaling.png"),
-        help="with --scaling: the picture (its JSON beside it); default reports/scaling.png",
+        help="with --scaling: the picture (its JSON beside it) (default: %(default)s)",
     )
     args = p.parse_args(argv)
     if args.scaling:
@@ -385,6 +405,10 @@ def main(argv: list[str] | None = None) -> int:
             from tools.bench_arbiter import bench_arbiter
 
             out.update(bench_arbiter())
+        elif name == "predictive":
+            from tools.bench_predictive import bench_predictive
+
+            out.update(bench_predictive())
         elif name == "raycast":
             from tools.bench_raycast import bench_raycast
 

@@ -2,8 +2,8 @@
 
 Six virtual participants (A proficient, B-F novice, each with its own seeds) drive the
 paper's course four times in each mode: `none` (unassisted), `dlaff2d` (the original
-2D method) and `dlaff3d` (the paper's). Then the same three modes across the rest of
-the scenario library, one row per scenario. The participants are simulated: they follow
+2D method), `dlaff3d` (the paper's) and `predictive` (this project's, docs/assist.md).
+Then the same modes across the rest of the scenario library, one row per scenario. The participants are simulated: they follow
 the route and never see obstacles (services/joystick/virtual.py, docs/drivers.md).
 
 Human text (the table, the headline beside the paper's figures) goes to stderr; `--json`
@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -29,12 +31,15 @@ from typing import Any
 
 import numpy as np
 
-from shared.config import ConfigError, load_chair
+from services.arbiter.dlaff import MODES
+from shared.config import DEFAULT_CHAIR, ConfigError, load_chair
 from shared.scenario import list_scenarios, load_scenario
+from shared.schema import shown
+from tools.cli import version
+from tools.common import plural
 from tools.lockstep import summarize
-from tools.trial import Job, default_workers, run_jobs
+from tools.trial import Job, add_jobs_and_chair, run_jobs
 
-MODES = ("none", "dlaff2d", "dlaff3d")
 PARTICIPANTS = (
     ("A", "proficient"),
     ("B", "novice"),
@@ -97,12 +102,14 @@ def table_rows(by: dict[tuple[str, int, str], dict[str, Any]], runs: int) -> lis
                 row[f"{m}_time"] = round(r["time_s"], 1) if r["completed"] else None
                 row[f"{m}_collisions"] = len(r["collisions"])
                 row[f"{m}_completed"] = r["completed"]
-            a, na = by[(name, run, "dlaff3d")], by[(name, run, "none")]
-            row["pct_3d_vs_none"] = (
-                round(100 * (a["time_s"] - na["time_s"]) / na["time_s"], 1)
-                if a["completed"] and na["completed"]
-                else None
-            )
+            na = by[(name, run, "none")]
+            for m, key in (("dlaff3d", "pct_3d_vs_none"), ("predictive", "pct_p_vs_none")):
+                a = by[(name, run, m)]
+                row[key] = (
+                    round(100 * (a["time_s"] - na["time_s"]) / na["time_s"], 1)
+                    if a["completed"] and na["completed"]
+                    else None
+                )
             rows.append(row)
     return rows
 
@@ -127,6 +134,9 @@ def render_table(rows: list[dict[str, Any]]) -> list[list[str]]:
         "NA time",
         "NA coll.",
         "% (t3D-tNA)/tNA",
+        "P time",
+        "P coll.",
+        "% (tP-tNA)/tNA",
     ]
     out = [head]
 
@@ -148,6 +158,9 @@ def render_table(rows: list[dict[str, Any]]) -> list[list[str]]:
                     t(r["none_time"]),
                     str(r["none_collisions"]),
                     "-" if r["pct_3d_vs_none"] is None else f"{r['pct_3d_vs_none']:.1f}",
+                    t(r["predictive_time"]),
+                    str(r["predictive_collisions"]),
+                    "-" if r["pct_p_vs_none"] is None else f"{r['pct_p_vs_none']:.1f}",
                 ]
             )
         out.append(
@@ -162,6 +175,9 @@ def render_table(rows: list[dict[str, Any]]) -> list[list[str]]:
                 _ms([r["none_time"] for r in mine]),
                 _ms([r["none_collisions"] for r in mine]),
                 _ms([r["pct_3d_vs_none"] for r in mine]),
+                _ms([r["predictive_time"] for r in mine]),
+                _ms([r["predictive_collisions"] for r in mine]),
+                _ms([r["pct_p_vs_none"] for r in mine]),
             ]
         )
     return out
@@ -179,7 +195,7 @@ def markdown_table(cells: list[list[str]]) -> str:
 
 
 def headline(result: dict[str, Any]) -> str:
-    n, a2, a3 = result["none"], result["dlaff2d"], result["dlaff3d"]
+    n, a2, a3, ap = result["none"], result["dlaff2d"], result["dlaff3d"], result["predictive"]
 
     def pct(v: float | None) -> str:
         return "-" if v is None else f"{v:+.1f}%" if v < 0 else f"{v:.1f}%"
@@ -190,16 +206,19 @@ def headline(result: dict[str, Any]) -> str:
             f"{'collision reduction, 3D vs none':34}{pct(a3['collision_reduction_pct']):>24}"
             f"{PAPER['collision_reduction_pct']:>19.1f}%",
             f"{'collision reduction, 2D vs none':34}{pct(a2['collision_reduction_pct']):>24}{'-':>20}",
+            f"{'collision reduction, P vs none':34}{pct(ap['collision_reduction_pct']):>24}{'-':>20}",
             f"{'completion, 3D assisted':34}{100 * a3['completion_rate']:>23.1f}%"
             f"{100 * PAPER['completion_assisted']:>19.1f}%",
+            f"{'completion, predictive':34}{100 * ap['completion_rate']:>23.1f}%{'-':>20}",
             f"{'completion, unassisted':34}{100 * n['completion_rate']:>23.1f}%"
             f"{100 * PAPER['completion_unassisted']:>19.1f}%",
             f"{'time overhead, 3D vs none':34}{pct(a3['time_overhead_pct']):>24}"
             f"{PAPER['time_overhead_pct']:>19.1f}%",
             f"{'time overhead, 2D vs none':34}{pct(a2['time_overhead_pct']):>24}{'-':>20}",
-            f"{'collisions (total), none/2D/3D':34}"
-            f"{str(n['collisions']) + '/' + str(a2['collisions']) + '/' + str(a3['collisions']):>24}"
-            f"{'48/-/4':>20}",
+            f"{'time overhead, P vs none':34}{pct(ap['time_overhead_pct']):>24}{'-':>20}",
+            f"{'collisions (total), none/2D/3D/P':34}"
+            f"{'/'.join(str(r['collisions']) for r in (n, a2, a3, ap)):>24}"
+            f"{'48/-/4/-':>20}",
         ]
     )
 
@@ -315,9 +334,17 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_evaluation_arguments(p)
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--report", type=Path, help="folder for Markdown, CSV and path pictures")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument(
+        "--report",
+        type=Path,
+        metavar="DIR",
+        help="write the tables (Markdown, CSV), the JSON and the path pictures into DIR",
+    )
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = p.parse_args(argv)
+    args.typed = shlex.join(["forcefield", "evaluate", *argv])
+    args.full = full_command(args)
     try:
         scenarios = check_evaluation_arguments(args)
     except ConfigError as exc:
@@ -343,7 +370,8 @@ def main(argv: list[str] | None = None) -> int:
     rows, lib = result["table"], result["library"]
     cells = render_table(rows)
     print(
-        f"Table I with simulated participants on {args.course} ({args.runs} runs each):",
+        f"Table I with simulated participants on {args.course}"
+        f" ({plural(args.runs, 'run')} each per mode):",
         file=sys.stderr,
     )
     print(text_table(cells), file=sys.stderr)
@@ -351,15 +379,15 @@ def main(argv: list[str] | None = None) -> int:
     print(headline(result), file=sys.stderr)
     if lib:
         print(
-            "\nThe scenario library (6 simulated participants x"
-            f" {args.library_runs} run per mode):",
+            f"\nThe scenario library ({len(PARTICIPANTS)} simulated participants,"
+            f" {plural(args.library_runs, 'run')} each per mode):",
             file=sys.stderr,
         )
         print(text_table(library_table(lib)), file=sys.stderr)
-    where = f"the cluster at {args.cluster}" if args.cluster else f"{args.jobs} workers"
+    where = f"the cluster at {args.cluster}" if args.cluster else plural(args.jobs, "worker")
     print(
-        f"\n{len(runs)} runs in {elapsed:.0f} s on {where}; simulator real-time"
-        f" factor {result['sim_rtf']} per worker",
+        f"\n{plural(len(runs), 'run')} in {elapsed:.0f} s on {where}; the simulator ran"
+        f" {result['sim_rtf']:.1f}x real time per worker",
         file=sys.stderr,
     )
     if args.cluster:
@@ -375,21 +403,32 @@ def main(argv: list[str] | None = None) -> int:
 
 def add_evaluation_arguments(p: argparse.ArgumentParser) -> None:
     """The options of one evaluation (shared with `forcefield sweep`)."""
-    p.add_argument("--runs", type=int, default=4, help="runs per participant (paper: 4)")
     p.add_argument(
-        "--library-runs", type=int, default=1, help="runs per participant per library scenario"
+        "--runs",
+        type=int,
+        default=4,
+        help="runs per participant and mode on the course (default: %(default)s, as in the paper)",
     )
-    p.add_argument("--no-library", action="store_true", help="only the course")
     p.add_argument(
-        "--course", default=COURSE, help=f"the protocol's course (default {COURSE}, the paper's)"
+        "--library-runs",
+        type=int,
+        default=1,
+        help="runs per participant and mode on each other scenario; 0 = none"
+        " (default: %(default)s)",
     )
-    p.add_argument("--jobs", type=int, default=default_workers(), help="local worker processes")
+    p.add_argument("--no-library", action="store_true", help="only the course (= --library-runs 0)")
+    p.add_argument(
+        "--course",
+        default=COURSE,
+        help="the protocol's course: a scenario name or file (default: %(default)s, the paper's)",
+    )
+    add_jobs_and_chair(p)
     p.add_argument(
         "--cluster",
         metavar="ADDRESS",
-        help="run on a Dask cluster: its scheduler's address (tcp://host:8786); needs .[cluster]",
+        help="run on a Dask cluster: its scheduler's address (tcp://host:8786); needs .[cluster]"
+        " (default: this computer)",
     )
-    p.add_argument("--chair", help="chair profile (default deploy/chairs/default.yaml)")
 
 
 def check_evaluation_arguments(args: argparse.Namespace) -> list[str]:
@@ -405,6 +444,16 @@ def check_evaluation_arguments(args: argparse.Namespace) -> list[str]:
     if args.no_library or not args.library_runs:
         return []
     return [s for s in list_scenarios() if s != Path(args.course).stem]
+
+
+def full_command(args: argparse.Namespace) -> str:
+    """The command with every option that shapes the result spelt out, to run it again."""
+    parts = ["forcefield", "evaluate", "--course", str(args.course), "--runs", str(args.runs)]
+    parts += ["--library-runs", str(0 if args.no_library else args.library_runs)]
+    parts += ["--chair", str(args.chair or shown(DEFAULT_CHAIR))]
+    if args.report:
+        parts += ["--report", str(args.report)]
+    return shlex.join(parts)
 
 
 def write_report(
@@ -423,9 +472,13 @@ def write_report(
     md = [
         "# Evaluation (simulated participants)",
         "",
-        "Command: `forcefield evaluate --report " + str(folder) + "`",
+        f"Command: `{args.typed}`, that is `{args.full}`"
+        f" (forcefield {version()}, {plural(len(PARTICIPANTS), 'participant')},"
+        f" {plural(args.jobs, 'worker') if not args.cluster else 'the cluster at ' + args.cluster},"
+        f" {result['elapsed_s']:.0f} s, {datetime.datetime.now():%Y-%m-%d %H:%M}).",
         "",
-        f"Table I with simulated participants on `{course}`:",
+        f"Table I with simulated participants on `{course}`"
+        f" ({plural(args.runs, 'run')} each per mode; times in s, N/C = not completed):",
         "",
         markdown_table(cells),
         "",

@@ -5,7 +5,9 @@ simulated clock: the sim world (`SimWorld`), its sensors (a `Raycaster` per dept
 the chair rendered into each), perception (`Perception`, one source per sensor), a
 virtual driver at 50 Hz, the DLAFF arbiter behind its safety wrapper (`dlaff.step`, fed
 the odometry's motion, as `motor/state` carries it) and the motor driver's core
-(`MotorCore`), which feeds the wheel demands back to the world. Deterministic for a seed.
+(`MotorCore`), which feeds the wheel demands back to the world; in the `predictive` mode
+also the obstacle memory (`ObstacleMemory`), fed with every perception frame at the
+odometry pose (the sim's `motor/state`, never its truth). Deterministic for a seed.
 What is left out is the bus's latency (a few milliseconds): a trial over the bus
 (`--bus`) measures that.
 """
@@ -20,9 +22,10 @@ from typing import Any
 import numpy as np
 
 from services.arbiter.dlaff import ArbiterParams, step
-from services.joystick.virtual import VirtualDriver, profile_for
+from services.joystick.virtual import VirtualDriver
 from services.motor.core import MotorCore, MotorParams
 from services.perception.core import CameraModel, Perception, ScanInput
+from services.perception.memory import ObstacleMemory, observation_from_layers
 from services.sim.physics import SimWorld
 from services.sim.raycast import sensor_rig
 from shared.config import ChairProfile
@@ -42,10 +45,11 @@ class TrialSpec:
     scenario: Scenario
     chair: ChairProfile
     driver: str  # a virtual driver profile name
-    mode: str  # none, dlaff2d, dlaff3d
+    mode: str  # none, dlaff2d, dlaff3d, predictive
     seed: int
     depth_scale: float = 0.25  # 160x120: the same field of view, a sixteenth of the rays
     noise: bool = True
+    memory: bool = True  # predictive mode: the obstacle memory on (off: what is seen now only)
     arbiter: tuple[tuple[str, Any], ...] = ()  # arbiter parameters other than the mode
 
 
@@ -96,14 +100,14 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
     sources = [src for _, src in cameras] + [scan_source]
     rng = np.random.default_rng([spec.seed, 7]) if spec.noise else None
     d = chair.drive
-    driver = VirtualDriver(
-        scn.route, profile_for(spec.driver), spec.seed, max_speed=d.max_speed, max_turn=d.max_turn
-    )
+    driver = VirtualDriver.for_scenario(scn, spec.driver, spec.seed, d)
     motor = MotorCore(MotorParams.from_chair(chair))
     params = ArbiterParams(mode=spec.mode)
     params.update(dict(spec.arbiter))
     a_min, a_inc, _ = ray.scan_angles()
     lidar = chair.lidar
+    names = [lp.name for lp in chair.layers]
+    memory = ObstacleMemory(names) if spec.mode == "predictive" and spec.memory else None
 
     depth_clocks, scan_clock = [Every(r.camera.rate_hz) for r in rig], Every(lidar.rate_hz)
     joy_clock, motor_clock = Every(JOYSTICK_HZ), Every(MOTOR_HZ)
@@ -138,10 +142,13 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
             fresh = True
         if fresh and all(src.stamp_ns is not None for src in sources):
             layers = perception.fuse(sources)  # stamped with the oldest input
+            if memory is not None:
+                memory.update(world.odometry, observation_from_layers(layers, names))
         if joy_clock.due(t):
             demand = driver.step(t, pose, world.motion)
             odo = world.odometry_motion
-            res = step(t_ns, demand, t_ns, layers, odo, t_ns, chair, params, False)
+            remembered = memory.points(world.odometry) if memory is not None else None
+            res = step(t_ns, demand, t_ns, layers, odo, t_ns, chair, params, False, remembered)
             seq += 1
             motor.command(t_ns, t_ns, seq, res.wheels.left, res.wheels.right)
             override_sum += (

@@ -240,8 +240,13 @@ def draw_pareto(result: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"none": "0.5", "dlaff2d": "tab:orange", "dlaff3d": "tab:blue"}
-    markers = {"none": "s", "dlaff2d": "^", "dlaff3d": "o"}
+    colours = {
+        "none": "0.5",
+        "dlaff2d": "tab:orange",
+        "dlaff3d": "tab:blue",
+        "predictive": "tab:green",
+    }
+    markers = {"none": "s", "dlaff2d": "^", "dlaff3d": "o", "predictive": "D"}
     fig, ax = plt.subplots(figsize=(10, 5.5), dpi=110)
     pts = result["points"]
     for m in MODES:
@@ -310,7 +315,13 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("grid", nargs="*", metavar="PARAM=v1,v2,...")
+    p.add_argument(
+        "grid",
+        nargs="*",
+        metavar="PARAM=v1,v2,...",
+        help="a chair profile key and the values to try, e.g. layers.0.friction=5,10,20"
+        " (repeatable: every combination is run)",
+    )
     add_evaluation_arguments(p)
     p.add_argument("--no-baseline", action="store_true", help="do not run the current tuning")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -318,7 +329,8 @@ def main(argv: list[str] | None = None) -> int:
         "--report",
         type=Path,
         default=Path("reports/sweep"),
-        help="folder for the table (Markdown, CSV), JSON and pareto.png (default reports/sweep)",
+        metavar="DIR",
+        help="folder for the table (Markdown, CSV), JSON and pareto.png (default: %(default)s)",
     )
     args = p.parse_args(argv)
     try:

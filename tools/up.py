@@ -31,6 +31,7 @@ import errno
 import json
 import signal
 import socket
+import string
 import subprocess
 import sys
 import threading
@@ -38,9 +39,10 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import zenoh
+from pydantic import Field, field_validator
 
 from shared import messages
 from shared.bus import (
@@ -53,7 +55,8 @@ from shared.bus import (
     topic_of,
     zenoh_error_text,
 )
-from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError, load_yaml
+from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError
+from shared.schema import Strict, did_you_mean, read_yaml, shown, validate
 
 STACK_DIR = DEPLOY_DIR / "stacks"
 START_TIMEOUT_S = 20.0
@@ -61,7 +64,6 @@ STOP_TIMEOUT_S = 1.6  # each stage; a service's own grace is 1.5 s (shared/servi
 MONITOR_CONNECT_S = 10.0
 PROBE_S = 1.0
 PR_SET_PDEATHSIG = 1
-ON_EXIT = ("stop", "respawn")
 OFF_CONTROL_PATH = frozenset({"record", "view"})  # nothing the wheels do depends on them
 RESPAWN_FIRST_S = 0.5
 RESPAWN_MAX_S = 8.0
@@ -86,56 +88,129 @@ class ServiceSpec:
         return self.name not in OFF_CONTROL_PATH
 
 
+# What `{name}` fields in a profile's args (and `when`, `needs`) may name: up's options.
+VALUES = (
+    "scenario",
+    "driver",
+    "assist",
+    "record",
+    "view",
+    "view_flag",
+    "file",
+    "chair_id",
+    "interactive",
+)
+
+
+def _services() -> list[str]:
+    from tools.cli import services
+
+    return services()
+
+
+class StackEntry(Strict):
+    """One service of a stack profile, started in the order listed."""
+
+    name: str = Field(
+        description="the service: a forcefield command",
+        json_schema_extra={"enum": _services()},
+    )
+    args: list[str] = Field(
+        default_factory=list,
+        description="its arguments; {scenario}, {driver}, {assist}, {record}, {view_flag},"
+        " {file}, {chair_id}, {interactive} are filled from up's options",
+    )
+    when: str | None = Field(None, description="start it only when this option is set")
+    needs: str | None = Field(None, description="refuse to start the stack unless this is set")
+    ends_run: bool = Field(False, description="its clean exit ends the run (replay)")
+    on_exit: Literal["stop", "respawn"] = Field(
+        "stop",
+        description="when it exits: stop the chair and the stack (stop), or start it again"
+        " with back-off (respawn); docs/safety.md, Supervision",
+    )
+
+    @field_validator("name")
+    @classmethod
+    def _service(cls, v: str) -> str:
+        names = _services()
+        if v not in names:
+            raise ValueError(
+                f"no service {v!r}{did_you_mean(v, names)} (services: {', '.join(names)})"
+            )
+        return v
+
+    @field_validator("when", "needs")
+    @classmethod
+    def _option(cls, v: str | None) -> str | None:
+        if v is not None and v not in VALUES:
+            raise ValueError(
+                f"{v!r} is not an option of up{did_you_mean(v, VALUES)} ({', '.join(VALUES)})"
+            )
+        return v
+
+    @field_validator("args")
+    @classmethod
+    def _fields(cls, v: list[str]) -> list[str]:
+        for a in v:
+            for _, name, _, _ in string.Formatter().parse(a):
+                if name is not None and name not in VALUES:
+                    raise ValueError(
+                        f"unknown field {{{name}}} in {a!r}{did_you_mean(name, VALUES)}"
+                        f" ({', '.join(VALUES)})"
+                    )
+        return v
+
+
+class StackProfile(Strict):
+    """A stack profile (deploy/stacks/*.yaml): which services `forcefield up` starts."""
+
+    name: str | None = Field(None, description="the profile's name (default: the file's stem)")
+    monitor_zenoh: str | None = Field(
+        None, description="Zenoh config of up's own status session (secure profiles)"
+    )
+    services: list[StackEntry] = Field(min_length=1, description="started in this order")
+
+
 def stack_path(profile: str) -> Path:
-    return Path(profile) if profile.endswith(".yaml") else STACK_DIR / f"{profile}.yaml"
+    """The profile's file; one that is not there is an error naming the nearest."""
+    path = Path(profile) if profile.endswith(".yaml") else STACK_DIR / f"{profile}.yaml"
+    if not path.exists():
+        known = sorted(p.stem for p in STACK_DIR.glob("*.yaml"))
+        raise ConfigError(
+            f"--profile {profile}: no stack profile {shown(path)}{did_you_mean(profile, known)}"
+            f" (known: {', '.join(known)})"
+        )
+    return path
+
+
+def read_stack(profile: str) -> StackProfile:
+    return validate(StackProfile, read_yaml(stack_path(profile)))
 
 
 def load_stack(profile: str, values: dict[str, str]) -> list[ServiceSpec]:
-    path = stack_path(profile)
-    if not path.exists():
-        known = sorted(p.stem for p in STACK_DIR.glob("*.yaml"))
-        raise ConfigError(f"PROFILE={profile}: no stack profile {path} (known: {', '.join(known)})")
-    data = load_yaml(path)
-    if not isinstance(data, dict) or not isinstance(data.get("services"), list):
-        raise ConfigError(f"{path}: expected a mapping with a list `services`")
+    stack = read_stack(profile)
     specs = []
-    for i, entry in enumerate(data["services"]):
-        if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
-            raise ConfigError(f"{path}: services[{i}]: expected {{name: ..., args: [...]}}")
-        when = entry.get("when")
-        if when and not values.get(when):
+    for entry in stack.services:
+        if entry.when and not values.get(entry.when):
             continue
-        need = entry.get("needs")
-        if need and not values.get(need):
+        if entry.needs and not values.get(entry.needs):
             raise ConfigError(
-                f"PROFILE={profile}: {entry['name']} needs {need.upper()}=..."
-                f" (forcefield up --{need} ...)"
+                f"--profile {profile}: {entry.name} needs {entry.needs.upper()}=..."
+                f" (forcefield up --{entry.needs} ...)"
             )
-        on_exit = entry.get("on_exit", "stop")
-        if on_exit not in ON_EXIT:
-            raise ConfigError(
-                f"{path}: services[{i}] ({entry['name']}): on_exit: expected one of"
-                f" {', '.join(ON_EXIT)}, got {on_exit!r}"
-            )
-        template = tuple(str(a) for a in entry.get("args", []))
+        template = tuple(entry.args)
         try:
             args = tuple(a.format(**values) for a in template)
         except KeyError as exc:
-            raise ConfigError(
-                f"{path}: services[{i}] ({entry['name']}): unknown field {exc}"
-            ) from None
-        specs.append(
-            ServiceSpec(entry["name"], args, bool(entry.get("ends_run", False)), on_exit, template)
-        )
+            raise ConfigError(f"--profile {profile}: {entry.name}: no value for {exc}") from None
+        specs.append(ServiceSpec(entry.name, args, entry.ends_run, entry.on_exit, template))
     return specs
 
 
 def monitor_zenoh(profile: str) -> Path:
     """The Zenoh config of `up`'s own status session: the profile's `monitor_zenoh`
     (an identity the secure router admits, read-only by its ACL) or the default client."""
-    path = stack_path(profile)
-    data = load_yaml(path) if path.exists() else {}
-    conf = data.get("monitor_zenoh") if isinstance(data, dict) else None
+    conf = read_stack(profile).monitor_zenoh
     return REPO_ROOT / conf if conf else DEFAULT_ZENOH_CONFIG
 
 
@@ -494,45 +569,128 @@ def _forward(stream: Any, console: Console) -> None:
     stream.close()
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="forcefield up", description=__doc__)
+def parser() -> argparse.ArgumentParser:
+    from services.arbiter.dlaff import MODES
+    from services.joystick.virtual import PROFILES
+    from shared.scenario import list_scenarios
+
+    p = argparse.ArgumentParser(
+        prog="forcefield up",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    stacks = sorted(q.stem for q in STACK_DIR.glob("*.yaml"))
     p.add_argument(
         "--profile",
         default="sim",
-        help="stack profile in deploy/stacks (sim, chair, replay) or a path",
+        metavar="PROFILE",
+        help=f"which stack: {', '.join(stacks)} (deploy/stacks/), or a stack profile's path"
+        " (default: %(default)s)",
     )
-    p.add_argument("--scenario", default="desk-approach")
-    p.add_argument("--driver", default="proficient")
-    p.add_argument("--assist", default="dlaff3d")
-    p.add_argument("--duration", type=float, help="stop cleanly after this many seconds")
+    p.add_argument(
+        "--scenario",
+        default="desk-approach",
+        help=f"the course: {', '.join(list_scenarios())}, or a scenario file's path"
+        " (default: %(default)s)",
+    )
+    p.add_argument(
+        "--driver",
+        default="proficient",
+        help=f"who drives: a virtual driver ({', '.join(PROFILES)}), keyboard, joystick,"
+        " js:/dev/input/js0 or serial:/dev/ttyUSB0 (default: %(default)s)",
+    )
+    p.add_argument(
+        "--assist",
+        default="dlaff3d",
+        choices=MODES,
+        help="assistance mode: none (the joystick straight to the motors), dlaff2d (the"
+        " original 2D method), dlaff3d (three height layers) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="SECONDS",
+        help="stop cleanly after this many seconds (default: run until Ctrl-C)",
+    )
     p.add_argument(
         "--stay",
         action="store_true",
         help="with a virtual driver, stay up after the run ended (default: stop then)",
     )
     p.add_argument(
-        "--record", help="MCAP path (default recordings/<time>.mcap); 'off' to not record"
+        "--record",
+        metavar="FILE",
+        help="record everything to this MCAP file, or 'off' (default: recordings/<time>.mcap)",
     )
     p.add_argument(
         "--view",
-        help="Rerun: a path for an .rrd file (default recordings/<time>.rrd), 'live' for a"
-        " viewer here, 'web' (or web:HOST:PORT) for the web viewer served to a browser,"
-        " a viewer's URL, 'off'",
+        metavar="WHERE",
+        help="the Rerun view: an .rrd file to write, 'live' for a viewer on this computer,"
+        " 'web' (or web:HOST:PORT) for the web viewer served to a browser, a viewer's URL,"
+        " or 'off' (default: recordings/<time>.rrd)",
     )
-    p.add_argument("--file", default="", help="the recording to replay (PROFILE=replay)")
-    p.add_argument("--chair-id", default="chair0")
+    p.add_argument("--file", default="", help="the recording to play back (with --profile replay)")
+    p.add_argument(
+        "--chair-id",
+        default="chair0",
+        help="the chair's name on the network; one stack per chair (default: %(default)s)",
+    )
     p.add_argument(
         "--endpoint",
         default=DEFAULT_ENDPOINT,
-        help="where the router listens and every service connects (loopback)",
+        help="where the router listens and every service connects (default: %(default)s,"
+        " this computer only)",
     )
     p.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="SERVICE.KEY=VALUE",
-        help="a parameter for one service, e.g. sim.depth_scale=0.5 (repeatable)",
+        help="a setting for one service, e.g. --set sim.depth_scale=0.5 or"
+        " --set arbiter.chair.drive.max_speed=0.8 (repeatable; `forcefield SERVICE --help`"
+        " and `forcefield params SERVICE` list them)",
     )
+    return p
+
+
+def service_sets(items: list[str], specs: list[ServiceSpec]) -> dict[str, list[str]]:
+    """`--set SERVICE.KEY=VALUE` items as each service's own `--set KEY=VALUE` arguments;
+    a service that is not in the stack is refused, with the nearest one."""
+    names = [s.name for s in specs]
+    sets: dict[str, list[str]] = defaultdict(list)
+    for item in items:
+        svc, dot, rest = item.partition(".")
+        if not dot or "=" not in rest:
+            raise ConfigError(f"--set {item}: expected SERVICE.KEY=VALUE, e.g. arbiter.mode=none")
+        if svc not in names:
+            raise ConfigError(
+                f"--set {item}: no service {svc!r} in this stack{did_you_mean(svc, names)}"
+                f" (services: {', '.join(names)})"
+            )
+        sets[svc] += ["--set", rest]
+    return sets
+
+
+def preflight(specs: list[ServiceSpec], sets: dict[str, list[str]]) -> bool:
+    """Every service's configuration checked (`forcefield SERVICE --check`, in this process)
+    before anything starts; each one's errors go to stderr. True when all are good."""
+    import importlib
+
+    from tools.cli import COMMANDS
+
+    good = True
+    for spec in specs:
+        module = importlib.import_module(COMMANDS[spec.name][0])
+        try:
+            rc = module.main([*spec.args, *sets.get(spec.name, []), "--check"])
+        except SystemExit as exc:  # argparse: a bad argument, already explained on stderr
+            rc = exc.code if isinstance(exc.code, int) else 2
+        good = good and rc == 0
+    return good
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = parser()
     args = p.parse_args(argv)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     record = args.record or f"recordings/{stamp}.mcap"
@@ -551,23 +709,13 @@ def main(argv: list[str] | None = None) -> int:
     }
     try:
         specs = load_stack(args.profile, values)
+        sets = service_sets(args.set, specs)
     except ConfigError as exc:
         print(f"forcefield up: {exc}", file=sys.stderr)
         return 2
-    from tools.cli import COMMANDS
-
-    missing = [s.name for s in specs if s.name not in COMMANDS]
-    if missing:
-        print(f"forcefield up: unknown services in the profile: {missing}", file=sys.stderr)
+    if not preflight(specs, sets):
+        print("forcefield up: not starting the stack (the errors above)", file=sys.stderr)
         return 2
-
-    sets: dict[str, list[str]] = defaultdict(list)
-    for item in args.set:
-        svc, dot, rest = item.partition(".")
-        if not dot or "=" not in rest:
-            print(f"forcefield up: --set {item!r}: expected SERVICE.KEY=VALUE", file=sys.stderr)
-            return 2
-        sets[svc] += ["--set", rest]
 
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())

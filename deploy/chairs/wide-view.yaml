@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/chair.schema.json
 # The default chair (default.yaml) with a wider view: three depth cameras, as commercial
 # sensing kits mount them. `forcefield coverage --chair deploy/chairs/wide-view.yaml` shows
 # its coverage; README compares it with the default's. Everything but sensors.depth is the

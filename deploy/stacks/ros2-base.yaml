@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # A collision monitor for any ROS 2 base (docs/ros2.md): teleop or Nav2 publish
 # geometry_msgs/Twist on /cmd_vel, `forcefield ros2` makes it the joystick (v, w within
 # the chair profile's limits), the arbiter damps it with the ROS 2 sensors' layers, and

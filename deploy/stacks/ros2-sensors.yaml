@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # The real chair with ROS 2 sensor drivers: as `chair.yaml`, but the LIDAR and the depth
 # camera come from ROS 2 (any driver that publishes sensor_msgs/LaserScan, Image and
 # CameraInfo) through `forcefield ros2`, which takes the place of `forcefield sensors`

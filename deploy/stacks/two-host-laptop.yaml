@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../docs/schemas/stack.schema.json
 # DEVELOPMENT, the laptop's half of the two-host split: the sim world (the sensors and
 # the chair's wheels) under the identity `sim`, the joystick under `remote-driver` (no
 # credentials until `forcefield credentials --enable remote-driver`), the viewer under the

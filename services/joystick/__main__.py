@@ -21,12 +21,13 @@ import time
 from dataclasses import dataclass
 
 from services.joystick.sources import neutral, neutral_on_silence, open_source
-from services.joystick.virtual import PROFILES, VirtualDriver, profile_for
+from services.joystick.virtual import PROFILES, VirtualDriver
 from shared import contract, messages
 from shared.bus import Publisher
 from shared.config import ChairProfile, ConfigError, Params, bounded, contract_limit, require
 from shared.freshness import SequenceGuard
 from shared.scenario import load_scenario
+from shared.schema import did_you_mean
 from shared.service import ServiceContext, run_service
 from shared.types import JoystickDemand, Pose2D
 
@@ -52,7 +53,8 @@ class JoystickParams(Params):
         require(
             self.source in PROFILES or self.source.startswith(kinds),
             "source",
-            f"unknown source {self.source!r} (virtual: {', '.join(PROFILES)}; or"
+            f"unknown source {self.source!r}{did_you_mean(self.source, PROFILES)}"
+            f" (virtual: {', '.join(PROFILES)}; or"
             " serial:<port>, js:<path>, joystick, keyboard, replay:<file>)",
         )
 
@@ -62,14 +64,7 @@ class VirtualSource:
 
     def __init__(self, chair: ChairProfile, params: JoystickParams) -> None:
         scn = load_scenario(params.scenario)
-        d = chair.drive
-        self.driver = VirtualDriver(
-            scn.route,
-            profile_for(params.source),
-            params.seed,
-            max_speed=d.max_speed,
-            max_turn=d.max_turn,
-        )
+        self.driver = VirtualDriver.for_scenario(scn, params.source, params.seed, chair.drive)
         self.name = self.driver.name
         self.pose: Pose2D | None = None
         self.motion = None
@@ -81,8 +76,6 @@ class VirtualSource:
         self.pose = messages.odometry_pose(msg)
         self.motion = messages.odometry_motion(msg)
         self.pose_ns = messages.stamp_ns(msg)
-        if self.t0_ns is None:
-            self.t0_ns = self.pose_ns
 
     def on_event(self, msg) -> None:  # noqa: ANN001
         if msg.kind in RUN_END_KINDS and not self.run_ended:
@@ -91,11 +84,16 @@ class VirtualSource:
     def demand(self, now_ns: int) -> tuple[JoystickDemand, str | None]:
         if self.run_ended:
             return neutral(self.name), f"virtual: the run ended ({self.run_ended}); stick let go"
-        if self.pose is None or self.t0_ns is None:
+        if self.pose is None:
             return neutral(self.name), "virtual: no pose from sim/truth yet"
         if now_ns - self.pose_ns > POSE_TIMEOUT_S * 1e9:
             return neutral(self.name), "virtual: sim/truth is stale"
-        d = self.driver.step((self.pose_ns - self.t0_ns) / 1e9, self.pose, self.motion)
+        if self.t0_ns is None:  # the run's clock starts at the first fresh pose
+            self.t0_ns = self.pose_ns
+        try:
+            d = self.driver.step((self.pose_ns - self.t0_ns) / 1e9, self.pose, self.motion)
+        except ValueError as exc:
+            return neutral(self.name), str(exc)
         if not (math.isfinite(d.speed) and math.isfinite(d.turn)):
             return neutral(self.name), "virtual: no finite demand for this pose"
         return d, None
@@ -211,8 +209,21 @@ def replay_joystick(ctx: ServiceContext, params: JoystickParams, pub: Publisher)
         ctx.bus.poll(0)
 
 
+HELP = """The joystick gateway, at 50 Hz. source: a virtual driver (proficient, novice,
+cautious: follows the scenario's route and never sees obstacles), serial:<port> (the
+chair controller's bridge), js:<path> or joystick (/dev/input/js0), keyboard, or
+replay:<file> (the joystick of a recording). A source that falls silent for silence_s
+gives a neutral stick, and says why in the log."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("joystick", serve, JoystickParams(), argv, __doc__)
+    return run_service("joystick", serve, JoystickParams(), argv, HELP, check=check)
+
+
+def check(_settings: object, params: JoystickParams) -> None:
+    """A virtual driver's route: its scenario must load."""
+    if params.source in PROFILES or params.source.startswith("virtual:"):
+        load_scenario(params.scenario)
 
 
 if __name__ == "__main__":

@@ -495,6 +495,7 @@ class Part:
     seen_near: np.ndarray  # (rows, bins) float32, inf = not seen
     seen_far: np.ndarray  # (rows, bins) float32, -inf = not seen
     floor_drop: np.ndarray | None = None  # (bins,) float32, NaN = floor not seen
+    drop_range: np.ndarray | None = None  # (bins,) float32, NaN = no drop edge seen
 
 
 class DepthSource:
@@ -746,6 +747,7 @@ class Perception:
         near = np.full((nr, nb), np.inf, np.float32)
         far = np.full((nr, nb), -np.inf, np.float32)
         floor_drop = np.full(nb, np.nan, np.float32)
+        drop_range = np.full(nb, np.nan, np.float32)
         stamps = []
         for src in sources:
             part = src.part()
@@ -757,6 +759,8 @@ class Perception:
             np.maximum(far, part.seen_far, out=far)
             if part.floor_drop is not None:
                 np.fmax(floor_drop, part.floor_drop, out=floor_drop)
+            if part.drop_range is not None:
+                np.fmin(drop_range, part.drop_range, out=drop_range)
         if stamp_ns is None:
             stamp_ns = min((s for s in stamps if s is not None), default=0)
         # an obstacle seen was seen: its own range is inside what its sensor saw
@@ -779,6 +783,7 @@ class Perception:
                 floor_drop if i == 0 else None,
                 seen_from[i],
                 seen_to[i],
+                drop_range if i == 0 else None,
             )
             for i, lp in enumerate(self.layers)
         ]
@@ -835,7 +840,16 @@ class Perception:
         np.maximum.at(fd, fb[deep], drop[deep])
         floor_seen = np.bincount(fb, minlength=nb) > 0
         np.copyto(floor_drop, fd, where=floor_seen)
-        return Part(nearest, seen_near, seen_far, floor_drop)
+        # The edge of a drop: the camera sees the lower floor from where its ray passes
+        # the edge, so the edge lies where the ray to a deep point crosses z = 0.
+        drop_range = np.full(nb, np.nan, np.float32)
+        if deep.any():
+            k = floor[deep]
+            tx, ty, zc = (float(v) for v in cam.mount.xyz)
+            f = np.float32(zc) / (np.float32(zc) - z[k])
+            ex, ey = tx + f * (x[k] - tx), ty + f * (y[k] - ty)
+            np.fmin.at(drop_range, _bins_of(ex, ey, nb), np.sqrt(ex * ex + ey * ey))
+        return Part(nearest, seen_near, seen_far, floor_drop, drop_range)
 
     def _fuse_scan(self, scan: ScanInput, fan: _Fan) -> Part:
         p, nb, nl = self.params, self.bins, len(self.layers)
