@@ -40,11 +40,18 @@ def corridor_layers(
     legs = np.where(camera_seen, np.fmin(scan, walls), scan)
     names = [lp.name for lp in chair.layers]
     data = dict(zip(names, (legs, body, head), strict=False))
-    layers = tuple(
-        LayerRanges(lp.name, lp.z_min, lp.z_max, data[lp.name].astype(np.float32))
-        for lp in chair.layers[:3]
-    ) + (LayerRanges("scan", 0.2, 0.3, scan.astype(np.float32)),)
-    return LayeredRanges(0, -np.pi, inc, layers)
+    # seen from near the chair out to the obstacle (or the reach), where a sensor looks
+    reach = np.float32(chair.perception.max_range)
+
+    def layer(name: str, z0: float, z1: float, r: np.ndarray) -> LayerRanges:
+        r = r.astype(np.float32)
+        seen = ~np.isnan(r)
+        near = np.where(seen, np.float32(0.3), np.float32(np.nan))
+        far = np.where(seen, np.fmin(r, reach), np.float32(np.nan))
+        return LayerRanges(name, z0, z1, r, seen_from=near, seen_to=far)
+
+    layers = tuple(layer(lp.name, lp.z_min, lp.z_max, data[lp.name]) for lp in chair.layers[:3])
+    return LayeredRanges(0, -np.pi, inc, (*layers, layer("scan", 0.2, 0.3, scan)))
 
 
 def _time(fn, repeats: int) -> np.ndarray:

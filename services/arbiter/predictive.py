@@ -404,7 +404,14 @@ class _Field:
             cx = traj.x[..., None] + self.cos * gx - self.sin * gy  # (R, P, G)
             cy = traj.y[..., None] + self.sin * gx + self.cos * gy
             pad = float(ol.spread.max()) + float(self.reach[li]) + 2.0 * p.cell
-            bounds = (cx.min() - pad, cy.min() - pad, cx.max() + pad, cy.max() + pad)
+            # on cells aligned to f1 now: any set of trajectories reads the same distances
+            c = p.cell
+            bounds = (
+                math.floor((cx.min() - pad) / c) * c,
+                math.floor((cy.min() - pad) / c) * c,
+                math.ceil((cx.max() + pad) / c) * c,
+                math.ceil((cy.max() + pad) / c) * c,
+            )
             grid = distance_grid(pts.far, bounds, p.cell) if len(pts.far) else None
             if grid is None:
                 continue  # nothing far: this layer's grid clearance is +inf
@@ -421,13 +428,18 @@ class _Field:
         if self.empty:
             return
         self.dist = np.concatenate(dists)
-        self.groups = np.concatenate(groups)  # (G, GROUP, 2)
+        g2 = np.concatenate(groups)  # (G, GROUP, 2)
+        # sample k of every group in one row: the near groups' samples are gathered as
+        # (GROUP, M) and reduced over the first axis, which numpy does fast
+        self.gsx, self.gsy = np.ascontiguousarray(g2[..., 0].T), np.ascontiguousarray(g2[..., 1].T)
         self.spread = np.concatenate(spread)
         self.layer_of = np.concatenate(layer_of)
         self.g_x0, self.g_y0 = np.concatenate(g_x0), np.concatenate(g_y0)
         self.g_nx, self.g_off = np.concatenate(g_nx).astype(np.intp), np.concatenate(g_off)
         self.inv = 1.0 / p.cell
         c = np.concatenate(centres)
+        self.cos_flat, self.sin_flat = self.cos.ravel(), self.sin.ravel()
+        self.x_flat, self.y_flat = traj.x.ravel(), traj.y.ravel()
         self.cx = traj.x[..., None] + self.cos * c[:, 0] - self.sin * c[:, 1]  # (R, P, G)
         self.cy = traj.y[..., None] + self.sin * c[:, 0] + self.cos * c[:, 1]
         self.g_reach = self.reach[self.layer_of]
@@ -454,15 +466,26 @@ class _Field:
         near = bound < self.g_reach
         if not near.any():
             return out
-        x, y = self.traj.x[rows], self.traj.y[rows]
-        cos, sin = self.cos[rows], self.sin[rows]
         ri, pi, gi = np.nonzero(near)
-        s = self.groups[gi]  # (M, GROUP, 2)
-        c, sn = cos[ri, pi], sin[ri, pi]  # (M, 1)
-        X = x[ri, pi, None] + c * s[..., 0] - sn * s[..., 1]
-        Y = y[ri, pi, None] + sn * s[..., 0] + c * s[..., 1]
+        at = rows[ri] * near.shape[1] + pi  # (M,) flat (row, pose)
+        take = np.take
+        c, sn = take(self.cos_flat, at), take(self.sin_flat, at)
+        sx, sy = take(self.gsx, gi, axis=1), take(self.gsy, gi, axis=1)  # (GROUP, M)
+        # the samples' cells: ((pose + R(yaw) s) - grid origin) / cell
+        X = c * sx
+        X -= sn * sy
+        X += take(self.x_flat, at) - take(self.g_x0, gi)
+        X *= self.inv
+        Y = sn * sx
+        Y += c * sy
+        Y += take(self.y_flat, at) - take(self.g_y0, gi)
+        Y *= self.inv
+        cell = Y.astype(np.intp)
+        cell *= take(self.g_nx, gi)
+        cell += X.astype(np.intp)
+        cell += take(self.g_off, gi)
         per_group = np.full(bound.shape, np.inf)
-        per_group[ri, pi, gi] = self._lookup(X, Y, gi[:, None]).min(axis=1) - p.loss
+        per_group[ri, pi, gi] = take(self.dist, cell).min(axis=0) - p.loss
         per_layer = np.minimum.reduceat(per_group, self.starts, axis=2)  # (R', P, L')
         per_layer = np.where(per_layer >= self.g_reach[self.starts], np.inf, per_layer)
         out[..., self.layers_in] = per_layer
@@ -628,8 +651,8 @@ def predict(
         return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", False, 1)
     # The search (eq P9), cheapest first, in batches: the first command that is
     # admissible, keeps moving and leads round the block, with its ties (deflecting left
-    # or right) and the one with the most room among them.
-    stage = _field(targets, s0, layers, drive, p)
+    # or right) and the one with the most room among them. Trajectories are made only
+    # for the rows judged (the demand's row first, which sets the look ahead's holds).
     rows = list(range(1, len(targets)))
     cost = dict(zip(rows, _cost(targets[1:], d, drive, p.turn_weight).tolist(), strict=True))
     order = sorted(rows, key=cost.__getitem__)
@@ -647,19 +670,29 @@ def predict(
         and d[1] != 0.0
     }
     seen: dict[int, tuple[bool, float, bool]] = {}
+    ways = [r for r in order if r in moving][:WAYS_ROUND]
+    stages: list[tuple[_Field, dict[int, int]]] = []
 
     def judge(batch: list[int], ahead: bool = True) -> None:
         todo = [r for r in batch if r not in seen]
-        if todo:
-            okb, clb, aheadb, _ = stage.judge(np.array(todo), ahead)
-            for r, o, c, a in zip(todo, okb.tolist(), clb.tolist(), aheadb.tolist(), strict=True):
-                seen[r] = (o, c, a)
+        if not todo:
+            return
+        found = [(st, loc) for st, loc in stages if all(r in loc for r in todo)]
+        if found:
+            stage, local = found[0]
+        else:
+            sub = [0, *(ways if all(r in ways for r in todo) else rows)]
+            local = {r: i for i, r in enumerate(sub)}
+            stage = _field(targets[sub], s0, layers, drive, p)
+            stages.append((stage, local))
+        okb, clb, aheadb, _ = stage.judge(np.array([local[r] for r in todo]), ahead)
+        for r, o, c, a in zip(todo, okb.tolist(), clb.tolist(), aheadb.tolist(), strict=True):
+            seen[r] = (o, c, a)
 
     def leads_round(r: int) -> bool:
         return r in moving and seen[r][0] and seen[r][2]
 
     best = -1
-    ways = [r for r in order if r in moving][:WAYS_ROUND]
     for k in range(0, len(ways), BATCH):
         batch = ways[k : k + BATCH]
         judge(batch)
