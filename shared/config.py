@@ -16,9 +16,9 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Discriminator, Field, Tag, model_validator
 
 from shared.schema import (
     Band,
@@ -103,6 +103,16 @@ class Mount:
 
 
 @dataclass(frozen=True)
+class Mast:
+    """A vertical pole under a sensor (a cylinder of `radius` at the mount's x, y over
+    [z_min, z_max]): part of the chair its sensors see, not a collision shape."""
+
+    radius: float
+    z_min: float
+    z_max: float
+
+
+@dataclass(frozen=True)
 class DepthCameraProfile:
     width: int
     height: int
@@ -114,6 +124,8 @@ class DepthCameraProfile:
     mount: Mount
     noise_sigma_at_1m: float
     dropout: float
+    name: str = "depth"  # the camera's name: its topics and frame id (README, docs/perception.md)
+    mast: Mast | None = None
 
     @property
     def fx(self) -> float:
@@ -159,14 +171,41 @@ class PerceptionProfile:
 
 
 @dataclass(frozen=True)
+class OdometryProfile:
+    """The sim's wheel encoders (what `motor/state` reads): all zero = exact odometry.
+
+    Per wheel, encoder speed = (1 + k) * (rolling + slip * (motor - rolling)) * (1 + n(t)):
+    k ~ N(0, scale_sigma) once per run (the wheel's radius error), n a first-order
+    Gauss-Markov noise of standard deviation noise_sigma and correlation time noise_tau,
+    `slip` the part of the motor's speed beyond the chair's actual motion that the
+    encoder reads (a wheel spinning against a wall). docs/odometry.md.
+    """
+
+    scale_sigma: float = 0.0
+    noise_sigma: float = 0.0
+    noise_tau: float = 0.2
+    slip: float = 0.0
+
+    @property
+    def exact(self) -> bool:
+        return self.scale_sigma == 0.0 and self.noise_sigma == 0.0 and self.slip == 0.0
+
+
+@dataclass(frozen=True)
 class ChairProfile:
     name: str
     drive: DriveProfile
     layers: tuple[LayerProfile, ...]
-    depth: DepthCameraProfile
+    cameras: tuple[DepthCameraProfile, ...]  # the depth cameras, the first is `depth`
     lidar: LidarProfile
     perception: PerceptionProfile
     source: str = ""
+    odometry: OdometryProfile = OdometryProfile()
+
+    @property
+    def depth(self) -> DepthCameraProfile:
+        """The first depth camera (the one on `sensors/depth`)."""
+        return self.cameras[0]
 
     def layer(self, name: str) -> LayerProfile:
         for lp in self.layers:
@@ -249,9 +288,29 @@ class DepthNoiseSpec(Strict):
     dropout: Probability = Field(0.0, description="share of pixels with no return")
 
 
-class DepthSpec(Strict):
-    """The depth camera: image size, field of view, range, rate and where it sits."""
+class MastSpec(Strict):
+    """The pole under a camera: in its own (and the other sensors') view, not a collision."""
 
+    radius: Positive = Field(description="m")
+    z: Band = Field(description="[bottom, top] of the pole above the floor, m")
+
+    def mast(self) -> Mast:
+        return Mast(self.radius, self.z[0], self.z[1])
+
+
+CameraName = Annotated[
+    str, Field(pattern=r"^[A-Za-z0-9_-]+$", description="letters, digits, _ or -")
+]
+
+
+class DepthSpec(Strict):
+    """A depth camera: image size, field of view, range, rate and where it sits."""
+
+    name: CameraName | None = Field(
+        None,
+        description="its topics and frame id (default: depth; in a list depth<i>); the first"
+        " camera is on sensors/depth, a further one on sensors/depth/<name>",
+    )
     width: PositiveInt = Field(description="pixels")
     height: PositiveInt = Field(description="pixels")
     hfov_deg: Positive = Field(description="horizontal field of view, degrees")
@@ -259,9 +318,10 @@ class DepthSpec(Strict):
     range: Span = Field(description="[min, max] range, m")
     rate_hz: Positive = Field(description="frames per second")
     mount: MountSpec
+    mast: MastSpec | None = Field(None, description="the pole it stands on, if any")
     noise: DepthNoiseSpec = Field(default_factory=DepthNoiseSpec)
 
-    def profile(self) -> DepthCameraProfile:
+    def profile(self, default_name: str = "depth") -> DepthCameraProfile:
         return DepthCameraProfile(
             self.width,
             self.height,
@@ -273,6 +333,8 @@ class DepthSpec(Strict):
             self.mount.mount(),
             self.noise.sigma_at_1m,
             self.noise.dropout,
+            self.name if self.name is not None else default_name,
+            self.mast.mast() if self.mast is not None else None,
         )
 
 
@@ -305,8 +367,34 @@ class LidarSpec(Strict):
 
 
 class SensorsSpec(Strict):
-    depth: DepthSpec = Field(description="the depth camera")
+    depth: Annotated[
+        Annotated[DepthSpec, Tag("one")] | Annotated[list[DepthSpec], Tag("list")],
+        Discriminator(lambda v: "list" if isinstance(v, list) else "one"),
+    ] = Field(description="the depth camera, or a list of them (the first on sensors/depth)")
     lidar: LidarSpec = Field(description="the LIDAR")
+
+    def cameras(self) -> tuple[DepthCameraProfile, ...]:
+        if isinstance(self.depth, list):
+            return tuple(c.profile(f"depth{i}") for i, c in enumerate(self.depth))
+        return (self.depth.profile(),)
+
+
+class OdometrySpec(Strict):
+    """The sim's wheel encoders (docs/odometry.md); all zero = exact odometry."""
+
+    scale_sigma: Annotated[float, Field(ge=0, le=0.2)] = Field(
+        0.0, description="each wheel's radius error, fraction (1 sigma), drawn once per run"
+    )
+    noise_sigma: Annotated[float, Field(ge=0, le=0.5)] = Field(
+        0.0, description="wheel-speed noise, fraction of the wheel's speed (1 sigma)"
+    )
+    noise_tau: Positive = Field(0.2, description="s, the noise's correlation time")
+    slip: Probability = Field(
+        0.0, description="part of the motor's speed beyond the chair's motion the encoder reads"
+    )
+
+    def profile(self) -> OdometryProfile:
+        return OdometryProfile(self.scale_sigma, self.noise_sigma, self.noise_tau, self.slip)
 
 
 class PerceptionSpec(Strict):
@@ -342,8 +430,11 @@ class ChairSpec(Strict):
     name: str | None = Field(None, description="the profile's name (default: the file's stem)")
     drive: DriveSpec = Field(description="track, max_speed, max_turn, accel, decel, motor_lag")
     layers: list[LayerSpec] = Field(min_length=1, description="one entry per layer, lowest first")
-    sensors: SensorsSpec = Field(description="the depth camera and the LIDAR")
+    sensors: SensorsSpec = Field(description="the depth camera(s) and the LIDAR")
     perception: PerceptionSpec = Field(default_factory=PerceptionSpec)
+    odometry: OdometrySpec = Field(
+        default_factory=OdometrySpec, description="the sim's wheel encoders (motor/state)"
+    )
 
     @model_validator(mode="after")
     def _bounds(self) -> ChairSpec:
@@ -365,10 +456,26 @@ class ChairSpec(Strict):
                     f" ({prev.name}) [{prev.z[0]}, {prev.z[1]}]; bands must be ordered bottom"
                     " to top without overlap",
                 )
-        for sensor in ("depth", "lidar"):
-            lo, hi = getattr(self.sensors, sensor).range
+        depth = self.sensors.depth
+        cams: list[tuple[tuple[str | int, ...], DepthSpec]] = (
+            [(("sensors", "depth", i), c) for i, c in enumerate(depth)]
+            if isinstance(depth, list)
+            else [(("sensors", "depth"), depth)]
+        )
+        if not cams:
+            raise Problem(("sensors", "depth"), "an empty list of cameras")
+        for at, spec in [*cams, (("sensors", "lidar"), self.sensors.lidar)]:
+            lo, hi = spec.range
             if not lo < hi:
-                raise Problem(("sensors", sensor, "range"), f"low {lo} must be below high {hi}")
+                raise Problem((*at, "range"), f"low {lo} must be below high {hi}")
+        for at, cam in cams:
+            if cam.mast is not None and not cam.mast.z[0] < cam.mast.z[1]:
+                raise Problem(
+                    (*at, "mast", "z"), f"bottom {cam.mast.z[0]} must be below top {cam.mast.z[1]}"
+                )
+        names = [c.name for c in self.sensors.cameras()]
+        if len(set(names)) != len(names):
+            raise Problem(("sensors", "depth"), f"duplicate camera names {names}")
         return self
 
     def profile(self, source: str) -> ChairProfile:
@@ -376,10 +483,11 @@ class ChairSpec(Strict):
             self.name if self.name is not None else Path(source).stem,
             DriveProfile(**self.drive.model_dump()),
             tuple(lp.profile() for lp in self.layers),
-            self.sensors.depth.profile(),
+            self.sensors.cameras(),
             self.sensors.lidar.profile(),
             self.perception.profile(),
             source,
+            self.odometry.profile(),
         )
 
 
@@ -693,7 +801,9 @@ __all__ = [
     "LayerProfile",
     "LidarProfile",
     "Limit",
+    "Mast",
     "Mount",
+    "OdometryProfile",
     "Params",
     "PerceptionProfile",
     "apply_overrides",

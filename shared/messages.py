@@ -50,6 +50,14 @@ TOPICS: dict[str, str] = {
     "clock": "rosgraph_msgs/msg/Clock",
 }
 
+# Further depth cameras of a chair (shared/config.py: sensors.depth as a list): the first
+# camera keeps sensors/depth and sensors/camera_info, camera <name> after it publishes on
+# sensors/depth/<name> and sensors/camera_info/<name> (`depth_topics`).
+CAMERA_TOPIC_PREFIXES: dict[str, str] = {
+    "sensors/depth/": "sensor_msgs/msg/Image",
+    "sensors/camera_info/": "sensor_msgs/msg/CameraInfo",
+}
+
 ATTACHMENT = struct.Struct("<Qq16s")
 MAX_IMAGE_BYTES = 16 * 2**20  # 2048 x 2048 32FC1, 1920 x 1080 at either depth encoding
 MAX_BEAMS = 100_000
@@ -82,6 +90,9 @@ MAX_ATTACHMENT = 64  # the envelope is ATTACHMENT.size (32) bytes
 
 
 def max_payload(topic: str) -> int:
+    """A further camera's topics (sensors/depth/<name>) have the first camera's limits."""
+    if topic not in MAX_PAYLOAD and known_topic(topic):
+        topic = topic[: topic.rindex("/")]
     return MAX_PAYLOAD.get(topic, MAX_OTHER_PAYLOAD)
 
 
@@ -134,9 +145,29 @@ def msg_type(topic: str) -> str:
     try:
         return TOPICS[topic]
     except KeyError:
+        for prefix, typename in CAMERA_TOPIC_PREFIXES.items():
+            name = topic[len(prefix) :]
+            if topic.startswith(prefix) and name and "/" not in name:
+                return typename
         raise UnknownTopic(
-            f"{topic}: not a forcefield topic (known: {', '.join(TOPICS)})"
+            f"{topic}: not a forcefield topic (known: {', '.join(TOPICS)},"
+            " sensors/depth/<camera>, sensors/camera_info/<camera>)"
         ) from None
+
+
+def known_topic(topic: str) -> bool:
+    try:
+        msg_type(topic)
+    except UnknownTopic:
+        return False
+    return True
+
+
+def depth_topics(index: int, name: str) -> tuple[str, str]:
+    """(image topic, camera_info topic) of the chair's `index`-th depth camera `name`."""
+    if index == 0:
+        return "sensors/depth", "sensors/camera_info"
+    return f"sensors/depth/{name}", f"sensors/camera_info/{name}"
 
 
 def new(typename: str, **fields: Any) -> Any:
@@ -272,10 +303,13 @@ def _validate(topic: str, typename: str, msg: Any) -> None:
         if n == 0 or n > MAX_BINS or abs(n * msg.angle_increment - 2 * math.pi) > 1e-3:
             raise DecodeError(topic, f"{n} bins of {msg.angle_increment} rad do not cover 360 deg")
         for lr in msg.layers:
-            if len(lr.ranges) != n or len(lr.floor_drop) not in (0, n):
+            if len(lr.ranges) != n or any(
+                len(a) not in (0, n) for a in (lr.floor_drop, lr.seen_from, lr.seen_to)
+            ):
                 raise DecodeError(topic, f"layer {lr.name!r}: bin count differs from {n}")
             _finite(topic, f"layer {lr.name!r} z band", lr.z_min, lr.z_max)
-            if np.any(lr.ranges < 0):  # -inf too; NaN (not observed) and +inf (free) stay
+            # -inf too; NaN (not observed) and +inf (free) stay
+            if np.any(lr.ranges < 0) or np.any(lr.seen_from < 0) or np.any(lr.seen_to < 0):
                 raise DecodeError(topic, f"layer {lr.name!r}: negative range")
             if np.any(np.isinf(lr.floor_drop)):
                 raise DecodeError(topic, f"layer {lr.name!r}: infinite floor drop")
@@ -335,6 +369,10 @@ def joystick_demand(msg: Any) -> JoystickDemand:
     )
 
 
+def _bins_or_empty(a: np.ndarray | None) -> np.ndarray:
+    return np.asarray(a, dtype=np.float32) if a is not None else np.zeros(0, np.float32)
+
+
 def layers_msg(lr: LayeredRanges) -> Any:
     types = typestore().types
     return new(
@@ -348,11 +386,9 @@ def layers_msg(lr: LayeredRanges) -> Any:
                 z_min=float(layer.z_min),
                 z_max=float(layer.z_max),
                 ranges=np.asarray(layer.ranges, dtype=np.float32),
-                floor_drop=(
-                    np.asarray(layer.floor_drop, dtype=np.float32)
-                    if layer.floor_drop is not None
-                    else np.zeros(0, np.float32)
-                ),
+                floor_drop=_bins_or_empty(layer.floor_drop),
+                seen_from=_bins_or_empty(layer.seen_from),
+                seen_to=_bins_or_empty(layer.seen_to),
             )
             for layer in lr.layers
         ],
@@ -371,6 +407,8 @@ def layered_ranges(msg: Any) -> LayeredRanges:
                 float(lr.z_max),
                 lr.ranges,
                 lr.floor_drop if len(lr.floor_drop) else None,
+                lr.seen_from if len(lr.seen_from) else None,
+                lr.seen_to if len(lr.seen_to) else None,
             )
             for lr in msg.layers
         ),
@@ -612,7 +650,9 @@ __all__ = [
     "DecodeError",
     "Envelope",
     "decode",
+    "depth_topics",
     "encode",
+    "known_topic",
     "header",
     "new",
     "schema",

@@ -297,6 +297,8 @@ def _message(model: type[BaseModel], err: dict[str, Any]) -> str:
         return f"expected a string, got {got!r}"
     if kind == "string_too_short":
         return "expected a non-empty string"
+    if kind == "string_pattern_mismatch":
+        return f"expected a string matching {ctx.get('pattern')}, got {got!r}"
     bounds = {
         "greater_than": (">", "gt"),
         "greater_than_equal": (">=", "ge"),

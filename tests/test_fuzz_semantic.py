@@ -140,6 +140,8 @@ def layers_msg(draw: st.DrawFn) -> Any:
             z_max=f32(draw, p, st.just(0.5)),
             ranges=f32_array(draw, p, rng, size(draw, p, n, [n + 1, 0])),
             floor_drop=f32_array(draw, p, st.floats(0, 0.3), size(draw, p, 0, [n, 3])),
+            seen_from=f32_array(draw, p, rng, size(draw, p, 0, [n, 5])),
+            seen_to=f32_array(draw, p, rng, size(draw, p, 0, [n, 2])),
         )
         for name in names
     ]

@@ -18,7 +18,6 @@ from services.perception.memory import (
     Observation,
     ObstacleMemory,
     observation_from_layers,
-    static_visibility,
 )
 from services.sim.raycast import Raycaster
 from shared.config import load_chair
@@ -227,23 +226,7 @@ def test_remembered_points_are_where_they_were_seen_from_any_pose(x, y, yaw, pts
         assert min(math.dist(q, w) - quantisation(math.dist(w, (x, y))) for w in world) <= 1e-9
 
 
-def test_static_visibility_sees_what_the_camera_frames() -> None:
-    vis = static_visibility(CHAIR, -math.pi, INC, BINS)
-    ahead = BINS // 2  # the bin just left of straight ahead
-    behind = 0
-    for name in ("legs", "body", "head"):
-        assert np.isnan(vis.seen_from[name][behind])  # no camera looks back
-        lo, hi = vis.seen_from[name][ahead], vis.seen_to[name][ahead]
-        assert 0.3 < lo < hi <= CHAIR.perception.max_range
-    # the head band is not seen right in front of the head (its face at 0.22 m): a
-    # shelf there stays remembered
-    assert vis.seen_from["head"][ahead] > 0.4
-    # nothing outside the horizontal field of view (57 degrees about the camera's axis)
-    side = int((math.radians(60) + math.pi) / INC)
-    assert all(np.isnan(vis.seen_from[n][side]) for n in ("legs", "body", "head"))
-
-
-def test_observation_from_todays_layers_frees_only_the_visible_span() -> None:
+def test_observation_from_layers_frees_only_what_was_seen() -> None:
     scn = load_scenario("doorway")
     ray = Raycaster(scn, CHAIR, scale=0.25)
     per = Perception(CHAIR)
@@ -252,8 +235,7 @@ def test_observation_from_todays_layers_frees_only_the_visible_span() -> None:
     lid = CHAIR.lidar
     scan = ScanInput(ray.scan(pose, None), a_min, a_inc, lid.range_min, lid.range_max, lid.mount)
     layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
-    vis = static_visibility(CHAIR, per.angle_min, per.angle_increment, per.bins)
-    obs = observation_from_layers(layers, vis, ["legs", "body", "head"])
+    obs = observation_from_layers(layers, ["legs", "body", "head"])
     assert [lo.name for lo in obs.layers] == ["legs", "body", "head"] and obs.stamp_ns == 7
     for lo in obs.layers:
         r = lo.ranges
@@ -263,14 +245,24 @@ def test_observation_from_todays_layers_frees_only_the_visible_span() -> None:
         assert np.all(
             lo.free_to[hit & np.isfinite(lo.free_to)] <= r[hit & np.isfinite(lo.free_to)] + 1e-6
         )
-        assert np.all(np.isnan(lo.free_to[np.isnan(r)]))
+        lr = layers.layer(lo.name)
+        assert np.array_equal(np.isnan(lo.free_to), np.isnan(lr.seen_from))
+        seen = ~np.isnan(lo.free_to)
+        assert np.all(lo.free_from[seen] <= lo.free_to[seen] + 1e-6)
+        assert np.all(lo.free_to[seen] <= lr.seen_to[seen] + 1e-6)
+    # no camera looks back: behind the chair only the LIDAR's slice, never a layer's band
+    behind = 0
+    for name in ("body", "head"):
+        assert np.isnan(obs.layers[[o.name for o in obs.layers].index(name)].free_to[behind])
     assert obs.drops is not None and np.isnan(obs.drops).all()  # a flat floor
 
 
 def test_perception_finds_the_kerb_edge_for_the_memory() -> None:
-    # the 0.15 m kerb at x = 6: the edge points lie on it, within the bin's width
+    # the 0.15 m kerb at x = 6: the edge points lie on it, within the bin's width. The
+    # geometry of the edge, so without the chair in view: the default camera's view of the
+    # floor nearer than its 4 m range is all the user's head and body (docs/perception.md)
     scn = load_scenario("kerb")
-    ray = Raycaster(scn, CHAIR, scale=0.25)
+    ray = Raycaster(scn, CHAIR, scale=0.25, self_render=False)
     per = Perception(CHAIR)
     pose = Pose2D(4.6, 0.0, 0.3)
     layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), None, 0)

@@ -23,7 +23,10 @@ from services.perception.core import (
     depth_to_points,
     scan_to_points,
 )
-from shared.config import Mount, load_chair
+from services.sim.raycast import sensor_rig
+from shared.config import DEPLOY_DIR, Mount, load_chair
+from shared.scenario import parse_scenario
+from shared.types import Pose2D
 
 CHAIR = load_chair()
 CAM = CameraModel.from_profile(CHAIR.depth)
@@ -164,12 +167,30 @@ def test_wall_at_2m_seen_by_lidar_alone():
         assert np.all(np.isfinite(r[wide]))
         assert np.all(r[wide] >= near[wide] - 0.01) and np.all(r[wide] <= far[wide] + 0.01)
         # Beyond 2/cos(t) > 6 m (t > 70.5 deg) hits are ignored, and beyond 82 deg from the
-        # sensor the beams are free: observed and free, not unseen.
+        # sensor the beams are free; but the sensor sits 0.62 m ahead of f1, and the
+        # chair's base (front face x = 0.55, |y| <= 0.31) stops every beam beyond
+        # phi = atan2(0.31, -0.07) = 102.7 deg from its axis. Bearing t from f1 is then seen
+        # only from where the last free beam crosses it, rho = 0.62 sin(phi) / sin(phi - t)
+        # (law of sines), with the beams 1 deg apart (the last free one at 102 to 102.7
+        # deg). The band next to the chair is not seen: NaN, and seen_from says from where.
         side = np.flatnonzero(
             (np.abs(CENTRES) > math.radians(75)) & (np.abs(CENTRES) < math.radians(125))
         )
-        assert np.all(np.isposinf(r[side]))
+        assert np.all(np.isnan(r[side]))
+        t = np.abs(EDGES_LO[side, None] + np.linspace(0.0, INC, 50)[None, :])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lo, hi = (
+                np.where(t < phi, 0.62 * np.sin(phi) / np.sin(phi - t), np.inf).min(axis=1)
+                for phi in (math.radians(102.72), math.radians(102.0))
+            )
+        seen_from = layers[name].seen_from[side]
+        close = hi <= 5.0  # within max_range (6 m) with room for the bin's width
+        assert close.sum() >= 12
+        assert np.all(seen_from[close] >= lo[close] - 0.02), (seen_from[close], lo[close])
+        assert np.all(seen_from[close] <= hi[close] + 0.02), (seen_from[close], hi[close])
+        assert np.all(np.isnan(seen_from[np.isinf(lo)]))  # past 102.7 deg: never seen
         assert np.all(np.isnan(r[BEHIND]))
+        assert np.all(np.isnan(layers[name].seen_from[BEHIND]))
     for name in ("body", "head"):  # the LIDAR slice says nothing about the upper layers
         assert np.all(np.isnan(layers[name].ranges))
 
@@ -190,7 +211,10 @@ def test_desk_top_lands_in_body_layer_not_legs():
     assert np.all(body >= near[FRONT] - 0.01) and np.all(body <= far[FRONT] + 0.01)
     np.testing.assert_allclose(layers["body"].ranges[[89, 90]], 1.5, atol=0.01)
     assert np.all(np.isposinf(layers["legs"].ranges[FRONT]))  # the legs pass under it
-    assert np.all(np.isposinf(layers["head"].ranges[FRONT]))
+    # Nothing at head height, but the user's head hides the band next to it from the
+    # camera (behind and above it), and the rays that clear the head meet nothing within
+    # the camera's 4 m: not seen, not free.
+    assert np.all(np.isnan(layers["head"].ranges[FRONT]))
 
 
 def test_bins_behind_the_chair_are_not_observed():
@@ -236,7 +260,6 @@ def test_floor_is_not_an_obstacle():
     for name in ("legs", "body", "head"):
         r = layers[name].ranges
         assert not np.any(np.isfinite(r)), name
-        assert np.all(np.isposinf(r[FRONT])), name  # every band was crossed on the way down
     np.testing.assert_array_equal(layers["legs"].floor_drop[FRONT], 0.0)
 
 
@@ -357,3 +380,85 @@ def test_fuzz_random_frames_give_only_valid_values(depth, scan, despeckle, downs
     again = Perception(chair).process(metres, SMALL, scan_in, 7)
     for a, b in zip(out.layers, again.layers, strict=True):
         np.testing.assert_array_equal(a.ranges, b.ranges)
+
+
+# ------------------------------------------------------ the chair in its own sensors' view
+ROOM = parse_scenario(
+    {
+        "world": {"size": [6.0, 6.0], "walls": True},  # inner faces 3 m from the centre
+        "start": [3.0, 0.0, 0.0],
+        "route": [[3.0, 0.0], [4.0, 0.0]],
+        "goal": {"center": [4.0, 0.0], "radius": 0.3},
+    },
+    "room",
+)
+WIDE = DEPLOY_DIR / "chairs" / "wide-view.yaml"
+
+
+def _room_frames(chair, yaw: float, seed: int = 3):  # noqa: ANN001, ANN202
+    """Perception of sim frames (the chair rendered in them, noisy) in ROOM, and the sources."""
+    rig = sensor_rig(ROOM, chair, scale=0.25)
+    p = Perception(chair)
+    rng = np.random.default_rng(seed)
+    pose = Pose2D(3.0, 0.0, yaw)
+    sources = []
+    for r in rig:
+        src = p.depth_source(CameraModel.from_profile(r.camera), r.camera.name)
+        src.update(r.depth_mm(pose, rng), 1)
+        sources.append(src)
+    lc = chair.lidar
+    a0, inc, _ = rig[0].scan_angles()
+    scan = p.scan_source()
+    ranges = rig[0].scan(pose, rng)
+    scan.update(ScanInput(ranges, a0, inc, lc.range_min, lc.range_max, lc.mount), 1)
+    return p.fuse([*sources, scan]), rig, ranges
+
+
+@pytest.mark.parametrize("chair_file", [None, WIDE], ids=["default", "wide-view"])
+def test_an_empty_room_with_the_chair_in_view_gives_only_its_walls(chair_file) -> None:  # noqa: ANN001
+    # The sim renders the chair into every frame; the self-filter removes all of it: what
+    # is left are the walls, no nearer than their nearest point in each bin (3 m / cos).
+    chair = load_chair(chair_file)
+    for yaw in (0.0, 0.7, 2.5):
+        out, rig, scan = _room_frames(chair, yaw)
+        # the chair really is in view: LIDAR returns off the base, camera pixels on it
+        assert np.sum(np.isfinite(scan) & (scan < 0.35)) > 50
+        b = EDGES_LO[:, None] + yaw + np.linspace(0.0, INC, 9)[None, :]  # world bearings
+        with np.errstate(divide="ignore"):
+            wall = np.minimum(3.0 / np.abs(np.cos(b)), 3.0 / np.abs(np.sin(b))).min(axis=1)
+        for lr in out.layers:
+            hit = np.isfinite(lr.ranges)
+            # less the noise: the LIDAR's 1 cm sd, the camera's 1.5-2 mm at 1 m, times Z^2
+            tol = 0.03 + 0.005 * wall[hit] ** 2
+            assert np.all(lr.ranges[hit] >= wall[hit] - tol), (lr.name, yaw)
+    # the LIDAR's returns off the base carry 1 cm of noise: none of 200 scans may leak one
+    lc = chair.lidar
+    a0, inc, _ = rig[0].scan_angles()
+    p, rng = Perception(chair), np.random.default_rng(11)
+    src = p.scan_source()
+    for i in range(200):
+        ranges = rig[0].scan(Pose2D(3.0, 0.0, 0.0), rng)
+        src.update(ScanInput(ranges, a0, inc, lc.range_min, lc.range_max, lc.mount), i)
+        out = p.fuse([src])
+        near = [float(np.nanmin(lr.ranges)) for lr in (out.layer("legs"), out.layer("scan"))]
+        assert min(near) > 2.9, (i, near)  # the walls are 3 m away or more
+    wide = [r.self_inverse_depth for r in rig if r.self_inverse_depth is not None]
+    if chair_file is not None:  # the wide view's head camera sees the user at 0.3-1 m
+        z = 1.0 / wide[0][wide[0] > 0.0]
+        assert np.mean((z >= 0.3) & (z <= 3.0)) > 0.9
+
+
+def test_what_perception_sees_matches_the_coverage_oracle() -> None:
+    # Degrees of bearing each layer is seen at 1 and 2 m (bins with seen_from <= R <=
+    # seen_to), from sim frames in a walled room, beside `forcefield coverage`'s oracle
+    # (shared/visibility.py): two computations of the same self-occlusion agree.
+    from tools.coverage import coverage
+
+    out, _, _ = _room_frames(CHAIR, 0.0)
+    oracle = coverage(CHAIR)["layers"]
+    print("\nfield of view left with the chair in view (deg, perception / oracle):")
+    for lr in out.layers[:-1]:
+        for r in (1.0, 2.0):
+            seen = int(np.sum((lr.seen_from <= r) & (lr.seen_to >= r))) * 360 // BINS
+            print(f"  {lr.name:5s} at {r:g} m: {seen:3d} / {oracle[lr.name][f'{r:.1f}']:.0f}")
+            assert abs(seen - oracle[lr.name][f"{r:.1f}"]) <= 6, (lr.name, r)

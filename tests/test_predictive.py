@@ -337,7 +337,7 @@ def test_a_drop_edge_acts_at_legs_level_through_the_arbiter() -> None:
         -math.pi,
         inc,
         tuple(
-            LayerRanges(lp.name, lp.z_min, lp.z_max, free, None, dr if i == 0 else None)
+            LayerRanges(lp.name, lp.z_min, lp.z_max, free, drop_range=dr if i == 0 else None)
             for i, lp in enumerate(CHAIR.layers)
         ),
     )

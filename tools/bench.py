@@ -6,9 +6,10 @@
   layers, the dearest of a clear path, a deflection and a block (tools/bench_predictive.py),
   median, beside the DLAFF step in the same run; memory_ms: one frame's update of the
   obstacle memory at its cap, median, beside the frame period.
-- raycast_ms: a 640x480 depth frame of a cluttered room, median.
-- sim_rtf: a whole simulated trial in one process (paper course, novice, dlaff3d):
-  simulated / wall time, median of 3.
+- raycast_ms: a 640x480 depth frame of a cluttered room with the chair in view, median
+  (raycast_world_ms: the world alone, every row rendered).
+- sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time,
+  median of 3.
 - bus_p50_ms / bus_p99_ms: a joystick sample to the motor demand it causes, through the
   router, the arbiter and the motor driver as real processes; bare_p99_ms: the same two
   hops through two bare relays, measured in the same run.

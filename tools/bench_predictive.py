@@ -28,7 +28,6 @@ from services.perception.memory import (
     MemoryParams,
     ObstacleMemory,
     observation_from_layers,
-    static_visibility,
 )
 from shared.config import ChairProfile, load_chair
 from shared.types import JoystickDemand, Motion, Pose2D
@@ -103,14 +102,13 @@ def bench_memory(chair: ChairProfile, frames: int = 200) -> dict:
     drives 2 cm a frame (new cells, cleared cells, the cap's oldest dropped)."""
     layers = corridor_layers(chair)
     names = [lp.name for lp in chair.layers]
-    vis = static_visibility(chair, layers.angle_min, layers.angle_increment, layers.bins)
     mem = ObstacleMemory(names, MemoryParams(cap=POINTS))
     # more than the cap, all of it within the memory's radius of the chair as it drives
     # to and fro over 1 m, so that the store stays full and the cap acts every frame
     for name, pts in remembered_scene(chair, total=3 * POINTS, extent=3.0).items():
         mem.add(name, pts, 0)
     period_ns = int(1e9 / chair.depth.rate_hz)
-    seen = observation_from_layers(layers, vis, names)
+    seen = observation_from_layers(layers, names)
     k = [0]
 
     def update() -> None:

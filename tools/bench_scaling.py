@@ -314,7 +314,7 @@ def scaling_perception(grid: Grid) -> list[dict[str, Any]]:
         [
             perception_call(
                 dataclasses.replace(
-                    chair, depth=dataclasses.replace(chair.depth, width=rw, height=rh)
+                    chair, cameras=(dataclasses.replace(chair.depth, width=rw, height=rh),)
                 ),
                 720,
             )

@@ -43,6 +43,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("tools.evaluate", "the paper's protocol (Table I), all modes"),
     "sweep": ("tools.sweep", "a grid of chair or arbiter tunings, each a full evaluation"),
     "bench": ("tools.bench", "benchmarks as JSON (--scaling: cost curves and a plot)"),
+    "coverage": ("tools.coverage", "where the sensors see, per layer, with the chair in the way"),
     "status": ("tools.status", "live services, topic rates and ages, error counters"),
     "params": ("tools.params", "read or set a running service's parameters"),
     "up": ("tools.up", "launch the whole stack (what `make up` runs)"),

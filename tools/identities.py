@@ -163,8 +163,11 @@ def size_filters() -> list[dict[str, Any]]:
     filter per limit (several that match a key all apply: the key sets must not overlap),
     and the queries and replies of params/stats."""
     by_limit: dict[int, list[str]] = {}
+    further = {prefix.rstrip("/") for prefix in messages.CAMERA_TOPIC_PREFIXES}
     for topic, limit in messages.MAX_PAYLOAD.items():
         by_limit.setdefault(limit, []).append(f"forcefield/*/{topic}")
+        if topic in further:  # a further camera's topics, sensors/depth/<name>: the same
+            by_limit[limit].append(f"forcefield/*/{topic}/*")
     out = [
         {
             "id": f"size-{limit}",

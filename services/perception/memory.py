@@ -27,13 +27,12 @@ Pure: no I/O, no clock, no bus.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from shared.config import ChairProfile, require
-from shared.geometry import LINK_FROM_OPTICAL, mount_rotation
+from shared.config import require
 from shared.types import LayeredRanges, Pose2D
 
 DROP = "drop"  # the memory layer of drop edges; the arbiter checks it with the legs footprint
@@ -276,91 +275,33 @@ class ObstacleMemory:
         return out
 
 
-# --- today's perception/layers as an Observation -----------------------------------------
-
-
-@dataclass(frozen=True)
-class Visibility:
-    """Per layer and bin, the ranges from f1 over which the sensors see the layer's band
-    (NaN: never): [seen_from, seen_to)."""
-
-    seen_from: Mapping[str, np.ndarray]
-    seen_to: Mapping[str, np.ndarray]
-
-
-def static_visibility(
-    chair: ChairProfile,
-    angle_min: float,
-    angle_increment: float,
-    bins: int,
-    step: float = 0.02,
-    band_fraction: float = 0.5,
-) -> Visibility:
-    """Where the depth camera sees at least `band_fraction` of each layer's band, from
-    the sensors' geometry alone (frustum and depth range; the chair's own body is not
-    counted, as the sim renders none today). The LIDAR's slice sees a sliver of a band,
-    not the band, so it never vouches that a band is free.
-
-    The stand-in until perception reports per bin the range its sensors saw up to
-    (issue 13); replace it with that report, not with a better guess here."""
-    cam = chair.depth
-    rot = mount_rotation(cam.mount) @ LINK_FROM_OPTICAL  # body <- optical
-    tx = np.tan(math.radians(cam.hfov_deg) / 2.0)
-    ty = np.tan(math.radians(cam.vfov_deg) / 2.0)
-    bearings = angle_min + (np.arange(bins) + 0.5) * angle_increment
-    r = np.arange(step, chair.perception.max_range + 1e-9, step)
-    seen_from, seen_to = {}, {}
-    for lp in chair.layers:
-        z = np.linspace(max(lp.z_min, chair.perception.floor_clearance), lp.z_max, 7)
-        pts = np.stack(
-            np.broadcast_arrays(
-                r[None, :, None] * np.cos(bearings)[:, None, None],
-                r[None, :, None] * np.sin(bearings)[:, None, None],
-                z[None, None, :],
-            ),
-            axis=-1,
-        )  # (bins, R, Z, 3)
-        opt = (pts - np.asarray(cam.mount.xyz)) @ rot  # optical = R^T (p - t)
-        depth = opt[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inside = (
-                (np.abs(opt[..., 0]) <= depth * tx)
-                & (np.abs(opt[..., 1]) <= depth * ty)
-                & (depth >= cam.range_min)
-                & (depth <= cam.range_max)
-            )
-        seen = inside.mean(axis=-1) >= band_fraction  # (bins, R)
-        first = np.where(seen.any(axis=1), seen.argmax(axis=1), -1)
-        # the first run of seen ranges: where seeing stops again, seeing through stops
-        after = np.cumsum(~seen & (np.arange(len(r)) >= np.maximum(first, 0)[:, None]), axis=1)
-        run = seen & (after == 0)
-        last = np.where(first >= 0, len(r) - 1 - run[:, ::-1].argmax(axis=1), -1)
-        seen_from[lp.name] = np.where(first >= 0, r[np.maximum(first, 0)] - step / 2, np.nan)
-        seen_to[lp.name] = np.where(last >= 0, r[np.maximum(last, 0)] + step / 2, np.nan)
-    return Visibility(seen_from, seen_to)
+# --- perception/layers as an Observation ---------------------------------------------------
 
 
 def observation_from_layers(
-    layers: LayeredRanges, visibility: Visibility, names: Sequence[str] | None = None
+    layers: LayeredRanges, names: Sequence[str] | None = None
 ) -> Observation:
-    """`perception/layers` as it is published today, as an Observation: a bin seen free
-    (+inf) counts as free over the visible span, one with an obstacle up to it, an
-    unseen one (NaN) not at all. Drop edges come from the first layer's `drop_range`."""
+    """`perception/layers` as an Observation: each layer was seen free from its bin's
+    `seen_from` (where a sensor first saw the band) up to the obstacle, or to `seen_to`
+    when there is none (also where the band next to the chair was not seen, NaN, but
+    farther out was: docs/perception.md); a bin never seen frees nothing. A layer
+    without visibility (a message from before seen_from existed) is left out, not guessed.
+    Drop edges come from the first layer's `drop_range`."""
     out = []
     drops = None
     for i, lr in enumerate(layers.layers):
+        if i == 0 and lr.drop_range is not None:
+            drops = np.asarray(lr.drop_range, dtype=np.float64)
         if names is not None and lr.name not in names:
             continue
-        if lr.name not in visibility.seen_from:
+        if lr.seen_from is None or lr.seen_to is None:
             continue
         r = np.asarray(lr.ranges, dtype=np.float64)
-        lo = np.asarray(visibility.seen_from[lr.name], dtype=np.float64)
-        hi = np.asarray(visibility.seen_to[lr.name], dtype=np.float64)
+        lo = np.asarray(lr.seen_from, dtype=np.float64)
+        hi = np.asarray(lr.seen_to, dtype=np.float64)
         with np.errstate(invalid="ignore"):
-            free_to = np.where(np.isnan(r), np.nan, np.fmin(r, hi))
+            free_to = np.where(np.isnan(lo), np.nan, np.fmin(r, hi))
         out.append(LayerObservation(lr.name, r, lo, free_to))
-        if i == 0 and getattr(lr, "drop_range", None) is not None:
-            drops = np.asarray(lr.drop_range, dtype=np.float64)
     return Observation(layers.stamp_ns, layers.angle_min, layers.angle_increment, tuple(out), drops)
 
 
@@ -370,7 +311,5 @@ __all__ = [
     "MemoryParams",
     "Observation",
     "ObstacleMemory",
-    "Visibility",
     "observation_from_layers",
-    "static_visibility",
 ]

@@ -149,7 +149,8 @@ class DepthDevice:
     stale_s: float = 1.0
     reopen_interval: float = 0.5
     reopen_max: float = 5.0
-    frame_id: str = "depth_optical"
+    frame_id: str = ""  # "" = <camera>_optical
+    camera: str = ""  # the chair profile's camera it is ("" = by position)
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any], source: str = "depth") -> DepthDevice:
@@ -172,6 +173,7 @@ class DepthDevice:
         for name in ("depth_scale_mm", "stale_s", "reopen_interval", "reopen_max", "loop"):
             kw[name] = getattr(s, name)
         kw["frame_id"] = s.frame_id
+        kw["camera"] = s.camera
         if s.intrinsics is not None and s.width is not None and s.height is not None:
             kw["intrinsics"] = Intrinsics(s.width, s.height, **s.intrinsics.model_dump())
         return cls(**kw)
@@ -216,7 +218,10 @@ class DepthSpec(Strict):
     stale_s: Positive = Field(1.0, description="s without a frame before the camera is reopened")
     reopen_interval: Positive = Field(0.5, description="s before the first reopen")
     reopen_max: Positive = Field(5.0, description="s, the longest wait between reopens")
-    frame_id: str = "depth_optical"
+    frame_id: str = Field("", description="the frame id (default: <camera>_optical)")
+    camera: str = Field(
+        "", description="the chair profile's camera it is (default: by position in the list)"
+    )
 
     @model_validator(mode="after")
     def _needs(self) -> DepthSpec:
