@@ -61,6 +61,9 @@ class LayerRanges:
     seen_from: np.ndarray | None = None
     seen_to: np.ndarray | None = None
     drop_range: np.ndarray | None = None
+    # (bins, cells) bool, in-process only: the band seen whole at that range (cells of
+    # services/perception/wholeview.CELL from f1), what may clear the obstacle memory
+    seen_whole: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

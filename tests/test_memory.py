@@ -13,18 +13,22 @@ from hypothesis import strategies as st
 from services.perception.core import CameraModel, Perception, ScanInput
 from services.perception.memory import (
     DROP,
+    SCAN,
     LayerObservation,
     MemoryParams,
     Observation,
     ObstacleMemory,
     observation_from_layers,
 )
+from services.perception.wholeview import CELL, WholeView
 from services.sim.raycast import Raycaster
-from shared.config import load_chair
+from shared.config import DEFAULT_CHAIR, ChairProfile, load_chair
 from shared.scenario import load_scenario
-from shared.types import DROP_LAYER, Pose2D
+from shared.types import DROP_LAYER, LayeredRanges, LayerRanges, Pose2D
+from tools.lockstep import TrialSpec, run_trial
 
 BINS = 180
+WIDE = load_chair(DEFAULT_CHAIR.parent / "wide-view.yaml")
 INC = 2.0 * math.pi / BINS
 BEARINGS = -math.pi + (np.arange(BINS) + 0.5) * INC
 S = 1_000_000_000  # ns per s
@@ -226,35 +230,70 @@ def test_remembered_points_are_where_they_were_seen_from_any_pose(x, y, yaw, pts
         assert min(math.dist(q, w) - quantisation(math.dist(w, (x, y))) for w in world) <= 1e-9
 
 
-def test_observation_from_layers_frees_only_what_was_seen() -> None:
+def _doorway_layers(chair: ChairProfile) -> LayeredRanges:
     scn = load_scenario("doorway")
-    ray = Raycaster(scn, CHAIR, scale=0.25)
-    per = Perception(CHAIR)
+    ray = Raycaster(scn, chair, scale=0.25)  # the first camera
+    per = Perception(chair)
     pose = Pose2D(2.0, 0.0, 0.0)
     a_min, a_inc, _ = ray.scan_angles()
-    lid = CHAIR.lidar
+    lid = chair.lidar
     scan = ScanInput(ray.scan(pose, None), a_min, a_inc, lid.range_min, lid.range_max, lid.mount)
-    layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
+    return per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
+
+
+def test_the_default_camera_sees_no_band_whole_so_only_time_and_distance_forget() -> None:
+    # behind and above the head: the user hides every ray steep enough to pass below a
+    # band within its 4 m range (docs/perception.md), so nothing is cleared by seeing
+    layers = _doorway_layers(CHAIR)
+    assert all(lr.seen_whole is not None for lr in layers.layers[:3])
+    assert sum(int(lr.seen_whole.sum()) for lr in layers.layers[:3]) <= 2
+
+
+def test_observation_clears_only_where_the_whole_band_was_seen() -> None:
+    layers = _doorway_layers(WIDE)  # its head camera, on a mast above the user
     obs = observation_from_layers(layers, ["legs", "body", "head"])
-    assert [lo.name for lo in obs.layers] == ["legs", "body", "head"] and obs.stamp_ns == 7
-    for lo in obs.layers:
-        r = lo.ranges
-        hit = np.isfinite(r)
-        assert hit.any()
-        # never free beyond an obstacle, nor where no sensor looked
-        assert np.all(
-            lo.free_to[hit & np.isfinite(lo.free_to)] <= r[hit & np.isfinite(lo.free_to)] + 1e-6
-        )
+    # the chair's layers, and the LIDAR's slice as its own (cleared where its beams went)
+    assert [lo.name for lo in obs.layers] == ["legs", "body", "head", SCAN] and obs.stamp_ns == 7
+    scan = obs.layers[3]
+    assert scan.whole is None and np.isfinite(scan.free_to).any()
+    centre = (np.arange(60) + 0.5) * CELL
+    for lo in obs.layers[:3]:
         lr = layers.layer(lo.name)
-        assert np.array_equal(np.isnan(lo.free_to), np.isnan(lr.seen_from))
-        seen = ~np.isnan(lo.free_to)
-        assert np.all(lo.free_from[seen] <= lo.free_to[seen] + 1e-6)
-        assert np.all(lo.free_to[seen] <= lr.seen_to[seen] + 1e-6)
-    # no camera looks back: behind the chair only the LIDAR's slice, never a layer's band
-    behind = 0
-    for name in ("body", "head"):
-        assert np.isnan(obs.layers[[o.name for o in obs.layers].index(name)].free_to[behind])
-    assert obs.drops is not None and np.isnan(obs.drops).all()  # a flat floor
+        assert lo.whole is not None and lo.whole.shape == (BINS, 60)
+        assert np.isnan(lo.free_from).all()  # the some-height hull clears nothing
+        # seen whole only where the band was seen at all, beyond the chair, no farther
+        # than the first obstacle in the bin (a cell's width of slack either way)
+        b, c = np.nonzero(lo.whole)
+        assert b.size, lo.name
+        assert np.all(centre[c] >= lr.seen_from[b] - CELL)
+        assert np.all(centre[c] <= lr.seen_to[b] + CELL)
+        hit = np.isfinite(lr.ranges[b])
+        assert np.all(centre[c][hit] <= lr.ranges[b][hit] + CELL)
+        assert not lo.whole[0].any()  # no camera looks back
+
+
+def test_whole_view_needs_a_ray_below_and_one_above_the_band() -> None:
+    # a camera 1 m up at f1, two rays straight ahead (bearing 0): A falls 1 m per metre
+    # (below the band [0.2, 0.5) beyond x = 0.8), B 0.25 m per metre (above it to x = 2)
+    dirs = np.array([[1.0, 0.0, -1.0], [1.0, 0.0, -0.25]])
+    outline = np.zeros((1, BINS))
+    view = WholeView((0.0, 0.0, 1.0), dirs, 4.0, np.full(2, np.inf), [(0.2, 0.5)], outline, 6.0)
+    ahead = BINS // 2
+    whole = view.seen(np.array([1.0, 3.0]))[0]  # A meets the floor at x = 1
+    assert sorted(np.flatnonzero(whole[ahead])) == [8, 9]  # x in (0.8, 1.0]
+    assert whole.sum() == 2
+    assert not view.seen(np.array([-1.0, 3.0])).any()  # A saw nothing: nothing below
+    short = view.seen(np.array([1.0, 0.85]))[0]  # B stopped at x = 0.85
+    assert sorted(np.flatnonzero(short[ahead])) == [8]
+
+
+def test_a_desk_top_hidden_by_the_knees_is_not_forgotten() -> None:
+    # the desk top (z 0.70-0.75) is seen from afar; near it the user's knees hide its
+    # edge and the rays that see its far side pass over the edge: it must stay
+    scn = load_scenario("desk-approach")
+    res = run_trial(TrialSpec(scn, CHAIR, "novice", "predictive", 0))
+    assert not res.outcome["collisions"], res.outcome["collisions"]
+    assert res.outcome["completed"]
 
 
 def test_perception_finds_the_kerb_edge_for_the_memory() -> None:
@@ -272,3 +311,60 @@ def test_perception_finds_the_kerb_edge_for_the_memory() -> None:
     t = layers.bearings()[ok] + pose.yaw
     x = pose.x + dr[ok] * np.cos(t)
     assert np.all(np.abs(x - 6.0) < 0.06)
+
+
+def test_a_point_not_seen_again_is_forgotten_after_the_travel_not_while_turning() -> None:
+    # odometry drifts with motion: after `travel` metres (a turn counting TURN_RADIUS m
+    # per radian) a point not seen again is dropped; standing still, even for long, not
+    mem = ObstacleMemory(["body"], MemoryParams(travel=1.0, horizon=1000.0))
+    mem.update(Pose2D(0.0, 0.0, 0.0), frame(0.0, Pose2D(0.0, 0.0, 0.0), [(0.0, 2.0)]))
+    for k in range(1, 60):  # 59 s standing, then 3 rad turned on the spot: 0.6 m
+        mem.update(Pose2D(0.0, 0.0, 0.0), frame(k, Pose2D(0.0, 0.0, 0.0)))
+    for k in range(1, 31):
+        pose = Pose2D(0.0, 0.0, 0.1 * k)
+        mem.update(pose, frame(60 + k, pose))
+    assert len(odom_points(mem)) == 1 and mem.odometer == pytest.approx(0.6)
+    for k in range(1, 6):  # then 0.5 m: 1.1 m in all, past the travel
+        pose = Pose2D(0.1 * k, 0.0, 3.0)
+        mem.update(pose, frame(90 + k, pose))
+    assert len(odom_points(mem)) == 0 and mem.expired == 1
+
+
+def test_the_lidar_slice_clears_what_it_alone_saw_and_not_what_the_camera_saw() -> None:
+    # the lowest layer's nearest return in a bin is the LIDAR's: it goes to the SCAN
+    # layer, which the LIDAR's beams clear; a nearer camera return stays in the layer
+    mem = ObstacleMemory(["legs"])
+    inc, n = INC, BINS
+    ahead = n // 2
+
+    def layers(legs: float, scan: float, scan_seen_to: float) -> LayeredRanges:
+        lr = np.full(n, np.nan, np.float32)
+        lr[ahead] = legs
+        sr = np.full(n, np.nan, np.float32)
+        sr[ahead] = scan
+        seen_from = np.full(n, np.nan, np.float32)
+        seen_from[ahead] = 0.3
+        seen_to = np.full(n, np.nan, np.float32)
+        seen_to[ahead] = scan_seen_to
+        whole = np.zeros((n, 60), bool)
+        return LayeredRanges(
+            0,
+            -math.pi,
+            inc,
+            (
+                LayerRanges(
+                    "legs", 0.0, 0.45, lr, seen_from=seen_from, seen_to=seen_to, seen_whole=whole
+                ),
+                LayerRanges(SCAN, 0.2, 0.3, sr, seen_from=seen_from, seen_to=seen_to),
+            ),
+        )
+
+    pose = Pose2D(0.0, 0.0, 0.0)
+    mem.update(pose, observation_from_layers(layers(1.5, 1.5, 1.5), ["legs"]))
+    got = mem.points(pose)
+    assert len(got["legs"]) == 0 and len(got[SCAN]) == 1  # the LIDAR's, in its own layer
+    mem.update(pose, observation_from_layers(layers(np.inf, np.inf, 3.0), ["legs"]))
+    assert len(mem.points(pose)[SCAN]) == 0 and mem.cleared == 1  # seen through: gone
+    mem.update(pose, observation_from_layers(layers(1.0, 1.5, 1.5), ["legs"]))  # a low box
+    mem.update(pose, observation_from_layers(layers(np.inf, np.inf, 3.0), ["legs"]))
+    assert len(mem.points(pose)["legs"]) == 1  # the beams above it say nothing of it

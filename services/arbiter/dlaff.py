@@ -437,8 +437,10 @@ def _predictive(
     drop_range = layers.layer(lowest).drop_range
     if drop_range is not None and len(drop_range) == layers.bins:
         drops.append(points_from_ranges(drop_range, bearings))
-    if remembered is not None and DROP_LAYER in remembered:
-        drops.append(np.asarray(remembered[DROP_LAYER], dtype=np.float64).reshape(-1, 2))
+    if remembered is not None:  # drop edges and the LIDAR's slice: at the legs
+        for extra in (DROP_LAYER, SCAN_LAYER):
+            if extra in remembered:
+                drops.append(np.asarray(remembered[extra], dtype=np.float64).reshape(-1, 2))
     obstacles[lowest] = np.concatenate([obstacles[lowest], *drops])
     drive = chair.drive
     if motion is not None and math.isfinite(motion.v) and math.isfinite(motion.w):

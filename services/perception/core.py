@@ -23,6 +23,7 @@ the optical z of its point (REP 118), so point = depth * (ray with optical z = 1
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from services.perception.wholeview import STRIDE, WholeView
 from shared.body import chair_solids, contains, seen_by
 from shared.config import ChairProfile, DepthCameraProfile, LayerProfile, Mount
 from shared.geometry import LINK_FROM_OPTICAL, mount_rotation
@@ -496,6 +498,7 @@ class Part:
     seen_far: np.ndarray  # (rows, bins) float32, -inf = not seen
     floor_drop: np.ndarray | None = None  # (bins,) float32, NaN = floor not seen
     drop_range: np.ndarray | None = None  # (bins,) float32, NaN = no drop edge seen
+    whole: np.ndarray | None = None  # (layers, bins, cells) bool: band seen whole (wholeview)
 
 
 class DepthSource:
@@ -515,10 +518,11 @@ class DepthSource:
         self._part: Part | None = None
         self._bands: RayBands | None = None
         self._vis: np.ndarray | None = None
+        self._whole: tuple[WholeView, np.ndarray] | None = None
 
     def update(self, image: np.ndarray, stamp_ns: int, camera: CameraModel | None = None) -> None:
         if camera is not None and camera != self.camera:
-            self.camera, self._bands, self._part = camera, None, None
+            self.camera, self._bands, self._part, self._whole = camera, None, None, None
         if image is not self._image:
             self._part = None
         self._image, self.stamp_ns = image, int(stamp_ns)
@@ -557,11 +561,46 @@ class DepthSource:
         assert self._vis is not None
         return self._bands, self._vis
 
+    def _whole_view(self) -> tuple[WholeView, np.ndarray]:
+        """The camera's rays for the whole-band view (every STRIDE-th visibility ray) and
+        the raw pixels they run through."""
+        if self._whole is None:
+            cam, p = self.camera, self._p.params
+            n = max(1, int(p.downsample))
+            hk, wk = -(-cam.height // n), -(-cam.width // n)
+            rows = np.unique(np.rint(np.linspace(0, hk - 1, min(hk, VIS_ROWS // STRIDE))))
+            cols = np.unique(np.rint(np.linspace(0, wk - 1, min(wk, VIS_COLUMNS // STRIDE))))
+            rows, cols = rows.astype(np.intp), cols.astype(np.intp)
+            idx = (rows[:, None] * wk + cols[None, :]).ravel()
+            dx, dy, dz = cam.rays(n)
+            dirs = np.stack([dx[idx], dy[idx], dz[idx]], axis=1)
+            nl = len(self._p.layers)
+            view = WholeView(
+                cam.mount.xyz,
+                dirs,
+                cam.range_max,
+                self._p.chair_hit(cam.mount.xyz, dirs),
+                self._p.bands[:nl],
+                self._p.outline[:nl],
+                p.max_range,
+                p.floor_clearance,
+            )
+            pixels = ((rows * n)[:, None] * cam.width + (cols * n)[None, :]).ravel()
+            self._whole = (view, pixels)
+        return self._whole
+
     def part(self) -> Part | None:
         if self._image is None:
             return None
         if self._part is None:
-            self._part = self._p._fuse_depth(self._image, self.camera, *self._ray_bands())
+            part = self._p._fuse_depth(self._image, self.camera, *self._ray_bands())
+            view, pixels = self._whole_view()
+            raw = self._image.reshape(-1)[pixels]
+            m = raw.astype(np.float32) * np.float32(0.001 if raw.dtype == np.uint16 else 1.0)
+            cam = self.camera
+            with np.errstate(invalid="ignore"):
+                ok = (m >= cam.range_min) & (m <= cam.range_max)
+            self._part = dataclasses.replace(part, whole=view.seen(np.where(ok, m, -1.0)))
         return self._part
 
 
@@ -748,6 +787,7 @@ class Perception:
         far = np.full((nr, nb), -np.inf, np.float32)
         floor_drop = np.full(nb, np.nan, np.float32)
         drop_range = np.full(nb, np.nan, np.float32)
+        whole: np.ndarray | None = None
         stamps = []
         for src in sources:
             part = src.part()
@@ -761,6 +801,8 @@ class Perception:
                 np.fmax(floor_drop, part.floor_drop, out=floor_drop)
             if part.drop_range is not None:
                 np.fmin(drop_range, part.drop_range, out=drop_range)
+            if part.whole is not None:
+                whole = part.whole.copy() if whole is None else whole | part.whole
         if stamp_ns is None:
             stamp_ns = min((s for s in stamps if s is not None), default=0)
         # an obstacle seen was seen: its own range is inside what its sensor saw
@@ -784,6 +826,7 @@ class Perception:
                 seen_from[i],
                 seen_to[i],
                 drop_range if i == 0 else None,
+                None if whole is None else whole[i],
             )
             for i, lp in enumerate(self.layers)
         ]

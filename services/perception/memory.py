@@ -32,10 +32,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.perception.wholeview import CELL
 from shared.config import require
 from shared.types import LayeredRanges, Pose2D
 
 DROP = "drop"  # the memory layer of drop edges; the arbiter checks it with the legs footprint
+TURN_RADIUS = 0.2  # m: a turn of a radians counts as this times a metres of motion
+SCAN = "scan"  # the LIDAR's slice (perception's scan layer): checked with the legs footprint
 
 
 @dataclass(frozen=True)
@@ -47,9 +50,11 @@ class MemoryParams:
     cap: int = 20000  # points in all layers together; the oldest are forgotten first
     radius: float = 5.0  # m, points further than this from the chair are forgotten
     free_tolerance: float = 0.1  # m inside the seen-free interval before a point is cleared
+    travel: float = 4.0  # m of the chair's motion (path + 0.2 m x turn) after which a point
+    # not seen again is forgotten: odometry drifts with motion, not with time
 
     def __post_init__(self) -> None:
-        for key in ("cell", "horizon", "radius"):
+        for key in ("cell", "horizon", "radius", "travel"):
             v = getattr(self, key)
             require(v > 0, key, f"must be > 0, got {v}")
         require(self.cap >= 1, "cap", f"must be >= 1, got {self.cap}")
@@ -71,6 +76,7 @@ class LayerObservation:
     ranges: np.ndarray
     free_from: np.ndarray
     free_to: np.ndarray
+    whole: np.ndarray | None = None  # (bins, cells) the band seen whole (wholeview.CELL)
 
 
 @dataclass(frozen=True)
@@ -97,14 +103,16 @@ class _Layer:
     x: np.ndarray  # (K,) odometry frame
     y: np.ndarray
     t: np.ndarray  # (K,) int64 ns, last seen
+    m: np.ndarray  # (K,) the memory's odometer (m of motion) when last seen
 
     @classmethod
     def empty(cls) -> _Layer:
         z = np.zeros(0)
-        return cls(np.zeros(0, np.int64), z, z.copy(), np.zeros(0, np.int64))
+        return cls(np.zeros(0, np.int64), z, z.copy(), np.zeros(0, np.int64), z.copy())
 
     def keep(self, mask: np.ndarray) -> None:
-        self.keys, self.x, self.y, self.t = (a[mask] for a in (self.keys, self.x, self.y, self.t))
+        arrays = (self.keys, self.x, self.y, self.t, self.m)
+        self.keys, self.x, self.y, self.t, self.m = (a[mask] for a in arrays)
 
 
 _OFFSET = 1 << 31
@@ -121,10 +129,13 @@ class ObstacleMemory:
 
     def __init__(self, layers: Sequence[str], params: MemoryParams | None = None) -> None:
         self.params = params or MemoryParams()
-        self._layers: dict[str, _Layer] = {n: _Layer.empty() for n in (*layers, DROP)}
+        names = (*layers, *(n for n in (SCAN, DROP) if n not in layers))
+        self._layers: dict[str, _Layer] = {n: _Layer.empty() for n in names}
         self.cleared = 0  # points forgotten because a sensor saw through them
         self.expired = 0  # ... after the horizon or beyond the radius
         self.dropped = 0  # ... to keep the cap
+        self.odometer = 0.0  # m of motion so far: path + TURN_RADIUS x |turn|
+        self._last: Pose2D | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -136,6 +147,12 @@ class ObstacleMemory:
     def update(self, pose: Pose2D, obs: Observation) -> None:
         """Take one frame seen from `pose` (odometry frame): clear what it saw free,
         remember what it saw, forget what is too old or too far, keep to the cap."""
+        if self._last is not None:
+            turn = math.remainder(pose.yaw - self._last.yaw, math.tau)
+            step = math.hypot(pose.x - self._last.x, pose.y - self._last.y)
+            if math.isfinite(step) and math.isfinite(turn):
+                self.odometer += step + TURN_RADIUS * abs(turn)
+        self._last = pose
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         bearings = obs.bearings()
         inc = obs.angle_increment
@@ -173,6 +190,19 @@ class ObstacleMemory:
         hi_r = np.asarray(lo.free_to, np.float64)[b] - tol
         with np.errstate(invalid="ignore"):
             seen_through = (r >= lo_r) & (r < hi_r)  # NaN: no
+        if lo.whole is not None:  # the band seen whole around the point, tol either way
+            whole = np.asarray(lo.whole, dtype=bool)
+            cells = whole.shape[1]
+            k = int(math.ceil(tol / CELL))
+            at = (r / CELL).astype(np.intp)
+            around = np.ones(len(r), dtype=bool)
+            for j in range(-k, k + 1):
+                cj = at + j
+                inside = (cj >= 0) & (cj < cells)
+                ok = np.zeros(len(r), dtype=bool)
+                ok[inside] = whole[b[inside], cj[inside]]
+                around &= ok
+            seen_through |= around
         if seen_through.any():
             self.cleared += int(np.count_nonzero(seen_through))
             mem.keep(~seen_through)
@@ -210,13 +240,14 @@ class ObstacleMemory:
         found = at < len(mem.keys)
         found[found] = mem.keys[at[found]] == keys[found]
         old = at[found]
-        mem.x[old], mem.y[old], mem.t[old] = x[found], y[found], stamp_ns
+        mem.x[old], mem.y[old], mem.t[old], mem.m[old] = x[found], y[found], stamp_ns, self.odometer
         new = ~found
         if new.any():
             mem.keys = np.insert(mem.keys, at[new], keys[new])
             mem.x = np.insert(mem.x, at[new], x[new])
             mem.y = np.insert(mem.y, at[new], y[new])
             mem.t = np.insert(mem.t, at[new], stamp_ns)
+            mem.m = np.insert(mem.m, at[new], self.odometer)
 
     def _forget(self, pose: Pose2D, now_ns: int) -> None:
         p = self.params
@@ -226,6 +257,7 @@ class ObstacleMemory:
             if not len(mem.keys):
                 continue
             keep = (mem.t >= oldest) & ((mem.x - pose.x) ** 2 + (mem.y - pose.y) ** 2 <= r2)
+            keep &= mem.m >= self.odometer - p.travel
             if not keep.all():
                 self.expired += int(len(keep) - np.count_nonzero(keep))
                 mem.keep(keep)
@@ -281,32 +313,47 @@ class ObstacleMemory:
 def observation_from_layers(
     layers: LayeredRanges, names: Sequence[str] | None = None
 ) -> Observation:
-    """`perception/layers` as an Observation: each layer was seen free from its bin's
-    `seen_from` (where a sensor first saw the band) up to the obstacle, or to `seen_to`
-    when there is none (also where the band next to the chair was not seen, NaN, but
-    farther out was: docs/perception.md); a bin never seen frees nothing. A layer
-    without visibility (a message from before seen_from existed) is left out, not guessed.
+    """Perception's layers as an Observation for the memory.
+
+    A chair layer clears remembered points only where perception saw its whole band
+    (`seen_whole`, in-process: services/perception/wholeview.py): `seen_from`/`seen_to`
+    say where a band was crossed at some height, which would also forget a desk top
+    hidden under the rays that pass over it; without `seen_whole` (off the bus) it
+    clears nothing. The LIDAR's slice is remembered as its own layer (SCAN), cleared
+    where its beams passed (a thin band: crossed is seen), and the lowest layer's points
+    that are the LIDAR's are left to it, so that the LIDAR can forget what it alone saw.
     Drop edges come from the first layer's `drop_range`."""
     out = []
     drops = None
+    scan = next((lr for lr in layers.layers if lr.name == SCAN), None)
     for i, lr in enumerate(layers.layers):
         if i == 0 and lr.drop_range is not None:
             drops = np.asarray(lr.drop_range, dtype=np.float64)
+        r = np.asarray(lr.ranges, dtype=np.float64)
+        if lr.name == SCAN:
+            if lr.seen_from is None or lr.seen_to is None:
+                continue
+            lo = np.asarray(lr.seen_from, dtype=np.float64)
+            hi = np.asarray(lr.seen_to, dtype=np.float64)
+            with np.errstate(invalid="ignore"):
+                free_to = np.where(np.isnan(lo), np.nan, np.fmin(r, hi))
+            out.append(LayerObservation(SCAN, r, lo, free_to))
+            continue
         if names is not None and lr.name not in names:
             continue
-        if lr.seen_from is None or lr.seen_to is None:
-            continue
-        r = np.asarray(lr.ranges, dtype=np.float64)
-        lo = np.asarray(lr.seen_from, dtype=np.float64)
-        hi = np.asarray(lr.seen_to, dtype=np.float64)
-        with np.errstate(invalid="ignore"):
-            free_to = np.where(np.isnan(lo), np.nan, np.fmin(r, hi))
-        out.append(LayerObservation(lr.name, r, lo, free_to))
+        if i == 0 and scan is not None and len(scan.ranges) == len(r):
+            s = np.asarray(scan.ranges, dtype=np.float64)
+            with np.errstate(invalid="ignore"):
+                lidars = np.isfinite(s) & ~(r < s - CELL)  # its nearest is the LIDAR's
+            r = np.where(lidars, np.inf, r)
+        none = np.full(len(r), np.nan)
+        out.append(LayerObservation(lr.name, r, none, none, lr.seen_whole))
     return Observation(layers.stamp_ns, layers.angle_min, layers.angle_increment, tuple(out), drops)
 
 
 __all__ = [
     "DROP",
+    "SCAN",
     "LayerObservation",
     "MemoryParams",
     "Observation",
