@@ -78,7 +78,8 @@ MAX_PAYLOAD: dict[str, int] = {
     "motor/command": 4 * KIB,
     "sim/truth": 4 * KIB,
     "sim/events": 4 * KIB,
-    "perception/layers": MAX_LAYERS * 2 * 4 * MAX_BINS + 64 * KIB,
+    # ranges and seven optional arrays per bin (LayerRanges.msg), float32
+    "perception/layers": MAX_LAYERS * 8 * 4 * MAX_BINS + 64 * KIB,
     "arbiter/command": 4 * KIB,
     "arbiter/field": 64 * KIB,
     "clock": 4 * KIB,
@@ -130,13 +131,45 @@ class Envelope:
         return cls(seq, sent, src)
 
 
+# Earlier layouts of perception/layers, newest first, so that recordings made before a
+# field was added still decode (the missing fields as empty arrays): CDR has no field
+# names on the wire, so bytes of an older layout fail to decode as the current one (or
+# fail its checks) and are tried against these. Never published, never in a schema.
+_LAYER_FIELDS_BEFORE = {
+    # before drop_range, remembered and remembered_drop (issue 14)
+    "LayerRangesSeen": "float32[] floor_drop\nfloat32[] seen_from\nfloat32[] seen_to\n",
+    # before seen_from and seen_to (issue 13)
+    "LayerRangesFloor": "float32[] floor_drop\n",
+}
+LEGACY_LAYERS = tuple(
+    f"{PROJECT_PACKAGE}/msg/Layers{n[len('LayerRanges') :]}" for n in _LAYER_FIELDS_BEFORE
+)
+_LAYER_ARRAYS = (
+    "floor_drop", "seen_from", "seen_to", "drop_range", "remembered", "remembered_drop"
+)  # fmt: skip
+_RANGES = ("seen_from", "seen_to", "drop_range", "remembered", "remembered_drop")
+_POINT_RANGES = ("drop_range", "remembered", "remembered_drop")  # +inf means nothing here
+
+
 @cache
 def typestore():
-    """The ROS 2 (Jazzy) type store with the project's types registered."""
+    """The ROS 2 (Jazzy) type store with the project's types registered (and the earlier
+    layouts of perception/layers, `LEGACY_LAYERS`)."""
     store = get_typestore(Stores.ROS2_JAZZY)
     types: dict[str, Any] = {}
     for path in sorted(MSG_DIR.glob("*.msg")):
         types.update(get_types_from_msg(path.read_text(), f"{PROJECT_PACKAGE}/msg/{path.stem}"))
+    for name, arrays in _LAYER_FIELDS_BEFORE.items():
+        layer = f"{PROJECT_PACKAGE}/msg/{name}"
+        head = "string name\nfloat32 z_min\nfloat32 z_max\nfloat32[] ranges\n"
+        types.update(get_types_from_msg(head + arrays, layer))
+        types.update(
+            get_types_from_msg(
+                "std_msgs/Header header\nfloat32 angle_min\nfloat32 angle_increment\n"
+                f"{name}[] layers\n",
+                f"{PROJECT_PACKAGE}/msg/Layers{name[len('LayerRanges') :]}",
+            )
+        )
     store.register(types)
     return store
 
@@ -186,11 +219,50 @@ def decode(topic: str, payload: bytes | memoryview) -> Any:
     """Decode and validate; any failure is a DecodeError naming the topic."""
     typename = msg_type(topic)
     try:
+        return _decode_as(topic, typename, payload)
+    except DecodeError:
+        if typename != TOPICS["perception/layers"]:
+            raise
+        for legacy in LEGACY_LAYERS:
+            try:
+                return _upgrade_layers(_decode_as(topic, legacy, payload, typename))
+            except DecodeError:
+                continue
+        raise
+
+
+def _decode_as(
+    topic: str, typename: str, payload: bytes | memoryview, checked_as: str | None = None
+) -> Any:
+    try:
         msg = typestore().deserialize_cdr(payload, typename)
     except Exception as exc:  # noqa: BLE001 - a decoder of foreign bytes must not crash
         raise DecodeError(topic, f"not a valid {typename}: {type(exc).__name__}: {exc}") from None
-    _validate(topic, typename, msg)
+    _validate(topic, checked_as or typename, msg)
     return msg
+
+
+def _upgrade_layers(msg: Any) -> Any:
+    """A perception/layers message of an earlier layout as the current type, the fields
+    it did not have empty."""
+    empty = np.zeros(0, np.float32)
+    types = typestore().types
+    return new(
+        TOPICS["perception/layers"],
+        header=msg.header,
+        angle_min=msg.angle_min,
+        angle_increment=msg.angle_increment,
+        layers=[
+            types[f"{PROJECT_PACKAGE}/msg/LayerRanges"](
+                name=lr.name,
+                z_min=lr.z_min,
+                z_max=lr.z_max,
+                ranges=lr.ranges,
+                **{a: getattr(lr, a, empty) for a in _LAYER_ARRAYS},
+            )
+            for lr in msg.layers
+        ],
+    )
 
 
 def schema(typename: str) -> tuple[str, str]:
@@ -303,16 +375,21 @@ def _validate(topic: str, typename: str, msg: Any) -> None:
         if n == 0 or n > MAX_BINS or abs(n * msg.angle_increment - 2 * math.pi) > 1e-3:
             raise DecodeError(topic, f"{n} bins of {msg.angle_increment} rad do not cover 360 deg")
         for lr in msg.layers:
-            if len(lr.ranges) != n or any(
-                len(a) not in (0, n) for a in (lr.floor_drop, lr.seen_from, lr.seen_to)
-            ):
+            arrays = [getattr(lr, a) for a in _LAYER_ARRAYS if hasattr(lr, a)]
+            if len(lr.ranges) != n or any(len(a) not in (0, n) for a in arrays):
                 raise DecodeError(topic, f"layer {lr.name!r}: bin count differs from {n}")
             _finite(topic, f"layer {lr.name!r} z band", lr.z_min, lr.z_max)
             # -inf too; NaN (not observed) and +inf (free) stay
-            if np.any(lr.ranges < 0) or np.any(lr.seen_from < 0) or np.any(lr.seen_to < 0):
+            if np.any(lr.ranges < 0) or any(
+                np.any(getattr(lr, a) < 0) for a in _RANGES if hasattr(lr, a)
+            ):
                 raise DecodeError(topic, f"layer {lr.name!r}: negative range")
             if np.any(np.isinf(lr.floor_drop)):
                 raise DecodeError(topic, f"layer {lr.name!r}: infinite floor drop")
+            # a drop edge or a remembered point is somewhere: a range or NaN (none)
+            for a in _POINT_RANGES:
+                if hasattr(lr, a) and np.any(np.isinf(getattr(lr, a))):
+                    raise DecodeError(topic, f"layer {lr.name!r}: infinite {a}")
 
 
 def _camera_info(topic: str, msg: Any) -> None:
@@ -389,6 +466,9 @@ def layers_msg(lr: LayeredRanges) -> Any:
                 floor_drop=_bins_or_empty(layer.floor_drop),
                 seen_from=_bins_or_empty(layer.seen_from),
                 seen_to=_bins_or_empty(layer.seen_to),
+                drop_range=_bins_or_empty(layer.drop_range),
+                remembered=_bins_or_empty(layer.remembered),
+                remembered_drop=_bins_or_empty(layer.remembered_drop),
             )
             for layer in lr.layers
         ],
@@ -409,6 +489,9 @@ def layered_ranges(msg: Any) -> LayeredRanges:
                 lr.floor_drop if len(lr.floor_drop) else None,
                 lr.seen_from if len(lr.seen_from) else None,
                 lr.seen_to if len(lr.seen_to) else None,
+                lr.drop_range if len(lr.drop_range) else None,
+                lr.remembered if len(lr.remembered) else None,
+                lr.remembered_drop if len(lr.remembered_drop) else None,
             )
             for lr in msg.layers
         ),

@@ -50,7 +50,10 @@ class LayerRanges:
     (optional, same length): how far the floor lies below z = 0 in the bin (m, > 0 is
     lower), NaN where the floor was not seen. `drop_range` (optional, same length): the
     range of the nearest drop edge in the bin (floor lower than the drop threshold),
-    NaN none; in-process only so far (not in the `perception/layers` message yet).
+    NaN none. `remembered` (optional, same length): the nearest obstacle of the layer
+    that perception's memory holds in the bin, NaN none; `remembered_drop` (optional, the
+    lowest layer): the nearest remembered drop edge, NaN none. None = not carried (an
+    older producer, or no memory: no odometry pose to place it by).
     """
 
     name: str
@@ -61,6 +64,8 @@ class LayerRanges:
     seen_from: np.ndarray | None = None
     seen_to: np.ndarray | None = None
     drop_range: np.ndarray | None = None
+    remembered: np.ndarray | None = None
+    remembered_drop: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

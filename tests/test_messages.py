@@ -312,6 +312,90 @@ def test_layers_seen_ranges_round_trip_and_are_checked() -> None:
             messages.decode("perception/layers", messages.encode("perception/layers", msg))
 
 
+def test_layers_drop_and_remembered_ranges_round_trip_and_are_checked() -> None:
+    n = 36
+    r = np.full(n, np.inf, np.float32)
+    drop = np.full(n, np.nan, np.float32)
+    drop[3] = 1.2
+    rem = np.full(n, np.nan, np.float32)
+    rem[[0, 17]] = (0.9, 2.5)  # two bins act by memory, the rest remember nothing
+    rem_drop = np.full(n, np.nan, np.float32)
+    rem_drop[5] = 1.4
+    legs = LayerRanges("legs", 0, 0.45, r, None, None, None, drop, rem, rem_drop)
+    head = LayerRanges("head", 1.1, 1.6, r, remembered=rem[::-1].copy())
+    lr = LayeredRanges(5, -math.pi, 2 * math.pi / n, (legs, head))
+    wire = messages.encode("perception/layers", messages.layers_msg(lr))
+    back = messages.layered_ranges(messages.decode("perception/layers", wire))
+    got = back.layer("legs")
+    np.testing.assert_array_equal(got.drop_range, drop)
+    np.testing.assert_array_equal(got.remembered, rem)
+    np.testing.assert_array_equal(got.remembered_drop, rem_drop)
+    np.testing.assert_array_equal(back.layer("head").remembered, rem[::-1])
+    assert back.layer("head").drop_range is None and back.layer("head").remembered_drop is None
+    for bad, why in (
+        (dataclasses.replace(legs, remembered=rem[:5]), "bin count"),
+        (dataclasses.replace(legs, remembered=-rem), "negative"),
+        (dataclasses.replace(legs, remembered=np.full(n, np.inf, np.float32)), "infinite"),
+        (dataclasses.replace(legs, drop_range=np.full(n, -1.0, np.float32)), "negative"),
+        (dataclasses.replace(legs, remembered_drop=np.full(n, np.inf, np.float32)), "infinite"),
+    ):
+        msg = messages.layers_msg(dataclasses.replace(lr, layers=(bad,)))
+        with pytest.raises(DecodeError, match=why):
+            messages.decode("perception/layers", messages.encode("perception/layers", msg))
+
+
+@pytest.mark.parametrize("legacy", messages.LEGACY_LAYERS)
+def test_layers_of_an_earlier_layout_still_decode_the_new_fields_empty(legacy: str) -> None:
+    # bytes as a producer from before drop_range/remembered (or seen_from/seen_to) wrote
+    # them, e.g. in an older recording: the current layout cannot read them, the earlier
+    # one can, and the fields it lacked come out empty (None in the core's types)
+    n = 180
+    types = messages.typestore().types
+    layer_type = types[legacy.replace("/Layers", "/LayerRanges")]
+    has = set(layer_type.__dataclass_fields__)
+    layers = [
+        layer_type(
+            name=name,
+            z_min=0.0,
+            z_max=0.5,
+            ranges=np.full(n, 1.5 + i, np.float32),
+            **{
+                a: np.full(n, 0.3, np.float32)
+                for a in ("floor_drop", "seen_from", "seen_to")
+                if a in has
+            },
+        )
+        for i, name in enumerate(("legs", "body", "head", "scan"))
+    ]
+    for count in (1, 4):
+        old = types[legacy](
+            header=messages.header(7), angle_min=-math.pi, angle_increment=2 * math.pi / n,
+            layers=layers[:count],
+        )  # fmt: skip
+        wire = bytes(messages.typestore().serialize_cdr(old, legacy))
+        with pytest.raises(DecodeError):  # not as the current layout
+            messages._decode_as("perception/layers", TOPICS["perception/layers"], wire)
+        msg = messages.decode("perception/layers", wire)
+        assert msg.__msgtype__ == TOPICS["perception/layers"]
+        back = messages.layered_ranges(msg)
+        assert [lr.name for lr in back.layers] == ["legs", "body", "head", "scan"][:count]
+        assert back.stamp_ns == 7
+        for i, lr in enumerate(back.layers):
+            np.testing.assert_array_equal(lr.ranges, np.full(n, 1.5 + i, np.float32))
+            assert lr.drop_range is None and lr.remembered is None and lr.remembered_drop is None
+            assert (lr.seen_from is not None) == ("seen_from" in has)
+        # and re-encoded, it is a message of today's layout
+        again = messages.encode("perception/layers", msg)
+        assert messages.layered_ranges(messages.decode("perception/layers", again)) is not None
+    # a bad earlier message is still refused, naming what is wrong
+    bad = types[legacy](
+        header=messages.header(7), angle_min=-math.pi, angle_increment=2 * math.pi / n,
+        layers=[dataclasses.replace(layers[0], ranges=np.full(n - 1, 1.0, np.float32)), layers[1]],
+    )  # fmt: skip
+    with pytest.raises(DecodeError):
+        messages.decode("perception/layers", bytes(messages.typestore().serialize_cdr(bad, legacy)))
+
+
 def test_further_cameras_have_their_own_topics() -> None:
     assert messages.depth_topics(0, "head") == ("sensors/depth", "sensors/camera_info")
     assert messages.depth_topics(2, "right") == ("sensors/depth/right", "sensors/camera_info/right")
