@@ -18,11 +18,12 @@ from services.perception.memory import (
     Observation,
     ObstacleMemory,
     observation_from_layers,
+    with_remembered,
 )
 from services.sim.raycast import Raycaster
 from shared.config import load_chair
 from shared.scenario import load_scenario
-from shared.types import DROP_LAYER, Pose2D
+from shared.types import DROP_LAYER, LayeredRanges, LayerRanges, Pose2D
 
 BINS = 180
 INC = 2.0 * math.pi / BINS
@@ -272,3 +273,54 @@ def test_perception_finds_the_kerb_edge_for_the_memory() -> None:
     t = layers.bearings()[ok] + pose.yaw
     x = pose.x + dr[ok] * np.cos(t)
     assert np.all(np.abs(x - 6.0) < 0.06)
+
+
+def _layers_of(names: tuple[str, ...], bins: int = BINS) -> LayeredRanges:
+    free = np.full(bins, np.inf, np.float32)
+    return LayeredRanges(
+        3, -math.pi, 2 * math.pi / bins, tuple(LayerRanges(n, 0.0, 1.0, free) for n in names)
+    )
+
+
+def test_with_remembered_bins_the_memory_by_bearing_as_worked_by_hand() -> None:
+    # the chair at (2, 1) facing +y (yaw 90 deg): body (1, 0) is odometry (2, 2); body
+    # (1.5, 0.01) lies in the same bin, farther; body (-1, -1) is odometry (3, 0), at
+    # bearing -135 deg: bin (-3pi/4 + pi) / 2 deg = 22.5 -> 22, range sqrt(2); a drop edge
+    # at body (0.02, -1.5) is odometry (3.5, 1.02), just left of -90 deg: bin 45, range 1.5
+    pose = Pose2D(2.0, 1.0, math.pi / 2)
+    mem = ObstacleMemory(["legs", "body"])
+    mem.add("legs", np.array([[2.0, 2.0], [1.99, 2.5]]), 1)
+    mem.add("body", np.array([[3.0, 0.0]]), 1)
+    mem.add(DROP, np.array([[3.5, 1.02]]), 1)
+    out = with_remembered(_layers_of(("legs", "body", "head", "scan")), mem, pose)
+    legs, body, head, scan = out.layers
+    # straight ahead is the edge between bins 89 [-2, 0) deg and 90 [0, 2) deg: bin 90
+    assert legs.remembered.dtype == np.float32 and legs.remembered.shape == (BINS,)
+    assert legs.remembered[90] == pytest.approx(1.0, abs=1e-6)
+    assert np.isnan(np.delete(legs.remembered, 90)).all()
+    assert body.remembered[22] == pytest.approx(math.sqrt(2), abs=1e-6)
+    assert np.isnan(np.delete(body.remembered, 22)).all()
+    assert legs.remembered_drop[45] == pytest.approx(1.5, abs=1e-3)
+    assert np.isnan(np.delete(legs.remembered_drop, 45)).all()
+    assert body.remembered_drop is None  # drop edges on the lowest layer only
+    assert head.remembered is None and scan.remembered is None  # no memory of those
+    np.testing.assert_array_equal(legs.ranges, np.inf)  # what is seen now is unchanged
+    # no pose (no odometry, or stale) or no memory: nothing remembered, not misplaced
+    plain = _layers_of(("legs", "body"))
+    assert (
+        with_remembered(plain, mem, None) is plain and with_remembered(plain, None, pose) is plain
+    )
+
+
+def test_what_is_seen_now_is_remembered_in_its_own_bin_at_its_own_range() -> None:
+    # a frame through the memory and back: every finite range comes back in its bin
+    ranges = np.full(BINS, np.inf, np.float32)
+    ranges[[10, 90, 135]] = (0.8, 1.0, 3.25)
+    seen = np.zeros(BINS, np.float32), np.full(BINS, 4.0, np.float32)
+    layers = LayeredRanges(5, -math.pi, INC, (LayerRanges("legs", 0.0, 0.45, ranges, None, *seen),))
+    pose = Pose2D(-1.0, 0.5, 2.0)
+    mem = ObstacleMemory(["legs"])
+    mem.update(pose, observation_from_layers(layers))
+    got = with_remembered(layers, mem, pose).layers[0].remembered
+    np.testing.assert_allclose(got[[10, 90, 135]], ranges[[10, 90, 135]], atol=1e-5)
+    assert np.isnan(np.delete(got, [10, 90, 135])).all()

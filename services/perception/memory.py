@@ -18,8 +18,9 @@ not "free" in any band, so only the horizon, the radius and the cap forget them.
 
 The interface per frame is `Observation`: per layer and bin the nearest obstacle and
 the interval seen free, plus the drop edges. `observation_from_layers` builds it from
-today's `perception/layers` and a per-bin visibility (`static_visibility`, the sensors'
-geometry without self-occlusion, until perception reports what each bin saw up to).
+`perception/layers` (each bin's `seen_from`/`seen_to`); `with_remembered` puts what the
+memory holds back into the layers, per bin the nearest remembered point (`remembered`,
+`remembered_drop`), which is how perception publishes it and the arbiter reads it.
 
 Pure: no I/O, no clock, no bus.
 """
@@ -28,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -261,18 +262,43 @@ class ObstacleMemory:
     def nearest(
         self, pose: Pose2D, angle_min: float, angle_increment: float, bins: int
     ) -> dict[str, np.ndarray]:
-        """Per layer, the nearest remembered point's range in each polar bin around f1
-        (+inf: none): what `perception/layers` can carry beside what is seen now."""
+        """Per layer (and `DROP`), the range from f1 of the nearest remembered point in
+        each polar bin around f1 at `pose`, float32, NaN where the memory holds none:
+        `remembered` of `perception/layers` (`with_remembered`)."""
         out = {}
         for name, pts in self.points(pose).items():
             ranges = np.full(bins, np.inf)
             if len(pts):
-                b = ((np.arctan2(pts[:, 1], pts[:, 0]) - angle_min) / angle_increment).astype(
-                    np.intp
-                ) % bins
-                np.minimum.at(ranges, b, np.hypot(pts[:, 0], pts[:, 1]))
-            out[name] = ranges
+                at = np.floor((np.arctan2(pts[:, 1], pts[:, 0]) - angle_min) / angle_increment)
+                np.minimum.at(ranges, at.astype(np.intp) % bins, np.hypot(pts[:, 0], pts[:, 1]))
+            ranges[np.isinf(ranges)] = np.nan
+            out[name] = ranges.astype(np.float32)
         return out
+
+
+def with_remembered(
+    layers: LayeredRanges, memory: ObstacleMemory | None, pose: Pose2D | None
+) -> LayeredRanges:
+    """`layers` with what `memory` holds, seen from the odometry pose `pose`, in the
+    same bins: each layer the memory keeps gets `remembered` (the nearest remembered
+    point per bin, NaN none), the first (lowest) layer also `remembered_drop` (the
+    remembered drop edges). Without a memory or a pose (no odometry, or stale) the
+    layers go out as they are, `remembered` None: nothing is remembered rather than
+    remembered in the wrong place. Update the memory with the frame first
+    (`observation_from_layers`), as perception does, so that what is seen now is also
+    remembered."""
+    if memory is None or pose is None or not layers.layers:
+        return layers
+    near = memory.nearest(pose, layers.angle_min, layers.angle_increment, layers.bins)
+    out = []
+    for i, lr in enumerate(layers.layers):
+        extra: dict[str, np.ndarray] = {}
+        if lr.name in near and lr.name != DROP:
+            extra["remembered"] = near[lr.name]
+        if i == 0:
+            extra["remembered_drop"] = near[DROP]
+        out.append(replace(lr, **extra) if extra else lr)
+    return replace(layers, layers=tuple(out))
 
 
 # --- perception/layers as an Observation ---------------------------------------------------
@@ -312,4 +338,5 @@ __all__ = [
     "Observation",
     "ObstacleMemory",
     "observation_from_layers",
+    "with_remembered",
 ]
