@@ -343,3 +343,51 @@ def test_a_drop_edge_acts_at_legs_level_through_the_arbiter() -> None:
     )
     now = arbitrate(full, seen, mv, CHAIR, "predictive", False, None)
     assert now.wheels.left < now.demand.left
+
+
+def test_the_arbiter_reads_the_memory_from_the_layers_remembered_ranges() -> None:
+    # a wall 0.3 m behind the base that no sensor sees now (NaN behind) but perception
+    # remembers: reversing at full speed is slowed by it, exactly as by the same wall
+    # given as points at the bins' centres, and the remembered drop edge ahead (legs
+    # layer's remembered_drop) slows a forward run as drop_range does
+    inc = 2 * math.pi / 180
+    bearings = -math.pi + (np.arange(180) + 0.5) * inc
+    unseen = np.full(180, np.nan, dtype=np.float32)
+    x_wall = BASE[:, 0].min() - 0.30
+    rem = np.full(180, np.nan, dtype=np.float32)
+    back = np.abs(bearings) > math.pi - 1.0
+    rem[back] = x_wall / np.cos(bearings[back])
+    rem_drop = np.full(180, np.nan, dtype=np.float32)
+    ahead = np.abs(bearings) < 0.6
+    rem_drop[ahead] = 1.2 / np.cos(bearings[ahead])
+
+    def layers(with_memory: bool) -> LayeredRanges:
+        return LayeredRanges(
+            0,
+            -math.pi,
+            inc,
+            tuple(
+                LayerRanges(
+                    lp.name,
+                    lp.z_min,
+                    lp.z_max,
+                    unseen,
+                    remembered=rem if with_memory else None,
+                    remembered_drop=rem_drop if with_memory and i == 0 else None,
+                )
+                for i, lp in enumerate(CHAIR.layers)
+            ),
+        )
+
+    rev, fwd = JoystickDemand(-1.0, 0.0), JoystickDemand(1.0, 0.0)
+    back_mv, fwd_mv = Motion(-0.5, 0.0), Motion(DRIVE.max_speed, 0.0)
+    blind = arbitrate(rev, layers(False), back_mv, CHAIR, "predictive", False)
+    assert blind.wheels == blind.demand  # nothing seen, nothing remembered: unchanged
+    mem = arbitrate(rev, layers(True), back_mv, CHAIR, "predictive", False)
+    assert abs(mem.wheels.left) < abs(mem.demand.left) - 0.05
+    pts = {lp.name: points_from_ranges(rem, bearings) for lp in CHAIR.layers}
+    given_pts = arbitrate(rev, layers(False), back_mv, CHAIR, "predictive", False, pts)
+    assert given_pts.wheels == mem.wheels
+    drop = arbitrate(fwd, layers(True), fwd_mv, CHAIR, "predictive", False)
+    assert drop.wheels.left < drop.demand.left and drop.wheels.right < drop.demand.right
+    assert arbitrate(fwd, layers(False), fwd_mv, CHAIR, "predictive", False).wheels == drop.demand

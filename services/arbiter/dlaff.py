@@ -320,7 +320,8 @@ def arbitrate(
     `detail` False leaves out `layers` (each layer's ellipses and acting obstacles, for
     the viewer), which the wheels do not depend on: a lockstep trial saves the time.
     `remembered` (predictive mode only): the obstacle memory's points per layer, (K, 2)
-    in the body frame now, and the drop edges under `DROP_LAYER`.
+    in the body frame now, and the drop edges under `DROP_LAYER`; None (as on the bus):
+    what the layers carry, `remembered` and `remembered_drop` per bin.
     """
     if mode not in MODES:
         raise ConfigError(f"mode: unknown mode {mode!r} (allowed: {', '.join(MODES)})")
@@ -422,23 +423,35 @@ def _predictive(
     params: PredictParams | None,
 ) -> ArbiterResult:
     """The predictive mode (docs/assist.md): each layer's points are what perception sees
-    now (bin centre bearing x range) and what the memory holds; drop edges act on the
-    lowest layer. The force reported per quadrant is 1 - the scale of the wheel whose
+    now and what its memory holds, per bin the nearer of `ranges` and `remembered` at the
+    bin's centre bearing; drop edges (`drop_range`, `remembered_drop`) act on the lowest
+    layer. An explicit `remembered` (points per layer, body frame) replaces the layers'
+    own memory. The force reported per quadrant is 1 - the scale of the wheel whose
     motion drives into it, DLAFF's reading of a damping."""
     bearings = layers.bearings()
     lowest = chair.layers[0].name
     obstacles: dict[str, np.ndarray] = {}
     for lp in chair.layers:
-        parts = [points_from_ranges(layers.layer(lp.name).ranges, bearings)]
-        if remembered is not None and lp.name in remembered:
+        lr = layers.layer(lp.name)
+        if remembered is None:
+            obstacles[lp.name] = points_from_ranges(
+                _nearer(layers.bins, lr.ranges, lr.remembered), bearings
+            )
+            continue
+        parts = [points_from_ranges(lr.ranges, bearings)]
+        if lp.name in remembered:
             parts.append(np.asarray(remembered[lp.name], dtype=np.float64).reshape(-1, 2))
         obstacles[lp.name] = np.concatenate(parts)
+    low = layers.layer(lowest)
     drops = [np.zeros((0, 2))]
-    drop_range = layers.layer(lowest).drop_range
-    if drop_range is not None and len(drop_range) == layers.bins:
-        drops.append(points_from_ranges(drop_range, bearings))
-    if remembered is not None and DROP_LAYER in remembered:
-        drops.append(np.asarray(remembered[DROP_LAYER], dtype=np.float64).reshape(-1, 2))
+    if remembered is None:
+        drops.append(
+            points_from_ranges(_nearer(layers.bins, low.drop_range, low.remembered_drop), bearings)
+        )
+    else:
+        drops.append(points_from_ranges(_nearer(layers.bins, low.drop_range), bearings))
+        if DROP_LAYER in remembered:
+            drops.append(np.asarray(remembered[DROP_LAYER], dtype=np.float64).reshape(-1, 2))
     obstacles[lowest] = np.concatenate([obstacles[lowest], *drops])
     drive = chair.drive
     if motion is not None and math.isfinite(motion.v) and math.isfinite(motion.w):
@@ -454,6 +467,17 @@ def _predictive(
     if vl:
         force[_FR if vl > 0 else _RR] = 1.0 - sl
     return ArbiterResult(got.wheels, wheel_demand, (force[0], force[1], force[2], force[3]))
+
+
+def _nearer(bins: int, *ranges: np.ndarray | None) -> np.ndarray:
+    """Per bin the nearest of what is seen now and what is remembered (NaN and +inf: no
+    obstacle there); an array of another length than `bins` (or None) is not used."""
+    out = np.full(bins, np.nan)
+    for a in ranges:
+        if a is not None and len(a) == bins:
+            a = np.asarray(a, dtype=np.float64)
+            out = np.fmin(out, np.where(np.isfinite(a), a, np.nan))
+    return out
 
 
 def _stale(now_ns: int, stamp_ns: int | None, timeout_s: float, future_s: float) -> bool:
@@ -478,7 +502,8 @@ def step(
 ) -> ArbiterResult:
     """`arbitrate` behind the safety contract: zero unless the joystick (and, when
     assisted, the perception) is fresh; a stale motor state falls back to the command.
-    `remembered`: the obstacle memory's points for the predictive mode (`arbitrate`)."""
+    `remembered`: explicit memory points for the predictive mode, else the layers'
+    own (`arbitrate`)."""
     if demand is None or demand_stamp_ns is None:
         return ArbiterResult(_ZERO, _ZERO, _NO_FORCE, (), "no joystick")
     if _stale(now_ns, demand_stamp_ns, params.joystick_timeout, params.future_tolerance):
