@@ -7,7 +7,9 @@ virtual driver at 50 Hz, the DLAFF arbiter behind its safety wrapper (`dlaff.ste
 the odometry's motion, as `motor/state` carries it) and the motor driver's core
 (`MotorCore`), which feeds the wheel demands back to the world; in the `predictive` mode
 also the obstacle memory (`ObstacleMemory`), fed with every perception frame at the
-odometry pose (the sim's `motor/state`, never its truth). Deterministic for a seed.
+odometry pose (the sim's `motor/state`, never its truth) and carried in the layers'
+`remembered` ranges (`remember_frame`), as perception publishes them on the bus: the
+arbiter reads the memory from the layers alone. Deterministic for a seed.
 What is left out is the bus's latency (a few milliseconds): a trial over the bus
 (`--bus`) measures that.
 """
@@ -25,7 +27,7 @@ from services.arbiter.dlaff import ArbiterParams, step
 from services.joystick.virtual import VirtualDriver
 from services.motor.core import MotorCore, MotorParams
 from services.perception.core import CameraModel, Perception, ScanInput
-from services.perception.memory import ObstacleMemory, observation_from_layers
+from services.perception.memory import ObstacleMemory, remember_frame
 from services.sim.physics import SimWorld
 from services.sim.raycast import sensor_rig
 from shared.config import ChairProfile
@@ -142,13 +144,12 @@ def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -
             fresh = True
         if fresh and all(src.stamp_ns is not None for src in sources):
             layers = perception.fuse(sources)  # stamped with the oldest input
-            if memory is not None:
-                memory.update(world.odometry, observation_from_layers(layers, names))
+            if memory is not None:  # as perception's shell: remembered in the layers
+                layers = remember_frame(memory, world.odometry, layers)
         if joy_clock.due(t):
             demand = driver.step(t, pose, world.motion)
             odo = world.odometry_motion
-            remembered = memory.points(world.odometry) if memory is not None else None
-            res = step(t_ns, demand, t_ns, layers, odo, t_ns, chair, params, False, remembered)
+            res = step(t_ns, demand, t_ns, layers, odo, t_ns, chair, params, False)
             seq += 1
             motor.command(t_ns, t_ns, seq, res.wheels.left, res.wheels.right)
             override_sum += (

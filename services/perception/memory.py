@@ -301,6 +301,19 @@ def with_remembered(
     return replace(layers, layers=tuple(out))
 
 
+def remember_frame(
+    memory: ObstacleMemory, pose: Pose2D | None, layers: LayeredRanges
+) -> LayeredRanges:
+    """One fused frame through the memory, as perception publishes it (on the bus and
+    in lockstep alike): the memory takes the frame seen from the odometry pose `pose`,
+    and the layers go out with what it holds (`with_remembered`). Without a pose the
+    memory is left as it is and the layers go out without `remembered`."""
+    if pose is None:
+        return layers
+    memory.update(pose, observation_from_layers(layers, memory.names))
+    return with_remembered(layers, memory, pose)
+
+
 # --- perception/layers as an Observation ---------------------------------------------------
 
 
@@ -338,5 +351,6 @@ __all__ = [
     "Observation",
     "ObstacleMemory",
     "observation_from_layers",
+    "remember_frame",
     "with_remembered",
 ]
