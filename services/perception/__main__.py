@@ -7,10 +7,20 @@ depth camera on its topics, `sensors/depth` and `sensors/camera_info` for the fi
 the layers with the stamp of the OLDEST input that went into them, so a sensor that stops
 makes the output stale and the arbiter stops the chair. Nothing is published until every
 required source has been seen (`depth` requires every camera).
+
+In the layers goes perception's obstacle memory (`services/perception/memory.py`, for
+the `predictive` mode): every fused frame is remembered at the odometry pose of the
+newest `motor/state` (never the sim's truth), and each layer carries, per bin, the
+nearest remembered obstacle (`remembered`, `remembered_drop`). Without odometry, or with
+odometry older than `odometry_timeout`, the layers go out without memory (said once in
+the log per outage): a memory placed by a stale pose would be in the wrong place.
+Odometry that does not decode or holds values no chair has (NaN, inf, huge) is dropped
+and counted by the bus (`decode_errors` of motor/state in the stats).
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -19,20 +29,41 @@ from typing import Any
 import numpy as np
 
 from services.perception.core import CameraModel, DepthSource, Perception, ScanInput, ScanSource
+from services.perception.memory import MemoryParams, ObstacleMemory, remember_frame
 from shared import contract, messages
 from shared.bus import LOG_EVERY_S
-from shared.config import ChairProfile, DepthCameraProfile, Params, require
+from shared.config import (
+    ChairProfile,
+    ConfigError,
+    DepthCameraProfile,
+    Params,
+    bounded,
+    contract_bounded,
+    require,
+)
 from shared.freshness import SequenceGuard
 from shared.service import ServiceContext, run_service
-from shared.types import LayeredRanges
+from shared.types import LayeredRanges, Pose2D
 
 SOURCES = ("depth", "scan")
 FUTURE_TOLERANCE_S = contract.FUTURE_TOLERANCE_S  # a frame stamped further ahead: ignored
 
 
+_MEMORY = MemoryParams()
+
+
 @dataclass
 class PerceptionParams(Params):
     sources: str = "depth,scan"  # which sensors are required: depth (every camera), scan or both
+    # the obstacle memory (MemoryParams): off, the layers carry no `remembered`
+    memory: bool = True
+    memory_horizon: float = bounded(_MEMORY.horizon, gt=0.0, le=3600.0)  # s unseen -> forgotten
+    memory_radius: float = bounded(_MEMORY.radius, gt=0.0, le=50.0)  # m from the chair
+    memory_cap: int = bounded(_MEMORY.cap, ge=1, le=1_000_000)  # points, all layers
+    memory_cell: float = bounded(_MEMORY.cell, gt=0.0, le=1.0)  # m, one point per cell
+    memory_free_tolerance: float = bounded(_MEMORY.free_tolerance, ge=0.0, le=1.0)  # m
+    # s: older odometry places no memory (the layers go out without it)
+    odometry_timeout: float = contract_bounded(contract.PERCEPTION_TIMEOUT_S, "odometry timeout")
 
     def validate(self) -> None:
         names = [s for s in self.sources.split(",") if s]
@@ -40,6 +71,19 @@ class PerceptionParams(Params):
             bool(names) and all(s in SOURCES for s in names),
             "sources",
             f"expected a comma-separated subset of {', '.join(SOURCES)}, got {self.sources!r}",
+        )
+        try:
+            self.memory_params()
+        except ConfigError as exc:
+            raise ConfigError(f"memory_{exc}") from None
+
+    def memory_params(self) -> MemoryParams:
+        return MemoryParams(
+            cell=self.memory_cell,
+            horizon=self.memory_horizon,
+            cap=int(self.memory_cap),
+            radius=self.memory_radius,
+            free_tolerance=self.memory_free_tolerance,
         )
 
     def required(self) -> set[str]:
@@ -178,28 +222,101 @@ class Inputs:
         return sum(self.bad.values())
 
 
+class Odometry:
+    """The newest usable pose of `motor/state` and what became of the others: a sample
+    stamped further ahead than clocks disagree is counted (`future`) and ignored; one
+    older than the newest is left to the sequence guard."""
+
+    def __init__(self) -> None:
+        self.pose: Pose2D | None = None
+        self.stamp_ns = 0
+        self.received = 0
+        self.future = 0
+        self.bad = 0
+
+    def take(self, msg: Any, now_ns: int) -> None:
+        stamp = messages.stamp_ns(msg)
+        if stamp - now_ns > FUTURE_TOLERANCE_S * 1e9:
+            self.future += 1
+            return
+        pose = messages.odometry_pose(msg)
+        if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw)):  # the bus checks too
+            self.bad += 1
+            return
+        self.pose, self.stamp_ns = pose, stamp
+        self.received += 1
+
+    def fresh(self, now_ns: int, timeout_s: float) -> Pose2D | None:
+        """The pose, or None when there is none or it is older than `timeout_s`."""
+        if self.pose is None or now_ns - self.stamp_ns > timeout_s * 1e9:
+            return None
+        return self.pose
+
+
+class Memory:
+    """The shell's obstacle memory: made from the parameters, made again when the cell
+    changes (points are kept per cell), the other settings applied as they change."""
+
+    def __init__(self, chair: ChairProfile) -> None:
+        self.names = [lp.name for lp in chair.layers]
+        self.memory: ObstacleMemory | None = None
+        self.frames = 0  # frames remembered
+        self.without = 0  # frames published without memory (no odometry, or stale)
+
+    def apply(self, params: PerceptionParams) -> ObstacleMemory | None:
+        if not params.memory:
+            self.memory = None
+            return None
+        want = params.memory_params()
+        if self.memory is None or self.memory.params.cell != want.cell:
+            self.memory = ObstacleMemory(self.names, want)
+        elif self.memory.params != want:
+            self.memory.params = want
+        return self.memory
+
+    def stats(self) -> dict[str, Any]:
+        m = self.memory
+        return {
+            "frames": self.frames,
+            "without_odometry": self.without,
+            "points": len(m) if m is not None else 0,
+            "cleared": m.cleared if m is not None else 0,
+            "expired": m.expired if m is not None else 0,
+            "dropped": m.dropped if m is not None else 0,
+        }
+
+
 def serve(ctx: ServiceContext) -> None:
     params: PerceptionParams = ctx.params  # type: ignore[assignment]
     bus = ctx.bus
     core = Perception(ctx.chair)
     inputs = Inputs(ctx.chair)
     queued, latest = inputs.topics
-    bus.subscribe(queued, latest=latest)
+    bus.subscribe(queued, latest=[*latest, "motor/state"])
     out = bus.publisher("perception/layers")
     guard = SequenceGuard()
+    odometry = Odometry()
+    memory = Memory(ctx.chair)
     bus.extra_stats = lambda: {
         "rejected": guard.counts(),
-        "future": dict(inputs.future),
+        "future": {**inputs.future, "motor/state": odometry.future},
         "bad_frames": inputs.bad_frames,
         "bad": dict(inputs.bad),
         "last_bad": inputs.last_bad,
+        "odometry": {"used": odometry.received, "bad": odometry.bad},
+        "memory": memory.stats(),
     }
     logged_at = 0.0
+    remembering: bool | None = None  # None until the first frame: said once per change
     while not ctx.stopping:
         fresh = False
         bad_before = inputs.bad_frames
         for r in bus.poll(0.05):
-            if guard.accept(r.topic, r.envelope):
+            if not guard.accept(r.topic, r.envelope):
+                continue
+            if r.topic == "motor/state":
+                odometry.take(r.msg, time.time_ns())
+            else:
                 fresh |= inputs.take(r.topic, r.msg, time.time_ns())
         layers = inputs.layers(core, params.required()) if fresh else None
         if inputs.bad_frames > bad_before and time.monotonic() - logged_at >= LOG_EVERY_S:
@@ -207,14 +324,37 @@ def serve(ctx: ServiceContext) -> None:
                 "ignored %d frame(s) so far; last: %s", inputs.bad_frames, inputs.last_bad
             )
             logged_at = time.monotonic()
-        if layers is not None:
-            out.put(messages.layers_msg(layers))
+        if layers is None:
+            continue
+        mem = memory.apply(params)
+        if mem is not None:
+            pose = odometry.fresh(time.time_ns(), params.odometry_timeout)
+            if (pose is not None) != remembering:
+                if pose is None:
+                    ctx.log.warning(
+                        "no fresh odometry on motor/state (%s): publishing the layers"
+                        " without memory",
+                        "none yet"
+                        if odometry.pose is None
+                        else f"older than {params.odometry_timeout:g} s",
+                    )
+                elif remembering is not None:
+                    ctx.log.info("odometry is back: the layers carry the memory again")
+                remembering = pose is not None
+            layers = remember_frame(mem, pose, layers)
+            if pose is None:
+                memory.without += 1
+            else:
+                memory.frames += 1
+        out.put(messages.layers_msg(layers))
 
 
 HELP = """Turns the depth camera's frames and the LIDAR's scans into the nearest obstacle per
 direction around the chair in each height layer (legs, body, head), the assistance's one
 input. Its output carries the age of its oldest input, so a sensor that stops makes it
-stale and the chair stops."""
+stale and the chair stops. It also remembers what it saw, placed by the odometry of
+motor/state, and publishes per direction the nearest remembered obstacle beside what is
+seen now (memory_* parameters; without fresh odometry, no memory)."""
 
 
 def main(argv: list[str] | None = None) -> int:
