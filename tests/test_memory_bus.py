@@ -96,6 +96,7 @@ def test_the_stack_in_predictive_mode_publishes_what_left_the_view(stack: Stack)
             behind += bool((np.abs(lr.bearings()[gone]) > math.pi / 2).any())
     for name in ("perception", "arbiter", "sim", "motor", "joystick"):
         assert stack.procs[name].poll() is None, f"{name} exited:\n{stack.log(name)}"
+    print(f"layers {frames}, with a head bin left the view {left_view}, behind {behind}")
     margin("goal" in kinds, f"no goal within 60 s: events {kinds}")
     assert frames > 50
     assert left_view > 10 and behind > 0, (left_view, behind, frames)

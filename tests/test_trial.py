@@ -125,21 +125,33 @@ time_limit: 40
 
 
 @pytest.mark.slow
-def test_the_bus_gives_the_lockstep_run_within_tolerance(tmp_path) -> None:  # noqa: ANN001
+@pytest.mark.parametrize("mode", ["dlaff3d", "predictive"])
+def test_the_bus_gives_the_lockstep_run_within_tolerance(tmp_path, mode: str) -> None:  # noqa: ANN001
     """Tolerance: same completion and collisions, time within 10 %, the legs' minimum
     clearance within 3 cm, the mean override within 0.05. The bus adds a few ms of latency
     per hop and real-time scheduling; nothing else differs. The chair drives at a wall
     the LIDAR sees and the field stops it some 7 cm short (unassisted it hits the wall);
     the desk, whose top the chair's sensors cannot see near it, ends in a contact, chaotic
-    to time, and the library's doorway passes within 4 cm of its frame."""
+    to time, and the library's doorway passes within 4 cm of its frame. The predictive
+    mode reads its memory from the layers in both (perception's `remembered`)."""
     scenario = tmp_path / "wall-ahead.yaml"
     scenario.write_text(WALL_AHEAD)
-    spec = TrialSpec(load_scenario(scenario), CHAIR, "proficient", "dlaff3d", 3)
+    spec = TrialSpec(load_scenario(scenario), CHAIR, "proficient", mode, 3)
     lock = run_trial(spec).as_run()
-    bus = run_bus_trial(str(scenario), "proficient", "dlaff3d", 3, 0.25, None, 60.0)
+    bus = run_bus_trial(str(scenario), "proficient", mode, 3, 0.25, None, 60.0)
     assert bus["completed"] == lock["completed"] is True
     assert len(bus["collisions"]) == len(lock["collisions"]) == 0
     assert abs(bus["time_s"] - lock["time_s"]) <= 0.10 * lock["time_s"]
+    if mode == "predictive":
+        # measured (seed 3): the bus stops 2-3 cm farther from the wall (0.073-0.081 m vs
+        # 0.050 m; lockstep without the memory: 0.054 m, so the bus's latency, not the
+        # memory) and the search's override varies with small timing differences
+        # (lockstep seeds 3 and 4: 0.207 and 0.149; the bus 0.135-0.153): the bus may be
+        # the more careful, never the less
+        assert bus["min_clearance"]["legs"] >= lock["min_clearance"]["legs"] - 0.01
+        assert abs(bus["min_clearance"]["legs"] - lock["min_clearance"]["legs"]) <= 0.05
+        assert abs(bus["override"] - lock["override"]) <= 0.10
+        return
     assert abs(bus["min_clearance"]["legs"] - lock["min_clearance"]["legs"]) <= 0.03
     assert abs(bus["override"] - lock["override"]) <= 0.05
 
