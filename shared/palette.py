@@ -18,3 +18,15 @@ OTHER_COLOUR = (160, 160, 160)
 
 def layer_colour(name: str) -> tuple[int, int, int]:
     return LAYER_COLOURS.get(name, OTHER_COLOUR)
+
+
+# What perception remembers but does not see now (perception/layers `remembered`): the
+# layer's colour halfway to white, drawn larger than what is seen now; remembered drop
+# edges (`remembered_drop`) violet, on the floor.
+REMEMBERED_TINT = 0.5
+DROP_COLOUR = (150, 60, 200)
+
+
+def remembered_colour(name: str) -> tuple[int, int, int]:
+    r, g, b = layer_colour(name)
+    return tuple(round(c + (255 - c) * REMEMBERED_TINT) for c in (r, g, b))  # type: ignore[return-value]

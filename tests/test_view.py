@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import subprocess
@@ -21,6 +22,7 @@ from services.view import scene as sc
 from shared import messages
 from shared.config import load_chair
 from shared.messages import Envelope
+from shared.palette import remembered_colour
 from shared.types import JoystickDemand, LayeredRanges, LayerRanges, Motion, Pose2D
 from tests.procs import Stack
 
@@ -147,6 +149,14 @@ def _layers(stamp: int, ahead: float = 1.0) -> LayeredRanges:
     return LayeredRanges(stamp, -math.pi, INC, tuple(out))
 
 
+def _remembering(lr: LayeredRanges) -> LayeredRanges:
+    """`lr` with the legs remembering an obstacle 1.5 m straight behind (bin 0, unseen)."""
+    rem = np.full(BINS, np.nan, np.float32)
+    rem[0] = 1.5
+    legs = dataclasses.replace(lr.layers[0], remembered=rem)
+    return dataclasses.replace(lr, layers=(legs, *lr.layers[1:]))
+
+
 def _feed(scene: sc.Scene, topic: str, msg: object) -> None:
     scene.on(topic, messages.decode(topic, messages.encode(topic, msg)))
 
@@ -268,7 +278,7 @@ def test_a_short_run_reads_back_with_every_entity(stack: Stack, tmp_path: Path) 
     depth = np.full((120, 160), 2000, np.uint16)
     for k in range(1, 31):  # 1.5 s at 20 Hz
         now = time.time_ns()
-        _put(stack, "perception/layers", messages.layers_msg(_layers(now)), k)
+        _put(stack, "perception/layers", messages.layers_msg(_remembering(_layers(now))), k)
         _put(stack, "joystick", messages.joy(demand, now), k)
         _put(stack, "sim/truth", messages.odometry(now, Pose2D(0.02 * k, 0, 0), Motion(0.4, 0)), k)
         if k % 4 == 0:
@@ -296,6 +306,7 @@ def test_a_short_run_reads_back_with_every_entity(stack: Stack, tmp_path: Path) 
         assert ents[f"{sc.OBSTACLES}/{name}"]["Points3D"] >= 1
         assert ents[f"{sc.ACTING}/{name}"]["Points3D"] >= 1
         assert ents[f"{sc.ACTING}/{name}/crossings"]["Points3D"] >= 1
+    assert ents[f"{sc.REMEMBERED}/legs"]["Points3D"] >= 1
     assert ents[sc.DEPTH]["DepthImage"] >= 1
     assert ents[sc.CAMERA]["Pinhole"] >= 1
     assert ents[sc.JOYSTICK_SERIES]["Scalars"] >= 10
@@ -324,3 +335,72 @@ def test_rate_limit_on_message_stamps_restarts_when_time_goes_back_or_skips() ->
     assert scene._due("x", 5000 * ms, 100 * ms)
     assert not scene._due("x", 5050 * ms, 100 * ms)
     assert scene._due("x", 5100 * ms, 100 * ms)
+
+
+def test_remembered_only_keeps_bins_that_act_by_memory_alone() -> None:
+    seen = np.array([np.inf, np.nan, 2.0, 2.0, 2.0, 1.0], np.float32)
+    mem = np.array([1.5, 0.7, 2.0, 1.97, 1.2, np.nan], np.float32)
+    got = sc.remembered_only(seen, mem)
+    # free now / unseen now: the memory's; the same as seen now (or within the 5 cm cell):
+    # not; 0.8 m nearer than seen now: the memory's; nothing remembered: not
+    np.testing.assert_array_equal(np.isnan(got), [False, False, True, True, False, True])
+    np.testing.assert_allclose(got[[0, 1, 4]], [1.5, 0.7, 1.2])
+
+
+class _Rec:
+    """A Rerun recording stream that keeps what is logged (the scene's one sink)."""
+
+    def __init__(self) -> None:
+        self.logged: list[tuple[str, object]] = []
+
+    def log(self, path: str, *entity: object, static: bool = False) -> None:
+        self.logged += [(path, e) for e in entity]
+
+    def set_time(self, *args: object, **kwargs: object) -> None:
+        pass
+
+
+def test_remembered_points_are_drawn_in_their_own_style_and_cleared_without_memory(
+    tmp_path: Path,
+) -> None:
+    # legs remember something 1.5 m straight behind (bin 0 is unseen now) and see the
+    # obstacle ahead both now and in memory; a drop edge 1.2 m to the left is remembered
+    lr = _remembering(_layers(1_000))
+    legs = lr.layers[0]
+    rem = legs.remembered.copy()
+    rem[88:92] = 1.0  # what is seen now is remembered too: not drawn as memory
+    rem_drop = np.full(BINS, np.nan, np.float32)
+    rem_drop[135] = 1.2  # bearing 91 deg
+    with_memory = dataclasses.replace(
+        lr,
+        layers=(
+            dataclasses.replace(legs, remembered=rem, remembered_drop=rem_drop),
+            *lr.layers[1:],
+        ),
+    )
+    rec = _Rec()
+    scene = sc.Scene(rec, CHAIR, scene_hz=10.0)  # type: ignore[arg-type]
+    _feed(scene, "perception/layers", messages.layers_msg(with_memory))
+    drawn = dict(rec.logged)
+    pts = drawn[f"{sc.REMEMBERED}/legs"]
+    (p,) = pts.positions.as_arrow_array().to_numpy(zero_copy_only=False).tolist()
+    bearing = -math.pi + 0.5 * INC
+    assert p == pytest.approx(
+        [1.5 * math.cos(bearing), 1.5 * math.sin(bearing), 0.5 * (legs.z_min + legs.z_max)],
+        abs=1e-5,
+    )
+    seen = drawn[f"{sc.OBSTACLES}/legs"]
+    assert pts.colors != seen.colors and pts.radii != seen.radii  # its own style
+    assert pts.colors.as_arrow_array().to_pylist() == [
+        int.from_bytes(bytes((*remembered_colour("legs"), 255)), "big")
+    ]
+    assert pts.labels.as_arrow_array().to_pylist() == ["remembered legs"]
+    drop = drawn[f"{sc.REMEMBERED}/drop"]
+    (d,) = drop.positions.as_arrow_array().to_numpy(zero_copy_only=False).tolist()
+    assert d[2] == 0.0 and math.hypot(d[0], d[1]) == pytest.approx(1.2, abs=1e-5) and d[1] > 1.19
+    assert f"{sc.REMEMBERED}/body" not in drawn  # the layer carries no memory
+    # the next frame without memory (no odometry): the remembered points are cleared
+    rec.logged.clear()
+    _feed(scene, "perception/layers", messages.layers_msg(_layers(1_000 + 200_000_000)))
+    cleared = {path for path, e in rec.logged if isinstance(e, rr.Clear)}
+    assert {f"{sc.REMEMBERED}/legs", f"{sc.REMEMBERED}/drop"} <= cleared

@@ -34,7 +34,7 @@ import rerun.blueprint as rrb
 
 from shared import messages
 from shared.config import ChairProfile, DepthCameraProfile
-from shared.palette import LAYER_COLOURS, layer_colour
+from shared.palette import DROP_COLOUR, LAYER_COLOURS, layer_colour, remembered_colour
 from shared.types import QUADRANTS
 
 TIMELINE = "stamp"
@@ -44,6 +44,7 @@ FOOTPRINT = "world/chair/footprint"
 FIELD = "world/chair/field"
 OBSTACLES = "world/chair/obstacles"
 SEEN = "world/chair/seen"  # per layer, where its band starts to be seen (seen_from)
+REMEMBERED = "world/chair/remembered"  # per layer (and drop): remembered, not seen now
 ACTING = "world/chair/acting"
 CAMERA = "world/chair/camera"
 DEPTH = "world/chair/camera/depth"
@@ -64,6 +65,10 @@ CYLINDER_VERTICALS = 8
 ELLIPSE_POINTS = 72
 PATH_STEP_M = 0.05  # a new track point once the chair has moved this far
 PATH_MAX_POINTS = 5000
+
+# a remembered bin is drawn where the memory holds something nearer than what is seen
+# now by more than this (the memory's cell), or where nothing is seen now
+REMEMBERED_NEARER_M = 0.05
 
 _LINE = rr.Radius.ui_points(1.5)
 _THIN = rr.Radius.ui_points(0.75)
@@ -116,6 +121,17 @@ def polar_points(ranges: np.ndarray, bearings: np.ndarray, z: float) -> np.ndarr
     ok = np.isfinite(r)
     r, t = r[ok], t[ok]
     return np.column_stack([r * np.cos(t), r * np.sin(t), np.full(len(r), z)])
+
+
+def remembered_only(ranges: np.ndarray, remembered: np.ndarray) -> np.ndarray:
+    """The remembered ranges of the bins that act by memory alone: where nothing is seen
+    now (+inf, NaN) or the memory holds something nearer than what is seen now by more
+    than REMEMBERED_NEARER_M; NaN elsewhere (what is seen now is remembered too)."""
+    r = np.asarray(ranges, dtype=float)
+    m = np.asarray(remembered, dtype=float)
+    with np.errstate(invalid="ignore"):
+        only = np.isfinite(m) & (~np.isfinite(r) | (m < r - REMEMBERED_NEARER_M))
+    return np.where(only, m, np.nan)
 
 
 def rpy_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -229,6 +245,7 @@ class Scene:
         self._inner: dict[str, tuple[float, ...]] = {}  # last logged inner ellipse per layer
         self._field_layers: set[str] = set()
         self._obstacle_layers: set[str] = set()
+        self._remembered_layers: set[str] = set()
         self._intrinsics: tuple[float, float, float, float, int, int] | None = None
         self._pinhole: tuple[float, ...] | None = None
         self._path: list[tuple[float, float]] = []
@@ -369,6 +386,7 @@ class Scene:
         if not self._due("layers", ns, self.scene_period_ns):
             return
         names = set()
+        remembered: set[str] = set()
         for lr in msg.layers:
             n = len(lr.ranges)
             bearings = msg.angle_min + (np.arange(n) + 0.5) * msg.angle_increment
@@ -388,10 +406,43 @@ class Scene:
                     ),
                 )
             names.add(lr.name)
+            if len(lr.remembered) == n:
+                self._log_remembered(
+                    lr.name, remembered_only(lr.ranges, lr.remembered), bearings, z,
+                    remembered_colour(lr.name),
+                )  # fmt: skip
+                remembered.add(lr.name)
+            if len(lr.remembered_drop) == n:
+                drop_now = lr.drop_range if len(lr.drop_range) == n else np.full(n, np.nan)
+                self._log_remembered(
+                    "drop", remembered_only(drop_now, lr.remembered_drop), bearings, 0.0,
+                    DROP_COLOUR,
+                )  # fmt: skip
+                remembered.add("drop")
         for gone in self._obstacle_layers - names:
             self._log(f"{OBSTACLES}/{gone}", rr.Clear(recursive=True))
             self._log(f"{SEEN}/{gone}", rr.Clear(recursive=True))
+        for gone in self._remembered_layers - remembered:  # no memory (no odometry)
+            self._log(f"{REMEMBERED}/{gone}", rr.Clear(recursive=True))
         self._obstacle_layers = names
+        self._remembered_layers = remembered
+
+    def _log_remembered(
+        self, name: str, ranges: np.ndarray, bearings: np.ndarray, z: float, colour: tuple
+    ) -> None:
+        """Remembered points, larger and paler than what is seen now, with one label for
+        the entity (Rerun puts a single label at the points' centre): the legend."""
+        pts = polar_points(ranges, bearings, z)
+        self._log(
+            f"{REMEMBERED}/{name}",
+            rr.Points3D(
+                pts,
+                colors=colour,
+                radii=rr.Radius.ui_points(5.0),
+                labels=[f"remembered {name}"] if len(pts) else None,
+                show_labels=True,
+            ),
+        )
 
     def on_field(self, msg: Any) -> None:
         ns = self._at(msg)
