@@ -34,7 +34,11 @@ from services.joystick.__main__ import JoystickParams, VirtualSource
 from services.motor.__main__ import make_params
 from services.motor.core import MotorCore
 from services.perception.__main__ import Inputs as PerceptionInputs
+from services.perception.__main__ import Memory as PerceptionMemory
+from services.perception.__main__ import Odometry as PerceptionOdometry
+from services.perception.__main__ import PerceptionParams
 from services.perception.core import Perception
+from services.perception.memory import remember_frame
 from services.sim.__main__ import wheel_demand
 from services.sim.physics import SimWorld
 from shared import messages
@@ -132,6 +136,7 @@ def layers_msg(draw: st.DrawFn) -> Any:
     if draw(st.floats(0, 1)) < p:
         names = draw(st.lists(st.sampled_from([*names, "x"]), max_size=5, unique=True))
     rng = st.one_of(st.floats(0.0, 8.0), st.just(math.inf), st.just(math.nan))
+    point = st.one_of(st.floats(0.0, 8.0), st.just(math.nan))  # somewhere, or none
     t = messages.typestore().types
     layers = [
         t["forcefield_msgs/msg/LayerRanges"](
@@ -142,6 +147,9 @@ def layers_msg(draw: st.DrawFn) -> Any:
             floor_drop=f32_array(draw, p, st.floats(0, 0.3), size(draw, p, 0, [n, 3])),
             seen_from=f32_array(draw, p, rng, size(draw, p, 0, [n, 5])),
             seen_to=f32_array(draw, p, rng, size(draw, p, 0, [n, 2])),
+            drop_range=f32_array(draw, p, point, size(draw, p, 0, [n, 4])),
+            remembered=f32_array(draw, p, point, size(draw, p, n, [0, 7])),
+            remembered_drop=f32_array(draw, p, point, size(draw, p, 0, [n, 1])),
         )
         for name in names
     ]
@@ -339,7 +347,9 @@ def test_fuzz_semantic_arbiter(topic: str) -> None:
     tally = Tally()
 
     @FUZZ
-    @given(strategy, st.sampled_from(["none", "dlaff2d", "dlaff3d"]), st.floats(-1, 1))
+    @given(
+        strategy, st.sampled_from(["none", "dlaff2d", "dlaff3d", "predictive"]), st.floats(-1, 1)
+    )
     def run(msg: Any, mode: str, speed: float) -> None:
         tally.n += 1
         params.mode = mode
@@ -446,6 +456,47 @@ def test_fuzz_semantic_perception() -> None:
 
     run()
     tally.done()
+
+
+def test_fuzz_semantic_perception_memory() -> None:
+    # hostile odometry (motor/state) and layers: what the bus lets through places the
+    # memory; the layers go out with remembered ranges >= 0 or NaN, never +-inf
+    frame = GOOD_LAYERS
+    params = PerceptionParams()
+    tally = Tally()
+
+    @FUZZ
+    @given(st.lists(st.one_of(odometry_msg(), layers_msg()), min_size=1, max_size=4))
+    def run(msgs: list[Any]) -> None:
+        tally.n += 1
+        odometry, memory = PerceptionOdometry(), PerceptionMemory(CHAIR)
+        mem = memory.apply(params)
+        assert mem is not None
+        for msg in msgs:
+            topic = "motor/state" if msg.__msgtype__.startswith("nav_msgs") else "perception/layers"
+            decoded = through_the_bus(topic, msg)
+            if decoded is None:
+                continue
+            if topic == "motor/state":
+                odometry.take(decoded, NOW)
+                layers = frame
+            else:
+                layers = messages.layered_ranges(decoded)
+            pose = odometry.fresh(NOW, params.odometry_timeout)
+            out = remember_frame(mem, pose, layers)
+            for lr in out.layers:
+                if lr.remembered is None:
+                    continue
+                r = np.asarray(lr.remembered)
+                assert r.shape == (len(lr.ranges),)
+                assert np.all(np.isnan(r) | ((r >= 0) & np.isfinite(r))), lr.name
+            if pose is not None:
+                assert out.layers[0].remembered_drop is not None
+        assert len(mem) <= mem.params.cap
+        tally.accepted += odometry.pose is not None
+
+    run()
+    tally.done()  # a fair share placed the memory
 
 
 def test_the_nan_principal_point_of_issue_15_is_refused_and_perception_goes_on() -> None:
