@@ -237,7 +237,7 @@ def _capture(ds: DriveStack, seconds: float) -> dict[str, list[tuple[bytes, byte
 # who decodes what in this stack: (queued topics, keep-latest topics)
 SUBSCRIBERS = {
     "arbiter": (("joystick", "motor/state"), ("perception/layers",)),
-    "perception": (("sensors/camera_info",), ("sensors/depth", "sensors/scan")),
+    "perception": (("sensors/camera_info",), ("sensors/depth", "sensors/scan", "motor/state")),
     "motor": (("arbiter/command",), ()),
     "sim": (("motor/command",), ()),
 }
