@@ -24,7 +24,7 @@ def test_bench_json_carries_the_figures_and_their_baselines() -> None:
     )
     assert out["resolution"] == [640, 480] and out["perception_beams"] == 720
     # the predictive mode's: 20,000 remembered points, beside DLAFF and the frame period
-    for k in ("predictive_ms", "predictive_dlaff3d_ms", "memory_ms"):
+    for k in ("predictive_ms", "predictive_dlaff3d_ms", "memory_ms", "remembered_ms"):
         assert isinstance(out[k], float) and out[k] > 0, k
     assert out["predictive_points"] >= 19_990 and out["memory_points"] <= 20_000
     assert out["predictive_ms"] == max(
@@ -32,6 +32,9 @@ def test_bench_json_carries_the_figures_and_their_baselines() -> None:
     )
     assert out["memory_over_period"] == pytest.approx(
         out["memory_ms"] / out["frame_period_ms"], abs=1e-3
+    )
+    assert out["remembered_over_period"] == pytest.approx(
+        out["remembered_ms"] / out["frame_period_ms"], abs=1e-3
     )
     assert "sim_rtf" not in out  # --only leaves the other sections out
 

@@ -5,7 +5,8 @@
 - predictive_ms: one step of the predictive mode with 20,000 remembered points over 3
   layers, the dearest of a clear path, a deflection and a block (tools/bench_predictive.py),
   median, beside the DLAFF step in the same run; memory_ms: one frame's update of the
-  obstacle memory at its cap, median, beside the frame period.
+  obstacle memory at its cap, median, beside the frame period; remembered_ms: binning
+  that memory into the published layers (perception, per frame), median.
 - raycast_ms: a 640x480 depth frame of a cluttered room with the chair in view, median
   (raycast_world_ms: the world alone, every row rendered).
 - sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time,

@@ -2,7 +2,9 @@
 
 The figures to reach (design brief): an arbiter step with 3 layers and 20,000
 remembered points in 2 ms or less; one frame's memory update in 3 ms or less. Medians,
-beside the DLAFF step and the frame period measured in the same run.
+beside the DLAFF step and the frame period measured in the same run. `remembered_ms`:
+what perception adds per frame to publish the memory (`with_remembered`, the memory at
+its cap binned into the layers' `remembered`), beside the frame period.
 
 The memory is full to its cap, 20,000 points over the three layers: the walls beside
 the chair every 2 cm for 5 m either way, and the rooms beyond them (clutter the walls
@@ -28,6 +30,7 @@ from services.perception.memory import (
     MemoryParams,
     ObstacleMemory,
     observation_from_layers,
+    with_remembered,
 )
 from shared.config import ChairProfile, load_chair
 from shared.types import JoystickDemand, Motion, Pose2D
@@ -117,11 +120,16 @@ def bench_memory(chair: ChairProfile, frames: int = 200) -> dict:
         mem.update(Pose2D(0.02 * (k[0] % 50), 0.0, 0.0), obs)
 
     ms = _time(update, frames)
+    # and what perception adds to publish it: the memory binned into the layers
+    pose = Pose2D(0.5, 0.0, 0.0)
+    rem = _time(lambda: with_remembered(layers, mem, pose), frames)
     return {
         "memory_ms": float(np.median(ms)),
         "memory_p99_ms": float(np.percentile(ms, 99)),
         "memory_points": len(mem),
         "memory_over_period": round(float(np.median(ms)) / (1e3 / chair.depth.rate_hz), 4),
+        "remembered_ms": float(np.median(rem)),
+        "remembered_over_period": round(float(np.median(rem)) / (1e3 / chair.depth.rate_hz), 4),
     }
 
 
