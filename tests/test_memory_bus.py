@@ -204,6 +204,8 @@ def test_perception_without_or_with_hostile_odometry_publishes_without_memory(
     stats = _stats(stack, "perception")
     assert stats["memory"]["frames"] >= 5 and stats["memory"]["without_odometry"] >= 20
     log = stack.log("perception")
-    assert log.count("no fresh odometry") == 2, log  # once at the start, once when it stopped
-    assert "none yet" in log and "older than 0.2 s" in log and "odometry is back" in log
+    # said once at the start, once when it went stale, once when it came back
+    assert log.count("no odometry on motor/state yet") == 1, log
+    assert log.count("no fresh odometry on motor/state (older than 0.2 s)") == 1, log
+    assert log.count("fresh odometry on motor/state: the layers carry") == 1, log
     assert stack.procs["perception"].poll() is None

@@ -330,16 +330,16 @@ def serve(ctx: ServiceContext) -> None:
         if mem is not None:
             pose = odometry.fresh(time.time_ns(), params.odometry_timeout)
             if (pose is not None) != remembering:
-                if pose is None:
+                if pose is None and odometry.pose is None:  # normal while the stack starts
+                    ctx.log.info("no odometry on motor/state yet: the layers go without memory")
+                elif pose is None:
                     ctx.log.warning(
-                        "no fresh odometry on motor/state (%s): publishing the layers"
+                        "no fresh odometry on motor/state (older than %g s): the layers go"
                         " without memory",
-                        "none yet"
-                        if odometry.pose is None
-                        else f"older than {params.odometry_timeout:g} s",
+                        params.odometry_timeout,
                     )
                 elif remembering is not None:
-                    ctx.log.info("odometry is back: the layers carry the memory again")
+                    ctx.log.info("fresh odometry on motor/state: the layers carry the memory")
                 remembering = pose is not None
             layers = remember_frame(mem, pose, layers)
             if pose is None:
