@@ -197,6 +197,15 @@ def test_perception_without_or_with_hostile_odometry_publishes_without_memory(
     assert seen.any() and np.isfinite(legs.remembered[seen]).all()
     assert np.all(legs.remembered[seen] <= legs.ranges[seen] + 1e-3)
     assert lr.layer("scan").remembered is None  # the LIDAR's own layer is not remembered
+    # the odometry jumps 2 m in a sample (a restarted odometry, well within the memory's
+    # radius): the memory placed by the old frame is dropped (kept, it would hold two
+    # circles of wall), and the wall is remembered again from the new pose
+    before = _stats(stack, "perception")["memory"]["points"]
+    lr = layers_after(10, lambda: odo(_odometry(Pose2D(3.0, 2.0, 0.5))))[-1]
+    assert np.isfinite(lr.layer(CHAIR.layers[0].name).remembered).any()
+    stats = _stats(stack, "perception")
+    assert stats["odometry"]["jumps"] == 1
+    assert 0 < stats["memory"]["points"] < 1.5 * before  # the new frame's points, not both
     # odometry stops: older than odometry_timeout, the layers go out without memory again
     time.sleep(0.4)
     for lr in layers_after(10):
@@ -208,4 +217,5 @@ def test_perception_without_or_with_hostile_odometry_publishes_without_memory(
     assert log.count("no odometry on motor/state yet") == 1, log
     assert log.count("no fresh odometry on motor/state (older than 0.2 s)") == 1, log
     assert log.count("fresh odometry on motor/state: the layers carry") == 1, log
+    assert log.count("odometry on motor/state jumped (to 3.00, 2.00)") == 1, log
     assert stack.procs["perception"].poll() is None

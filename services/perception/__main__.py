@@ -222,17 +222,27 @@ class Inputs:
         return sum(self.bad.values())
 
 
+JUMP_SLACK_M = 0.25  # m beyond twice the chair's top speed over the gap: a jump
+JUMP_SLACK_RAD = 0.5  # rad beyond twice its top turn rate
+
+
 class Odometry:
     """The newest usable pose of `motor/state` and what became of the others: a sample
     stamped further ahead than clocks disagree is counted (`future`) and ignored; one
-    older than the newest is left to the sequence guard."""
+    older than the newest is left to the sequence guard. A pose farther from the last
+    than the chair can go in the time between (twice its top speed and turn rate, plus
+    JUMP_SLACK_*: an odometry that restarted from zero, or another source) is counted
+    (`jumps`) and taken, and `jumped` set: a memory placed by the old frame is wrong."""
 
-    def __init__(self) -> None:
+    def __init__(self, max_speed: float = math.inf, max_turn: float = math.inf) -> None:
         self.pose: Pose2D | None = None
         self.stamp_ns = 0
         self.received = 0
         self.future = 0
         self.bad = 0
+        self.jumps = 0
+        self.jumped = False
+        self._max_speed, self._max_turn = max_speed, max_turn
 
     def take(self, msg: Any, now_ns: int) -> None:
         stamp = messages.stamp_ns(msg)
@@ -243,6 +253,16 @@ class Odometry:
         if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw)):  # the bus checks too
             self.bad += 1
             return
+        if self.pose is not None:
+            dt = max(0.0, (stamp - self.stamp_ns) / 1e9)
+            moved = math.hypot(pose.x - self.pose.x, pose.y - self.pose.y)
+            turned = abs(math.remainder(pose.yaw - self.pose.yaw, math.tau))
+            if (
+                moved > 2.0 * self._max_speed * dt + JUMP_SLACK_M
+                or turned > 2.0 * self._max_turn * dt + JUMP_SLACK_RAD
+            ):
+                self.jumps += 1
+                self.jumped = True
         self.pose, self.stamp_ns = pose, stamp
         self.received += 1
 
@@ -295,7 +315,7 @@ def serve(ctx: ServiceContext) -> None:
     bus.subscribe(queued, latest=[*latest, "motor/state"])
     out = bus.publisher("perception/layers")
     guard = SequenceGuard()
-    odometry = Odometry()
+    odometry = Odometry(ctx.chair.drive.max_speed, ctx.chair.drive.max_turn)
     memory = Memory(ctx.chair)
     bus.extra_stats = lambda: {
         "rejected": guard.counts(),
@@ -303,7 +323,7 @@ def serve(ctx: ServiceContext) -> None:
         "bad_frames": inputs.bad_frames,
         "bad": dict(inputs.bad),
         "last_bad": inputs.last_bad,
-        "odometry": {"used": odometry.received, "bad": odometry.bad},
+        "odometry": {"used": odometry.received, "bad": odometry.bad, "jumps": odometry.jumps},
         "memory": memory.stats(),
     }
     logged_at = 0.0
@@ -326,6 +346,15 @@ def serve(ctx: ServiceContext) -> None:
             logged_at = time.monotonic()
         if layers is None:
             continue
+        if odometry.jumped:
+            odometry.jumped = False
+            if memory.memory is not None and len(memory.memory):
+                ctx.log.warning(
+                    "odometry on motor/state jumped (to %.2f, %.2f): the memory starts afresh",
+                    odometry.pose.x,  # type: ignore[union-attr]
+                    odometry.pose.y,  # type: ignore[union-attr]
+                )
+            memory.memory = None
         mem = memory.apply(params)
         if mem is not None:
             pose = odometry.fresh(time.time_ns(), params.odometry_timeout)
