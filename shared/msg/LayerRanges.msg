@@ -29,13 +29,13 @@ float32[] seen_to
 # (floor lower than perception's drop_threshold; m from f1), NaN where none was seen.
 # Perception fills it in the lowest layer only (a drop acts at legs level).
 float32[] drop_range
-# Optional, same length as ranges or empty (then perception keeps no memory, or has no
-# odometry pose to place it by): the nearest obstacle of this layer that perception
-# remembers in bin i (m from f1), NaN = nothing remembered there. The memory holds what
-# the sensors saw, in the odometry frame of motor/state, until a sensor sees free space
-# through it, it is older than the memory's horizon or farther than its radius
-# (services/perception/memory.py); it is updated with this frame first, so what is seen
-# now is remembered too. A bin acts by memory where remembered < ranges or ranges is not
+# Optional, same length as ranges or empty (then perception keeps no memory of this
+# layer, as of the LIDAR's scan layer, or has no fresh odometry pose to place it by):
+# the nearest obstacle of this layer that perception remembers in bin i (m from f1),
+# NaN = nothing remembered there. The memory holds what the sensors saw, in the odometry
+# frame of motor/state, until a sensor sees free space through it, it is older than the
+# memory's horizon or farther than its radius (services/perception/memory.py); it is
+# updated with this frame first, so what is seen now is remembered too. A bin acts by memory where remembered < ranges or ranges is not
 # finite: then the obstacle has left the view (or is hidden); a consumer takes the
 # nearer of the two.
 float32[] remembered
