@@ -826,7 +826,7 @@ class Perception:
                 seen_from[i],
                 seen_to[i],
                 drop_range if i == 0 else None,
-                None if whole is None else whole[i],
+                seen_whole=None if whole is None else whole[i],
             )
             for i, lp in enumerate(self.layers)
         ]
