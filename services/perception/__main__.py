@@ -62,6 +62,7 @@ class PerceptionParams(Params):
     memory_cap: int = bounded(_MEMORY.cap, ge=1, le=1_000_000)  # points, all layers
     memory_cell: float = bounded(_MEMORY.cell, gt=0.0, le=1.0)  # m, one point per cell
     memory_free_tolerance: float = bounded(_MEMORY.free_tolerance, ge=0.0, le=1.0)  # m
+    memory_travel: float = bounded(_MEMORY.travel, gt=0.0, le=100.0)  # m of motion unseen
     # s: older odometry places no memory (the layers go out without it)
     odometry_timeout: float = contract_bounded(contract.PERCEPTION_TIMEOUT_S, "odometry timeout")
 
@@ -84,6 +85,7 @@ class PerceptionParams(Params):
             cap=int(self.memory_cap),
             radius=self.memory_radius,
             free_tolerance=self.memory_free_tolerance,
+            travel=self.memory_travel,
         )
 
     def required(self) -> set[str]:
