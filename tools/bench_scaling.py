@@ -39,6 +39,7 @@ import numpy as np
 from shared.config import ChairProfile, load_chair
 from shared.scenario import Scenario, parse_scenario
 from shared.types import JoystickDemand, LayeredRanges, LayerRanges, Motion
+from tools.common import save_figure
 
 FRAME_MS = 1000.0 / 30.0  # the depth camera's period
 JOYSTICK_MS = 1000.0 / 50.0  # the arbiter's period (joystick at 50 Hz)
@@ -592,9 +593,7 @@ def draw(curves: list[dict[str, Any]], path: Path, note: str) -> None:
         ax.axis("off")
     fig.suptitle("forcefield cost curves (medians; " + note + ")", fontsize=11)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 # --------------------------------------------------------------------------- entry

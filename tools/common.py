@@ -275,3 +275,14 @@ def mean_sd(mean: float | None, sd: float | None, digits: int = 1, unit: str = "
         return "-"
     text = f"{mean:.{digits}f}" + (f" ± {sd:.{digits}f}" if sd is not None else "")
     return text + (f" {unit}" if unit else "")
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Write a matplotlib figure (its folder made first) and let it go: pyplot keeps every
+    figure it made open until closed, which a sweep of many pictures would pile up."""
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

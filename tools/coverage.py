@@ -28,6 +28,7 @@ import numpy as np
 from shared.config import ChairProfile, ConfigError, LayerProfile, load_chair
 from shared.geometry import points_in_polygon
 from shared.visibility import OCCLUDED, SEEN, Sight
+from tools.common import save_figure
 
 RADII = (0.3, 0.6, 1.0, 2.0)  # m from f1
 STEP_DEG = 1.0  # bearing step of the table
@@ -217,9 +218,7 @@ def plot_layer(
         framealpha=0.9,
     )
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,7 +28,7 @@ from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 from shared.config import ChairProfile, load_chair
 from shared.palette import layer_colour as layer_rgb
 from shared.scenario import Scenario, load_scenario
-from tools.common import plural
+from tools.common import plural, save_figure
 
 INCH_PER_M = 0.9
 DPI = 110
@@ -289,9 +289,7 @@ def _name(run: dict[str, Any]) -> str:
 
 
 def save(fig: Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return save_figure(fig, path)
 
 
 def draw_trials(

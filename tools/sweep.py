@@ -33,6 +33,7 @@ from typing import Any
 from services.arbiter.dlaff import ArbiterParams
 from shared.config import DEFAULT_CHAIR, ConfigError, apply_overrides, load_yaml, parse_chair
 from shared.config import parse_value as parse_json_value
+from tools.common import save_figure
 from tools.evaluate import (
     MODES,
     add_evaluation_arguments,
@@ -304,9 +305,7 @@ def draw_pareto(result: dict[str, Any], path: Path) -> None:
         family="monospace",
     )
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:
