@@ -337,11 +337,7 @@ class Raycaster:
         # Normalised image coordinates of the pixel centres: ray r(u, v) = (uc[u], vc[v], 1).
         self._uc = ((np.arange(w) - cx) / fx).astype(np.float32)
         self._vc = ((np.arange(h) - cy) / fy).astype(np.float32)
-        # Frustum side planes in the optical frame (unit normals pointing inside), 1 px margin.
-        tl, tr = (cx + 1.5) / fx, (w + 0.5 - cx) / fx
-        tt, tb = (cy + 1.5) / fy, (h + 0.5 - cy) / fy
-        planes = np.array([[1.0, 0.0, tl], [-1.0, 0.0, tr], [0.0, 1.0, tt], [0.0, -1.0, tb]])
-        self._frustum = planes / np.linalg.norm(planes, axis=1, keepdims=True)
+        self._frustum = self._window_frustum(np.zeros(2), np.array([w, h], dtype=float))
 
         # One face set, all culled by the same rule (camera on the side the normal points to).
         obstacles = list(scenario.obstacles)
@@ -392,6 +388,9 @@ class Raycaster:
             if rows.size:
                 self._live_lo = np.array([cols[0], rows[0]], dtype=float)
                 self._live_hi = np.array([cols[-1] + 1, rows[-1] + 1], dtype=float)
+                # what only shows outside the window is culled before it is projected
+                self._frustum = self._window_frustum(self._live_lo, self._live_hi)
+        self._live_rows = (int(self._live_lo[1]), int(self._live_hi[1]))
         self.self_scan: np.ndarray | None = None  # (beams,) float64, inf = no chair
         lidar_solids = list(seen_by(solids, self.lidar.mount.xyz))
         if lidar_solids:
@@ -401,6 +400,15 @@ class Raycaster:
                 self.self_scan = best
 
     # ----------------------------------------------------------------------------- camera
+
+    def _window_frustum(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Side planes (4, 3) in the optical frame (unit normals pointing inside) of the
+        pixels [lo, hi) (x, y), with a margin of 1 px."""
+        fx, fy, cx, cy = self._k
+        tl, tr = (cx + 1.5 - lo[0]) / fx, (hi[0] + 0.5 - cx) / fx
+        tt, tb = (cy + 1.5 - lo[1]) / fy, (hi[1] + 0.5 - cy) / fy
+        planes = np.array([[1.0, 0.0, tl], [-1.0, 0.0, tr], [0.0, 1.0, tt], [0.0, -1.0, tb]])
+        return planes / np.linalg.norm(planes, axis=1, keepdims=True)
 
     def camera_pose(self, pose: Pose2D) -> tuple[np.ndarray, np.ndarray]:
         """(R_world_optical, t_world) of the depth camera with the body at `pose`."""
@@ -432,19 +440,27 @@ class Raycaster:
         return inv
 
     def depth(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
-        """Depth image float32 (H, W): Z in metres, 0 = no return or outside the range."""
+        """Depth image float32 (H, W): Z in metres, 0 = no return or outside the range.
+
+        Only the live window's rows are worked out: outside it the chair is nearer than
+        range_min, so the image is 0 there, noise or not (the noise draws the same stream).
+        """
         inv = self.inverse_depth(pose)
-        z = cv2.divide(1.0, inv)  # no surface: 1/0 = inf or negative, both cut below
+        y0, y1 = self._live_rows
+        z = np.zeros_like(inv)
+        zw = z[y0:y1]
+        cv2.divide(1.0, inv[y0:y1], dst=zw)  # no surface: 1/0 = inf or negative, both cut below
         cam = self.camera
-        cv2.threshold(z, cam.range_min, 0.0, cv2.THRESH_TOZERO, dst=z)
-        cv2.threshold(z, cam.range_max, 0.0, cv2.THRESH_TOZERO_INV, dst=z)
+        cv2.threshold(zw, cam.range_min, 0.0, cv2.THRESH_TOZERO, dst=zw)
+        cv2.threshold(zw, cam.range_max, 0.0, cv2.THRESH_TOZERO_INV, dst=zw)
         if rng is not None:
             if cam.noise_sigma_at_1m > 0.0:
                 # sigma = sigma_at_1m * Z^2 (axial noise of a structured-light camera)
-                noise = _standard_normal(rng, self._noise)[: z.size].reshape(z.shape)
-                cv2.multiply(noise, z, dst=noise, scale=cam.noise_sigma_at_1m)
-                cv2.multiply(noise, z, dst=noise)
-                cv2.add(z, noise, dst=z)
+                w = self._w
+                noise = _standard_normal(rng, self._noise, y0 * w, y1 * w).reshape(zw.shape)
+                cv2.multiply(noise, zw, dst=noise, scale=cam.noise_sigma_at_1m)
+                cv2.multiply(noise, zw, dst=noise)
+                cv2.add(zw, noise, dst=zw)
             if cam.dropout > 0.0:
                 z.reshape(-1)[_dropout_index(rng, z.size, cam.dropout)] = 0.0
         return z
@@ -879,28 +895,41 @@ def _cylinder_inv(
     return res
 
 
-def _standard_normal(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
-    """Fill float32 `out` (even length) with N(0, 1) by Box-Muller, seeded by rng.
+def _standard_normal(
+    rng: np.random.Generator, out: np.ndarray, lo: int = 0, hi: int | None = None
+) -> np.ndarray:
+    """N(0, 1) by Box-Muller for the items [lo, hi) of a stream of len(out) (even) normals.
 
     Uniforms come from the raw 64-bit stream (two 23-bit mantissas per draw), about 3x
-    faster than rng.standard_normal(dtype=float32) for a full frame.
+    faster than rng.standard_normal(dtype=float32) for a full frame. The whole stream is
+    drawn, whatever [lo, hi) is, and item i is the same whichever range asks for it: pair
+    j gives item j (cosine) and item h + j (sine). Returns a view of `out`, hi - lo long.
     """
     h = len(out) // 2
+    hi = len(out) if hi is None else hi
     bits = rng.bit_generator.random_raw(h).view(np.uint32)  # 2h words
-    bits >>= 9
-    bits |= 0x3F800000  # float32 in [1, 2)
-    f = bits.view(np.float32)
-    rad, ang = f[:h], f[h:]
+    # the pairs the range needs: [lo, hi) of the cosines, [lo - h, hi - h) of the sines
+    spans = [(a, b) for a, b in ((lo, min(hi, h)), (max(lo, h) - h, hi - h)) if b > a]
+    j0, j1 = min((a for a, _ in spans), default=0), max((b for _, b in spans), default=0)
+    words = bits.reshape(2, h)[:, j0:j1]
+    words >>= 9
+    words |= 0x3F800000  # float32 in [1, 2)
+    f = words.view(np.float32)
+    rad, ang = f[0], f[1]
     np.subtract(2.0, rad, out=rad)  # 1 - u in (0, 1]
     np.log(rad, out=rad)
     rad *= -2.0
     np.sqrt(rad, out=rad)
     ang *= np.float32(2.0 * math.pi)  # 2 pi (1 + u): same cos and sin as 2 pi u
-    np.cos(ang, out=out[:h])
-    out[:h] *= rad
-    np.sin(ang, out=out[h:])
-    out[h:] *= rad
-    return out
+    c0, c1 = max(lo, j0), min(hi, h, j1)  # cosine items
+    if c1 > c0:
+        np.cos(ang[c0 - j0 : c1 - j0], out=out[c0:c1])
+        out[c0:c1] *= rad[c0 - j0 : c1 - j0]
+    s0, s1 = max(lo, h + j0), min(hi, h + j1)  # sine items
+    if s1 > s0:
+        np.sin(ang[s0 - h - j0 : s1 - h - j0], out=out[s0:s1])
+        out[s0:s1] *= rad[s0 - h - j0 : s1 - h - j0]
+    return out[lo:hi]
 
 
 def _dropout_index(rng: np.random.Generator, n: int, p: float) -> np.ndarray:
