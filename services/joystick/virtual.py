@@ -24,6 +24,7 @@ docs/drivers.md gives the profiles' parameters and why.
 
 from __future__ import annotations
 
+import bisect
 import collections
 import math
 from collections.abc import Sequence
@@ -152,6 +153,10 @@ class _Route:
         self.s0 = np.concatenate(([0.0], np.cumsum(self.seg_len)))  # arc length at each vertex
         self.length = float(self.s0[-1])
         self.heading = np.arctan2(d[:, 1], d[:, 0]) if len(d) else np.zeros(0)
+        # the same as Python floats, for the scalar look-ups
+        self._s0 = self.s0.tolist()
+        self._seg_len = self.seg_len.tolist()
+        self._pts = self.pts.tolist()
 
     @property
     def end(self) -> tuple[float, float]:
@@ -164,9 +169,10 @@ class _Route:
         a = self.pts[:-1]
         d = self.pts[1:] - a
         u = ((x - a[:, 0]) * d[:, 0] + (y - a[:, 1]) * d[:, 1]) / self.seg_len**2
-        s = self.s0[:-1] + np.clip(u, 0.0, 1.0) * self.seg_len
-        s = np.clip(s, s_min, s_max)
-        seg = np.clip(np.searchsorted(self.s0, s, side="right") - 1, 0, len(self.seg_len) - 1)
+        s = self.s0[:-1] + np.minimum(np.maximum(u, 0.0), 1.0) * self.seg_len
+        s = np.minimum(np.maximum(s, s_min), s_max)
+        seg = np.searchsorted(self.s0, s, side="right") - 1
+        seg = np.minimum(np.maximum(seg, 0), len(self.seg_len) - 1)
         px, py = self._at(s, seg)
         dist = np.hypot(px - x, py - y)
         k = int(np.argmin(dist))
@@ -181,18 +187,17 @@ class _Route:
         if len(self.seg_len) == 0:
             return self.end
         s = min(max(s, 0.0), self.length)
-        seg = min(int(np.searchsorted(self.s0, s, side="right")) - 1, len(self.seg_len) - 1)
-        px, py = self._at(np.array([s]), np.array([seg]))
-        return float(px[0]), float(py[0])
+        seg = min(bisect.bisect_right(self._s0, s) - 1, len(self.seg_len) - 1)
+        (ax, ay), (bx, by) = self._pts[seg], self._pts[seg + 1]
+        f = (s - self._s0[seg]) / self._seg_len[seg]  # as _at does, in Python floats
+        return ax + f * (bx - ax), ay + f * (by - ay)
 
     def turn_ahead(self, s: float, preview: float) -> float:
         """Largest heading change (rad) between here and `preview` metres ahead."""
         if len(self.seg_len) < 2:
             return 0.0
-        i0 = min(int(np.searchsorted(self.s0, s, side="right")) - 1, len(self.seg_len) - 1)
-        i1 = min(
-            int(np.searchsorted(self.s0, s + preview, side="right")) - 1, len(self.seg_len) - 1
-        )
+        i0 = min(bisect.bisect_right(self._s0, s) - 1, len(self.seg_len) - 1)
+        i1 = min(bisect.bisect_right(self._s0, s + preview) - 1, len(self.seg_len) - 1)
         h = self.heading[i0 : i1 + 1]
         dh = np.abs((h - h[0] + np.pi) % (2 * np.pi) - np.pi)
         return float(dh.max())
@@ -256,6 +261,7 @@ class VirtualDriver:
         self._history: collections.deque[tuple[float, float, float, float, bool]] = (
             collections.deque()
         )
+        self._idle = 0  # samples in _history that were not pushing
         self._backup_until = -math.inf
         self._backup_sign = 1.0
 
@@ -335,10 +341,10 @@ class VirtualDriver:
     def _stuck(self, t: float, pose: Pose2D) -> bool:
         h = self._history
         while len(h) >= 2 and h[1][0] <= t - STUCK_WINDOW:
-            h.popleft()  # keep one sample at or before the window's start as the anchor
+            self._idle -= not h.popleft()[4]  # keep one sample at or before the window's start
         if not h or h[0][0] > t - STUCK_WINDOW:
             return False
-        if not all(pushing for *_, pushing in h):
+        if self._idle:  # not pushing all along
             return False
         moved = math.hypot(pose.x - h[0][1], pose.y - h[0][2])
         turned = abs(_wrap(pose.yaw - h[0][3]))
@@ -358,6 +364,7 @@ class VirtualDriver:
             self.route, self.direction = self._legs[self._leg]
             self._progress = 0.0
             self._history.clear()
+            self._idle = 0
             self._backup_until = -math.inf
             at_end = False
         if self.arrived or at_end:
@@ -372,6 +379,7 @@ class VirtualDriver:
             self._backup_sign = side if self.backups % 2 == 0 else -side
             self.backups += 1
             self._history.clear()
+            self._idle = 0
         if t < self._backup_until:
             decision = (-self.direction * p.backup_speed, self._backup_sign * p.backup_turn)
         else:
@@ -389,6 +397,7 @@ class VirtualDriver:
         along = self.direction * speed
         pushing = along > FORWARD_MIN or (abs(speed) <= FORWARD_MIN and abs(turn) > FORWARD_MIN)
         self._history.append((t, pose.x, pose.y, pose.yaw, pushing))
+        self._idle += not pushing
         return JoystickDemand(speed=speed, turn=turn, buttons=(), source=self.name)
 
 
