@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 
 from services.arbiter.dlaff import ArbiterParams, step
@@ -87,7 +88,20 @@ class Every:
 
 
 def run_trial(spec: TrialSpec, on_step: Callable[[float], None] | None = None) -> TrialResult:
-    """Run one trial to its end (goal, drop, no progress or time limit)."""
+    """Run one trial to its end (goal, drop, no progress or time limit).
+
+    On one thread: OpenCV's thread pool costs more than it gives on a trial's small frames
+    (and the cores are the other trials' in a pool); its setting is restored after.
+    """
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return _run(spec, on_step)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _run(spec: TrialSpec, on_step: Callable[[float], None] | None) -> TrialResult:
     scn, chair = spec.scenario, spec.chair
     rig = sensor_rig(scn, chair, scale=spec.depth_scale)
     ray = rig[0]

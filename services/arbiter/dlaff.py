@@ -368,12 +368,12 @@ def arbitrate(
     # F per layer and quadrant, and the bin that sets it (ties: the nearest one)
     fq = f[:, None, :] * fld.masks_f  # (L, 4, N)
     fmax = fq.max(axis=2)  # (L, 4)
-    cand = (fq == fmax[:, :, None]) & fld.masks
-    idx = np.where(cand, d[:, None, :], np.inf).argmin(axis=2)  # (L, 4)
     force_q = fmax.max(axis=0)
     wheels = damp(wheel_demand, tuple(force_q.tolist()))
     if not detail:
         return ArbiterResult(wheels, wheel_demand, tuple(force_q.tolist()))
+    cand = (fq == fmax[:, :, None]) & fld.masks
+    idx = np.where(cand, d[:, None, :], np.inf).argmin(axis=2)  # (L, 4)
 
     rows = np.arange(len(profiles))[:, None]
     present = fmax > 0.0

@@ -917,11 +917,12 @@ class Perception:
             z0, z1 = self.bands[nl]
             inband = ok & (z >= z0) & (z < z1)
             found.append((nl * nb + b[inband], r[inband]))
-        flat = far.reshape(-1)
-        out = self.outline.reshape(-1)
-        for key, rk in found:
-            beyond = rk >= out[key]
-            np.maximum.at(flat, key[beyond], np.minimum(rk[beyond], self.params.max_range))
+        if not found:
+            return
+        key = np.concatenate([k for k, _ in found]) if len(found) > 1 else found[0][0]
+        rk = np.concatenate([r for _, r in found]) if len(found) > 1 else found[0][1]
+        beyond = rk >= self.outline.reshape(-1)[key]
+        np.maximum.at(far.reshape(-1), key[beyond], np.minimum(rk[beyond], self.params.max_range))
 
 
 __all__ = [

@@ -321,8 +321,10 @@ class SimWorld:
         heading = body.rotation_vector
         self.control.velocity = (heading.x * v, heading.y * v)
         self.control.angular_velocity = w
-        # odometry: pymunk moves the body this step with the velocity it has now
-        m = self.motion
+        # odometry: pymunk moves the body this step with the velocity it has now (`motion`,
+        # with the heading already at hand)
+        vel = body.velocity
+        m = Motion(float(vel.x * heading.x + vel.y * heading.y), float(body.angular_velocity))
         if self.encoders is not None:
             half = self._track * m.w / 2.0
             el, er = self.encoders.read(WheelDemand(m.v - half, m.v + half), WheelDemand(vl, vr), h)

@@ -55,6 +55,11 @@ def mount_in_world(pose: Pose2D, mount: Mount) -> tuple[np.ndarray, np.ndarray]:
     return r_body @ r_mount, t
 
 
+def _next(a: np.ndarray) -> np.ndarray:
+    """Each ring's next vertex, (F, K, ...) rolled by one along K (np.roll, cheaper)."""
+    return np.concatenate([a[:, 1:], a[:, :1]], axis=1)
+
+
 def _clip_near_all(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sutherland-Hodgman clip of polygons (F, K, 3) to z >= NEAR, all at once.
 
@@ -62,8 +67,8 @@ def _clip_near_all(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     f, k = q.shape[:2]
     inside = q[..., 2] >= NEAR
-    qn = np.roll(q, -1, axis=1)
-    cross = inside != np.roll(inside, -1, axis=1)
+    qn = _next(q)
+    cross = inside != _next(inside)
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (NEAR - q[..., 2]) / (qn[..., 2] - q[..., 2])
     cut = q + np.where(cross, s, 0.0)[..., None] * (qn - q)
@@ -72,8 +77,8 @@ def _clip_near_all(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     order = np.argsort(~valid, axis=1, kind="stable")  # kept vertices first, in order
     n = valid.sum(axis=1)
     pos = np.minimum(np.arange(2 * k)[None, :], np.maximum(n - 1, 0)[:, None])
-    idx = np.take_along_axis(order, pos, axis=1)
-    return np.take_along_axis(cand, idx[..., None], axis=1), n
+    rows = np.arange(f)[:, None]
+    return cand[rows, order[rows, pos]], n
 
 
 def _pad_to(a: np.ndarray, k: int) -> np.ndarray:
@@ -518,7 +523,7 @@ class Raycaster:
         lim_lo, lim_hi = self._live_lo, self._live_hi
         b0 = np.minimum(np.maximum(np.ceil(p.min(axis=1)), lim_lo), lim_hi).astype(np.int64)
         b1 = np.minimum(np.maximum(np.floor(p.max(axis=1)) + 1.0, lim_lo), lim_hi).astype(np.int64)
-        q = np.roll(p, -1, axis=1)  # edge ends
+        q = _next(p)  # edge ends
         px, py, bx, by = p[..., 0], p[..., 1], q[..., 0], q[..., 1]
         area = (px * by - bx * py).sum(axis=1)
         sel = np.flatnonzero((b1 > b0).all(axis=1) & (area != 0.0))
@@ -660,8 +665,8 @@ class Raycaster:
                 lo[j], hi[j] = uv.min(axis=0), uv.max(axis=0)
             else:
                 lo[j], hi[j] = 1.0, 0.0  # empty
-        b0 = np.clip(np.ceil(lo), self._live_lo, self._live_hi)
-        b1 = np.clip(np.floor(hi) + 1.0, self._live_lo, self._live_hi)
+        b0 = np.minimum(np.maximum(np.ceil(lo), self._live_lo), self._live_hi)
+        b1 = np.minimum(np.maximum(np.floor(hi) + 1.0, self._live_lo), self._live_hi)
         return np.concatenate([b0, b1], axis=1).astype(np.int64)
 
     def _render_circles(
@@ -771,7 +776,7 @@ class Raycaster:
             wb = w + e
             front = w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0] < 0.0  # outward normal . w < 0
             ee = np.maximum((e * e).sum(axis=1), 1e-18)
-            f = np.clip(-(w * e).sum(axis=1) / ee, 0.0, 1.0)
+            f = np.minimum(np.maximum(-(w * e).sum(axis=1) / ee, 0.0), 1.0)
             near = np.hypot(w[:, 0] + f * e[:, 0], w[:, 1] + f * e[:, 1]) <= lid.range_max
             k = np.flatnonzero(front & near)
             if len(k):
@@ -850,10 +855,14 @@ def _beam_pairs(
         lo = np.maximum(np.ceil(lo), 0).astype(np.int64)
         hi = np.minimum(np.floor(hi), n - 1).astype(np.int64)
         cnt = np.maximum(hi - lo + 1, 0)
+        if not cnt.any():  # e.g. a scan of less than a turn: no beams one turn up
+            continue
         own = np.repeat(np.arange(len(start)), cnt)
         start_k = np.cumsum(cnt) - cnt
         owners.append(own)
         beams.append(np.arange(int(cnt.sum())) - start_k[own] + lo[own])
+    if not owners:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
     return np.concatenate(owners), np.concatenate(beams)
 
 
