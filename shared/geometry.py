@@ -129,10 +129,17 @@ def point_segment_distance(pts: ArrayLike2, a: ArrayLike2, b: ArrayLike2) -> np.
     p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
     a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 2)
-    abx = b[:, 0] - a[:, 0]
-    aby = b[:, 1] - a[:, 1]
-    apx = p[:, 0, None] - a[:, 0]
-    apy = p[:, 1, None] - a[:, 1]
+    return segment_distance(p[:, 0, None], p[:, 1, None], a[:, 0], a[:, 1], b[:, 0], b[:, 1])
+
+
+def segment_distance(
+    px: np.ndarray, py: np.ndarray, ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray
+) -> np.ndarray:
+    """Distance from point (px, py) to segment (ax, ay)-(bx, by), element-wise (broadcast)."""
+    abx = bx - ax
+    aby = by - ay
+    apx = px - ax
+    apy = py - ay
     len2 = abx * abx + aby * aby
     t = (apx * abx + aby * apy) / np.where(len2 > _EPS, len2, 1.0)
     np.clip(t, 0.0, 1.0, out=t)

@@ -42,9 +42,9 @@ import numpy as np
 
 from shared.config import ChairProfile, LayerProfile
 from shared.geometry import (
-    point_segment_distance,
     points_in_polygon,
     polygon_edges,
+    segment_distance,
     segments_intersect,
     transform_points,
 )
@@ -164,6 +164,7 @@ class ClearanceGauge:
             d["o_radii"] = np.concatenate(radii)
             d["n_poly_points"] = len(d["o_points"]) - len(circ)
             self._layers.append((lp.name, d))
+        self._pairs = _GaugePairs([d for _, d in self._layers])
 
     @property
     def layers(self) -> list[str]:
@@ -180,24 +181,28 @@ class ClearanceGauge:
         rot = np.array([[c, s], [-s, c]])  # row vectors: p @ rot = R p
         off = np.array([pose.x, pose.y])
         skip = set(skip)
+        placed = [
+            (d["verts"] @ rot + off, d["starts"] @ rot + off, d["ends"] @ rot + off)
+            for _, d in self._layers
+        ]
+        nearest = self._pairs.nearest(placed)
         out = {}
-        for name, d in self._layers:
+        for i, (name, d) in enumerate(self._layers):
             if name not in skip:
-                out[name] = self._layer(d, rot, off, overlap_test)
+                out[name] = self._layer(d, *placed[i], nearest[i], overlap_test)
         return out
 
     @staticmethod
-    def _layer(d: dict[str, Any], rot: np.ndarray, off: np.ndarray, overlap_test: bool) -> float:
+    def _layer(
+        d: dict[str, Any],
+        verts: np.ndarray,
+        starts: np.ndarray,
+        ends: np.ndarray,
+        best: float,
+        overlap_test: bool,
+    ) -> float:
         if len(d["o_points"]) == 0:
             return math.inf
-        verts = d["verts"] @ rot + off
-        starts = d["starts"] @ rot + off
-        ends = d["ends"] @ rot + off
-        best = float(
-            (point_segment_distance(d["o_points"], starts, ends).min(axis=1) - d["o_radii"]).min()
-        )
-        if "o_starts" in d:
-            best = min(best, float(point_segment_distance(verts, d["o_starts"], d["o_ends"]).min()))
         if best <= 0.0:
             return 0.0
         if overlap_test:
@@ -216,6 +221,75 @@ class ClearanceGauge:
                     return 0.0
                 k += m
         return best
+
+
+class _GaugePairs:
+    """Every layer's (obstacle point, footprint edge) and (footprint vertex, obstacle edge)
+    pairs in two flat lists, grouped by point: one distance per pair, each as
+    `point_segment_distance` gives it, in a few array operations for all layers."""
+
+    def __init__(self, layers: list[dict[str, Any]]) -> None:
+        n_edges = [len(d["starts"]) for d in layers]
+        n_verts = [len(d["verts"]) for d in layers]
+        edge0 = np.cumsum([0] + n_edges[:-1])
+        vert0 = np.cumsum([0] + n_verts[:-1])
+        p_pt, p_edge, p_rad, v_vert, v_a, v_b = [], [], [], [], [], []
+        of_point: list[int] = []
+        of_vert: list[int] = []
+        for i, d in enumerate(layers):
+            for pt, rad in zip(d["o_points"], d["o_radii"], strict=True):
+                p_pt.append(np.repeat(pt[None, :], n_edges[i], axis=0))
+                p_edge.append(edge0[i] + np.arange(n_edges[i]))
+                p_rad.append(rad)
+                of_point.append(i)
+            for j in range(n_verts[i] if "o_starts" in d else 0):
+                v_vert.append(np.full(len(d["o_starts"]), vert0[i] + j))
+                v_a.append(d["o_starts"])
+                v_b.append(d["o_ends"])
+                of_vert.append(i)
+        self.layers = len(layers)
+        self._layer_of_point = np.asarray(of_point, dtype=np.intp)
+        self._layer_of_vert = np.asarray(of_vert, dtype=np.intp)
+        pt = np.concatenate(p_pt) if p_pt else np.zeros((0, 2))
+        edge = np.concatenate(p_edge).astype(np.intp) if p_edge else np.zeros(0, np.intp)
+        vert = np.concatenate(v_vert).astype(np.intp) if v_vert else np.zeros(0, np.intp)
+        a = np.concatenate(v_a) if v_a else np.zeros((0, 2))
+        b = np.concatenate(v_b) if v_b else np.zeros((0, 2))
+        self._radii = np.asarray(p_rad, dtype=np.float64)
+        self._point_rows = np.cumsum([0] + [n_edges[i] for i in of_point[:-1]]).astype(np.intp)
+        self._vert_rows = np.cumsum(
+            [0] + [len(layers[i]["o_starts"]) for i in of_vert[:-1]]
+        ).astype(np.intp)
+        # contiguous coordinates, and where to take the placed ones from (flattened x, y)
+        self._pt_x, self._pt_y = (np.ascontiguousarray(c) for c in pt.T)
+        self._edge_xy = (2 * edge, 2 * edge + 1)
+        self._vert_xy = (2 * vert, 2 * vert + 1)
+        self._ab = tuple(np.ascontiguousarray(c) for c in (*a.T, *b.T))
+
+    def nearest(self, placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[float]:
+        """Per layer, the least distance over its pairs (inf: none), with the footprints
+        `placed` (vertices, edge starts, edge ends) in the world."""
+        best = np.full(self.layers, math.inf)
+        if len(self._radii):
+            starts = np.concatenate([s for _, s, _ in placed]).ravel()
+            ends = np.concatenate([e for _, _, e in placed]).ravel()
+            ix, iy = self._edge_xy
+            dist = segment_distance(
+                self._pt_x,
+                self._pt_y,
+                starts.take(ix),
+                starts.take(iy),
+                ends.take(ix),
+                ends.take(iy),
+            )
+            per_point = np.minimum.reduceat(dist, self._point_rows) - self._radii
+            np.minimum.at(best, self._layer_of_point, per_point)
+        if len(self._vert_rows):
+            p = np.concatenate([v for v, _, _ in placed]).ravel()
+            ix, iy = self._vert_xy
+            dist = segment_distance(p.take(ix), p.take(iy), *self._ab)
+            np.minimum.at(best, self._layer_of_vert, np.minimum.reduceat(dist, self._vert_rows))
+        return best.tolist()
 
 
 REST_V = 0.05  # m/s
