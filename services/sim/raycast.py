@@ -47,10 +47,13 @@ LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
 SMALL_BOX = 1500  # px; faces and circles with smaller boxes are rasterised as one batch
 
 
-def mount_in_world(pose: Pose2D, mount: Mount) -> tuple[np.ndarray, np.ndarray]:
-    """(R_world_link, t_world) of a sensor mount with the body at `pose` (body z = world z)."""
+def mount_in_world(
+    pose: Pose2D, mount: Mount, r_mount: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(R_world_link, t_world) of a sensor mount with the body at `pose` (body z = world z);
+    `r_mount`: its `mount_rotation`, if the caller keeps it."""
     r_body = rotation_rpy(0.0, 0.0, pose.yaw)
-    r_mount = mount_rotation(mount)
+    r_mount = mount_rotation(mount) if r_mount is None else r_mount
     t = np.array([pose.x, pose.y, 0.0]) + r_body @ np.asarray(mount.xyz, dtype=float)
     return r_body @ r_mount, t
 
@@ -339,6 +342,7 @@ class Raycaster:
         self._w, self._h = w, h
         fx, fy, cx, cy = self.camera.fx, self.camera.fy, self.camera.cx, self.camera.cy
         self._k = (fx, fy, cx, cy)
+        self._r_mount = mount_rotation(self.camera.mount)
         # Normalised image coordinates of the pixel centres: ray r(u, v) = (uc[u], vc[v], 1).
         self._uc = ((np.arange(w) - cx) / fx).astype(np.float32)
         self._vc = ((np.arange(h) - cy) / fy).astype(np.float32)
@@ -417,7 +421,7 @@ class Raycaster:
 
     def camera_pose(self, pose: Pose2D) -> tuple[np.ndarray, np.ndarray]:
         """(R_world_optical, t_world) of the depth camera with the body at `pose`."""
-        r, t = mount_in_world(pose, self.camera.mount)
+        r, t = mount_in_world(pose, self.camera.mount, self._r_mount)
         return r @ LINK_FROM_OPTICAL, t
 
     def inverse_depth(self, pose: Pose2D) -> np.ndarray:
