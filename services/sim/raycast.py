@@ -632,7 +632,15 @@ class Raycaster:
         idx = np.flatnonzero(keep)
         if not len(idx):
             return
-        p, kept = self._project(_optical(g.rings[idx], rot, t))
+        q = _optical(g.rings[idx], rot, t)
+        # a face wholly outside one side of the window, or behind the near plane, shows
+        # nowhere in it: cull it before clipping (a long wall beside the camera)
+        out = ((q @ self._frustum.T) < 0.0).all(axis=1).any(axis=1) | (q[..., 2] < NEAR).all(axis=1)
+        if out.any():
+            idx, q = idx[~out], q[~out]
+            if not len(idx):
+                return
+        p, kept = self._project(q)
         sp = self._spans(p) if len(kept) else None
         if sp is None:
             return
