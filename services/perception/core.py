@@ -146,12 +146,12 @@ def _to_millimetres(depth: np.ndarray) -> np.ndarray:
 
 def _depth_grid(
     depth: np.ndarray, cam: CameraModel, despeckle: int, downsample: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """The kept pixels with a valid depth: their index in the kept grid (row-major), their
-    body-frame x, y, z (float32) and their depth (m, optical z); and the grid's size.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every kept pixel as body-frame x, y, z (float32), whether its depth is valid, and
+    the depth (m, optical z) itself.
 
-    The invalid ones (no return, the chair nearer than range_min: most of a camera that
-    looks over the user) are compressed out first, so the hot path works on returns only.
+    Invalid pixels stay in the arrays (at the camera) so that the hot path never has to
+    compress them out; callers mask them.
     """
     if depth.ndim != 2 or depth.shape != (cam.height, cam.width):
         raise ValueError(
@@ -173,11 +173,11 @@ def _depth_grid(
     mm = mm.ravel()
     lo = max(1, math.ceil(cam.range_min * 1000.0 - 1e-6))
     hi = math.floor(cam.range_max * 1000.0 + 1e-6)
-    idx = np.flatnonzero((mm >= lo) & (mm <= hi))
-    d = mm[idx].astype(np.float32) * np.float32(0.001)
+    valid = (mm >= lo) & (mm <= hi)
+    d = mm.astype(np.float32) * np.float32(0.001)
     dx, dy, dz = cam.rays(n)
     tx, ty, tz = (np.float32(c) for c in cam.mount.xyz)
-    return idx, tx + d * dx[idx], ty + d * dy[idx], tz + d * dz[idx], d, mm.size
+    return tx + d * dx, ty + d * dy, tz + d * dz, valid, d
 
 
 def depth_to_points(
@@ -189,8 +189,8 @@ def depth_to_points(
     `despeckle` 3 or 5 is the median aperture (0 or 1 = off), applied before keeping
     every `downsample`-th pixel in each direction.
     """
-    _, x, y, z, _, _ = _depth_grid(depth, cam, despeckle, downsample)
-    return np.stack([x, y, z], axis=1)
+    x, y, z, valid, _ = _depth_grid(depth, cam, despeckle, downsample)
+    return np.stack([x[valid], y[valid], z[valid]], axis=1)
 
 
 def scan_to_points(
@@ -806,38 +806,30 @@ class Perception:
         p, nb, nl = self.params, self.bins, len(self.layers)
         nearest = np.full((nl + 1, nb), np.inf, np.float32)
         floor_drop = np.full(nb, np.nan, np.float32)
-        idx, x, y, z, d, n = _depth_grid(depth, cam, p.despeckle, p.downsample)
+        x, y, z, valid, d = _depth_grid(depth, cam, p.despeckle, p.downsample)
         r = np.sqrt(x * x + y * y)
-        # Bin nb is a sentinel that collects what must not count: the chair itself; it
-        # saves compressing every array again.
-        b = _bins_of(x, y, nb)
+        # Bin nb is a sentinel that collects what must not count: invalid pixels and the
+        # chair itself; it saves compressing every array on the hot path.
+        b = np.where(valid, _bins_of(x, y, nb), nb)
         # The chair itself (footrests, knees, the user's head) is not an obstacle.
         # (Below the floor clearance a return is floor, whoever's it is: not looked at.)
-        lifted = z >= p.floor_clearance - self.self_filter.margin
+        lifted = valid & (z >= p.floor_clearance - self.self_filter.margin)
         b[self.self_filter.mask(x, y, z, np.where(lifted, r, np.inf))] = nb
         # What the camera saw: each visibility ray up to its return; no return, nothing.
-        t_end = np.full(n, -1.0, np.float32)
-        t_end[idx] = d
-        near, far = bands.observe(t_end[vis])
+        vv = valid[vis]
+        near, far = bands.observe(np.where(vv, d[vis], np.float32(-1.0)))
         seen_near = np.full((nl + 1, nb), np.inf, np.float32)
         seen_far = np.full((nl + 1, nb), -np.inf, np.float32)
         seen_near[:nl], seen_far[:nl] = near, far
-        if len(vis) == n:  # every kept pixel is a visibility ray (the usual case)
-            self._returns_seen(seen_far, range(nl), b, r, z)
-        else:
-            in_vis = np.zeros(n, bool)
-            in_vis[vis] = True
-            keep = in_vis[idx]
-            self._returns_seen(seen_far, range(nl), b[keep], r[keep], z[keep])
+        keep = vis[vv]
+        self._returns_seen(seen_far, range(nl), b[keep], r[keep], z[keep])
 
         # Obstacles: in a band, above the floor, within reach; nearest per layer and bin.
         counted = (b < nb) & (r <= p.max_range)
         above_floor = counted & (z >= p.floor_clearance)
-        # the layers' bands are ordered and disjoint: one search finds each point's
-        k = np.searchsorted(self._layer_lo, z, side="right") - 1
-        np.maximum(k, 0, out=k)
-        sel = np.flatnonzero(above_floor & (z >= self._layer_lo[k]) & (z < self._layer_hi[k]))
-        np.minimum.at(nearest.reshape(-1), k[sel] * nb + b[sel], r[sel])
+        for li, lp in enumerate(self.layers):
+            idx = np.flatnonzero(above_floor & (z >= lp.z_min) & (z < lp.z_max))
+            np.minimum.at(nearest[li], b[idx], r[idx])
 
         # Floor: below the clearance it is floor; below -drop_threshold a drop (kerb).
         floor = np.flatnonzero(counted & (z < p.floor_clearance))
