@@ -8,8 +8,9 @@
   obstacle memory at its cap, median, beside the frame period.
 - raycast_ms: a 640x480 depth frame of a cluttered room with the chair in view, median
   (raycast_world_ms: the world alone, every row rendered).
-- sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d): simulated / wall time,
-  median of 3.
+- sim_rtf: a whole lockstep trial (paper course, novice, dlaff3d, every sensor on, the chair
+  in its own sensors): simulated / wall time, median of 3 (a trial runs on one OpenCV
+  thread, tools/lockstep.py).
 - bus_p50_ms / bus_p99_ms: a joystick sample to the motor demand it causes, through the
   router, the arbiter and the motor driver as real processes; bare_p99_ms: the same two
   hops through two bare relays, measured in the same run.
