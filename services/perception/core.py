@@ -941,7 +941,7 @@ class Perception:
         if any(k < nl for k in rows):
             # the layers' bands are ordered and disjoint: one search finds each return's
             k = np.searchsorted(self._layer_lo, z, side="right") - 1
-            np.clip(k, 0, nl - 1, out=k)
+            np.maximum(k, 0, out=k)
             inband = ok & (z >= self._layer_lo[k]) & (z < self._layer_hi[k])
             if len(rows) < nl:
                 wanted = np.zeros(nl, bool)
@@ -952,11 +952,12 @@ class Perception:
             z0, z1 = self.bands[nl]
             inband = ok & (z >= z0) & (z < z1)
             found.append((nl * nb + b[inband], r[inband]))
-        flat = far.reshape(-1)
-        out = self.outline.reshape(-1)
-        for key, rk in found:
-            beyond = rk >= out[key]
-            np.maximum.at(flat, key[beyond], np.minimum(rk[beyond], self.params.max_range))
+        if not found:
+            return
+        key = np.concatenate([k for k, _ in found]) if len(found) > 1 else found[0][0]
+        rk = np.concatenate([r for _, r in found]) if len(found) > 1 else found[0][1]
+        beyond = rk >= self.outline.reshape(-1)[key]
+        np.maximum.at(far.reshape(-1), key[beyond], np.minimum(rk[beyond], self.params.max_range))
 
 
 __all__ = [

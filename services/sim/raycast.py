@@ -47,12 +47,20 @@ LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
 SMALL_BOX = 1500  # px; faces and circles with smaller boxes are rasterised as one batch
 
 
-def mount_in_world(pose: Pose2D, mount: Mount) -> tuple[np.ndarray, np.ndarray]:
-    """(R_world_link, t_world) of a sensor mount with the body at `pose` (body z = world z)."""
+def mount_in_world(
+    pose: Pose2D, mount: Mount, r_mount: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(R_world_link, t_world) of a sensor mount with the body at `pose` (body z = world z);
+    `r_mount`: its `mount_rotation`, if the caller keeps it."""
     r_body = rotation_rpy(0.0, 0.0, pose.yaw)
-    r_mount = mount_rotation(mount)
+    r_mount = mount_rotation(mount) if r_mount is None else r_mount
     t = np.array([pose.x, pose.y, 0.0]) + r_body @ np.asarray(mount.xyz, dtype=float)
     return r_body @ r_mount, t
+
+
+def _next(a: np.ndarray) -> np.ndarray:
+    """Each ring's next vertex, (F, K, ...) rolled by one along K (np.roll, cheaper)."""
+    return np.concatenate([a[:, 1:], a[:, :1]], axis=1)
 
 
 def _clip_near_all(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -62,8 +70,8 @@ def _clip_near_all(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     f, k = q.shape[:2]
     inside = q[..., 2] >= NEAR
-    qn = np.roll(q, -1, axis=1)
-    cross = inside != np.roll(inside, -1, axis=1)
+    qn = _next(q)
+    cross = inside != _next(inside)
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (NEAR - q[..., 2]) / (qn[..., 2] - q[..., 2])
     cut = q + np.where(cross, s, 0.0)[..., None] * (qn - q)
@@ -72,8 +80,8 @@ def _clip_near_all(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     order = np.argsort(~valid, axis=1, kind="stable")  # kept vertices first, in order
     n = valid.sum(axis=1)
     pos = np.minimum(np.arange(2 * k)[None, :], np.maximum(n - 1, 0)[:, None])
-    idx = np.take_along_axis(order, pos, axis=1)
-    return np.take_along_axis(cand, idx[..., None], axis=1), n
+    rows = np.arange(f)[:, None]
+    return cand[rows, order[rows, pos]], n
 
 
 def _pad_to(a: np.ndarray, k: int) -> np.ndarray:
@@ -334,14 +342,11 @@ class Raycaster:
         self._w, self._h = w, h
         fx, fy, cx, cy = self.camera.fx, self.camera.fy, self.camera.cx, self.camera.cy
         self._k = (fx, fy, cx, cy)
+        self._r_mount = mount_rotation(self.camera.mount)
         # Normalised image coordinates of the pixel centres: ray r(u, v) = (uc[u], vc[v], 1).
         self._uc = ((np.arange(w) - cx) / fx).astype(np.float32)
         self._vc = ((np.arange(h) - cy) / fy).astype(np.float32)
-        # Frustum side planes in the optical frame (unit normals pointing inside), 1 px margin.
-        tl, tr = (cx + 1.5) / fx, (w + 0.5 - cx) / fx
-        tt, tb = (cy + 1.5) / fy, (h + 0.5 - cy) / fy
-        planes = np.array([[1.0, 0.0, tl], [-1.0, 0.0, tr], [0.0, 1.0, tt], [0.0, -1.0, tb]])
-        self._frustum = planes / np.linalg.norm(planes, axis=1, keepdims=True)
+        self._frustum = self._window_frustum(np.zeros(2), np.array([w, h], dtype=float))
 
         # One face set, all culled by the same rule (camera on the side the normal points to).
         obstacles = list(scenario.obstacles)
@@ -392,6 +397,9 @@ class Raycaster:
             if rows.size:
                 self._live_lo = np.array([cols[0], rows[0]], dtype=float)
                 self._live_hi = np.array([cols[-1] + 1, rows[-1] + 1], dtype=float)
+                # what only shows outside the window is culled before it is projected
+                self._frustum = self._window_frustum(self._live_lo, self._live_hi)
+        self._live_rows = (int(self._live_lo[1]), int(self._live_hi[1]))
         self.self_scan: np.ndarray | None = None  # (beams,) float64, inf = no chair
         lidar_solids = list(seen_by(solids, self.lidar.mount.xyz))
         if lidar_solids:
@@ -402,9 +410,18 @@ class Raycaster:
 
     # ----------------------------------------------------------------------------- camera
 
+    def _window_frustum(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Side planes (4, 3) in the optical frame (unit normals pointing inside) of the
+        pixels [lo, hi) (x, y), with a margin of 1 px."""
+        fx, fy, cx, cy = self._k
+        tl, tr = (cx + 1.5 - lo[0]) / fx, (hi[0] + 0.5 - cx) / fx
+        tt, tb = (cy + 1.5 - lo[1]) / fy, (hi[1] + 0.5 - cy) / fy
+        planes = np.array([[1.0, 0.0, tl], [-1.0, 0.0, tr], [0.0, 1.0, tt], [0.0, -1.0, tb]])
+        return planes / np.linalg.norm(planes, axis=1, keepdims=True)
+
     def camera_pose(self, pose: Pose2D) -> tuple[np.ndarray, np.ndarray]:
         """(R_world_optical, t_world) of the depth camera with the body at `pose`."""
-        r, t = mount_in_world(pose, self.camera.mount)
+        r, t = mount_in_world(pose, self.camera.mount, self._r_mount)
         return r @ LINK_FROM_OPTICAL, t
 
     def inverse_depth(self, pose: Pose2D) -> np.ndarray:
@@ -432,19 +449,27 @@ class Raycaster:
         return inv
 
     def depth(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
-        """Depth image float32 (H, W): Z in metres, 0 = no return or outside the range."""
+        """Depth image float32 (H, W): Z in metres, 0 = no return or outside the range.
+
+        Only the live window's rows are worked out: outside it the chair is nearer than
+        range_min, so the image is 0 there, noise or not (the noise draws the same stream).
+        """
         inv = self.inverse_depth(pose)
-        z = cv2.divide(1.0, inv)  # no surface: 1/0 = inf or negative, both cut below
+        y0, y1 = self._live_rows
+        z = np.zeros_like(inv)
+        zw = z[y0:y1]
+        cv2.divide(1.0, inv[y0:y1], dst=zw)  # no surface: 1/0 = inf or negative, both cut below
         cam = self.camera
-        cv2.threshold(z, cam.range_min, 0.0, cv2.THRESH_TOZERO, dst=z)
-        cv2.threshold(z, cam.range_max, 0.0, cv2.THRESH_TOZERO_INV, dst=z)
+        cv2.threshold(zw, cam.range_min, 0.0, cv2.THRESH_TOZERO, dst=zw)
+        cv2.threshold(zw, cam.range_max, 0.0, cv2.THRESH_TOZERO_INV, dst=zw)
         if rng is not None:
             if cam.noise_sigma_at_1m > 0.0:
                 # sigma = sigma_at_1m * Z^2 (axial noise of a structured-light camera)
-                noise = _standard_normal(rng, self._noise)[: z.size].reshape(z.shape)
-                cv2.multiply(noise, z, dst=noise, scale=cam.noise_sigma_at_1m)
-                cv2.multiply(noise, z, dst=noise)
-                cv2.add(z, noise, dst=z)
+                w = self._w
+                noise = _standard_normal(rng, self._noise, y0 * w, y1 * w).reshape(zw.shape)
+                cv2.multiply(noise, zw, dst=noise, scale=cam.noise_sigma_at_1m)
+                cv2.multiply(noise, zw, dst=noise)
+                cv2.add(zw, noise, dst=zw)
             if cam.dropout > 0.0:
                 z.reshape(-1)[_dropout_index(rng, z.size, cam.dropout)] = 0.0
         return z
@@ -502,7 +527,7 @@ class Raycaster:
         lim_lo, lim_hi = self._live_lo, self._live_hi
         b0 = np.minimum(np.maximum(np.ceil(p.min(axis=1)), lim_lo), lim_hi).astype(np.int64)
         b1 = np.minimum(np.maximum(np.floor(p.max(axis=1)) + 1.0, lim_lo), lim_hi).astype(np.int64)
-        q = np.roll(p, -1, axis=1)  # edge ends
+        q = _next(p)  # edge ends
         px, py, bx, by = p[..., 0], p[..., 1], q[..., 0], q[..., 1]
         area = (px * by - bx * py).sum(axis=1)
         sel = np.flatnonzero((b1 > b0).all(axis=1) & (area != 0.0))
@@ -607,7 +632,15 @@ class Raycaster:
         idx = np.flatnonzero(keep)
         if not len(idx):
             return
-        p, kept = self._project(_optical(g.rings[idx], rot, t))
+        q = _optical(g.rings[idx], rot, t)
+        # a face wholly outside one side of the window, or behind the near plane, shows
+        # nowhere in it: cull it before clipping (a long wall beside the camera)
+        out = ((q @ self._frustum.T) < 0.0).all(axis=1).any(axis=1) | (q[..., 2] < NEAR).all(axis=1)
+        if out.any():
+            idx, q = idx[~out], q[~out]
+            if not len(idx):
+                return
+        p, kept = self._project(q)
         sp = self._spans(p) if len(kept) else None
         if sp is None:
             return
@@ -644,8 +677,8 @@ class Raycaster:
                 lo[j], hi[j] = uv.min(axis=0), uv.max(axis=0)
             else:
                 lo[j], hi[j] = 1.0, 0.0  # empty
-        b0 = np.clip(np.ceil(lo), self._live_lo, self._live_hi)
-        b1 = np.clip(np.floor(hi) + 1.0, self._live_lo, self._live_hi)
+        b0 = np.minimum(np.maximum(np.ceil(lo), self._live_lo), self._live_hi)
+        b1 = np.minimum(np.maximum(np.floor(hi) + 1.0, self._live_lo), self._live_hi)
         return np.concatenate([b0, b1], axis=1).astype(np.int64)
 
     def _render_circles(
@@ -755,7 +788,7 @@ class Raycaster:
             wb = w + e
             front = w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0] < 0.0  # outward normal . w < 0
             ee = np.maximum((e * e).sum(axis=1), 1e-18)
-            f = np.clip(-(w * e).sum(axis=1) / ee, 0.0, 1.0)
+            f = np.minimum(np.maximum(-(w * e).sum(axis=1) / ee, 0.0), 1.0)
             near = np.hypot(w[:, 0] + f * e[:, 0], w[:, 1] + f * e[:, 1]) <= lid.range_max
             k = np.flatnonzero(front & near)
             if len(k):
@@ -834,10 +867,14 @@ def _beam_pairs(
         lo = np.maximum(np.ceil(lo), 0).astype(np.int64)
         hi = np.minimum(np.floor(hi), n - 1).astype(np.int64)
         cnt = np.maximum(hi - lo + 1, 0)
+        if not cnt.any():  # e.g. a scan of less than a turn: no beams one turn up
+            continue
         own = np.repeat(np.arange(len(start)), cnt)
         start_k = np.cumsum(cnt) - cnt
         owners.append(own)
         beams.append(np.arange(int(cnt.sum())) - start_k[own] + lo[own])
+    if not owners:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
     return np.concatenate(owners), np.concatenate(beams)
 
 
@@ -879,28 +916,41 @@ def _cylinder_inv(
     return res
 
 
-def _standard_normal(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
-    """Fill float32 `out` (even length) with N(0, 1) by Box-Muller, seeded by rng.
+def _standard_normal(
+    rng: np.random.Generator, out: np.ndarray, lo: int = 0, hi: int | None = None
+) -> np.ndarray:
+    """N(0, 1) by Box-Muller for the items [lo, hi) of a stream of len(out) (even) normals.
 
     Uniforms come from the raw 64-bit stream (two 23-bit mantissas per draw), about 3x
-    faster than rng.standard_normal(dtype=float32) for a full frame.
+    faster than rng.standard_normal(dtype=float32) for a full frame. The whole stream is
+    drawn, whatever [lo, hi) is, and item i is the same whichever range asks for it: pair
+    j gives item j (cosine) and item h + j (sine). Returns a view of `out`, hi - lo long.
     """
     h = len(out) // 2
+    hi = len(out) if hi is None else hi
     bits = rng.bit_generator.random_raw(h).view(np.uint32)  # 2h words
-    bits >>= 9
-    bits |= 0x3F800000  # float32 in [1, 2)
-    f = bits.view(np.float32)
-    rad, ang = f[:h], f[h:]
+    # the pairs the range needs: [lo, hi) of the cosines, [lo - h, hi - h) of the sines
+    spans = [(a, b) for a, b in ((lo, min(hi, h)), (max(lo, h) - h, hi - h)) if b > a]
+    j0, j1 = min((a for a, _ in spans), default=0), max((b for _, b in spans), default=0)
+    words = bits.reshape(2, h)[:, j0:j1]
+    words >>= 9
+    words |= 0x3F800000  # float32 in [1, 2)
+    f = words.view(np.float32)
+    rad, ang = f[0], f[1]
     np.subtract(2.0, rad, out=rad)  # 1 - u in (0, 1]
     np.log(rad, out=rad)
     rad *= -2.0
     np.sqrt(rad, out=rad)
     ang *= np.float32(2.0 * math.pi)  # 2 pi (1 + u): same cos and sin as 2 pi u
-    np.cos(ang, out=out[:h])
-    out[:h] *= rad
-    np.sin(ang, out=out[h:])
-    out[h:] *= rad
-    return out
+    c0, c1 = max(lo, j0), min(hi, h, j1)  # cosine items
+    if c1 > c0:
+        np.cos(ang[c0 - j0 : c1 - j0], out=out[c0:c1])
+        out[c0:c1] *= rad[c0 - j0 : c1 - j0]
+    s0, s1 = max(lo, h + j0), min(hi, h + j1)  # sine items
+    if s1 > s0:
+        np.sin(ang[s0 - h - j0 : s1 - h - j0], out=out[s0:s1])
+        out[s0:s1] *= rad[s0 - h - j0 : s1 - h - j0]
+    return out[lo:hi]
 
 
 def _dropout_index(rng: np.random.Generator, n: int, p: float) -> np.ndarray:
