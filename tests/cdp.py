@@ -9,11 +9,22 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from typing import Any
 
 from tools.common import terminate
+
+_ONTO_3_AND_4 = (  # a fresh interpreter: fds argv[1], argv[2] onto 3, 4, then exec the rest
+    "import os, sys\n"
+    "a, b = int(sys.argv[1]), int(sys.argv[2])\n"
+    "os.dup2(a, 3)\n"
+    "os.dup2(b, 4)\n"
+    "os.close(a)\n"
+    "os.close(b)\n"
+    "os.execvp(sys.argv[3], sys.argv[3:])\n"
+)
 
 FLAGS = (
     "--headless",
@@ -43,20 +54,24 @@ class Browser:
         os.set_inheritable(to_child_r, True)
         os.set_inheritable(from_child_w, True)
 
-        def fds() -> None:  # the child's fds 3 (commands in) and 4 (replies out)
-            a = fcntl.fcntl(to_child_r, fcntl.F_DUPFD, 10)  # out of the way of 3 and 4
-            b = fcntl.fcntl(from_child_w, fcntl.F_DUPFD, 10)
-            os.dup2(a, 3)
-            os.dup2(b, 4)
-
-        self.proc = subprocess.Popen(
-            [exe, *FLAGS, f"--user-data-dir={self.profile}", "--remote-debugging-pipe",
-             "about:blank"],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            preexec_fn=fds, pass_fds=(3, 4),
-        )  # fmt: skip
+        # the child's fds 3 (commands in) and 4 (replies out), put there by a launcher, not by
+        # a preexec_fn: Python in a forked child of this threaded process (Zenoh, Rerun's
+        # after-fork handler) can wait for ever before it execs
+        a = fcntl.fcntl(to_child_r, fcntl.F_DUPFD, 10)  # out of the way of 3 and 4
+        b = fcntl.fcntl(from_child_w, fcntl.F_DUPFD, 10)
         os.close(to_child_r)
         os.close(from_child_w)
+        os.set_inheritable(a, True)
+        os.set_inheritable(b, True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _ONTO_3_AND_4, str(a), str(b),
+             exe, *FLAGS, f"--user-data-dir={self.profile}", "--remote-debugging-pipe",
+             "about:blank"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            pass_fds=(a, b),
+        )  # fmt: skip
+        os.close(a)
+        os.close(b)
         self._id = 0
         self._buf = b""
 

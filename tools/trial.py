@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import multiprocessing
 import os
 import sys
 import time
@@ -165,7 +166,11 @@ def run_jobs(
             out[i] = run_job(job)
             progress(i + 1)
     else:
-        with ProcessPoolExecutor(workers) as ex:
+        # forkserver, not fork: a fork of a process with Zenoh's (or any) threads running
+        # can inherit a lock one of them held, and the worker waits on it for ever
+        with ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("forkserver")
+        ) as ex:
             futures = {ex.submit(run_job, job): i for i, job in enumerate(jobs)}
             for done, fut in enumerate(as_completed(futures), start=1):
                 out[futures[fut]] = fut.result()

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import datetime
 import errno
 import json
@@ -56,6 +55,7 @@ from shared.bus import (
     zenoh_error_text,
 )
 from shared.config import DEPLOY_DIR, REPO_ROOT, ConfigError
+from shared.processes import dies_with_parent
 from shared.schema import Strict, did_you_mean, read_yaml, shown, validate
 
 STACK_DIR = DEPLOY_DIR / "stacks"
@@ -63,7 +63,6 @@ START_TIMEOUT_S = 20.0
 STOP_TIMEOUT_S = 1.6  # each stage; a service's own grace is 1.5 s (shared/service.py)
 MONITOR_CONNECT_S = 10.0
 PROBE_S = 1.0
-PR_SET_PDEATHSIG = 1
 OFF_CONTROL_PATH = frozenset({"record", "view"})  # nothing the wheels do depends on them
 RESPAWN_FIRST_S = 0.5
 RESPAWN_MAX_S = 8.0
@@ -212,11 +211,6 @@ def monitor_zenoh(profile: str) -> Path:
     (an identity the secure router admits, read-only by its ACL) or the default client."""
     conf = read_stack(profile).monitor_zenoh
     return REPO_ROOT / conf if conf else DEFAULT_ZENOH_CONFIG
-
-
-def _pdeathsig() -> None:
-    with contextlib.suppress(OSError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def numbered(path: str, n: int) -> str:
@@ -756,9 +750,8 @@ def main(argv: list[str] | None = None) -> int:
             *sets.get(spec.name, []),
         ]
         pr = subprocess.Popen(
-            cmd,
+            dies_with_parent(cmd),
             cwd=REPO_ROOT,
-            preexec_fn=_pdeathsig,
             start_new_session=True,
             stderr=subprocess.PIPE if console.tty else None,
             text=True,

@@ -9,22 +9,20 @@ proxy, so a browser that opens the address sees the stack at once.
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import time
 import urllib.parse
 from pathlib import Path
 
+from shared.processes import dies_with_parent
+
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_WEB_PORT = 9090
 START_S = 15.0
 FREE_WAIT_S = 3.0
-PR_SET_PDEATHSIG = 1
 
 
 def parse_web(spec: str | None) -> tuple[str, int]:
@@ -48,11 +46,6 @@ def web_url(host: str = DEFAULT_HOST, web_port: int | None = None) -> str:
     shown = socket.gethostname() if host in ("0.0.0.0", "::") else host
     proxy = f"rerun+http://{shown}:{grpc_port_for(port)}/proxy"
     return f"http://{shown}:{port}/?url={urllib.parse.quote(proxy, safe='')}"
-
-
-def _pdeathsig() -> None:
-    with contextlib.suppress(OSError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def _listening(host: str, port: int) -> bool:
@@ -95,11 +88,10 @@ class WebViewer:
         cmd += ["--port", str(self.grpc_port), "--web-viewer-port", str(web_port)]
         cmd += ["--server-memory-limit", memory_limit]
         self.proc = subprocess.Popen(
-            cmd,
+            dies_with_parent(cmd),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
-            preexec_fn=_pdeathsig,
         )
         deadline = time.monotonic() + START_S
         while not (_listening(host, self.grpc_port) and _listening(host, web_port)):
