@@ -446,3 +446,29 @@ def test_sensor_views_by_hand() -> None:
     # where: the body footprint spans x -0.20..0.52
     body = CHAIR.layer("body")
     assert [classify_where(body, x) for x in (0.5, 0.1, -0.15)] == ["front", "side", "rear"]
+
+
+@pytest.mark.parametrize(
+    "obstacles",
+    [[], [{"name": "post", "circle": {"center": [3.0, 0.0], "radius": 0.1}, "z": [0.0, 1.0]}]],
+)
+def test_a_room_without_walls_or_without_corners_measures_its_clearance(obstacles: list) -> None:
+    # no obstacle with a vertex (none at all, or only circles): nothing to measure at the
+    # vertices, which must not be a crash (the fault tests' open rooms hit it once)
+    data = {
+        "name": "open",
+        "world": {"size": [12.0, 6.0], "walls": False},
+        "obstacles": obstacles,
+        "start": [1.0, 0.0, 0.0],
+        "route": [[1.0, 0.0], [5.0, 0.0]],
+        "goal": {"center": [5.0, 0.0], "radius": 0.3},
+    }
+    world = SimWorld(parse_scenario(data, "<test>"), EXACT, seed=0)
+    for _ in range(20):
+        world.step(0.005, WheelDemand(0.5, 0.5))
+    clear = world.outcome().as_dict()["min_clearance"]
+    if obstacles:  # the footrests' tip (0.84 ahead of f1) to the post's face, by hand
+        assert clear["legs"] == pytest.approx(3.0 - 0.1 - (world.pose.x + 0.84), abs=0.01)
+        assert clear["head"] is None  # the post (z 0-1) is below the head's band
+    else:
+        assert all(c is None for c in clear.values()), clear

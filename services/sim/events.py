@@ -257,9 +257,11 @@ class _GaugePairs:
         b = np.concatenate(v_b) if v_b else np.zeros((0, 2))
         self._radii = np.asarray(p_rad, dtype=np.float64)
         self._point_rows = np.cumsum([0] + [n_edges[i] for i in of_point[:-1]]).astype(np.intp)
-        self._vert_rows = np.cumsum(
-            [0] + [len(layers[i]["o_starts"]) for i in of_vert[:-1]]
-        ).astype(np.intp)
+        self._vert_rows = (  # empty when no obstacle has a vertex (a room of circles, or none)
+            np.cumsum([0] + [len(layers[i]["o_starts"]) for i in of_vert[:-1]]).astype(np.intp)
+            if len(of_vert)
+            else np.zeros(0, np.intp)
+        )
         # contiguous coordinates, and where to take the placed ones from (flattened x, y)
         self._pt_x, self._pt_y = (np.ascontiguousarray(c) for c in pt.T)
         self._edge_xy = (2 * edge, 2 * edge + 1)
