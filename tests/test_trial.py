@@ -10,6 +10,7 @@ import pytest
 from shared.config import DEPLOY_DIR, load_chair
 from shared.scenario import load_scenario
 from tests.procs import forcefield
+from tests.timing import RERUN_TIMING, margin
 from tools.bustrial import run_bus_trial
 from tools.lockstep import TrialSpec, run_trial, summarize
 
@@ -126,6 +127,7 @@ time_limit: 40
 
 
 @pytest.mark.slow
+@pytest.mark.flaky(**RERUN_TIMING)
 @pytest.mark.parametrize("mode", ["dlaff3d", "predictive"])
 def test_the_bus_gives_the_lockstep_run_within_tolerance(tmp_path, mode: str) -> None:  # noqa: ANN001
     """Tolerance: same completion and collisions, time within 10 %, the legs' minimum
@@ -140,9 +142,13 @@ def test_the_bus_gives_the_lockstep_run_within_tolerance(tmp_path, mode: str) ->
     spec = TrialSpec(load_scenario(scenario), CHAIR, "proficient", mode, 3)
     lock = run_trial(spec).as_run()
     bus = run_bus_trial(str(scenario), "proficient", mode, 3, 0.25, None, 60.0)
+    # safety: both complete without contact (failed the first time, never rerun); the
+    # figures after it are timing margins of a real-time run on a shared machine (the
+    # predictive bus run took 12 % longer once in CI: tests/timing.py reruns those alone)
     assert bus["completed"] == lock["completed"] is True
     assert len(bus["collisions"]) == len(lock["collisions"]) == 0
-    assert abs(bus["time_s"] - lock["time_s"]) <= 0.10 * lock["time_s"]
+    took = f"bus {bus['time_s']} s, lockstep {lock['time_s']} s"
+    margin(abs(bus["time_s"] - lock["time_s"]) <= 0.10 * lock["time_s"], took)
     if mode == "predictive":
         # measured (seed 3): the bus stops 2-3 cm farther from the wall (0.073-0.081 m vs
         # 0.050 m; lockstep without the memory: 0.054 m, so the bus's latency, not the
@@ -150,11 +156,11 @@ def test_the_bus_gives_the_lockstep_run_within_tolerance(tmp_path, mode: str) ->
         # (lockstep seeds 3 and 4: 0.207 and 0.149; the bus 0.135-0.153): the bus may be
         # the more careful, never the less
         assert bus["min_clearance"]["legs"] >= lock["min_clearance"]["legs"] - 0.01
-        assert abs(bus["min_clearance"]["legs"] - lock["min_clearance"]["legs"]) <= 0.05
-        assert abs(bus["override"] - lock["override"]) <= 0.10
+        margin(abs(bus["min_clearance"]["legs"] - lock["min_clearance"]["legs"]) <= 0.05)
+        margin(abs(bus["override"] - lock["override"]) <= 0.10, (bus["override"], lock["override"]))
         return
-    assert abs(bus["min_clearance"]["legs"] - lock["min_clearance"]["legs"]) <= 0.03
-    assert abs(bus["override"] - lock["override"]) <= 0.05
+    margin(abs(bus["min_clearance"]["legs"] - lock["min_clearance"]["legs"]) <= 0.03)
+    margin(abs(bus["override"] - lock["override"]) <= 0.05, (bus["override"], lock["override"]))
 
 
 def test_the_default_chair_passes_the_0_80_m_doorway_assisted() -> None:
