@@ -43,12 +43,17 @@ def corridor_layers(
     # seen from near the chair out to the obstacle (or the reach), where a sensor looks
     reach = np.float32(chair.perception.max_range)
 
+    cells = int(np.ceil(chair.perception.max_range / 0.1))
+    centre = (np.arange(cells) + 0.5) * 0.1
+
     def layer(name: str, z0: float, z1: float, r: np.ndarray) -> LayerRanges:
         r = r.astype(np.float32)
         seen = ~np.isnan(r)
         near = np.where(seen, np.float32(0.3), np.float32(np.nan))
         far = np.where(seen, np.fmin(r, reach), np.float32(np.nan))
-        return LayerRanges(name, z0, z1, r, seen_from=near, seen_to=far)
+        # seen whole (what clears the memory) in the camera's cone from 1.5 m to the wall
+        whole = camera_seen[:, None] & (centre >= 1.5) & (centre < np.fmin(r, reach)[:, None])
+        return LayerRanges(name, z0, z1, r, seen_from=near, seen_to=far, seen_whole=whole)
 
     layers = tuple(layer(lp.name, lp.z_min, lp.z_max, data[lp.name]) for lp in chair.layers[:3])
     return LayeredRanges(0, -np.pi, inc, (*layers, layer("scan", 0.2, 0.3, scan)))

@@ -105,7 +105,9 @@ def bench_memory(chair: ChairProfile, frames: int = 200) -> dict:
     drives 2 cm a frame (new cells, cleared cells, the cap's oldest dropped)."""
     layers = corridor_layers(chair)
     names = [lp.name for lp in chair.layers]
-    mem = ObstacleMemory(names, MemoryParams(cap=POINTS))
+    # travel off: the chair drives to and fro over the same metre, which would age the
+    # whole store out by motion within 200 frames; the figure is the update at the cap
+    mem = ObstacleMemory(names, MemoryParams(cap=POINTS, travel=1e6))
     # more than the cap, all of it within the memory's radius of the chair as it drives
     # to and fro over 1 m, so that the store stays full and the cap acts every frame
     for name, pts in remembered_scene(chair, total=3 * POINTS, extent=3.0).items():

@@ -78,8 +78,12 @@ class WholeView:
         self, sel: np.ndarray, b: np.ndarray, cell: np.ndarray, ray: np.ndarray, t: np.ndarray
     ) -> tuple[np.ndarray, ...]:
         key = b[sel] * self.cells + cell[sel]
-        order = np.argsort(key, kind="stable")
-        key, r, tt = key[order], ray[sel][order], t[sel][order].astype(np.float32)
+        r, tt = ray[sel], t[sel]
+        # a ray that reaches its nearest sample in a cell reaches the cell: keep that one
+        order = np.lexsort((tt, r, key))
+        key, r, tt = key[order], r[order], tt[order]
+        first = np.r_[True, (key[1:] != key[:-1]) | (r[1:] != r[:-1])] if key.size else key
+        key, r, tt = key[first], r[first], tt[first].astype(np.float32)
         starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if key.size else key
         return key[starts], starts, r, tt
 
