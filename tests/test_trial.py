@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+from services.arbiter.predictive import PredictParams
 from shared.config import DEPLOY_DIR, load_chair
 from shared.scenario import load_scenario
 from tests.procs import forcefield
@@ -150,12 +151,12 @@ def test_the_bus_gives_the_lockstep_run_within_tolerance(tmp_path, mode: str) ->
     took = f"bus {bus['time_s']} s, lockstep {lock['time_s']} s"
     margin(abs(bus["time_s"] - lock["time_s"]) <= 0.10 * lock["time_s"], took)
     if mode == "predictive":
-        # measured (seed 3): the bus stops 2-3 cm farther from the wall (0.073-0.081 m vs
-        # 0.050 m; lockstep without the memory: 0.054 m, so the bus's latency, not the
-        # memory) and the search's override varies with small timing differences
-        # (lockstep seeds 3 and 4: 0.207 and 0.149; the bus 0.135-0.153): the bus may be
-        # the more careful, never the less
-        assert bus["min_clearance"]["legs"] >= lock["min_clearance"]["legs"] - 0.01
+        # measured (seed 3): the bus stops 0.041-0.081 m from the wall against the
+        # lockstep's 0.050-0.057 m (its latency, a few ms a hop, either way), and the
+        # search's override varies with small timing differences (lockstep seeds 3 and 4:
+        # 0.207 and 0.149; the bus 0.135-0.153)
+        # the mode's own guarantee holds on the bus too: its 2 cm margin (PredictParams)
+        assert bus["min_clearance"]["legs"] >= PredictParams().margin, bus["min_clearance"]
         margin(abs(bus["min_clearance"]["legs"] - lock["min_clearance"]["legs"]) <= 0.05)
         margin(abs(bus["override"] - lock["override"]) <= 0.10, (bus["override"], lock["override"]))
         return

@@ -257,13 +257,14 @@ def hosts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TwoHosts]:
                 args += ["--set", "depth_scale=0.25", "--set", "noise=false"]
             h.service(f"laptop-{spec.name}", h.laptop_ns, spec.name, args)
         users = h.files["users-dev"]
+        # --password=...: a generated password may begin with "-" (token_urlsafe)
         h.spawn(
             "chair-observer",
             h.chair_ns,
             [
                 sys.executable, "-m", "tests.faults.observe", "--connect", local,
                 "--chair-id", h.chair_id, "--out", str(tmp / "chair.jsonl"),
-                "--user", "monitor", "--password", secure.password(users, "monitor"),
+                "--user", "monitor", f"--password={secure.password(users, 'monitor')}",
             ],
         )  # fmt: skip
         h.spawn(  # what the sim sees: through the same proxy, across the same link
@@ -273,7 +274,7 @@ def hosts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TwoHosts]:
                 sys.executable, "-m", "tests.faults.observe",
                 "--connect", f"tcp/127.0.0.1:{proxied}",
                 "--chair-id", h.chair_id, "--out", str(tmp / "laptop.jsonl"),
-                "--user", "viewer", "--password", secure.password(users, "viewer"),
+                "--user", "viewer", f"--password={secure.password(users, 'viewer')}",
             ],
         )  # fmt: skip
         h.api = api  # type: ignore[attr-defined]

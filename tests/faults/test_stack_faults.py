@@ -251,6 +251,21 @@ def test_injected_bad_samples_on_every_topic_are_counted_and_never_act(ds: Drive
         ds.observer.clear()  # the later checks look at genuine samples only, pass or fail
 
 
+def _all_counted(subscribers: dict, before: dict, after: dict, n: dict) -> bool:
+    """Every undecodable sample sent on a topic is counted by each subscriber (as a
+    decode error, or superseded/dropped from a keep-latest inbox)."""
+    for service, (queued, latest) in subscribers.items():
+        for topic in queued + latest:
+            b, a = before[service], after[service]
+            got = sum(
+                inject.stat(a, topic, k) - inject.stat(b, topic, k)
+                for k in ("decode_errors", "superseded", "dropped_overflow")
+            )
+            if got < n.get((topic, "undecodable"), 0):
+                return False
+    return True
+
+
 def _inject_and_check(ds: DriveStack) -> None:
     ds.wait_driving()
     genuine_sources = {r.source for r in ds.rows()}
@@ -275,13 +290,20 @@ def _inject_and_check(ds: DriveStack) -> None:
                 congestion_control=zenoh.CongestionControl.BLOCK,
             )
     t_inject = (time.time_ns() - t0) / 1e9
+    n = inject.counts(items)
+    # the services work through what was queued: wait (1 s, up to 6 s) until every
+    # undecodable sample is counted, or until the time is up (then the check below fails)
     time.sleep(1.0)
-    after = {s: ds.stats(s) for s in SUBSCRIBERS}
+    deadline = time.monotonic() + 5.0
+    while True:
+        after = {s: ds.stats(s) for s in SUBSCRIBERS}
+        if time.monotonic() > deadline or _all_counted(SUBSCRIBERS, before, after, n):
+            break
+        time.sleep(0.25)
     arb_after = ds.stats("arbiter")  # after the motor's: it may not have counted more
     for name, p in ds.stack.procs.items():
         assert p.poll() is None, f"{name} died under injection:\n{ds.stack.log(name)}"
     ds.wait_driving(timeout=10)
-    n = inject.counts(items)
     report = []
     for service, (queued, latest) in SUBSCRIBERS.items():
         b, a = before[service], after[service]
