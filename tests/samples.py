@@ -8,6 +8,11 @@ from services.arbiter.dlaff import LayerField, QuadrantObstacle
 from shared.scenario import Scenario, parse_scenario
 from shared.types import QUADRANTS, Pose2D
 
+# The hand-worked camera cases put the depth camera 1.65 m up, where the default chair had
+# it before it moved to 1.80 m (to see the floor over the user's head): their numbers stay
+# worked by hand. load_chair(overrides=HAND_CAMERA).
+HAND_CAMERA = {"sensors.depth.mount.xyz": [-0.25, 0.0, 1.65], "sensors.depth.mast.z": [0.45, 1.62]}
+
 POSE = Pose2D(3.0, 0.0, 0.0)  # in the box room, 2 m from the east wall, facing it
 
 

@@ -27,8 +27,9 @@ from services.sim.raycast import sensor_rig
 from shared.config import DEPLOY_DIR, Mount, load_chair
 from shared.scenario import parse_scenario
 from shared.types import Pose2D
+from tests.samples import HAND_CAMERA
 
-CHAIR = load_chair()
+CHAIR = load_chair(overrides=HAND_CAMERA)
 CAM = CameraModel.from_profile(CHAIR.depth)
 BINS = CHAIR.perception.bins
 INC = 2.0 * math.pi / BINS

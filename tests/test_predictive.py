@@ -218,6 +218,17 @@ def test_a_driver_who_never_steers_is_deflected_round_a_post_on_the_line() -> No
     assert poses[-1].x > 2.4  # past it
 
 
+def test_a_zero_demand_while_moving_at_a_wall_too_near_to_stop_is_a_stop_not_a_crash() -> None:
+    # Moving at 0.5 m/s with a wall 5 cm ahead: even the stop touches, so the demand (0, 0)
+    # is not admissible, and there is nothing to scale. The answer is the stop itself (a
+    # bin-turn run once raised here, from max() of no candidates).
+    ahead = wall(max(float(np.asarray(f)[:, 0].max()) for f in LEGS.footprint) + 0.05)
+    moving = WheelDemand(0.5, 0.5)
+    got = predict(WheelDemand(0.0, 0.0), moving, {"legs": ahead}, CHAIR)
+    assert got.wheels == WheelDemand(0.0, 0.0)
+    assert not got.admissible and got.layer == "legs"
+
+
 def test_no_obstacles_no_change_and_the_search_is_not_run() -> None:
     d = WheelDemand(0.7, -0.2)
     got = predict(d, WheelDemand(0.0, 0.0), {}, CHAIR)

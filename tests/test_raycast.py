@@ -22,9 +22,10 @@ from services.sim.raycast import Raycaster
 from shared.config import load_chair
 from shared.scenario import Scenario, parse_scenario
 from shared.types import Pose2D
+from tests.samples import HAND_CAMERA as HAND
 from tools.bench_raycast import cluttered_room
 
-CHAIR = load_chair()
+CHAIR = load_chair(overrides=HAND)
 P = math.radians(30.0)
 CP, SP = math.cos(P), math.sin(P)
 CAM_X, CAM_Z = 0.75, 1.65  # camera in the world with the body at (1, 0, 0)
@@ -169,7 +170,7 @@ def test_slab_bottom_seen_from_below() -> None:
     # bottom. d = (cos 20 + yn sin 20, -xn, sin 20 - yn cos 20), so the bottom plane is at
     # Z = (2.05 - 1.65) / (sin 20 - yn cos 20). Centre ray: Z = 0.40 / 0.34202 = 1.1695 m,
     # hitting x = 0.75 + 1.1695 * 0.93969 = 1.849 (on the shelf).
-    chair = load_chair(overrides={"sensors.depth.mount.rpy_deg": [0.0, -20.0, 0.0]})
+    chair = load_chair(overrides={**HAND, "sensors.depth.mount.rpy_deg": [0.0, -20.0, 0.0]})
     shelf = {"name": "s", "box": {"center": [3.0, 0.0], "size": [3.0, 4.0]}, "z": [2.05, 2.10]}
     rc = Raycaster(scene([shelf]), chair, width=161, height=121, self_render=False)
     z = rc.depth(HOME)
@@ -369,7 +370,7 @@ def test_lidar_range_limits() -> None:
 
 
 def test_lidar_noise_and_dropout_are_seeded() -> None:
-    chair = load_chair(overrides={"sensors.lidar.noise.dropout": 0.2})
+    chair = load_chair(overrides={**HAND, "sensors.lidar.noise.dropout": 0.2})
     rc = Raycaster(scene([], walls=True), chair, self_render=False)
     pose = Pose2D(5.0, 0.0, 0.3)
     clean = rc.scan(pose)
@@ -604,7 +605,7 @@ def test_random_scans_match_reference(x: float, y: float, yaw: float) -> None:
 
 def test_full_turn_scan_wraps_around() -> None:
     # 360 deg in 0.5 deg: 721 beams, the first and the last both point backwards.
-    chair = load_chair(overrides={"sensors.lidar.fov_deg": 360.0})
+    chair = load_chair(overrides={**HAND, "sensors.lidar.fov_deg": 360.0})
     rc = Raycaster(ROOM, chair, self_render=False)
     for pose in (Pose2D(3.0, 0.2, -0.3), Pose2D(5.0, 1.0, 2.0), Pose2D(1.0, -1.0, 3.1)):
         s = rc.scan(pose)
@@ -641,7 +642,7 @@ ODD = scene(
     walls=True,
     size=(6.0, 5.0),
 )
-ODD_CHAIR = load_chair(overrides={"sensors.depth.mount.rpy_deg": [4.0, 27.0, 8.0]})
+ODD_CHAIR = load_chair(overrides={**HAND, "sensors.depth.mount.rpy_deg": [4.0, 27.0, 8.0]})
 ODD_RC = Raycaster(ODD, ODD_CHAIR, scale=0.25, self_render=False)
 
 

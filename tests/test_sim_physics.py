@@ -23,8 +23,9 @@ from shared.geometry import polygon_distance, transform_points
 from shared.scenario import Goal, load_scenario, parse_scenario
 from shared.types import CollisionEvent, Pose2D, WheelDemand
 from shared.visibility import OCCLUDED, OUTSIDE, SEEN, Sight
+from tests.samples import HAND_CAMERA
 
-CHAIR = load_chair()  # track W = 0.54, accel 1.0, decel 2.0, motor_lag 0.08
+CHAIR = load_chair(overrides=HAND_CAMERA)  # track W = 0.54, accel 1.0, decel 2.0, motor_lag 0.08
 EXACT = dataclasses.replace(CHAIR, odometry=OdometryProfile())  # encoders without error
 FAR_GOAL = Goal((0.5, 1.5), 0.1)
 

@@ -64,8 +64,11 @@ sensors:
     vfov_deg: 43.0
     range: [0.8, 4.0]
     rate_hz: 30.0
-    mount: {xyz: [-0.25, 0.0, 1.65], rpy_deg: [0.0, 30.0, 0.0]}   # behind and above the head, pitched down
-    mast: {radius: 0.02, z: [0.45, 1.62]}                         # the pole under it, from the seat back
+    # 1.80 m up so that the floor shows over the user's head from about 1.4 to 3.2 m ahead,
+    # where drop edges (kerbs) are found; at 1.65 m the head hid every floor return within
+    # the 4 m range, and no drop could be seen.
+    mount: {xyz: [-0.25, 0.0, 1.80], rpy_deg: [0.0, 30.0, 0.0]}   # behind and above the head, pitched down
+    mast: {radius: 0.02, z: [0.45, 1.77]}                         # the pole under it, from the seat back
     noise: {sigma_at_1m: 0.0015, dropout: 0.01}                   # sigma grows with range squared
   lidar:
     fov_deg: 270.0

@@ -654,6 +654,8 @@ def predict(
     # or right) and the one with the most room among them. Trajectories are made only
     # for the rows judged (the demand's row first, which sets the look ahead's holds).
     rows = list(range(1, len(targets)))
+    if not rows:  # the demand is a stop (both wheels zero): nothing slows it further
+        return Prediction(WheelDemand(*d), (1.0, 1.0), False, demand_clear, layer, True, 1)
     cost = dict(zip(rows, _cost(targets[1:], d, drive, p.turn_weight).tolist(), strict=True))
     order = sorted(rows, key=cost.__getitem__)
     motion = np.abs(targets.sum(axis=1)) * 0.5 + np.abs(targets[:, 1] - targets[:, 0]) * (
