@@ -4,16 +4,16 @@ Depth is rendered by per-face rasterisation into an inverse-depth buffer. For a 
 1/Z is affine in the pixel coordinates (u, v), so a visible face costs one affine
 evaluation and one maximum over the pixels whose centre lies inside its projected
 (convex) polygon; the nearest hit is the largest inverse depth. Faces are culled against
-the view frustum, range_max and their back side, clipped at a near plane, and their row
-spans computed for all faces at once; small faces are then written all together through
-their pixel list (np.maximum.at), big ones box by box. Coverage is exact (pixel centre
-inside; an edge shared by two faces is evaluated identically for both, so no cracks).
-Circles (cylinders) are intersected exactly per pixel inside their projected bounding
-box. The floor z = 0 is one affine plane over the image; inside the opening of a lower
-FloorRegion it is cleared, and the region's floor and inner step walls (all below
-z = 0, so they lose to the nominal floor everywhere else) take over. The LIDAR is an
-exact 2D raycast against the edges facing it and the circles whose z band contains its
-height.
+the view frustum, range_max and their back side, clipped at a near plane and filled row
+span by row span. Coverage is exact (pixel centre inside; an edge shared by two faces is
+evaluated identically for both, so no cracks). Circles (cylinders) are intersected exactly
+per pixel inside their projected bounding box. The floor z = 0 is one affine plane over
+the image; inside the opening of a lower FloorRegion it is cleared, and the region's floor
+and inner step walls (all below z = 0, so they lose to the nominal floor everywhere else)
+take over. The LIDAR is an exact 2D raycast against the edges facing it and the circles
+whose z band contains its height. The loops over faces, pixels and beams are compiled
+(services/sim/kernels.py, numba); what stays here is the culling and the few numpy
+products over the whole scene between them.
 
 The chair itself (shared/body.py: each layer's footprint over its band, the camera masts)
 is in every frame too. It is fixed in the body frame, and so are the sensors, so its
@@ -34,17 +34,16 @@ import math
 import cv2
 import numpy as np
 
+from services.sim import kernels
+from services.sim.kernels import NEAR
 from shared.body import chair_solids, seen_by
 from shared.config import ChairProfile, DepthCameraProfile, Mount
 from shared.geometry import LINK_FROM_OPTICAL, mount_rotation, rotation_rpy, triangulate
 from shared.scenario import FloorRegion, Obstacle, Scenario
 from shared.types import Pose2D
 
-NEAR = 0.02  # m, near clipping plane of the depth camera (far below any range_min)
-GUARD = 1 << 20  # px; projected polygons reaching past this are clipped to the guard band
 CIRCLE_HULL = 16  # sides of the polygon circumscribing a circle, only for its bounding box
 LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
-SMALL_BOX = 1500  # px; faces and circles with smaller boxes are rasterised as one batch
 
 
 def mount_in_world(
@@ -56,66 +55,6 @@ def mount_in_world(
     r_mount = mount_rotation(mount) if r_mount is None else r_mount
     t = np.array([pose.x, pose.y, 0.0]) + r_body @ np.asarray(mount.xyz, dtype=float)
     return r_body @ r_mount, t
-
-
-def _next(a: np.ndarray) -> np.ndarray:
-    """Each ring's next vertex, (F, K, ...) rolled by one along K (np.roll, cheaper)."""
-    return np.concatenate([a[:, 1:], a[:, :1]], axis=1)
-
-
-def _clip_near_all(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sutherland-Hodgman clip of polygons (F, K, 3) to z >= NEAR, all at once.
-
-    Returns (F, 2K, 3) rings padded by repeating their last vertex, and their lengths.
-    """
-    f, k = q.shape[:2]
-    inside = q[..., 2] >= NEAR
-    qn = _next(q)
-    cross = inside != _next(inside)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = (NEAR - q[..., 2]) / (qn[..., 2] - q[..., 2])
-    cut = q + np.where(cross, s, 0.0)[..., None] * (qn - q)
-    cand = np.stack([q, cut], axis=2).reshape(f, 2 * k, 3)
-    valid = np.stack([inside, cross], axis=2).reshape(f, 2 * k)
-    order = np.argsort(~valid, axis=1, kind="stable")  # kept vertices first, in order
-    n = valid.sum(axis=1)
-    pos = np.minimum(np.arange(2 * k)[None, :], np.maximum(n - 1, 0)[:, None])
-    rows = np.arange(f)[:, None]
-    return cand[rows, order[rows, pos]], n
-
-
-def _pad_to(a: np.ndarray, k: int) -> np.ndarray:
-    """Pad rings (F, K, D) to K' = k vertices by repeating the last one."""
-    if a.shape[1] >= k:
-        return a
-    return np.concatenate([a, np.repeat(a[:, -1:], k - a.shape[1], axis=1)], axis=1)
-
-
-def _clip_guard(p: np.ndarray, lo: float, hi_x: float, hi_y: float) -> np.ndarray:
-    """Clip a projected polygon (k, 2) to the guard rectangle (keeps the spans' rows few)."""
-    for axis, bound, keep_below in (
-        (0, lo, False),
-        (0, hi_x, True),
-        (1, lo, False),
-        (1, hi_y, True),
-    ):
-        if len(p) == 0:
-            return p
-        c = p[:, axis]
-        inside = c <= bound if keep_below else c >= bound
-        if inside.all():
-            continue
-        out = []
-        k = len(p)
-        for i in range(k):
-            j = (i + 1) % k
-            if inside[i]:
-                out.append(p[i])
-            if inside[i] != inside[j]:
-                s = (bound - p[i, axis]) / (p[j, axis] - p[i, axis])
-                out.append(p[i] + s * (p[j] - p[i]))
-        p = np.array(out).reshape(-1, 2)
-    return p
 
 
 @dataclasses.dataclass(frozen=True)
@@ -289,29 +228,6 @@ def _lidar_circles(obstacles: list[Obstacle], lz: float) -> np.ndarray:
     ).reshape(-1, 3)
 
 
-def _optical(v: np.ndarray, rot: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """World points (..., 3) in the optical frame, q = R^T (v - t).
-
-    Element-wise (not BLAS) so that a vertex shared by two faces maps to bitwise the same
-    point: their shared edge then splits pixels identically.
-    """
-    d = v - t
-    return d[..., 0:1] * rot[0] + d[..., 1:2] * rot[1] + d[..., 2:3] * rot[2]
-
-
-@dataclasses.dataclass(frozen=True)
-class _Spans:
-    """Row spans of projected convex polygons clipped to a window; rows of all polygons flat."""
-
-    sel: np.ndarray  # indices of the polygons that cover any pixel
-    box: list[list[int]]  # per polygon [x0, y0, x1, y1], pixel ranges [x0, x1) x [y0, y1)
-    row0: list[int]  # per polygon, its first row in xl / xr
-    face: np.ndarray  # (rows,) polygon (index into sel) of every row
-    v: np.ndarray  # (rows,) image row
-    xl: np.ndarray  # (rows, 1) float32, leftmost pixel centre u inside
-    xr: np.ndarray  # (rows, 1) float32, rightmost
-
-
 class Raycaster:
     """Depth camera and LIDAR renderer for one scenario and chair; precomputes the world.
 
@@ -342,6 +258,8 @@ class Raycaster:
         self._w, self._h = w, h
         fx, fy, cx, cy = self.camera.fx, self.camera.fy, self.camera.cx, self.camera.cy
         self._k = (fx, fy, cx, cy)
+        self._cam = (float(fx), float(fy), float(cx), float(cy))  # as the kernels take it
+        kernels.warm_up()  # loaded (or compiled) now, not in the first frame
         self._r_mount = mount_rotation(self.camera.mount)
         # Normalised image coordinates of the pixel centres: ray r(u, v) = (uc[u], vc[v], 1).
         self._uc = ((np.arange(w) - cx) / fx).astype(np.float32)
@@ -356,11 +274,7 @@ class Raycaster:
         self._hull_edges = _hull_edges(CIRCLE_HULL)
 
         # Scratch buffers (reused every frame).
-        self._cols = np.arange(w, dtype=np.float32)
         self._inv = np.empty((h, w), np.float32)
-        self._tmp = np.empty(h * w, np.float32)
-        self._in1 = np.empty(h * w, bool)
-        self._in2 = np.empty(h * w, bool)
         self._noise = np.empty(h * w + (h * w) % 2, np.float32)
 
         # LIDAR: the edges and circles whose z band contains the mount height.
@@ -371,9 +285,10 @@ class Raycaster:
         self._beam_rel = math.radians(-self.lidar.fov_deg / 2.0) + np.arange(n) * math.radians(
             self.lidar.step_deg
         )
+        self._beam_steps = math.radians(self.lidar.step_deg) * np.arange(n)  # from the first
 
         # The chair in its own sensors, rendered once in the body frame.
-        self._live_lo, self._live_hi = np.zeros(2), np.array([w, h], dtype=float)
+        self._live = (0.0, 0.0, float(w), float(h))  # the live window (x0, y0, x1, y1)
         solids = list(chair_solids(chair)) if self_render else []
         self.self_inverse_depth: np.ndarray | None = None  # (h, w) float32, 0 = no chair
         cam_solids = list(seen_by(solids, self.camera.mount.xyz))
@@ -395,11 +310,12 @@ class Raycaster:
             live = self.self_inverse_depth <= 1.0 / self.camera.range_min
             rows, cols = np.flatnonzero(live.any(axis=1)), np.flatnonzero(live.any(axis=0))
             if rows.size:
-                self._live_lo = np.array([cols[0], rows[0]], dtype=float)
-                self._live_hi = np.array([cols[-1] + 1, rows[-1] + 1], dtype=float)
+                lo = np.array([cols[0], rows[0]], dtype=float)
+                hi = np.array([cols[-1] + 1, rows[-1] + 1], dtype=float)
+                self._live = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
                 # what only shows outside the window is culled before it is projected
-                self._frustum = self._window_frustum(self._live_lo, self._live_hi)
-        self._live_rows = (int(self._live_lo[1]), int(self._live_hi[1]))
+                self._frustum = self._window_frustum(lo, hi)
+        self._live_rows = (int(self._live[1]), int(self._live[3]))
         self.self_scan: np.ndarray | None = None  # (beams,) float64, inf = no chair
         lidar_solids = list(seen_by(solids, self.lidar.mount.xyz))
         if lidar_solids:
@@ -488,143 +404,6 @@ class Raycaster:
         keep &= ((qc @ self._frustum.T) > -radius[:, None]).all(axis=1)
         return keep
 
-    def _project(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Image coordinates (F', K', 2) of polygons (F, K, 3) in the optical frame.
-
-        Polygons reaching behind the near plane are clipped (all at once), those reaching
-        past the guard band one by one (rare); returns (polygons, index into q).
-        """
-        fx, fy, cx, cy = self._k
-        clip = (q[..., 2] < NEAR).any(axis=1)
-        index = np.arange(len(q))
-        if clip.any():
-            qc, n = _clip_near_all(q[clip])
-            keep = n >= 3
-            k = qc.shape[1]
-            q = np.concatenate([_pad_to(q[~clip], k), qc[keep]])
-            index = np.concatenate([index[~clip], index[clip][keep]])
-        p = np.empty(q.shape[:2] + (2,))
-        p[..., 0] = fx * q[..., 0] / q[..., 2] + cx
-        p[..., 1] = fy * q[..., 1] / q[..., 2] + cy
-        far = (np.abs(p) > GUARD).any(axis=(1, 2))
-        if far.any():
-            guarded = [_clip_guard(pp, -GUARD, GUARD, GUARD) for pp in p[far]]
-            ok = [len(g) >= 3 for g in guarded]
-            k = max([p.shape[1]] + [len(g) for g in guarded])
-            extra = [g for g, o in zip(guarded, ok, strict=True) if o]
-            p = np.concatenate([_pad_to(p[~far], k)] + ([_pad(extra, k)] if extra else []))
-            index = np.concatenate([index[~far], index[far][np.array(ok, bool)]])
-        return p, index
-
-    def _spans(self, p: np.ndarray) -> _Spans | None:
-        """Per row of every polygon, the pixel centres inside: u in [xl, xr].
-
-        A convex polygon is the intersection of its edges' half-planes; in row v each
-        non-horizontal edge bounds u from one side at its line's x(v) (horizontal edges are
-        the top and bottom and bound the rows). Every edge is evaluated from its lower end,
-        so two faces sharing an edge compute the same x(v) and leave no crack.
-        """
-        lim_lo, lim_hi = self._live_lo, self._live_hi
-        b0 = np.minimum(np.maximum(np.ceil(p.min(axis=1)), lim_lo), lim_hi).astype(np.int64)
-        b1 = np.minimum(np.maximum(np.floor(p.max(axis=1)) + 1.0, lim_lo), lim_hi).astype(np.int64)
-        q = _next(p)  # edge ends
-        px, py, bx, by = p[..., 0], p[..., 1], q[..., 0], q[..., 1]
-        area = (px * by - bx * py).sum(axis=1)
-        sel = np.flatnonzero((b1 > b0).all(axis=1) & (area != 0.0))
-        if not len(sel):
-            return None
-        if len(sel) < len(p):
-            px, py, bx, by, area = px[sel], py[sel], bx[sel], by[sel], area[sel]
-            b0, b1 = b0[sel], b1[sel]
-        dy = by - py
-        first = dy > 0.0  # the edge's start is its lower end
-        lox, loy = np.where(first, px, bx), np.where(first, py, by)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            slope = (np.where(first, bx, px) - lox) / np.abs(dy)
-        side = np.sign(area)[:, None] * dy  # > 0: bounds u from the right
-        h = b1[:, 1] - b0[:, 1]
-        row0 = np.cumsum(h) - h
-        face = np.repeat(np.arange(len(sel)), h)
-        v = np.arange(int(h.sum())) - (row0 - b0[:, 1])[face]
-        with np.errstate(invalid="ignore"):
-            x = lox[face] + (v[:, None] - loy[face]) * slope[face]
-        xl = np.where(side[face] < 0.0, x, -np.inf).max(axis=1, keepdims=True)
-        xr = np.where(side[face] > 0.0, x, np.inf).min(axis=1, keepdims=True)
-        box = np.concatenate([b0, b1], axis=1).tolist()
-        return _Spans(
-            sel, box, row0.tolist(), face, v, xl.astype(np.float32), xr.astype(np.float32)
-        )
-
-    def _mask(self, sp: _Spans, j: int) -> np.ndarray:
-        """Pixels of polygon j's box whose centre lies inside it (a scratch buffer)."""
-        x0, y0, x1, y1 = sp.box[j]
-        h, w = y1 - y0, x1 - x0
-        r0 = sp.row0[j]
-        m = self._in1[: h * w].reshape(h, w)
-        m2 = self._in2[: h * w].reshape(h, w)
-        cols = self._cols[None, x0:x1]
-        np.greater_equal(cols, sp.xl[r0 : r0 + h], out=m)
-        np.less_equal(cols, sp.xr[r0 : r0 + h], out=m2)
-        np.logical_and(m, m2, out=m)
-        return m
-
-    def _fill_planes(
-        self, inv: np.ndarray, sp: _Spans, coef: np.ndarray, clear: np.ndarray
-    ) -> None:
-        """np.maximum each plane's inverse depth into `inv` inside its polygon.
-
-        coef (F, 3) = (A, B, C) per polygon of `sp`, with 1/Z = A*uc + B*vc + C. Polygons
-        flagged `clear` (the openings of lower floor regions) are first set to 0: there the
-        nominal floor is absent, and the region's floor and inner step walls, all below
-        z = 0, win; everywhere else they lie behind the nominal floor and lose to it. Big
-        polygons are done box by box, small ones all together through the list of their
-        pixels (np.maximum.at), which saves the Python per face.
-        """
-        w_img = self._w
-        flat_inv = inv.reshape(-1)
-        box = np.array(sp.box)
-        area = (box[:, 2] - box[:, 0]) * (box[:, 3] - box[:, 1])
-        small = area < SMALL_BOX
-        big = np.flatnonzero(~small).tolist()
-        a, b, c = coef.T
-        # 1/Z = (B vc + C)[row] + (A uc)[column]
-        rowterm = (b[sp.face] * self._vc[sp.v] + c[sp.face]).astype(np.float32)
-        if small.any():
-            rows = np.flatnonzero(small[sp.face])
-            f = sp.face[rows]
-            lo = np.ceil(np.fmax(sp.xl[rows, 0], box[f, 0]))  # fmax: NaN-safe
-            hi = np.floor(np.fmin(sp.xr[rows, 0], box[f, 2] - 1))
-            n = np.maximum(hi - lo + 1, 0).astype(np.int64)
-            start = np.cumsum(n) - n
-            r = np.repeat(np.arange(len(rows)), n)
-            u = np.arange(int(n.sum())) - start[r] + lo.astype(np.int64)[r]
-            flat = sp.v[rows][r] * w_img + u
-            pix_clear = clear[f][r]
-            if clear.any():
-                flat_inv[flat[pix_clear]] = 0.0
-        for j in big:
-            if clear[j]:
-                x0, y0, x1, y1 = sp.box[j]
-                inv[y0:y1, x0:x1][self._mask(sp, j)] = 0.0
-        if small.any():
-            keep = ~pix_clear
-            vals = (a[f][r] * self._uc[u]).astype(np.float32)
-            vals += rowterm[rows][r]
-            np.maximum.at(flat_inv, flat[keep], vals[keep])
-        rowterm = rowterm[:, None]
-        for j in big:
-            if clear[j]:
-                continue
-            x0, y0, x1, y1 = sp.box[j]
-            m = self._mask(sp, j)
-            view = inv[y0:y1, x0:x1]
-            h, w = m.shape
-            tmp = self._tmp[: h * w].reshape(h, w)
-            r0 = sp.row0[j]
-            np.add(rowterm[r0 : r0 + h], (float(a[j]) * self._uc[x0:x1])[None, :], out=tmp)
-            cv2.max(view, tmp, dst=tmp)  # OpenCV: in place on the window, SIMD, 2 threads
-            cv2.copyTo(tmp, m.view(np.uint8), view)
-
     def _render_faces(self, inv: np.ndarray, g: _Faces, rot: np.ndarray, t: np.ndarray) -> None:
         # Openings face up at z = 0, so this keeps them whenever the camera is above the floor.
         side = g.normal @ t - g.d  # > 0: camera on the side the face is seen from
@@ -632,119 +411,26 @@ class Raycaster:
         idx = np.flatnonzero(keep)
         if not len(idx):
             return
-        q = _optical(g.rings[idx], rot, t)
-        # a face wholly outside one side of the window, or behind the near plane, shows
-        # nowhere in it: cull it before clipping (a long wall beside the camera)
-        out = ((q @ self._frustum.T) < 0.0).all(axis=1).any(axis=1) | (q[..., 2] < NEAR).all(axis=1)
-        if out.any():
-            idx, q = idx[~out], q[~out]
-            if not len(idx):
-                return
-        p, kept = self._project(q)
-        sp = self._spans(p) if len(kept) else None
-        if sp is None:
+        n, face, poly, length, box, sign = kernels.face_polygons(
+            g.rings, idx, rot, t, self._frustum, self._cam, self._live
+        )
+        if not n:
             return
         # 1/Z = (m . r) / D with m = R^T n (optical normal) and D = d - n . t.
-        i = idx[kept[sp.sel]]
+        i = face[:n]
         coef = (g.normal[i] @ rot) / (-side[i])[:, None]
-        self._fill_planes(inv, sp, coef, g.opening[i])
-
-    def _circle_boxes(
-        self, hull: np.ndarray, idx: np.ndarray, rot: np.ndarray, t: np.ndarray
-    ) -> np.ndarray:
-        """Pixel boxes [x0, y0, x1, y1] bounding the circles idx (from circumscribed prisms)."""
-        q = _optical(hull[idx], rot, t)  # (C, 2n, 3)
-        fx, fy, cx, cy = self._k
-        lo = np.zeros((len(idx), 2))
-        hi = np.zeros((len(idx), 2))
-        front = (q[..., 2] >= NEAR).all(axis=1)
-        if front.any():
-            qf = q[front]
-            u = fx * qf[..., 0] / qf[..., 2] + cx
-            v = fy * qf[..., 1] / qf[..., 2] + cy
-            lo[front] = np.column_stack([u.min(axis=1), v.min(axis=1)])
-            hi[front] = np.column_stack([u.max(axis=1), v.max(axis=1)])
-        for j in np.flatnonzero(~front):  # clip the prism: keep the part in front
-            qj = q[j]
-            e = self._hull_edges
-            za, zb = qj[e[:, 0], 2], qj[e[:, 1], 2]
-            cross = (za - NEAR) * (zb - NEAR) < 0
-            sfrac = (NEAR - za[cross]) / (zb[cross] - za[cross])
-            cut = qj[e[cross, 0]] + sfrac[:, None] * (qj[e[cross, 1]] - qj[e[cross, 0]])
-            qj = np.concatenate([qj[qj[:, 2] >= NEAR], cut])
-            if len(qj):
-                uv = np.column_stack([fx * qj[:, 0] / qj[:, 2] + cx, fy * qj[:, 1] / qj[:, 2] + cy])
-                lo[j], hi[j] = uv.min(axis=0), uv.max(axis=0)
-            else:
-                lo[j], hi[j] = 1.0, 0.0  # empty
-        b0 = np.minimum(np.maximum(np.ceil(lo), self._live_lo), self._live_hi)
-        b1 = np.minimum(np.maximum(np.floor(hi) + 1.0, self._live_lo), self._live_hi)
-        return np.concatenate([b0, b1], axis=1).astype(np.int64)
+        kernels.fill_faces(inv, n, poly, length, box, sign, coef, g.opening[i], self._uc, self._vc)
 
     def _render_circles(
         self, inv: np.ndarray, cs: _Circles, rot: np.ndarray, t: np.ndarray
     ) -> None:
-        """Exact ray / finite vertical cylinder: entry = max(side entry, slab entry).
-
-        For the ray t + Z d(u, v) and a circle (centre k, radius r), with o = t_xy - k:
-        a Z^2 + 2 b Z + c = 0, b = o . d, c = |o|^2 - r^2, and b^2 - a c = a r^2 - (o x d)^2.
-        b, o x d and d_z are affine in (uc, vc) like d itself, and a = (b^2 + (o x d)^2)/|o|^2.
-        """
+        """Exact ray / finite vertical cylinder per pixel of each circle's box (kernels)."""
         idx = np.flatnonzero(self._visible(cs.center, cs.radius, rot, t))
-        if not len(idx):
-            return
-        boxes = self._circle_boxes(cs.hull, idx, rot, t)
-        ok = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
-        idx, boxes = idx[ok], boxes[ok]
-        if not len(idx):
-            return
-        ccx, ccy, r, z0, z1 = cs.circ[idx].T
-        ox, oy = t[0] - ccx, t[1] - ccy
-        o2 = ox * ox + oy * oy
-        # d = R r with r = (uc, vc, 1): per circle, coefficients of b, o x d and d_z on
-        # (uc, vc, 1).
-        cb = ox[:, None] * rot[0] + oy[:, None] * rot[1]  # (C, 3)
-        ccr = ox[:, None] * rot[1] - oy[:, None] * rot[0]
-        cdz = np.broadcast_to(rot[2], cb.shape)
-        par = np.column_stack(
-            [(o2 - r * r), r * r / np.maximum(o2, 1e-12), o2, z0 - t[2], z1 - t[2]]
-        )  # c, r^2/|o|^2, |o|^2, slab
-        area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-        small = area < SMALL_BOX
-        uc, vc = self._uc, self._vc
-        if small.any():
-            js = np.flatnonzero(small)
-            bx = boxes[js]
-            w, h = bx[:, 2] - bx[:, 0], bx[:, 3] - bx[:, 1]
-            n = w * h
-            start = np.cumsum(n) - n
-            k = np.repeat(np.arange(len(js)), n)
-            i = np.arange(int(n.sum())) - start[k]
-            u = bx[k, 0] + i % w[k]
-            v = bx[k, 1] + i // w[k]
-            ucu, vcv = uc[u], vc[v]
-
-            def lin(cf: np.ndarray) -> np.ndarray:
-                c32 = cf[js].astype(np.float32)
-                return c32[k, 0] * ucu + c32[k, 1] * vcv + c32[k, 2]
-
-            pk = par[js].astype(np.float32)[k]
-            res = _cylinder_inv(lin(cb), lin(ccr), lin(cdz), *pk.T)
-            np.maximum.at(inv.reshape(-1), v * self._w + u, res)
-        for j in np.flatnonzero(~small).tolist():
-            x0, y0, x1, y1 = boxes[j].tolist()
-            ur, vr = uc[None, x0:x1], vc[y0:y1, None]
-
-            def grid(
-                cf: np.ndarray, j: int = j, ur: np.ndarray = ur, vr: np.ndarray = vr
-            ) -> np.ndarray:
-                c0, c1, c2 = (float(x) for x in cf[j])
-                return c0 * ur + (c1 * vr + c2)
-
-            pj = [np.float32(x) for x in par[j]]
-            res = _cylinder_inv(grid(cb), grid(ccr), grid(cdz), *pj)
-            view = inv[y0:y1, x0:x1]
-            np.maximum(view, res, out=view)
+        if len(idx):
+            kernels.render_circles(
+                inv, cs.circ, cs.hull, self._hull_edges, idx, rot, t, self._cam, self._live,
+                self._uc, self._vc,
+            )  # fmt: skip
 
     # ------------------------------------------------------------------------------ LIDAR
 
@@ -773,59 +459,20 @@ class Raycaster:
         lid = self.lidar
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         mx, my = lid.mount.xyz[0], lid.mount.xyz[1]
-        o = np.array([pose.x + c * mx - s * my, pose.y + s * mx + c * my])
         th0 = pose.yaw + math.radians(lid.mount.rpy_deg[2]) + self._beam_rel[0]
-        inc = math.radians(lid.step_deg)
-        nb = len(self._beam_rel)
-        theta = th0 + inc * np.arange(nb)
-        dx, dy = np.cos(theta), np.sin(theta)
-        best = np.full(nb, np.inf)
-        if len(seg_a):
-            # Only edges facing the LIDAR, within range, and only the beams between their
-            # ends: a front edge a -> b of a ccw outline is seen clockwise, from b to a.
-            w = seg_a - o  # edge start relative to the LIDAR
-            e = seg_e
-            wb = w + e
-            front = w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0] < 0.0  # outward normal . w < 0
-            ee = np.maximum((e * e).sum(axis=1), 1e-18)
-            f = np.minimum(np.maximum(-(w * e).sum(axis=1) / ee, 0.0), 1.0)
-            near = np.hypot(w[:, 0] + f * e[:, 0], w[:, 1] + f * e[:, 1]) <= lid.range_max
-            k = np.flatnonzero(front & near)
-            if len(k):
-                ang_a = np.arctan2(w[k, 1], w[k, 0])
-                ang_b = np.arctan2(wb[k, 1], wb[k, 0])
-                span = np.mod(ang_a - ang_b, 2 * math.pi)
-                owner, beam = _beam_pairs(np.mod(ang_b - th0, 2 * math.pi), span, inc, nb)
-                if len(owner):
-                    kk = k[owner]
-                    wx, wy, ex, ey = w[kk, 0], w[kk, 1], e[kk, 0], e[kk, 1]
-                    bx, by = dx[beam], dy[beam]
-                    # o + t d = a + s e: t = (w x e) / (d x e), s = (w x d) / (d x e)
-                    den = bx * ey - by * ex
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        tt = (wx * ey - wy * ex) / den
-                        ss = (wx * by - wy * bx) / den
-                    ok = (ss >= 0.0) & (ss <= 1.0) & (tt > 0.0)
-                    np.minimum.at(best, beam[ok], tt[ok])
-        if len(circ):
-            cc = circ[:, :2] - o  # centres relative to the LIDAR
-            r = circ[:, 2]
-            dist = np.hypot(cc[:, 0], cc[:, 1])
-            k = np.flatnonzero((dist - r <= lid.range_max) & (dist > r))
-            if len(k):
-                half = np.arcsin(r[k] / dist[k])
-                start = np.mod(np.arctan2(cc[k, 1], cc[k, 0]) - half - th0, 2 * math.pi)
-                owner, beam = _beam_pairs(start, 2 * half, inc, nb)
-                if len(owner):
-                    kk = k[owner]
-                    bx, by = dx[beam], dy[beam]
-                    along = bx * cc[kk, 0] + by * cc[kk, 1]
-                    across = bx * cc[kk, 1] - by * cc[kk, 0]
-                    with np.errstate(invalid="ignore"):
-                        tt = along - np.sqrt(r[kk] ** 2 - across**2)  # near root
-                    ok = tt > 0.0  # NaN (miss) fails too
-                    np.minimum.at(best, beam[ok], tt[ok])
-        return best
+        theta = th0 + self._beam_steps
+        return kernels.cast(
+            float(pose.x + c * mx - s * my),
+            float(pose.y + s * mx + c * my),
+            float(th0),
+            math.radians(lid.step_deg),
+            np.cos(theta),
+            np.sin(theta),
+            seg_a,
+            seg_e,
+            circ,
+            float(lid.range_max),
+        )
 
     def _finish_scan(self, best: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
         lid = self.lidar
@@ -851,69 +498,6 @@ def sensor_rig(
         Raycaster(scenario, chair, scale=scale, camera=cam, self_render=self_render)
         for cam in chair.cameras
     ]
-
-
-def _beam_pairs(
-    start: np.ndarray, span: np.ndarray, inc: float, n: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """(owner, beam) for every beam within [start, start + span] of each owner (one beam of
-    margin each side; the exact test decides), angles from the first beam, in [0, 2 pi)."""
-    owners, beams = [], []
-    i0 = np.floor(start / inc).astype(np.int64) - 1
-    i1 = np.ceil((start + span) / inc).astype(np.int64) + 1
-    full = 2.0 * math.pi / inc
-    # Also one turn down (owners reaching past 2 pi) and up (a 360 deg scan's last beams).
-    for lo, hi in ((i0, i1), (i0 - full, i1 - full), (i0 + full, i1 + full)):
-        lo = np.maximum(np.ceil(lo), 0).astype(np.int64)
-        hi = np.minimum(np.floor(hi), n - 1).astype(np.int64)
-        cnt = np.maximum(hi - lo + 1, 0)
-        if not cnt.any():  # e.g. a scan of less than a turn: no beams one turn up
-            continue
-        own = np.repeat(np.arange(len(start)), cnt)
-        start_k = np.cumsum(cnt) - cnt
-        owners.append(own)
-        beams.append(np.arange(int(cnt.sum())) - start_k[own] + lo[own])
-    if not owners:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(owners), np.concatenate(beams)
-
-
-def _cylinder_inv(
-    b: np.ndarray,
-    cr: np.ndarray,
-    dz: np.ndarray,
-    c: np.ndarray | float,
-    k: np.ndarray | float,
-    o2: np.ndarray | float,
-    s0: np.ndarray | float,
-    s1: np.ndarray | float,
-) -> np.ndarray:
-    """1/Z of the entry into a finite vertical cylinder, 0 where the ray misses it.
-
-    b = o . d, cr = o x d, dz = d_z per ray; c = |o|^2 - r^2, k = r^2/|o|^2, o2 = |o|^2,
-    s0, s1 = z_min - t_z, z_max - t_z (scalars, or one per ray).
-    """
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cr2 = cr * cr
-        a = b * b
-        a += cr2  # a |o|^2
-        disc = a * k
-        disc -= cr2  # b^2 - a c = a r^2 - (o x d)^2
-        np.sqrt(disc, out=disc)  # NaN where the ray misses the infinite cylinder
-        disc -= b  # q = -b + sqrt(b^2 - a c)
-        t_in = c / disc  # near root c / q (stable); <= 0 from inside the footprint
-        t_out = disc / a
-        t_out *= o2  # far root q / a
-        inv_dz = 1.0 / dz
-        lo = s0 * inv_dz
-        hi = s1 * inv_dz
-        np.maximum(t_in, np.minimum(lo, hi), out=t_in)
-        np.minimum(t_out, np.maximum(lo, hi), out=t_out)
-        hit = t_in <= t_out
-        hit &= t_in > 0.0
-        res = np.zeros_like(t_in)
-        np.divide(1.0, t_in, out=res, where=hit)
-    return res
 
 
 def _standard_normal(

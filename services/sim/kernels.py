@@ -1,0 +1,685 @@
+"""Compiled inner loops of the sensor renderer (services/sim/raycast.py).
+
+A frame is a few hundred small faces and circles and a scan a few hundred beams: as numpy
+calls on small arrays the interpreter's overhead per call dominated. These loops do the
+same arithmetic, operation for operation, so the images and scans are bit-identical to
+the vectorised numpy renderer they replace (tests/test_raycast_kernels.py keeps it as the
+reference): float32 where numpy computed in float32 (and in the same association), the
+same NaN rules for maxima and minima, numpy's pairwise summation where a sum decides a
+sign. What goes through BLAS or SIMD transcendental functions (the faces' optical normals,
+the view-frustum culling, the beam directions) stays in numpy in the caller and is passed
+in; angles computed here only pick candidate beams, with a beam of margin either side,
+and the exact test decides.
+
+Compiled once per machine and cached beside this file (`cache=True`); `warm_up` loads
+every kernel (or compiles it) so that a Raycaster pays it at construction, not in its
+first frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+NEAR = 0.02  # m, near clipping plane of the depth camera (far below any range_min)
+GUARD = 1 << 20  # px; projected polygons reaching past this are clipped to the guard band
+SMALL_BOX = 1500  # px; boxes smaller than this took the numpy renderer's batch path
+
+_jit = numba.njit(cache=True, error_model="numpy")  # IEEE inf and NaN, not ZeroDivisionError
+
+
+@_jit
+def _max_nan(a: float, b: float) -> float:
+    """np.maximum: a >= b or a is NaN ? a : b (NaN propagates)."""
+    return a if (a >= b or a != a) else b
+
+
+@_jit
+def _min_nan(a: float, b: float) -> float:
+    """np.minimum: a <= b or a is NaN ? a : b."""
+    return a if (a <= b or a != a) else b
+
+
+@_jit
+def _fmax(a: float, b: float) -> float:
+    """np.fmax: the larger, NaN only if both are."""
+    if a != a:
+        return b
+    return a if (a >= b or b != b) else b
+
+
+@_jit
+def _fmin(a: float, b: float) -> float:
+    """np.fmin: the smaller, NaN only if both are."""
+    if a != a:
+        return b
+    return a if (a <= b or b != b) else b
+
+
+@_jit
+def _pairwise_block(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's pairwise summation of a[lo:lo + n], n <= 128: eight accumulators."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@_jit
+def _pairwise_sum(a: np.ndarray, n: int) -> float:
+    """numpy's pairwise summation of a[:n] (add.reduce along a contiguous axis): blocks of
+    at most 128, halves (multiples of 8) added. Its recursion on an explicit stack: numba
+    cannot load a recursive function from its cache."""
+    if n <= 128:
+        return _pairwise_block(a, 0, n)
+    s_lo = np.empty(64, np.int64)
+    s_n = np.empty(64, np.int64)
+    s_stage = np.zeros(64, np.int64)  # 0: call the left half, 1: the right, 2: add them
+    s_left = np.empty(64)
+    top = 0
+    s_lo[0], s_n[0] = 0, n
+    ret = 0.0
+    while top >= 0:
+        lo, m = s_lo[top], s_n[top]
+        if m <= 128:
+            ret = _pairwise_block(a, lo, m)
+            top -= 1
+            continue
+        half = m // 2
+        half -= half % 8
+        stage = s_stage[top]
+        s_stage[top] = stage + 1
+        if stage == 0:
+            top += 1
+            s_lo[top], s_n[top], s_stage[top] = lo, half, 0
+        elif stage == 1:
+            s_left[top] = ret
+            top += 1
+            s_lo[top], s_n[top], s_stage[top] = lo + half, m - half, 0
+        else:
+            ret = s_left[top] + ret
+            top -= 1
+    return ret
+
+
+# ------------------------------------------------------------------------------ faces
+
+
+@_jit
+def _optical(v: np.ndarray, rot: np.ndarray, t: np.ndarray, out: np.ndarray) -> None:
+    """World points (n, 3) in the optical frame, q = R^T (v - t), as raycast's numpy did it
+    (element-wise, so a vertex shared by two faces maps to bitwise the same point)."""
+    for k in range(v.shape[0]):
+        d0 = v[k, 0] - t[0]
+        d1 = v[k, 1] - t[1]
+        d2 = v[k, 2] - t[2]
+        for c in range(3):
+            out[k, c] = d0 * rot[0, c] + d1 * rot[1, c] + d2 * rot[2, c]
+
+
+@_jit
+def _culled(q: np.ndarray, frustum: np.ndarray) -> bool:
+    """A polygon wholly outside one side plane of the window, or behind the near plane.
+
+    Conservative (the planes have a pixel of margin), so rounding here decides nothing seen.
+    """
+    n = q.shape[0]
+    behind = True
+    for k in range(n):
+        if not q[k, 2] < NEAR:
+            behind = False
+    if behind:
+        return True
+    for p in range(frustum.shape[0]):
+        out = True
+        for k in range(n):
+            d = q[k, 0] * frustum[p, 0] + q[k, 1] * frustum[p, 1] + q[k, 2] * frustum[p, 2]
+            if not d < 0.0:
+                out = False
+                break
+        if out:
+            return True
+    return False
+
+
+@_jit
+def _clip_near(q: np.ndarray, out: np.ndarray) -> int:
+    """Sutherland-Hodgman clip of a ring (K, 3) to z >= NEAR into out (2K, 3); its length."""
+    k = q.shape[0]
+    n = 0
+    for i in range(k):
+        j = (i + 1) % k
+        inside = q[i, 2] >= NEAR
+        if inside:
+            out[n, 0], out[n, 1], out[n, 2] = q[i, 0], q[i, 1], q[i, 2]
+            n += 1
+        if inside != (q[j, 2] >= NEAR):
+            s = (NEAR - q[i, 2]) / (q[j, 2] - q[i, 2])
+            for c in range(3):
+                out[n, c] = q[i, c] + s * (q[j, c] - q[i, c])
+            n += 1
+    return n
+
+
+@_jit
+def _clip_guard(p: np.ndarray, n: int, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, int]:
+    """Clip a projected polygon p[:n] to the guard square |x|, |y| <= GUARD, vertex by vertex
+    as the numpy renderer did (its padding duplicates included); returns (buffer, length)."""
+    src = a
+    dst = b
+    for i in range(n):
+        src[i, 0], src[i, 1] = p[i, 0], p[i, 1]
+    g = float(GUARD)
+    for step in range(4):
+        if n == 0:
+            return src, 0
+        axis = step // 2
+        keep_below = step % 2 == 1
+        bound = g if keep_below else -g
+        all_in = True
+        for i in range(n):
+            c = src[i, axis]
+            if not (c <= bound if keep_below else c >= bound):
+                all_in = False
+        if all_in:
+            continue
+        m = 0
+        for i in range(n):
+            j = (i + 1) % n
+            ci, cj = src[i, axis], src[j, axis]
+            in_i = ci <= bound if keep_below else ci >= bound
+            in_j = cj <= bound if keep_below else cj >= bound
+            if in_i:
+                dst[m, 0], dst[m, 1] = src[i, 0], src[i, 1]
+                m += 1
+            if in_i != in_j:
+                s = (bound - ci) / (cj - ci)
+                dst[m, 0] = src[i, 0] + s * (src[j, 0] - src[i, 0])
+                dst[m, 1] = src[i, 1] + s * (src[j, 1] - src[i, 1])
+                m += 1
+        src, dst = dst, src
+        n = m
+    return src, n
+
+
+@_jit
+def face_polygons(
+    rings: np.ndarray,
+    idx: np.ndarray,
+    rot: np.ndarray,
+    t: np.ndarray,
+    frustum: np.ndarray,
+    cam: tuple[float, float, float, float],
+    live: tuple[float, float, float, float],
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Project the faces idx of `rings` (F, K, 3) into the image: optical frame, culled,
+    clipped at the near plane (and the guard band), pixel boxes clipped to the live window
+    live = (x0, y0, x1, y1); cam = (fx, fy, cx, cy).
+
+    Returns (n, face, poly, length, box, sign): the n faces that cover any pixel, in the
+    numpy renderer's order (whose BLAS product of their normals must see the same rows), their
+    index into `rings`, image polygons poly[j, :length[j]], boxes [x0, y0, x1, y1] (pixel
+    ranges [x0, x1) x [y0, y1)) and the sign of their projected area (+1: ccw).
+    """
+    fx, fy, cx, cy = cam
+    lo_x, lo_y, hi_x, hi_y = live
+    nf = idx.shape[0]
+    kr = rings.shape[1]
+    proj = np.empty((nf, 2 * kr, 2))
+    plen = np.zeros(nf, np.int64)
+    clipped = np.zeros(nf, np.bool_)
+    far = np.zeros(nf, np.bool_)
+    alive = np.zeros(nf, np.bool_)
+    q = np.empty((kr, 3))
+    qc = np.empty((2 * kr, 3))
+    any_clip = False
+    for j in range(nf):
+        _optical(rings[idx[j]], rot, t, q)
+        if _culled(q, frustum):
+            continue
+        clip = False
+        for k in range(kr):
+            if q[k, 2] < NEAR:
+                clip = True
+        src = q
+        n = kr
+        if clip:
+            any_clip = True
+            clipped[j] = True
+            n = _clip_near(q, qc)
+            src = qc
+            if n < 3:
+                continue
+        for k in range(n):
+            x = fx * src[k, 0] / src[k, 2] + cx
+            y = fy * src[k, 1] / src[k, 2] + cy
+            proj[j, k, 0] = x
+            proj[j, k, 1] = y
+            if abs(x) > GUARD or abs(y) > GUARD:
+                far[j] = True
+        plen[j] = n
+        alive[j] = True
+    # the numpy renderer padded every ring to one length by repeating its last vertex (K, or
+    # 2K once any face was clipped); the guard clip works on that padded ring
+    base = 2 * kr if any_clip else kr
+    width = base
+    nfar = 0
+    for j in range(nf):
+        if alive[j] and far[j]:
+            nfar += 1
+    cap = 16 * base  # each of the four clips at most doubles a polygon
+    guarded = np.empty((max(nfar, 1), cap, 2))
+    gslot = np.zeros(nf, np.int64)
+    glen = np.zeros(nf, np.int64)
+    pad = np.empty((base, 2))
+    ga = np.empty((cap, 2))
+    gb = np.empty((cap, 2))
+    slot = 0
+    for j in range(nf):
+        if not (alive[j] and far[j]):
+            continue
+        n = plen[j]
+        for k in range(base):
+            kk = min(k, n - 1)
+            pad[k, 0], pad[k, 1] = proj[j, kk, 0], proj[j, kk, 1]
+        res, m = _clip_guard(pad, base, ga, gb)
+        for k in range(m):
+            guarded[slot, k, 0], guarded[slot, k, 1] = res[k, 0], res[k, 1]
+        gslot[j], glen[j] = slot, m
+        slot += 1
+        width = max(width, m)
+        if m < 3:
+            alive[j] = False
+    # all rings padded to `width`: the area's pairwise sum sees the same terms
+    terms = np.empty(width)
+    face = np.empty(nf, np.int64)
+    poly = np.empty((nf, width, 2))
+    length = np.empty(nf, np.int64)
+    box = np.empty((nf, 4), np.int64)
+    sign = np.empty(nf)
+    count = 0
+    for cat in range(4):  # unclipped, clipped; then the same beyond the guard band
+        for j in range(nf):
+            if not alive[j] or far[j] != (cat >= 2) or clipped[j] != (cat % 2 == 1):
+                continue
+            if far[j]:
+                src2 = guarded[gslot[j]]
+                n = glen[j]
+            else:
+                src2 = proj[j]
+                n = plen[j]
+            x_min, y_min = src2[0, 0], src2[0, 1]
+            x_max, y_max = x_min, y_min
+            for k in range(n):
+                x, y = src2[k, 0], src2[k, 1]
+                x_min = min(x_min, x)
+                x_max = max(x_max, x)
+                y_min = min(y_min, y)
+                y_max = max(y_max, y)
+            for k in range(width):
+                a = min(k, n - 1)
+                b = min(k + 1, n - 1) if k + 1 < width else 0
+                terms[k] = src2[a, 0] * src2[b, 1] - src2[b, 0] * src2[a, 1]
+            area = _pairwise_sum(terms, width)
+            bx0 = min(max(np.ceil(x_min), lo_x), hi_x)
+            by0 = min(max(np.ceil(y_min), lo_y), hi_y)
+            bx1 = min(max(np.floor(x_max) + 1.0, lo_x), hi_x)
+            by1 = min(max(np.floor(y_max) + 1.0, lo_y), hi_y)
+            if not (bx1 > bx0 and by1 > by0 and area != 0.0):
+                continue
+            face[count] = idx[j]
+            for k in range(n):
+                poly[count, k, 0], poly[count, k, 1] = src2[k, 0], src2[k, 1]
+            length[count] = n
+            box[count, 0], box[count, 1] = int(bx0), int(by0)
+            box[count, 2], box[count, 3] = int(bx1), int(by1)
+            sign[count] = 1.0 if area > 0.0 else (-1.0 if area < 0.0 else np.nan)  # np.sign
+            count += 1
+    return count, face, poly, length, box, sign
+
+
+@_jit
+def fill_faces(
+    inv: np.ndarray,
+    n: int,
+    poly: np.ndarray,
+    length: np.ndarray,
+    box: np.ndarray,
+    sign: np.ndarray,
+    coef: np.ndarray,
+    clear: np.ndarray,
+    uc: np.ndarray,
+    vc: np.ndarray,
+) -> None:
+    """Maximum of each plane's inverse depth 1/Z = A*uc + B*vc + C (coef (n, 3)) into `inv`
+    over the pixels whose centre lies inside its polygon (from `face_polygons`).
+
+    Faces flagged `clear` (the openings of lower floor regions) first set their pixels to 0,
+    before any plane is drawn: there the nominal floor is absent and the region's own floor
+    and inner step walls, all below z = 0, win. In row v each non-horizontal edge bounds u
+    from one side at its line's x(v), evaluated from its lower end, so two faces sharing an
+    edge split the pixels identically (no crack).
+    """
+    kmax = poly.shape[1]
+    lox = np.empty(kmax)
+    loy = np.empty(kmax)
+    slope = np.empty(kmax)
+    side = np.empty(kmax)
+    for clearing in (True, False):
+        for j in range(n):
+            if clear[j] != clearing:
+                continue
+            m = length[j]
+            s = sign[j]
+            for e in range(m):
+                px, py = poly[j, e, 0], poly[j, e, 1]
+                e1 = e + 1 if e + 1 < m else 0
+                qx, qy = poly[j, e1, 0], poly[j, e1, 1]
+                dy = qy - py
+                if dy > 0.0:  # the edge's start is its lower end
+                    lox[e], loy[e] = px, py
+                    slope[e] = (qx - px) / abs(dy)
+                else:
+                    lox[e], loy[e] = qx, qy
+                    slope[e] = (px - qx) / abs(dy)
+                side[e] = s * dy  # > 0: bounds u from the right
+            x0, y0, x1, y1 = box[j, 0], box[j, 1], box[j, 2], box[j, 3]
+            small = (x1 - x0) * (y1 - y0) < SMALL_BOX
+            a, b, c = coef[j, 0], coef[j, 1], coef[j, 2]
+            a32 = np.float32(a)
+            for v in range(y0, y1):
+                xl = -np.inf
+                xr = np.inf
+                fv = float(v)
+                for e in range(m):
+                    if side[e] < 0.0:
+                        xl = _max_nan(xl, lox[e] + (fv - loy[e]) * slope[e])
+                    elif side[e] > 0.0:
+                        xr = _min_nan(xr, lox[e] + (fv - loy[e]) * slope[e])
+                xl32, xr32 = np.float32(xl), np.float32(xr)
+                row = np.float32(b * np.float64(vc[v]) + c)
+                if small:  # the batch path: pixel runs [ceil(xl), floor(xr)], NaN unbounded
+                    u_lo = np.ceil(_fmax(np.float64(xl32), float(x0)))
+                    u_hi = np.floor(_fmin(np.float64(xr32), float(x1 - 1)))
+                    if not (u_hi - u_lo + 1.0 > 0.0):
+                        continue
+                    for u in range(int(u_lo), int(u_hi) + 1):
+                        if clearing:
+                            inv[v, u] = 0.0
+                        else:
+                            val = np.float32(a * np.float64(uc[u])) + row
+                            inv[v, u] = _max_nan(inv[v, u], val)
+                else:  # the box path: a mask of float32 comparisons, NaN covers nothing
+                    for u in range(x0, x1):
+                        col = np.float32(u)
+                        if col >= xl32 and col <= xr32:
+                            if clearing:
+                                inv[v, u] = 0.0
+                            else:
+                                val = row + a32 * uc[u]
+                                inv[v, u] = _max_nan(inv[v, u], val)
+
+
+# ---------------------------------------------------------------------------- circles
+
+
+@_jit
+def _cylinder_inv(
+    b: np.float32,
+    cr: np.float32,
+    dz: np.float32,
+    c: np.float32,
+    k: np.float32,
+    o2: np.float32,
+    s0: np.float32,
+    s1: np.float32,
+) -> np.float32:
+    """1/Z (float32) of the entry into a finite vertical cylinder, 0 where the ray misses.
+
+    b = o . d, cr = o x d, dz = d_z of the ray; c = |o|^2 - r^2, k = r^2/|o|^2, o2 = |o|^2,
+    s0, s1 = z_min - t_z, z_max - t_z.
+    """
+    cr2 = cr * cr
+    a = b * b + cr2  # a |o|^2
+    disc = a * k - cr2  # b^2 - a c = a r^2 - (o x d)^2
+    disc = np.sqrt(disc) - b  # q = -b + sqrt(b^2 - a c); NaN where the ray misses
+    t_in = c / disc  # near root c / q (stable); <= 0 from inside the footprint
+    t_out = disc / a * o2  # far root q / a
+    inv_dz = np.float32(1.0) / dz
+    lo = s0 * inv_dz
+    hi = s1 * inv_dz
+    t_in = _max_nan(t_in, _min_nan(lo, hi))
+    t_out = _min_nan(t_out, _max_nan(lo, hi))
+    if t_in <= t_out and t_in > 0.0:
+        return np.float32(1.0) / t_in
+    return np.float32(0.0)
+
+
+@_jit
+def render_circles(
+    inv: np.ndarray,
+    circ: np.ndarray,
+    hull: np.ndarray,
+    hull_edges: np.ndarray,
+    idx: np.ndarray,
+    rot: np.ndarray,
+    t: np.ndarray,
+    cam: tuple[float, float, float, float],
+    live: tuple[float, float, float, float],
+    uc: np.ndarray,
+    vc: np.ndarray,
+) -> None:
+    """Maximum of the exact inverse depth of the cylinders idx of circ (x, y, r, z0, z1)
+    into `inv`, per pixel of the box bounding each circumscribed prism `hull` (C, 2n, 3).
+
+    For the ray t + Z d(u, v) and a circle (centre k, radius r), with o = t_xy - k:
+    a Z^2 + 2 b Z + c = 0, b = o . d, c = |o|^2 - r^2, and b^2 - a c = a r^2 - (o x d)^2.
+    b, o x d and d_z are affine in (uc, vc) like d itself, and a = (b^2 + (o x d)^2)/|o|^2.
+    """
+    fx, fy, cx, cy = cam
+    lo_x, lo_y, hi_x, hi_y = live
+    nv = hull.shape[1]
+    q = np.empty((nv, 3))
+    for j in idx:
+        _optical(hull[j], rot, t, q)
+        front = True
+        for k in range(nv):
+            if not q[k, 2] >= NEAR:
+                front = False
+        u_min, v_min, u_max, v_max = np.inf, np.inf, -np.inf, -np.inf
+        seen = False
+        for k in range(nv):
+            if q[k, 2] >= NEAR:
+                u = fx * q[k, 0] / q[k, 2] + cx
+                w = fy * q[k, 1] / q[k, 2] + cy
+                u_min, u_max = min(u_min, u), max(u_max, u)
+                v_min, v_max = min(v_min, w), max(v_max, w)
+                seen = True
+        if not front:  # clip the prism: its edges' crossings of the near plane bound it too
+            for e in range(hull_edges.shape[0]):
+                ia, ib = hull_edges[e, 0], hull_edges[e, 1]
+                za, zb = q[ia, 2], q[ib, 2]
+                if (za - NEAR) * (zb - NEAR) < 0.0:
+                    s = (NEAR - za) / (zb - za)
+                    x = q[ia, 0] + s * (q[ib, 0] - q[ia, 0])
+                    y = q[ia, 1] + s * (q[ib, 1] - q[ia, 1])
+                    z = q[ia, 2] + s * (q[ib, 2] - q[ia, 2])
+                    u = fx * x / z + cx
+                    w = fy * y / z + cy
+                    u_min, u_max = min(u_min, u), max(u_max, u)
+                    v_min, v_max = min(v_min, w), max(v_max, w)
+                    seen = True
+            if not seen:
+                u_min, v_min, u_max, v_max = 1.0, 1.0, 0.0, 0.0  # empty
+        x0 = int(min(max(np.ceil(u_min), lo_x), hi_x))
+        y0 = int(min(max(np.ceil(v_min), lo_y), hi_y))
+        x1 = int(min(max(np.floor(u_max) + 1.0, lo_x), hi_x))
+        y1 = int(min(max(np.floor(v_max) + 1.0, lo_y), hi_y))
+        if not (x1 > x0 and y1 > y0):
+            continue
+        ox, oy = t[0] - circ[j, 0], t[1] - circ[j, 1]
+        r = circ[j, 2]
+        o2 = ox * ox + oy * oy
+        # per circle, the coefficients of b, o x d and d_z on (uc, vc, 1), in float32
+        b0 = np.float32(ox * rot[0, 0] + oy * rot[1, 0])
+        b1 = np.float32(ox * rot[0, 1] + oy * rot[1, 1])
+        b2 = np.float32(ox * rot[0, 2] + oy * rot[1, 2])
+        r0 = np.float32(ox * rot[1, 0] - oy * rot[0, 0])
+        r1 = np.float32(ox * rot[1, 1] - oy * rot[0, 1])
+        r2 = np.float32(ox * rot[1, 2] - oy * rot[0, 2])
+        z0, z1, z2 = np.float32(rot[2, 0]), np.float32(rot[2, 1]), np.float32(rot[2, 2])
+        pc = np.float32(o2 - r * r)
+        pk = np.float32(r * r / _max_nan(o2, 1e-12))
+        po2 = np.float32(o2)
+        s0 = np.float32(circ[j, 3] - t[2])
+        s1 = np.float32(circ[j, 4] - t[2])
+        small = (x1 - x0) * (y1 - y0) < SMALL_BOX
+        for v in range(y0, y1):
+            vv = vc[v]
+            # the box path: c0 * u + (c1 * v + c2); the batch path: (c0 * u + c1 * v) + c2
+            rb, rr, rz = b1 * vv + b2, r1 * vv + r2, z1 * vv + z2
+            for u in range(x0, x1):
+                uu = uc[u]
+                if small:
+                    bb = b0 * uu + b1 * vv + b2
+                    cr = r0 * uu + r1 * vv + r2
+                    dz = z0 * uu + z1 * vv + z2
+                else:
+                    bb = b0 * uu + rb
+                    cr = r0 * uu + rr
+                    dz = z0 * uu + rz
+                res = _cylinder_inv(bb, cr, dz, pc, pk, po2, s0, s1)
+                inv[v, u] = _max_nan(inv[v, u], res)
+
+
+# ------------------------------------------------------------------------------ LIDAR
+
+
+@_jit
+def _beam_run(n: int, start: float, span: float, inc: float, i0: np.ndarray) -> None:
+    """The beams within [start, start + span] (one of margin each side; the exact test
+    decides), also one turn down (spans past 2 pi) and up (a 360 deg scan's last beams):
+    three index ranges [lo, hi] of the n beams into i0 (3, 2); angles from the first beam."""
+    full = 2.0 * math.pi / inc
+    a = float(math.floor(start / inc) - 1)
+    b = float(math.ceil((start + span) / inc) + 1)
+    for w in range(3):
+        shift = 0.0 if w == 0 else (-full if w == 1 else full)
+        i0[w, 0] = int(max(math.ceil(a + shift), 0.0))
+        i0[w, 1] = int(min(math.floor(b + shift), float(n - 1)))
+
+
+@_jit
+def cast(
+    ox: float,
+    oy: float,
+    th0: float,
+    inc: float,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    seg_a: np.ndarray,
+    seg_e: np.ndarray,
+    circ: np.ndarray,
+    range_max: float,
+) -> np.ndarray:
+    """Exact range (float64, inf = none) of every beam from (ox, oy), directions (dx, dy)
+    (beam i at th0 + i inc), to the edges a -> a + e and the circles (x, y, r) given.
+
+    Only edges facing the LIDAR and within range, and only the beams between their ends: a
+    front edge a -> b of a ccw outline is seen clockwise, from b to a.
+    """
+    nb = dx.shape[0]
+    best = np.full(nb, np.inf)
+    two_pi = 2.0 * math.pi
+    runs = np.empty((3, 2), np.int64)
+    for k in range(seg_a.shape[0]):
+        wx, wy = seg_a[k, 0] - ox, seg_a[k, 1] - oy
+        ex, ey = seg_e[k, 0], seg_e[k, 1]
+        if not (wx * ey - wy * ex < 0.0):  # outward normal . w < 0
+            continue
+        ee = _max_nan(ex * ex + ey * ey, 1e-18)
+        f = _min_nan(_max_nan(-(wx * ex + wy * ey) / ee, 0.0), 1.0)
+        if not (math.hypot(wx + f * ex, wy + f * ey) <= range_max):
+            continue
+        ang_a = math.atan2(wy, wx)
+        ang_b = math.atan2(wy + ey, wx + ex)
+        _beam_run(nb, (ang_b - th0) % two_pi, (ang_a - ang_b) % two_pi, inc, runs)
+        for w in range(3):
+            for i in range(runs[w, 0], runs[w, 1] + 1):
+                bx, by = dx[i], dy[i]
+                # o + t d = a + s e: t = (w x e) / (d x e), s = (w x d) / (d x e)
+                den = bx * ey - by * ex
+                tt = (wx * ey - wy * ex) / den
+                ss = (wx * by - wy * bx) / den
+                if ss >= 0.0 and ss <= 1.0 and tt > 0.0 and tt < best[i]:
+                    best[i] = tt
+    for k in range(circ.shape[0]):
+        ccx, ccy, r = circ[k, 0] - ox, circ[k, 1] - oy, circ[k, 2]
+        dist = math.hypot(ccx, ccy)
+        if not (dist - r <= range_max and dist > r):
+            continue
+        half = math.asin(r / dist)
+        start = (math.atan2(ccy, ccx) - half - th0) % two_pi  # as np.mod
+        _beam_run(nb, start, 2.0 * half, inc, runs)
+        for w in range(3):
+            for i in range(runs[w, 0], runs[w, 1] + 1):
+                bx, by = dx[i], dy[i]
+                along = bx * ccx + by * ccy
+                across = bx * ccy - by * ccx
+                tt = along - np.sqrt(r * r - across * across)  # near root; NaN: a miss
+                if tt > 0.0 and tt < best[i]:
+                    best[i] = tt
+    return best
+
+
+def warm_up() -> None:
+    """Load every kernel from the cache (compiling it the first time) with the argument
+    types the Raycaster passes, so that no frame waits for the compiler."""
+    rot, t = np.eye(3), np.array([0.0, 0.0, 1.0])
+    cam, live = (100.0, 100.0, 2.0, 2.0), (0.0, 0.0, 4.0, 4.0)
+    rings = np.array([[[-1.0, -1.0, 2.0], [1.0, -1.0, 2.0], [1.0, 1.0, 2.0], [-1.0, 1.0, 2.0]]])
+    frustum = np.zeros((4, 3))
+    uc = vc = np.zeros(4, np.float32)
+    inv = np.zeros((4, 4), np.float32)
+    n, _, poly, length, box, sign = face_polygons(
+        rings, np.zeros(1, np.int64), rot, t, frustum, cam, live
+    )
+    fill_faces(inv, n, poly, length, box, sign, np.zeros((1, 3)), np.zeros(1, bool), uc, vc)
+    circ = np.array([[0.0, 0.0, 0.5, 0.0, 1.0]])
+    hull = np.zeros((1, 4, 3))
+    render_circles(
+        inv,
+        circ,
+        hull,
+        np.zeros((1, 2), np.int64),
+        np.zeros(1, np.int64),
+        rot,
+        t,
+        cam,
+        live,
+        uc,
+        vc,
+    )
+    cast(0.0, 0.0, 0.0, 0.1, np.ones(4), np.zeros(4), np.zeros((0, 2)), np.zeros((0, 2)),
+         np.zeros((0, 3)), 10.0)  # fmt: skip
