@@ -26,6 +26,7 @@ from services.sim.raycast import Raycaster
 from shared.config import DEFAULT_CHAIR, ChairProfile, load_chair
 from shared.scenario import load_scenario
 from shared.types import DROP_LAYER, LayeredRanges, LayerRanges, Pose2D
+from tests.samples import HAND_CAMERA
 from tools.lockstep import TrialSpec, run_trial
 
 BINS = 180
@@ -242,12 +243,20 @@ def _doorway_layers(chair: ChairProfile) -> LayeredRanges:
     return per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
 
 
-def test_the_default_camera_sees_no_band_whole_so_only_time_and_distance_forget() -> None:
-    # behind and above the head: the user hides every ray steep enough to pass below a
+def test_a_camera_1_65_m_up_sees_no_band_whole_the_default_1_80_m_sees_them_from_0_9_m() -> None:
+    # 1.65 m up behind the head: the user hides every ray steep enough to pass below a
     # band within its 4 m range (docs/perception.md), so nothing is cleared by seeing
-    layers = _doorway_layers(CHAIR)
+    layers = _doorway_layers(load_chair(overrides=HAND_CAMERA))
     assert all(lr.seen_whole is not None for lr in layers.layers[:3])
     assert sum(int(lr.seen_whole.sum()) for lr in layers.layers[:3]) <= 2
+    # 1.80 m up (the default since): rays pass over the head to the floor, and each band
+    # is seen whole somewhere in the doorway room, none nearer than 0.9 m (the head, 1.0-1.5 m)
+    # or 1.5 m (the legs and body, which the knees and the head hide nearer)
+    layers = _doorway_layers(CHAIR)
+    for lr, nearest in zip(layers.layers[:3], (1.5, 1.5, 0.9), strict=True):
+        _, c = np.nonzero(lr.seen_whole)
+        assert c.size > 10, lr.name
+        assert (c * CELL).min() >= nearest - 1e-9, lr.name
 
 
 def test_observation_clears_only_where_the_whole_band_was_seen() -> None:
@@ -329,6 +338,35 @@ def test_a_point_not_seen_again_is_forgotten_after_the_travel_not_while_turning(
         pose = Pose2D(0.1 * k, 0.0, 3.0)
         mem.update(pose, frame(90 + k, pose))
     assert len(odom_points(mem)) == 0 and mem.expired == 1
+
+
+def test_a_drop_edge_outlives_the_travel_that_forgets_an_obstacle() -> None:
+    # the camera sees the floor only from 1.4 m ahead, so an edge beside the chair is never
+    # seen again: working to and fro beside a kerb (5 m of odometer) must not forget it,
+    # while an obstacle seen as long ago goes after `travel`; the edge goes after drop_travel
+    mem = ObstacleMemory(["body"], MemoryParams(travel=4.0, drop_travel=12.0, horizon=1000.0))
+    here = Pose2D(0.0, 0.0, 0.0)
+    mem.update(here, frame(0.0, here, [(2.0, 0.5)], drops=[(2.0, -0.6)]))
+    drops = lambda: mem.points(here, frame="odom")[DROP]  # noqa: E731
+    assert len(odom_points(mem)) == 1 and len(drops()) == 1
+    t = 1.0
+    for leg in range(23):  # to and fro over 0.5 m: 11.5 m in all
+        for k in range(1, 11):
+            x = 0.05 * k if leg % 2 == 0 else 0.5 - 0.05 * k
+            pose = Pose2D(x, 0.0, 0.0)
+            mem.update(pose, frame(t, pose))
+            t += 1.0
+        if leg == 0:
+            assert len(odom_points(mem)) == 1  # 0.5 m: both kept
+        if leg == 8:  # 4.5 m: the obstacle is gone, the edge is not
+            assert len(odom_points(mem)) == 0 and len(drops()) == 1
+    assert mem.odometer == pytest.approx(11.5, abs=1e-9)
+    assert len(drops()) == 1
+    for k in range(1, 21):  # 1 m more: past drop_travel
+        pose = Pose2D(0.5 + 0.05 * k, 0.0, 0.0)
+        mem.update(pose, frame(t, pose))
+        t += 1.0
+    assert len(drops()) == 0
 
 
 def test_the_lidar_slice_clears_what_it_alone_saw_and_not_what_the_camera_saw() -> None:

@@ -58,6 +58,7 @@ class PredictParams:
     search_poses: int = 16  # the same for the search's candidates (fewer: wider gaps, eq P7)
     scales: int = 4  # steps of each wheel's scale in the search: 0, 1/n, ..., 1
     turn_weight: float = 2.0  # cost of a turn-rate change against a speed change (eq P9)
+    deflect_time: float = 0.5  # s a way round deflects before the demand resumes (eq P10)
     look_ahead: float = 1.0  # m of f1's path a command must not lead into a block (eq P10)
     look_turn: float = 0.8  # rad of turn on the spot, the same
     look_time: float = 2.0  # s, the longest a command is held to look ahead
@@ -65,7 +66,7 @@ class PredictParams:
     look_dt: float = 0.05  # s, the same for the look ahead
 
     def validate(self) -> None:
-        for key in ("reaction_time", "margin"):
+        for key in ("reaction_time", "margin", "deflect_time"):
             v = getattr(self, key)
             require(v >= 0.0, key, f"must be >= 0, got {v}")
         for key in (
@@ -252,6 +253,8 @@ def stopping_trajectories(
     params: PredictParams,
     hold: np.ndarray | float | None = None,
     dt: float | None = None,
+    then: tuple[float, float] | None = None,
+    then_hold: np.ndarray | float = 0.0,
 ) -> Trajectories:
     """Eqs P1-P4: the wheels ramp from `start` (left, right, m/s) toward each target
     (C, 2) for `hold` s (default `reaction_time`; one for all or one per target), then
@@ -266,13 +269,24 @@ def stopping_trajectories(
     s1 = _toward(s0, g, tr, drive.accel, drive.decel)  # (C, 2, 1) at the end of the hold
     lag = drive.motor_lag
     settle = 4.0 * lag
-    t_stop = tr[:, 0, 0] + np.abs(s1).max(axis=(1, 2)) / drive.decel + settle  # (C,)
+    if then is not None:  # a second command after the first (eq P10's way round)
+        g2 = np.asarray(then, dtype=np.float64).reshape(1, 2, 1)
+        t2 = np.broadcast_to(np.asarray(then_hold, dtype=np.float64), (len(targets),))
+        t2 = tr + t2[:, None, None]
+        s2 = _toward(s1, g2, t2 - tr, drive.accel, drive.decel)
+    else:
+        g2, t2, s2 = g, tr, s1
+    t_stop = t2[:, 0, 0] + np.abs(s2).max(axis=(1, 2)) / drive.decel + settle  # (C,)
     n = int(math.ceil(float(t_stop.max()) / dt)) + 1
     t = np.arange(n) * dt
     u = np.where(
         t <= tr,
         _toward(s0, g, t, drive.accel, drive.decel),
-        _toward(s1, 0.0, t - tr, drive.accel, drive.decel),
+        np.where(
+            t <= t2,
+            _toward(s1, g2, t - tr, drive.accel, drive.decel),
+            _toward(s2, 0.0, t - t2, drive.accel, drive.decel),
+        ),
     )  # (C, 2, n)
     wheels = _lag(u, s0, 1.0 - math.exp(-dt / lag)) if lag > 0.0 else u
     v = 0.5 * (wheels[:, 0] + wheels[:, 1])  # eq 1
@@ -549,7 +563,24 @@ def _field(
         return _Field(layers, traj, n, p)
     coarse = dataclasses.replace(p, poses=p.search_poses)  # eq P7's gaps keep it safe
     stop = stopping_trajectories(start, targets, drive, coarse)
-    ahead = stopping_trajectories(start, targets, drive, coarse, hold=hold, dt=p.look_dt)
+    if p.deflect_time > 0.0:
+        # a way round is a deflection for deflect_time, then the demand again for its own
+        # look ahead: the path it leads to, not where a held turn would end (eq P10)
+        first = np.minimum(hold, p.deflect_time)
+        first[0] = hold[0]
+        rest = np.where(np.arange(n) == 0, 0.0, hold[0])
+        ahead = stopping_trajectories(
+            start,
+            targets,
+            drive,
+            coarse,
+            hold=first,
+            dt=p.look_dt,
+            then=tuple(targets[0]),
+            then_hold=rest,
+        )
+    else:
+        ahead = stopping_trajectories(start, targets, drive, coarse, hold=hold, dt=p.look_dt)
     return _Field(layers, Trajectories.concat(stop, ahead), n, p)
 
 
@@ -567,6 +598,16 @@ def _scales(n: int, demand: tuple[float, float]) -> np.ndarray:
     """Every pair of wheel scales on the grid 0, 1/n, ..., 1, without (1, 1) and without
     pairs that give the same command (a wheel whose demand is zero has no scale)."""
     return _scale_grid(n, demand[0] == 0.0, demand[1] == 0.0)
+
+
+def _straight(demand: tuple[float, float]) -> np.ndarray:
+    """The demand without its turn, at its slower wheel's speed (0 or 1 rows of scales): a
+    driver turning toward a block keeps going straight past it (eq P9's grid misses it)."""
+    left, right = demand
+    if left * right <= 0.0 or left == right:
+        return np.zeros((0, 2))
+    m = min(abs(left), abs(right))
+    return np.array([[m / abs(left), m / abs(right)]])
 
 
 @lru_cache(maxsize=16)
@@ -629,7 +670,7 @@ def predict(
     if not all(math.isfinite(v) for v in (*d, start.left, start.right)):
         raise ConfigError("predict: demand and start must be finite")
     s0 = (float(start.left), float(start.right))
-    scales = np.concatenate([[[1.0, 1.0]], _scales(p.scales, d)])  # row 0: the demand
+    scales = np.concatenate([[[1.0, 1.0]], _scales(p.scales, d), _straight(d)])  # row 0: the demand
     targets = scales * np.array([d])
     # every trajectory stays within this of f1: prune the points once (NaN and inf too)
     reach_all = _reach(targets, s0, drive, p) + max(
@@ -729,7 +770,7 @@ def _reach(
     hold = max(p.look_time, p.reaction_time)
     # the look ahead's hold covers look_ahead metres at the target's speed; slowing to it
     # from a faster start adds at most top^2 / decel; then the stop after either hold
-    held = min(top * hold, p.look_ahead + top * top / drive.decel)
+    held = min(top * hold, p.look_ahead + top * top / drive.decel) + top * p.deflect_time
     travel = held + top * (p.reaction_time + drive.motor_lag * 4) + top * top / (2.0 * drive.decel)
     return travel + p.margin + 2.0 * p.loss + 0.2
 

@@ -63,6 +63,7 @@ class PerceptionParams(Params):
     memory_cell: float = bounded(_MEMORY.cell, gt=0.0, le=1.0)  # m, one point per cell
     memory_free_tolerance: float = bounded(_MEMORY.free_tolerance, ge=0.0, le=1.0)  # m
     memory_travel: float = bounded(_MEMORY.travel, gt=0.0, le=100.0)  # m of motion unseen
+    memory_drop_travel: float = bounded(_MEMORY.drop_travel, gt=0.0, le=100.0)  # the same, drops
     # s: older odometry places no memory (the layers go out without it)
     odometry_timeout: float = contract_bounded(contract.PERCEPTION_TIMEOUT_S, "odometry timeout")
 
@@ -86,6 +87,7 @@ class PerceptionParams(Params):
             radius=self.memory_radius,
             free_tolerance=self.memory_free_tolerance,
             travel=self.memory_travel,
+            drop_travel=self.memory_drop_travel,
         )
 
     def required(self) -> set[str]:

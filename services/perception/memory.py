@@ -53,9 +53,12 @@ class MemoryParams:
     free_tolerance: float = 0.1  # m inside the seen-free interval before a point is cleared
     travel: float = 4.0  # m of the chair's motion (path + 0.2 m x turn) after which a point
     # not seen again is forgotten: odometry drifts with motion, not with time
+    drop_travel: float = 12.0  # m, the same for drop edges: the camera sees the floor only
+    # from 1.4 m ahead, so an edge beside the chair is never seen again; a chair that works
+    # its way to and fro beside a kerb must not forget it (a drifted edge stops, never drops)
 
     def __post_init__(self) -> None:
-        for key in ("cell", "horizon", "radius", "travel"):
+        for key in ("cell", "horizon", "radius", "travel", "drop_travel"):
             v = getattr(self, key)
             require(v > 0, key, f"must be > 0, got {v}")
         require(self.cap >= 1, "cap", f"must be >= 1, got {self.cap}")
@@ -254,11 +257,11 @@ class ObstacleMemory:
         p = self.params
         oldest = now_ns - int(p.horizon * 1e9)
         r2 = p.radius * p.radius
-        for mem in self._layers.values():
+        for name, mem in self._layers.items():
             if not len(mem.keys):
                 continue
             keep = (mem.t >= oldest) & ((mem.x - pose.x) ** 2 + (mem.y - pose.y) ** 2 <= r2)
-            keep &= mem.m >= self.odometer - p.travel
+            keep &= mem.m >= self.odometer - (p.drop_travel if name == DROP else p.travel)
             if not keep.all():
                 self.expired += int(len(keep) - np.count_nonzero(keep))
                 mem.keep(keep)
