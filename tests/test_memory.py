@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.perception.core import CameraModel, Perception, ScanInput
+from services.perception.core import CameraModel, Perception, ScanInput, edge_nearer
 from services.perception.memory import (
     DROP,
     SCAN,
@@ -306,21 +306,37 @@ def test_a_desk_top_hidden_by_the_knees_is_not_forgotten() -> None:
     assert res.outcome["completed"]
 
 
-def test_perception_finds_the_kerb_edge_for_the_memory() -> None:
-    # the 0.15 m kerb at x = 6: the edge points lie on it, within the bin's width. The
-    # geometry of the edge, so without the chair in view: the default camera's view of the
-    # floor nearer than its 4 m range is all the user's head and body (docs/perception.md)
+def test_a_drop_edge_is_pulled_back_by_one_samples_footprint_by_hand() -> None:
+    # camera 1.8 m up at (0.1, 0.2); E 1.5 m from it along x: r^2 = 1.5^2 + 1.8^2 = 5.49,
+    # footprint r^2 pitch / z_c = 5.49 * 0.01 / 1.8 = 0.0305 m, so E' at 1.5 - 0.0305
+    ex, ey = edge_nearer(
+        np.array([1.6, 0.1], np.float32), np.array([0.2, 0.2], np.float32), (0.1, 0.2, 1.8), 0.01
+    )
+    assert ex[0] == pytest.approx(0.1 + 1.5 - 0.0305, abs=1e-5) and ey[0] == pytest.approx(0.2)
+    assert ex[1] == pytest.approx(0.1) and ey[1] == pytest.approx(0.2)  # at the camera: stays
+
+
+@pytest.mark.parametrize("chair", [CHAIR, load_chair(overrides=HAND_CAMERA)], ids=["1.80", "1.65"])
+@pytest.mark.parametrize(
+    "pose", [Pose2D(4.6, 0.0, 0.3), Pose2D(4.4, 0.2, 0.0), Pose2D(4.0, -0.3, -0.4)], ids=str
+)
+def test_perception_finds_the_kerb_edge_never_beyond_it(chair: ChairProfile, pose: Pose2D) -> None:
+    # the 0.15 m kerb at x = 6: the edge points lie on it or nearer, never beyond it by
+    # more than the bins' quantisation (a point goes out at its bin's centre bearing: at
+    # 1.5 m and 2 deg, 2.6 cm along an oblique edge), and no nearer than one depth sample's
+    # footprint (4 cm at 160x120, downsample 2) and that quantisation. The geometry of the
+    # edge, so without the chair in view.
     scn = load_scenario("kerb")
-    ray = Raycaster(scn, CHAIR, scale=0.25, self_render=False)
-    per = Perception(CHAIR)
-    pose = Pose2D(4.6, 0.0, 0.3)
+    ray = Raycaster(scn, chair, scale=0.25, self_render=False)
+    per = Perception(chair)
     layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), None, 0)
     dr = layers.layers[0].drop_range
     ok = np.isfinite(dr)
     assert ok.sum() > 10
     t = layers.bearings()[ok] + pose.yaw
     x = pose.x + dr[ok] * np.cos(t)
-    assert np.all(np.abs(x - 6.0) < 0.06)
+    assert np.all(x - 6.0 < 0.03)
+    assert np.all(x - 6.0 > -0.09)
 
 
 def test_a_point_not_seen_again_is_forgotten_after_the_travel_not_while_turning() -> None:

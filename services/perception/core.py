@@ -302,6 +302,22 @@ class SelfFilter:
         return out
 
 
+def edge_nearer(
+    ex: np.ndarray, ey: np.ndarray, mount: tuple[float, float, float], pitch: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A drop's edge, the nearest it can be: a ray that reaches the lower floor crosses
+    z = 0 at E beyond the edge, and the sample before it (one `pitch` radian nearer) may
+    have seen floor up to one sample's footprint r pitch / sin(phi) = r^2 pitch / z_c short
+    of E (r the ray's length to E, phi its depression, z_c the camera's height). E pulled
+    back toward the camera by that much: at 160x120 (downsample 2) and 1.5 m, 4 cm."""
+    tx, ty, tz = mount
+    dx, dy = ex - np.float32(tx), ey - np.float32(ty)
+    h = np.sqrt(dx * dx + dy * dy)
+    step = (h * h + np.float32(tz * tz)) * np.float32(pitch / tz)
+    k = np.maximum(h - step, 0.0) / np.maximum(h, np.float32(1e-6))
+    return np.float32(tx) + k * dx, np.float32(ty) + k * dy
+
+
 def _bins_of(x: np.ndarray, y: np.ndarray, bins: int) -> np.ndarray:
     """Bin index of each bearing atan2(y, x); bin i covers [-pi + i*inc, -pi + (i+1)*inc)."""
     b = ((np.arctan2(y, x) + np.float32(math.pi)) * np.float32(bins / (2.0 * math.pi))).astype(
@@ -891,6 +907,7 @@ class Perception:
             tx, ty, zc = (float(v) for v in cam.mount.xyz)
             f = np.float32(zc) / (np.float32(zc) - z[k])
             ex, ey = tx + f * (x[k] - tx), ty + f * (y[k] - ty)
+            ex, ey = edge_nearer(ex, ey, (tx, ty, zc), p.downsample / cam.fy)
             np.fmin.at(drop_range, _bins_of(ex, ey, nb), np.sqrt(ex * ex + ey * ey))
         return Part(nearest, seen_near, seen_far, floor_drop, drop_range)
 
