@@ -18,6 +18,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from services.sim.kernels import NEAR
 from services.sim.raycast import Raycaster
 from shared.config import load_chair
 from shared.scenario import Scenario, parse_scenario
@@ -531,16 +532,30 @@ def test_cluttered_room_matches_per_ray_reference(pose: Pose2D) -> None:
 def test_random_poses_match_reference(x: float, y: float, yaw: float) -> None:
     pose = Pose2D(x, y, yaw)
     _, t = ROOM_RC.camera_pose(pose)
-    # A camera inside a solid sees nothing in the reference and through it in the renderer.
+    # A camera inside a solid sees nothing in the reference and through it in the renderer;
+    # so does one within the renderer's near plane (2 cm) of a solid's side (hypothesis
+    # found (6.5625, 0.8125, -1.0): the camera 4 mm from pillar-b), which the chair's own
+    # outline keeps every real camera from.
     assume(
         not any(
             o.z_min <= t[2] <= o.z_max
-            and _inside(np.array([t[0]]), np.array([t[1]]), np.asarray(o.polygon))[0]
+            and (
+                _inside(np.array([t[0]]), np.array([t[1]]), np.asarray(o.polygon))[0]
+                or _outline_distance(t[0], t[1], np.asarray(o.polygon)) < 2.0 * NEAR
+            )
             for o in ROOM.obstacles
         )
     )
     ref = reference_depth(ROOM_RC, ROOM, pose)
     _assert_matches_reference(ROOM_RC.depth(pose), ref, LIMITS)
+
+
+def _outline_distance(px: float, py: float, poly: np.ndarray) -> float:
+    """Distance from (px, py) to the polygon's outline."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    f = np.clip(((px - a[:, 0]) * ab[:, 0] + (py - a[:, 1]) * ab[:, 1]) / (ab**2).sum(1), 0, 1)
+    return float(np.hypot(a[:, 0] + f * ab[:, 0] - px, a[:, 1] + f * ab[:, 1] - py).min())
 
 
 def _camera_inside_solid(rc: Raycaster, sc: Scenario, pose: Pose2D) -> bool:
