@@ -10,7 +10,9 @@ Each sensor is a source (`DepthSource` per camera, `ScanSource` for the LIDAR) t
 turns its latest frame into body-frame points, drops the returns on the chair itself
 (shared/body.py), and says what it saw: per layer and bin the nearest obstacle, and the
 range over which its rays crossed the layer's band (`seen_from`, `seen_to`), each ray
-only as far as it went before its return. The fusion is a loop over the sources.
+only as far as it went before its return. The fusion is a loop over the sources. The
+per-frame loops over pixels, beams and rays are compiled (services/perception/kernels.py);
+what is fixed per sensor geometry is built here, once, with numpy.
 Two kinds of empty are kept apart: `+inf` = nothing seen, and the band was seen from the
 chair's own outline outwards; `NaN` = nothing seen, and the band next to the chair was
 not (nothing looked there, or only from further out). Pure: no I/O, no clock, no bus.
@@ -23,7 +25,6 @@ the optical z of its point (REP 118), so point = depth * (ray with optical z = 1
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from services.perception import kernels
 from services.perception.wholeview import STRIDE, WholeView
 from shared.body import chair_solids, contains, seen_by
 from shared.config import ChairProfile, DepthCameraProfile, LayerProfile, Mount
@@ -48,6 +50,7 @@ VIS_COLUMNS = 80  # visibility rays across a depth image (0.7 deg apart at 57 de
 VIS_ROWS = 60  # and down it (0.7 deg apart at 43 deg)
 PAIR_BUDGET = 16000  # (ray, band, bin) crossings per camera; sparser rays past it
 OUTLINE_SAMPLES = 8  # bearings per bin sampled for the chair's outline
+_NONE = np.zeros(0, np.float32)  # what a part without floor_drop or drop_range passes on
 
 
 @dataclass(frozen=True)
@@ -153,7 +156,7 @@ def _depth_grid(
     the depth (m, optical z) itself.
 
     Invalid pixels stay in the arrays (at the camera) so that the hot path never has to
-    compress them out; callers mask them.
+    compress them out; callers mask them. One pass over the kept pixels (`kernels`).
     """
     if depth.ndim != 2 or depth.shape != (cam.height, cam.width):
         raise ValueError(
@@ -165,21 +168,21 @@ def _depth_grid(
             f"depth image: expected uint16 (16UC1) or float32 (32FC1), got {depth.dtype}"
         )
     n = max(1, int(downsample))
+    step = n  # the kernel keeps every step-th pixel of mm
     if despeckle in (3, 5):
         mm = depth if depth.dtype == np.uint16 else _to_millimetres(depth)
         # A median never invents a depth between foreground and background.
-        mm = cv2.medianBlur(np.ascontiguousarray(mm), despeckle)[::n, ::n]
+        mm = cv2.medianBlur(np.ascontiguousarray(mm), despeckle)
+    elif depth.dtype == np.uint16:
+        mm = np.ascontiguousarray(depth)
     else:
-        kept = depth[::n, ::n]
-        mm = kept if kept.dtype == np.uint16 else _to_millimetres(kept)
-    mm = mm.ravel()
+        mm, step = _to_millimetres(np.ascontiguousarray(depth[::n, ::n])), 1
     lo = max(1, math.ceil(cam.range_min * 1000.0 - 1e-6))
     hi = math.floor(cam.range_max * 1000.0 + 1e-6)
-    valid = (mm >= lo) & (mm <= hi)
-    d = mm.astype(np.float32) * np.float32(0.001)
     dx, dy, dz = cam.rays(n)
     tx, ty, tz = (np.float32(c) for c in cam.mount.xyz)
-    return tx + d * dx, ty + d * dy, tz + d * dz, valid, d
+    x, y, z, d, valid = kernels.depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz)
+    return x, y, z, valid, d
 
 
 def depth_to_points(
@@ -223,7 +226,8 @@ def scan_to_points(
 
 
 class _Footprint:
-    """One polygon of the chair, grown by a margin: points inside or near it are the chair."""
+    """One polygon of the chair, grown by a margin: points inside or near it are the chair
+    (inside by its crossing number, or within `margin` of its outline: `kernels`)."""
 
     def __init__(self, poly: Sequence[tuple[float, float]], margin: float) -> None:
         self.margin = float(margin)
@@ -241,21 +245,6 @@ class _Footprint:
         m = self.margin
         self.box = (min(xs) - m, max(xs) + m, min(ys) - m, max(ys) + m)
 
-    def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Inside the polygon (crossing number) or within `margin` of its outline."""
-        xs = np.asarray(x, dtype=np.float32)[:, None]
-        ys = np.asarray(y, dtype=np.float32)[:, None]
-        x1, y1, x2, y2, slope, inv_len2 = self.edges  # points x edges at once
-        crosses = (y1 > ys) != (y2 > ys)
-        out = np.logical_xor.reduce(crosses & (xs < x1 + (ys - y1) * slope), axis=1)
-        m2 = np.float32(self.margin**2)
-        if m2 > 0.0:
-            ex, ey = x2 - x1, y2 - y1
-            t = np.clip(((xs - x1) * ex + (ys - y1) * ey) * inv_len2, 0.0, 1.0)
-            dx, dy = xs - (x1 + t * ex), ys - (y1 + t * ey)
-            out |= (dx * dx + dy * dy <= m2).any(axis=1)
-        return out
-
 
 class SelfFilter:
     """The chair's solids grown by a margin in 3D: a return inside one of them is the chair.
@@ -266,49 +255,42 @@ class SelfFilter:
 
     def __init__(self, solids: Sequence[Obstacle], margin: float = SELF_MARGIN) -> None:
         self.margin = float(margin)
-        self._polys: list[tuple[_Footprint, float, float]] = []
-        self._circles: list[tuple[float, float, float, float, float]] = []
         radius = 0.0
+        # for the kernels, per solid: float32 (z0, z1, box x0 x1 y0 y1 | cx cy r^2 -) and
+        # (kind 0 polygon 1 circle, its edges' span in `edges`); the edges (6, E) float32
+        table_f, table_i, edges, at = [], [], [], 0
         for s in solids:
             z0, z1 = s.z_min - margin, s.z_max + margin
             if s.kind == "circle":
                 cx, cy = s.center
-                self._circles.append((cx, cy, s.radius + margin, z0, z1))
+                rr = s.radius + margin
                 radius = max(radius, math.hypot(cx, cy) + s.radius + margin)
+                table_f.append((z0, z1, cx, cy, rr * rr, 0.0))
+                table_i.append((1, 0, 0))
             else:
                 fp = _Footprint(s.polygon, margin)
-                self._polys.append((fp, z0, z1))
                 radius = max(radius, fp.radius)
+                table_f.append((z0, z1, *fp.box))
+                table_i.append((0, at, at + fp.edges.shape[1]))
+                edges.append(fp.edges)
+                at += fp.edges.shape[1]
         self.radius = radius
+        self._radius32 = np.float32(radius)
+        self._m2 = np.float32(self.margin**2)
+        self._table_f = np.asarray(table_f, np.float32).reshape(-1, 6)
+        self._table_i = np.asarray(table_i, np.intp).reshape(-1, 3)
+        self._edges = np.ascontiguousarray(
+            np.concatenate(edges, axis=1) if edges else np.zeros((6, 0)), dtype=np.float32
+        )
 
     def mask(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """Which points (body frame; r = their range from f1) are the chair."""
-        out = np.zeros(x.shape, dtype=bool)
-        near = np.flatnonzero(r <= self.radius)
-        if not near.size:
-            return out
-        xn, yn, zn = x[near], y[near], z[near]
-        hit = np.zeros(near.size, dtype=bool)
-        for fp, z0, z1 in self._polys:
-            x0, x1, y0, y1 = fp.box
-            sel = np.flatnonzero(
-                ~hit & (zn >= z0) & (zn <= z1) & (xn >= x0) & (xn <= x1) & (yn >= y0) & (yn <= y1)
-            )
-            if sel.size:
-                hit[sel] = fp.contains(xn[sel], yn[sel])
-        for cx, cy, rr, z0, z1 in self._circles:
-            hit |= (zn >= z0) & (zn <= z1) & ((xn - cx) ** 2 + (yn - cy) ** 2 <= rr * rr)
-        out[near] = hit
-        return out
+        """Which points (body frame, float32; r = their range from f1) are the chair."""
+        f32 = [np.ascontiguousarray(v, dtype=np.float32).ravel() for v in (x, y, z, r)]
+        return kernels.chair_mask(*f32, *self.kernel_args()).reshape(np.shape(x))
 
-
-def _bins_of(x: np.ndarray, y: np.ndarray, bins: int) -> np.ndarray:
-    """Bin index of each bearing atan2(y, x); bin i covers [-pi + i*inc, -pi + (i+1)*inc)."""
-    b = ((np.arctan2(y, x) + np.float32(math.pi)) * np.float32(bins / (2.0 * math.pi))).astype(
-        np.intp
-    )
-    b[b >= bins] = 0  # the bearing +pi is -pi
-    return b
+    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.float32, np.float32]:
+        """The solids as the kernels take them: table_f, table_i, edges, margin^2, radius."""
+        return self._table_f, self._table_i, self._edges, self._m2, self._radius32
 
 
 def chair_outline(solids: Sequence[Obstacle], band: tuple[float, float], bins: int) -> np.ndarray:
@@ -435,7 +417,11 @@ class RayBands:
             cols["key"].append(k * nb + np.mod(kk, nb))
             cols["t0"].append(t0)
             cols["t1"].append(t1)
+        # per pair (sorted by key): its ray, its (band, bin) key, and float32 (t_need, t1,
+        # near, far); `kernels.observe` takes them
         self.pairs = 0
+        self._ray = self._key = np.zeros(0, np.intp)
+        self._pf = np.zeros((4, 0), np.float32)
         if not cols["ray"]:
             return
         ray = np.concatenate(cols["ray"])
@@ -466,26 +452,22 @@ class RayBands:
             return
         order = np.argsort(key[keep], kind="stable")
         sel = np.flatnonzero(keep)[order]
-        key = key[sel]
-        f32 = np.float32
         self._ray = ray[sel].astype(np.intp)
-        self._t_need, self._t1 = t_need[sel].astype(f32), t1[sel].astype(f32)
-        self._near, self._far = near[sel].astype(f32), far[sel].astype(f32)
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-        self._starts, self._keys = starts, key[starts]
+        self._key = key[sel].astype(np.intp)
+        self._pf = np.stack([t_need[sel], t1[sel], near[sel], far[sel]]).astype(np.float32)
         self.pairs = len(sel)
+
+    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pairs as the kernels take them: ray, key, (t_need, t1, near, far)."""
+        return self._ray, self._key, self._pf
 
     def observe(self, t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(nearest, farthest) range seen per band and bin, (bands, bins) float32; inf and
         -inf where the band was not seen there (returns inside a part not counted)."""
-        near = np.full(self.bands * self.bins, np.inf, np.float32)
-        far = np.full(self.bands * self.bins, -np.inf, np.float32)
-        if self.pairs:
-            te = np.asarray(t_end, np.float32)[self._ray]
-            rf = np.where(te >= self._t_need, self._near, np.float32(np.inf))
-            rt = np.where(te >= self._t1, self._far, np.float32(-np.inf))
-            near[self._keys] = np.minimum.reduceat(rf, self._starts)
-            far[self._keys] = np.maximum.reduceat(rt, self._starts)
+        t = np.ascontiguousarray(t_end, dtype=np.float32).ravel()
+        if t.size != self.rays:
+            raise ValueError(f"RayBands.observe: {t.size} ranges for {self.rays} rays")
+        near, far = kernels.observe(t, *self.kernel_args(), self.bands * self.bins)
         return near.reshape(self.bands, self.bins), far.reshape(self.bands, self.bins)
 
 
@@ -557,7 +539,7 @@ class DepthSource:
                 if bands.pairs <= PAIR_BUDGET or n_cols <= 20:
                     break
                 n_rows, n_cols = int(n_rows * 0.75), int(n_cols * 0.75)
-            self._bands, self._vis = bands, vis
+            self._bands, self._vis = bands, np.ascontiguousarray(vis, dtype=np.intp)
         assert self._vis is not None
         return self._bands, self._vis
 
@@ -586,7 +568,7 @@ class DepthSource:
                 p.floor_clearance,
             )
             pixels = ((rows * n)[:, None] * cam.width + (cols * n)[None, :]).ravel()
-            self._whole = (view, pixels)
+            self._whole = (view, np.ascontiguousarray(pixels, dtype=np.intp))
         return self._whole
 
     def part(self) -> Part | None:
@@ -595,12 +577,16 @@ class DepthSource:
         if self._part is None:
             part = self._p._fuse_depth(self._image, self.camera, *self._ray_bands())
             view, pixels = self._whole_view()
-            raw = self._image.reshape(-1)[pixels]
-            m = raw.astype(np.float32) * np.float32(0.001 if raw.dtype == np.uint16 else 1.0)
             cam = self.camera
-            with np.errstate(invalid="ignore"):
-                ok = (m >= cam.range_min) & (m <= cam.range_max)
-            self._part = dataclasses.replace(part, whole=view.seen(np.where(ok, m, -1.0)))
+            lo, hi = np.float32(cam.range_min), np.float32(cam.range_max)
+            if self._image.dtype == np.uint16:  # 16UC1: mm, as the rays' pixels hold them
+                t_end = kernels.pixel_reach(np.ravel(self._image), pixels, lo, hi)
+            else:  # 32FC1: m, NaN out of range
+                m = self._image.reshape(-1)[pixels].astype(np.float32)
+                with np.errstate(invalid="ignore"):
+                    t_end = np.where((m >= lo) & (m <= hi), m, np.float32(-1.0))
+            part.whole = view.seen(t_end)
+            self._part = part
         return self._part
 
 
@@ -675,6 +661,7 @@ class ScanSource:
             inc_bin = 2.0 * math.pi / self._p.bins
             step = max(1, int(inc_bin / 2.0 / max(abs(scan.angle_increment), 1e-9)))
             vis = np.unique(np.r_[np.arange(0, n, step), max(n - 1, 0)])[:n]  # both ends
+            vis = np.ascontiguousarray(vis, dtype=np.intp)
             bands = RayBands(
                 scan.mount.xyz,
                 dirs[vis],
@@ -737,9 +724,19 @@ class Perception:
             [chair_outline(self.solids, band, self.bins) for band in self.bands]
         )
         self._near_limit = self.outline + np.float32(NEAR_GAP)  # +inf needs seen_from within
-        nl = len(self.layers)
-        self._layer_lo = np.asarray([z0 for z0, _ in self.bands[:nl]], np.float32)
-        self._layer_hi = np.asarray([z1 for _, z1 in self.bands[:nl]], np.float32)
+        # float32 as the kernels compare them with float32 points (numpy's NEP 50 casting)
+        self._band_lo = np.asarray([z0 for z0, _ in self.bands], np.float32)
+        self._band_hi = np.asarray([z1 for _, z1 in self.bands], np.float32)
+        self._band_lo64 = np.asarray([z0 for z0, _ in self.bands], np.float64)
+        self._band_hi64 = np.asarray([z1 for _, z1 in self.bands], np.float64)
+        self._outline_flat = np.ascontiguousarray(self.outline.reshape(-1), dtype=np.float32)
+        self._pi = np.float32(math.pi)
+        self._bin_scale = np.float32(self.bins / (2.0 * math.pi))
+        p = self.params
+        self._floor = np.float32(p.floor_clearance)
+        self._lift = np.float32(p.floor_clearance - self.self_filter.margin)
+        self._max_range = np.float32(p.max_range)
+        self._drop_threshold = np.float32(p.drop_threshold)
         self._default: tuple[DepthSource, ScanSource] | None = None
 
     def chair_hit(self, origin: Sequence[float], dirs: np.ndarray) -> np.ndarray:
@@ -781,12 +778,7 @@ class Perception:
         `stamp_ns` defaults to the oldest source's stamp (a source without a frame is
         left out). +inf observed and free from the chair out, NaN not (see the module).
         """
-        nr, nb = len(self.bands), self.bins
-        nearest = np.full((nr, nb), np.inf, np.float32)
-        near = np.full((nr, nb), np.inf, np.float32)
-        far = np.full((nr, nb), -np.inf, np.float32)
-        floor_drop = np.full(nb, np.nan, np.float32)
-        drop_range = np.full(nb, np.nan, np.float32)
+        acc, floor = kernels.fuse_start(len(self.bands), self.bins)
         whole: np.ndarray | None = None
         stamps = []
         for src in sources:
@@ -794,27 +786,23 @@ class Perception:
             if part is None:
                 continue
             stamps.append(src.stamp_ns)
-            np.minimum(nearest, part.nearest, out=nearest)
-            np.minimum(near, part.seen_near, out=near)
-            np.maximum(far, part.seen_far, out=far)
-            if part.floor_drop is not None:
-                np.fmax(floor_drop, part.floor_drop, out=floor_drop)
-            if part.drop_range is not None:
-                np.fmin(drop_range, part.drop_range, out=drop_range)
+            kernels.fuse_part(
+                acc,
+                floor,
+                part.nearest,
+                part.seen_near,
+                part.seen_far,
+                _NONE if part.floor_drop is None else part.floor_drop,
+                _NONE if part.drop_range is None else part.drop_range,
+            )
             if part.whole is not None:
                 whole = part.whole.copy() if whole is None else whole | part.whole
         if stamp_ns is None:
             stamp_ns = min((s for s in stamps if s is not None), default=0)
         # an obstacle seen was seen: its own range is inside what its sensor saw
-        hit = nearest < np.inf
-        np.minimum(near, nearest, out=near)
-        np.maximum(far, np.where(hit, nearest, np.float32(-np.inf)), out=far)
-        np.maximum(far, near, out=far)
-        unseen = near == np.inf
-        ranges = np.where(hit | (near <= self._near_limit), nearest, np.float32(np.nan))
-        near[unseen] = np.nan
-        far[unseen] = np.nan
-        seen_from, seen_to = near, far
+        ranges = kernels.fuse_rows(acc, self._near_limit)
+        seen_from, seen_to = acc[1], acc[2]
+        floor_drop, drop_range = floor[0], floor[1]
         nl = len(self.layers)
         out = [
             LayerRanges(
@@ -846,118 +834,73 @@ class Perception:
     def _fuse_depth(
         self, depth: np.ndarray, cam: CameraModel, bands: RayBands, vis: np.ndarray
     ) -> Part:
-        p, nb, nl = self.params, self.bins, len(self.layers)
-        nearest = np.full((nl + 1, nb), np.inf, np.float32)
-        floor_drop = np.full(nb, np.nan, np.float32)
-        x, y, z, valid, d = _depth_grid(depth, cam, p.despeckle, p.downsample)
-        r = np.sqrt(x * x + y * y)
-        # Bin nb is a sentinel that collects what must not count: invalid pixels and the
-        # chair itself; it saves compressing every array on the hot path.
-        b = np.where(valid, _bins_of(x, y, nb), nb)
-        # The chair itself (footrests, knees, the user's head) is not an obstacle.
-        # (Below the floor clearance a return is floor, whoever's it is: not looked at.)
-        lifted = valid & (z >= p.floor_clearance - self.self_filter.margin)
-        b[self.self_filter.mask(x, y, z, np.where(lifted, r, np.inf))] = nb
-        # What the camera saw: each visibility ray up to its return; no return, nothing.
-        vv = valid[vis]
-        near, far = bands.observe(np.where(vv, d[vis], np.float32(-1.0)))
-        seen_near = np.full((nl + 1, nb), np.inf, np.float32)
-        seen_far = np.full((nl + 1, nb), -np.inf, np.float32)
-        seen_near[:nl], seen_far[:nl] = near, far
-        keep = vis[vv]
-        self._returns_seen(seen_far, range(nl), b[keep], r[keep], z[keep])
-
-        # Obstacles: in a band, above the floor, within reach; nearest per layer and bin.
-        counted = (b < nb) & (r <= p.max_range)
-        above_floor = counted & (z >= p.floor_clearance)
-        for li, lp in enumerate(self.layers):
-            idx = np.flatnonzero(above_floor & (z >= lp.z_min) & (z < lp.z_max))
-            np.minimum.at(nearest[li], b[idx], r[idx])
-
-        # Floor: below the clearance it is floor; below -drop_threshold a drop (kerb).
-        floor = np.flatnonzero(counted & (z < p.floor_clearance))
-        fb = b[floor]
-        drop = -z[floor]
-        deep = drop > p.drop_threshold
-        fd = np.zeros(nb, dtype=np.float32)
-        np.maximum.at(fd, fb[deep], drop[deep])
-        floor_seen = np.bincount(fb, minlength=nb) > 0
-        np.copyto(floor_drop, fd, where=floor_seen)
-        # The edge of a drop: the camera sees the lower floor from where its ray passes
-        # the edge, so the edge lies where the ray to a deep point crosses z = 0.
-        drop_range = np.full(nb, np.nan, np.float32)
-        if deep.any():
-            k = floor[deep]
-            tx, ty, zc = (float(v) for v in cam.mount.xyz)
-            f = np.float32(zc) / (np.float32(zc) - z[k])
-            ex, ey = tx + f * (x[k] - tx), ty + f * (y[k] - ty)
-            np.fmin.at(drop_range, _bins_of(ex, ey, nb), np.sqrt(ex * ex + ey * ey))
+        """One depth frame: its points, the chair's own dropped (below the floor clearance a
+        return is floor, whoever's it is), each visibility ray's band crossings up to its
+        return, the nearest obstacle per layer and bin above the floor, the floor's drop
+        and the drop's edge (where the ray to a deep floor point crosses z = 0)."""
+        x, y, z, valid, d = _depth_grid(depth, cam, self.params.despeckle, self.params.downsample)
+        t = [np.float32(v) for v in cam.mount.xyz]
+        nearest, seen_near, seen_far, floor_drop, ex, ey = kernels.depth_frame(
+            x,
+            y,
+            z,
+            d,
+            valid,
+            np.arctan2(y, x),  # numpy's, as the bins always were (kernels)
+            vis,
+            *self.self_filter.kernel_args(),
+            *bands.kernel_args(),
+            self._band_lo[:-1],
+            self._band_hi[:-1],
+            self._outline_flat[: -self.bins],
+            self._pi,
+            self._bin_scale,
+            self._floor,
+            self._lift,
+            self._max_range,
+            self._drop_threshold,
+            *t,
+        )
+        if ex.size:
+            angle = np.arctan2(ey, ex)
+            drop_range = kernels.drop_edges(ex, ey, angle, self._pi, self._bin_scale, self.bins)
+        else:
+            drop_range = np.full(self.bins, np.nan, np.float32)
         return Part(nearest, seen_near, seen_far, floor_drop, drop_range)
 
     def _fuse_scan(self, scan: ScanInput, fan: _Fan) -> Part:
-        p, nb, nl = self.params, self.bins, len(self.layers)
-        nearest = np.full((nl + 1, nb), np.inf, np.float32)
-        r_all = np.asarray(scan.ranges, dtype=np.float32).ravel()
-        with np.errstate(invalid="ignore"):
-            ret = (r_all > 0.0) & (r_all >= scan.range_min) & (r_all < scan.range_max)
-            free = r_all >= scan.range_max
-        # How far each beam saw: to its return, to range_max when free, else nothing.
-        rng_max = np.float32(scan.range_max)
-        t_end = np.where(ret, r_all, np.where(free, rng_max, np.float32(-1.0)))
-        seen_near, seen_far = fan.bands.observe(t_end[fan.vis])
-        # Returns: in the body frame; those as far as the chair along their beam are it.
-        idx = np.flatnonzero(ret)
-        rr = r_all[idx]
-        ox, oy, oz = (np.float32(v) for v in scan.mount.xyz)
-        x, y, z = ox + rr * fan.dirs[0, idx], oy + rr * fan.dirs[1, idx], oz + rr * fan.dirs[2, idx]
-        r = np.sqrt(x * x + y * y)
-        b = _bins_of(x, y, nb)
-        # the chair: a return as far as the chair along its beam, or inside the solid the
-        # LIDAR sits in (the footrests it looks out between)
-        ok = (rr < fan.chair[idx]) & (rr > fan.housing[idx])
-        ok &= (z >= p.floor_clearance) & (r <= p.max_range)
-        rows = self._rows_of(z)
-        for row in rows:
-            z0, z1 = self.bands[row]
-            hit = np.flatnonzero(ok & (z >= z0) & (z < z1))
-            np.minimum.at(nearest[row], b[hit], r[hit])
-        self._returns_seen(seen_far, rows, b, r, z)
+        """One scan: how far each beam saw, its band crossings that far, and the nearest
+        return per band row and bin, the chair's own left out (as far as the chair along
+        the beam, or inside the LIDAR's housing)."""
+        r_all = np.ascontiguousarray(scan.ranges, dtype=np.float32).ravel()
+        o = [np.float32(v) for v in scan.mount.xyz]
+        t_end, idx, rr, x, y, z = kernels.scan_returns(
+            r_all, np.float32(scan.range_min), np.float32(scan.range_max), fan.dirs, *o
+        )
+        nearest, seen_near, seen_far = kernels.scan_frame(
+            t_end,
+            fan.vis,
+            *fan.bands.kernel_args(),
+            idx,
+            rr,
+            x,
+            y,
+            z,
+            np.arctan2(y, x),
+            fan.chair,
+            fan.housing,
+            self._band_lo,
+            self._band_hi,
+            self._band_lo64,
+            self._band_hi64,
+            self._outline_flat,
+            len(self.layers),
+            self._pi,
+            self._bin_scale,
+            self._floor,
+            self._max_range,
+        )
         return Part(nearest, seen_near, seen_far)
-
-    def _rows_of(self, z: np.ndarray) -> list[int]:
-        """The band rows that the heights z (any of them) fall into."""
-        if not z.size:
-            return []
-        lo, hi = float(z.min()), float(z.max())
-        return [k for k, (z0, z1) in enumerate(self.bands) if lo < z1 and hi >= z0]
-
-    def _returns_seen(
-        self, far: np.ndarray, rows: Sequence[int], b: np.ndarray, r: np.ndarray, z: np.ndarray
-    ) -> None:
-        """A ray saw the bands its return lies in up to the return (beyond the chair)."""
-        nb, nl = self.bins, len(self.layers)
-        ok = b < nb
-        found = []
-        if any(k < nl for k in rows):
-            # the layers' bands are ordered and disjoint: one search finds each return's
-            k = np.searchsorted(self._layer_lo, z, side="right") - 1
-            np.maximum(k, 0, out=k)
-            inband = ok & (z >= self._layer_lo[k]) & (z < self._layer_hi[k])
-            if len(rows) < nl:
-                wanted = np.zeros(nl, bool)
-                wanted[[k for k in rows if k < nl]] = True
-                inband &= wanted[k]
-            found.append(((k * nb + b)[inband], r[inband]))
-        if nl in rows:
-            z0, z1 = self.bands[nl]
-            inband = ok & (z >= z0) & (z < z1)
-            found.append((nl * nb + b[inband], r[inband]))
-        if not found:
-            return
-        key = np.concatenate([k for k, _ in found]) if len(found) > 1 else found[0][0]
-        rk = np.concatenate([r for _, r in found]) if len(found) > 1 else found[0][1]
-        beyond = rk >= self.outline.reshape(-1)[key]
-        np.maximum.at(far.reshape(-1), key[beyond], np.minimum(rk[beyond], self.params.max_range))
 
 
 __all__ = [

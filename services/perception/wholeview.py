@@ -12,7 +12,8 @@ view now, where perception reports it and the memory keeps it.
 
 The geometry (each ray sampled every STEP along its length, which cell and which side
 of each band each sample is on) is fixed per camera and built once; per frame the work
-is one comparison per sample with how far its ray went, and a reduction per cell.
+is one comparison per sample with how far its ray went, and a reduction per cell, in one
+compiled pass (`kernels.whole_seen`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+
+from services.perception import kernels
 
 CELL = 0.1  # m of range from f1 per cell of the whole-view grid
 STEP = 0.05  # m along a ray between samples (depth units: the optical axis)
@@ -58,50 +61,51 @@ class WholeView:
         b = np.floor((np.arctan2(y, x) + math.pi) / (2.0 * math.pi / nb)).astype(np.intp) % nb
         cell = (rho / CELL).astype(np.intp)
         inside = rho <= max_range
-        # per band: (keys, group starts, sample ray, sample t) for below and for above
-        self._sides: list[tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]] = []
-        self._slack: list[float] = []
+        self.rays = len(d)
+        # per sample kept: its slot (band, side: 0 below 1 above, cell), its ray, and how
+        # far the ray must go to reach it (float32)
+        slots, rays, need = [], [], []
         for k, (z0, z1) in enumerate(bands):
             beyond = inside & (rho > outline[k][b])
             # the floor bounds the lowest band: its samples just above the floor count,
             # as far as a return on the floor (within two samples: noise, the step)
             low = max(z0, floor)
-            self._slack.append(2.0 * STEP if low > z0 else 0.0)
-            self._sides.append(
-                (
-                    self._groups(beyond & (z < low) & (z >= -2.0 * STEP), b, cell, ray, tt),
-                    self._groups(beyond & (z >= z1), b, cell, ray, tt),
-                )
-            )
+            slack = np.float32(2.0 * STEP if low > z0 else 0.0)
+            for side, sel in enumerate(
+                (beyond & (z < low) & (z >= -2.0 * STEP), beyond & (z >= z1))
+            ):
+                key, r, t = self._nearest(sel, b, cell, ray, tt)
+                slots.append((2 * k + side) * self.bins * self.cells + key)
+                rays.append(r)
+                need.append(t - slack if side == 0 else t)
+        slot = np.concatenate([np.zeros(0, np.intp), *slots]).astype(np.intp)
+        ray = np.concatenate([np.zeros(0, np.intp), *rays]).astype(np.intp)
+        need = np.concatenate([np.zeros(0, np.float32), *need]).astype(np.float32)
+        # by ray, nearest first: a ray reaches a prefix of its samples (kernels.whole_seen)
+        order = np.lexsort((need, ray))
+        self._slot, self._ray, self._need = slot[order], ray[order], need[order]
+        self._starts = np.searchsorted(self._ray, np.arange(self.rays + 1)).astype(np.intp)
 
-    def _groups(
+    def _nearest(
         self, sel: np.ndarray, b: np.ndarray, cell: np.ndarray, ray: np.ndarray, t: np.ndarray
-    ) -> tuple[np.ndarray, ...]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The samples `sel` as (cell key, ray, t float32), one per ray and cell: a ray that
+        reaches its nearest sample in a cell reaches the cell."""
         key = b[sel] * self.cells + cell[sel]
         r, tt = ray[sel], t[sel]
-        # a ray that reaches its nearest sample in a cell reaches the cell: keep that one
         order = np.lexsort((tt, r, key))
         key, r, tt = key[order], r[order], tt[order]
         first = np.r_[True, (key[1:] != key[:-1]) | (r[1:] != r[:-1])] if key.size else key
-        key, r, tt = key[first], r[first], tt[first].astype(np.float32)
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if key.size else key
-        return key[starts], starts, r, tt
+        return key[first], r[first], tt[first].astype(np.float32)
 
     def seen(self, t_end: np.ndarray) -> np.ndarray:
         """Per band, bin and cell: seen whole, given how far each ray went (its return;
         -1 where it saw nothing)."""
-        t_end = np.asarray(t_end, dtype=np.float32)
-        out = np.zeros((self.bands, self.bins * self.cells), dtype=bool)
-        for k, sides in enumerate(self._sides):
-            marks = []
-            for side, (keys, starts, ray, t) in enumerate(sides):
-                m = np.zeros(self.bins * self.cells, dtype=bool)
-                if keys.size:
-                    slack = np.float32(self._slack[k] if side == 0 else 0.0)
-                    reached = (t_end[ray] >= t - slack).view(np.uint8)
-                    m[keys] = np.maximum.reduceat(reached, starts).astype(bool)
-                marks.append(m)
-            out[k] = marks[0] & marks[1]
+        t = np.ascontiguousarray(t_end, dtype=np.float32).ravel()
+        if t.size != self.rays:
+            raise ValueError(f"WholeView.seen: {t.size} ranges for {self.rays} rays")
+        cells = self.bins * self.cells
+        out = kernels.whole_seen(t, self._starts, self._slot, self._need, self.bands, cells)
         return out.reshape(self.bands, self.bins, self.cells)
 
 
