@@ -3,10 +3,11 @@
 The reference below is the numpy form of each per-frame step as perception ran it before
 the kernels (services/perception/kernels.py): the depth grid, the self filter, the band
 crossings (`observe`), the returns' reach, the nearest per layer and bin, the floor and
-its drop edges, the whole-band view and the fusion over sources. Both run on the same
-geometry (RayBands, WholeView, the chair's solids: built once, not per frame) and on
-frames from the sim's raycaster at poses along the routes of a few scenarios, with its
-sensor noise; every published array must be equal byte for byte (NaN where NaN).
+its drop edges, the whole-band view and the fusion over sources; and the obstacle
+memory's clearing, remembering, forgetting and binning. Both run on the same geometry
+(RayBands, WholeView, the chair's solids: built once, not per frame) and on frames from
+the sim's raycaster at poses along the routes of a few scenarios, with its sensor noise;
+every published array (and the memory's state) must be equal byte for byte.
 """
 
 from __future__ import annotations
@@ -30,7 +31,15 @@ from services.perception.core import (
     _Footprint,
     _to_millimetres,
 )
-from services.perception.wholeview import WholeView
+from services.perception.memory import (
+    DROP,
+    LayerObservation,
+    MemoryParams,
+    ObstacleMemory,
+    _Layer,
+    remember_frame,
+)
+from services.perception.wholeview import CELL, WholeView
 from services.sim.raycast import sensor_rig
 from shared.config import DEPLOY_DIR, load_chair
 from shared.scenario import Obstacle, load_scenario
@@ -275,6 +284,94 @@ def ref_fuse(p: Perception, parts: Sequence[Part]):
     return ranges, near, far, floor_drop, drop_range, whole
 
 
+class RefMemory(ObstacleMemory):
+    """The obstacle memory with its per-frame steps in the numpy of before."""
+
+    def _bearings(self, obs):  # noqa: ANN001, ANN202
+        return obs.bearings()
+
+    def _clear_seen_free(self, mem: _Layer, pose, c, s, angle_min, inc, lo: LayerObservation):  # noqa: ANN001
+        dx, dy = mem.x - pose.x, mem.y - pose.y
+        bx, by = c * dx + s * dy, c * dy - s * dx
+        r = np.hypot(bx, by)
+        n = len(lo.ranges)
+        b = ((np.arctan2(by, bx) - angle_min) / inc).astype(np.intp) % n
+        tol = self.params.free_tolerance
+        lo_r = np.asarray(lo.free_from, np.float64)[b] + tol
+        hi_r = np.asarray(lo.free_to, np.float64)[b] - tol
+        with np.errstate(invalid="ignore"):
+            seen_through = (r >= lo_r) & (r < hi_r)
+        if lo.whole is not None:
+            whole = np.asarray(lo.whole, dtype=bool)
+            cells = whole.shape[1]
+            k = int(math.ceil(tol / CELL))
+            at = (r / CELL).astype(np.intp)
+            around = np.ones(len(r), dtype=bool)
+            for j in range(-k, k + 1):
+                cj = at + j
+                inside = (cj >= 0) & (cj < cells)
+                ok = np.zeros(len(r), dtype=bool)
+                ok[inside] = whole[b[inside], cj[inside]]
+                around &= ok
+            seen_through |= around
+        if seen_through.any():
+            self.cleared += int(np.count_nonzero(seen_through))
+            mem.keep(~seen_through)
+
+    def _remember(self, mem: _Layer, pose, c, s, ranges, bearings, stamp_ns) -> None:  # noqa: ANN001
+        ranges = np.asarray(ranges, np.float64)
+        hit = np.isfinite(ranges) & (ranges > 0.0)
+        if not hit.any():
+            return
+        r, t = ranges[hit], bearings[hit]
+        bx, by = r * np.cos(t), r * np.sin(t)
+        self._insert(mem, pose.x + c * bx - s * by, pose.y + s * bx + c * by, stamp_ns)
+
+    def _insert(self, mem: _Layer, x: np.ndarray, y: np.ndarray, stamp_ns: int) -> None:
+        cell, off = self.params.cell, 1 << 31
+        ix = np.floor(x / cell).astype(np.int64) + off
+        iy = np.floor(y / cell).astype(np.int64) + off
+        keys, first = np.unique((ix << 32) | iy, return_index=True)
+        x, y = x[first], y[first]
+        at = np.searchsorted(mem.keys, keys)
+        found = at < len(mem.keys)
+        found[found] = mem.keys[at[found]] == keys[found]
+        old = at[found]
+        mem.x[old], mem.y[old], mem.t[old], mem.m[old] = x[found], y[found], stamp_ns, self.odometer
+        new = ~found
+        if new.any():
+            mem.keys = np.insert(mem.keys, at[new], keys[new])
+            mem.x = np.insert(mem.x, at[new], x[new])
+            mem.y = np.insert(mem.y, at[new], y[new])
+            mem.t = np.insert(mem.t, at[new], stamp_ns)
+            mem.m = np.insert(mem.m, at[new], self.odometer)
+
+    def _forget(self, pose, now_ns: int) -> None:  # noqa: ANN001
+        p = self.params
+        oldest = now_ns - int(p.horizon * 1e9)
+        for mem in self._layers.values():
+            if not len(mem.keys):
+                continue
+            dx, dy = mem.x - pose.x, mem.y - pose.y
+            keep = (mem.t >= oldest) & (dx**2 + dy**2 <= p.radius * p.radius)
+            keep &= mem.m >= self.odometer - p.travel
+            if not keep.all():
+                self.expired += int(len(keep) - np.count_nonzero(keep))
+                mem.keep(keep)
+        self._keep_to_cap()  # numpy, as it was
+
+    def nearest(self, pose, angle_min, angle_increment, bins):  # noqa: ANN001, ANN201
+        out = {}
+        for name, pts in self.points(pose).items():
+            ranges = np.full(bins, np.inf)
+            if len(pts):
+                at = np.floor((np.arctan2(pts[:, 1], pts[:, 0]) - angle_min) / angle_increment)
+                np.minimum.at(ranges, at.astype(np.intp) % bins, np.hypot(pts[:, 0], pts[:, 1]))
+            ranges[np.isinf(ranges)] = np.nan
+            out[name] = ranges.astype(np.float32)
+        return out
+
+
 # ------------------------------------------------------------------------------ checks
 def same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
     """Equal dtype, shape and bytes (so NaN where NaN, -0 where -0)."""
@@ -431,3 +528,64 @@ def test_no_kernel_compiles_on_a_frame():
         kernels.observe(
             np.zeros(3), np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((4, 0), F32), 1
         )
+
+
+def memory_state(mem: ObstacleMemory) -> list:
+    layers = [(n, *m.arrays()) for n, m in mem._layers.items()]
+    return [layers, mem.cleared, mem.expired, mem.dropped, mem.odometer]
+
+
+def assert_same_memory(a: ObstacleMemory, b: ObstacleMemory, where: str) -> None:
+    (la, *ca), (lb, *cb) = memory_state(a), memory_state(b)
+    assert ca == cb, f"{where}: counters {ca} != {cb}"
+    for (name, *xa), (_, *xb) in zip(la, lb, strict=True):
+        assert all(same(u, v) for u, v in zip(xa, xb, strict=True)), f"{where}: {name} differs"
+
+
+@pytest.mark.parametrize(
+    ("chair", "scenario_name", "params"),
+    [
+        (CHAIR, "shelf-turn", MemoryParams(horizon=0.5, travel=2.0)),
+        (WIDE, "pavement-kerb", MemoryParams(cap=300)),
+    ],
+)
+def test_memory_kernels_keep_what_the_numpy_kept(chair, scenario_name, params):
+    # the chair driven along the route (20 poses a leg, headed along it): every frame's
+    # layers through both memories, the remembered ranges published and the points held
+    # (keys, places, stamps, odometer) equal after each. Frames 50 ms apart and a 0.5 s
+    # horizon: points stamped exactly at its edge; the cap bites in the other.
+    names = [lp.name for lp in chair.layers]
+    new, ref = ObstacleMemory(names, params), RefMemory(names, params)
+    rig = sensor_rig(load_scenario(scenario_name), chair, scale=0.25)
+    p = Perception(chair)
+    cams = [(r, p.depth_source(CameraModel.from_profile(r.camera), r.camera.name)) for r in rig]
+    scan_src = p.scan_source()
+    a_min, a_inc, _ = rig[0].scan_angles()
+    lidar = chair.lidar
+    rng = np.random.default_rng(9)
+    route = np.asarray(load_scenario(scenario_name).route, dtype=float)
+    pts = np.concatenate(
+        [np.linspace(a, b, 20, endpoint=False) for a, b in zip(route[:-1], route[1:], strict=True)]
+    )
+    for k in range(0, min(len(pts) - 1, 80)):
+        d = pts[k + 1] - pts[k]
+        pose = Pose2D(pts[k][0], pts[k][1], math.atan2(d[1], d[0]))
+        for r, src in cams:
+            src.update(r.depth_mm(pose, rng), k)
+        scan = ScanInput(
+            rig[0].scan(pose, rng), a_min, a_inc, lidar.range_min, lidar.range_max, lidar.mount
+        )
+        scan_src.update(scan, k)
+        layers = p.fuse([src for _, src in cams] + [scan_src], stamp_ns=k * 50_000_000)
+        got, want = remember_frame(new, pose, layers), remember_frame(ref, pose, layers)
+        for lg, lw in zip(got.layers, want.layers, strict=True):
+            for f in ("remembered", "remembered_drop"):
+                assert same(getattr(lg, f), getattr(lw, f)), f"frame {k}: {lg.name}.{f}"
+        assert_same_memory(new, ref, f"frame {k}")
+    assert new.cleared > 0 and new.expired > 0 and len(new) > 0
+    if params.cap < MemoryParams().cap:
+        assert new.dropped > 0 and len(new._layers[DROP].keys) > 0
+    known = np.array([[1.0, 0.2], [1.01, 0.21], [np.nan, 1.0], [-3.0, 2.5]])
+    new.add("legs", known, 1)
+    ref.add("legs", known, 1)
+    assert_same_memory(new, ref, "add")

@@ -35,6 +35,8 @@ I1, I2 = nt.Array(i8, 1, "C"), nt.Array(i8, 2, "C")
 B1 = nt.Array(b1, 1, "C")
 U1, U2 = nt.Array(u2, 1, "C"), nt.Array(u2, 2, "C")
 F8 = nt.Array(nt.float64, 1, "C")
+i64, f8 = nt.int64, nt.float64
+L1, B2 = nt.Array(i64, 1, "C"), nt.Array(b1, 2, "C")
 # what comes off the bus is read-only (a buffer): the kernels that read frames take both
 F1r, U1r, U2r = (nt.Array(t, n, "C", readonly=True) for t, n in ((f4, 1), (u2, 1), (u2, 2)))
 
@@ -512,6 +514,142 @@ def fuse_rows(acc, near_limit):
     return ranges
 
 
+# --- the obstacle memory (memory.py): its points per layer, sorted by cell key -----------
+
+
+@numba.njit((F8, F8, f8, f8, f8, f8), cache=True)
+def memory_body(x, y, px, py, c, s):
+    """Odometry-frame points in the body frame at a pose (x, y, cos yaw, sin yaw), and
+    their range from f1: `ObstacleMemory._clear_seen_free` and `points`."""
+    bx = np.empty(x.size)
+    by = np.empty(x.size)
+    r = np.empty(x.size)
+    for i in range(x.size):
+        dx, dy = x[i] - px, y[i] - py
+        bx[i] = c * dx + s * dy
+        by[i] = c * dy - s * dx
+        r[i] = math.hypot(bx[i], by[i])
+    return bx, by, r
+
+
+@numba.njit(cache=True)
+def _compact(keep, keys, x, y, t, m):
+    n = 0
+    for i in range(keep.size):
+        n += keep[i]
+    k2, t2 = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    x2, y2, m2 = np.empty(n), np.empty(n), np.empty(n)
+    j = 0
+    for i in range(keep.size):
+        if keep[i]:
+            k2[j], x2[j], y2[j], t2[j], m2[j] = keys[i], x[i], y[i], t[i], m[i]
+            j += 1
+    return k2, x2, y2, t2, m2
+
+
+@numba.njit((L1, F8, F8, L1, F8, F8, F8, f8, f8, F8, F8, f8, B2, i8, f8), cache=True)
+def memory_clear(keys, x, y, t, m, r, angle, angle_min, inc, lo, hi, tol, whole, k, cell):
+    """`ObstacleMemory._clear_seen_free`: forget the points (range r, bearing `angle` from
+    numpy's arctan2) that lie in the interval their bin was seen free over, tol inside
+    it, or where the band was seen whole (`whole`, (bins, cells); 0 x 0: none) in every
+    cell within k of theirs. The points kept, and how many were forgotten."""
+    n = lo.size
+    cells = whole.shape[1]
+    keep = np.empty(keys.size, dtype=np.bool_)
+    for i in range(keys.size):
+        b = int((angle[i] - angle_min) / inc) % n
+        seen = (r[i] >= lo[b] + tol) & (r[i] < hi[b] - tol)  # NaN: no
+        if whole.shape[0]:
+            at = int(r[i] / cell)
+            around = True
+            for j in range(-k, k + 1):
+                cj = at + j
+                around &= (cj >= 0) and (cj < cells) and whole[b, cj]
+            seen |= around
+        keep[i] = not seen
+    out = _compact(keep, keys, x, y, t, m)
+    return out, keys.size - out[0].size
+
+
+@numba.njit((F8, F8, F8, f8, f8, f8, f8), cache=True)
+def memory_sightings(ranges, cos_b, sin_b, px, py, c, s):
+    """`ObstacleMemory._remember`: each bin's obstacle (a finite range > 0, at the bin's
+    bearing) in the odometry frame at the pose (x, y, cos yaw, sin yaw)."""
+    x, y = np.empty(ranges.size), np.empty(ranges.size)
+    n = 0
+    for i in range(ranges.size):
+        v = ranges[i]
+        if np.isfinite(v) and v > 0.0:
+            bx, by = v * cos_b[i], v * sin_b[i]
+            x[n] = px + c * bx - s * by
+            y[n] = py + s * bx + c * by
+            n += 1
+    return x[:n], y[:n]
+
+
+@numba.njit((L1, F8, F8, L1, F8, F8, F8, i8, f8, f8), cache=True)
+def memory_insert(keys, x, y, t, m, nx, ny, stamp, odo, cell):
+    """`ObstacleMemory._insert`: new points, one per cell (the first of a cell), into a
+    layer's points sorted by cell key; a cell already held is moved to the new point and
+    stamped (`stamp`, the odometer `odo`). The merged points."""
+    n = nx.size
+    nk = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        ix = np.int64(np.floor(nx[i] / cell)) + (1 << 31)
+        iy = np.int64(np.floor(ny[i] / cell)) + (1 << 31)
+        nk[i] = (ix << 32) | iy
+    order = np.argsort(nk, kind="mergesort")  # stable: the first of a cell leads
+    size = keys.size
+    out_k, out_t = np.empty(size + n, dtype=np.int64), np.empty(size + n, dtype=np.int64)
+    out_x, out_y, out_m = np.empty(size + n), np.empty(size + n), np.empty(size + n)
+    i = 0  # into the old points
+    o = 0  # into the merged
+    for q in range(n):
+        j = order[q]
+        key = nk[j]
+        if q and key == nk[order[q - 1]]:
+            continue
+        while i < size and keys[i] < key:
+            out_k[o], out_x[o], out_y[o], out_t[o], out_m[o] = keys[i], x[i], y[i], t[i], m[i]
+            i += 1
+            o += 1
+        if i < size and keys[i] == key:
+            i += 1  # held: the new sighting takes its place
+        out_k[o], out_x[o], out_y[o], out_t[o], out_m[o] = key, nx[j], ny[j], stamp, odo
+        o += 1
+    while i < size:
+        out_k[o], out_x[o], out_y[o], out_t[o], out_m[o] = keys[i], x[i], y[i], t[i], m[i]
+        i += 1
+        o += 1
+    return out_k[:o], out_x[:o], out_y[:o], out_t[:o], out_m[:o]
+
+
+@numba.njit((L1, F8, F8, L1, F8, i8, f8, f8, f8, f8), cache=True)
+def memory_forget(keys, x, y, t, m, oldest, px, py, r2, m_min):
+    """`ObstacleMemory._forget` of one layer: the points seen since `oldest`, within
+    sqrt(r2) of the pose and since the odometer read m_min; and how many went."""
+    keep = np.empty(keys.size, dtype=np.bool_)
+    for i in range(keys.size):
+        dx, dy = x[i] - px, y[i] - py
+        keep[i] = (t[i] >= oldest) & (dx * dx + dy * dy <= r2) & (m[i] >= m_min)
+    out = _compact(keep, keys, x, y, t, m)
+    return out, keys.size - out[0].size
+
+
+@numba.njit((F8, F8, f8, f8, i8), cache=True)
+def memory_nearest(r, angle, angle_min, inc, bins):
+    """`ObstacleMemory.nearest` of one layer: the nearest point's range per bin (bearing
+    `angle` from numpy's arctan2), float32, NaN none."""
+    out = np.full(bins, np.inf)
+    for i in range(r.size):
+        b = int(np.floor((angle[i] - angle_min) / inc)) % bins
+        out[b] = _min(out[b], r[i])
+    res = np.empty(bins, dtype=np.float32)
+    for b in range(bins):
+        res[b] = _NAN if np.isinf(out[b]) else np.float32(out[b])
+    return res
+
+
 compile_seconds = time.perf_counter() - _t0
 
 __all__ = [
@@ -523,6 +661,12 @@ __all__ = [
     "fuse_part",
     "fuse_rows",
     "fuse_start",
+    "memory_body",
+    "memory_clear",
+    "memory_forget",
+    "memory_nearest",
+    "memory_insert",
+    "memory_sightings",
     "observe",
     "pixel_reach",
     "scan_frame",

@@ -22,6 +22,9 @@ the interval seen free, plus the drop edges. `observation_from_layers` builds it
 memory holds back into the layers, per bin the nearest remembered point (`remembered`,
 `remembered_drop`), which is how perception publishes it and the arbiter reads it.
 
+The per-frame loops over the points are compiled (services/perception/kernels.py); the
+bearings' atan2 and the bins' cos and sin are numpy's, as they always were.
+
 Pure: no I/O, no clock, no bus.
 """
 
@@ -33,6 +36,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from services.perception import kernels
 from services.perception.wholeview import CELL
 from shared.config import require
 from shared.types import LayeredRanges, Pose2D
@@ -115,14 +119,14 @@ class _Layer:
         arrays = (self.keys, self.x, self.y, self.t, self.m)
         self.keys, self.x, self.y, self.t, self.m = (a[mask] for a in arrays)
 
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        return self.keys, self.x, self.y, self.t, self.m
 
-_OFFSET = 1 << 31
+    def set(self, arrays: tuple[np.ndarray, ...]) -> None:
+        self.keys, self.x, self.y, self.t, self.m = arrays
 
 
-def _cell_keys(x: np.ndarray, y: np.ndarray, cell: float) -> np.ndarray:
-    ix = np.floor(x / cell).astype(np.int64) + _OFFSET
-    iy = np.floor(y / cell).astype(np.int64) + _OFFSET
-    return (ix << 32) | iy
+_NO_WHOLE = np.zeros((0, 0), dtype=bool)  # a layer not seen whole anywhere
 
 
 class ObstacleMemory:
@@ -137,6 +141,7 @@ class ObstacleMemory:
         self.dropped = 0  # ... to keep the cap
         self.odometer = 0.0  # m of motion so far: path + TURN_RADIUS x |turn|
         self._last: Pose2D | None = None
+        self._trig: tuple[tuple[float, float, int], np.ndarray, np.ndarray] | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -155,7 +160,7 @@ class ObstacleMemory:
                 self.odometer += step + TURN_RADIUS * abs(turn)
         self._last = pose
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-        bearings = obs.bearings()
+        bearings = self._bearings(obs)
         inc = obs.angle_increment
         for lo in obs.layers:
             mem = self._layers.get(lo.name)
@@ -163,13 +168,18 @@ class ObstacleMemory:
                 continue
             if len(mem.keys):
                 self._clear_seen_free(mem, pose, c, s, obs.angle_min, inc, lo)
-            self._remember(
-                mem, pose, c, s, np.asarray(lo.ranges, np.float64), bearings, obs.stamp_ns
-            )
+            self._remember(mem, pose, c, s, lo.ranges, bearings, obs.stamp_ns)
         if obs.drops is not None:
-            drops = np.asarray(obs.drops, np.float64)
-            self._remember(self._layers[DROP], pose, c, s, drops, bearings, obs.stamp_ns)
+            self._remember(self._layers[DROP], pose, c, s, obs.drops, bearings, obs.stamp_ns)
         self._forget(pose, obs.stamp_ns)
+
+    def _bearings(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """cos and sin of the frame's bin bearings, kept while the bins stay the same."""
+        geometry = (obs.angle_min, obs.angle_increment, obs.bins)
+        if self._trig is None or self._trig[0] != geometry:
+            b = obs.bearings()
+            self._trig = (geometry, np.cos(b), np.sin(b))
+        return self._trig[1], self._trig[2]
 
     def _clear_seen_free(
         self,
@@ -181,32 +191,26 @@ class ObstacleMemory:
         inc: float,
         lo: LayerObservation,
     ) -> None:
-        dx, dy = mem.x - pose.x, mem.y - pose.y
-        bx, by = c * dx + s * dy, c * dy - s * dx
-        r = np.hypot(bx, by)
-        n = len(lo.ranges)
-        b = ((np.arctan2(by, bx) - angle_min) / inc).astype(np.intp) % n
+        bx, by, r = kernels.memory_body(mem.x, mem.y, pose.x, pose.y, c, s)
         tol = self.params.free_tolerance
-        lo_r = np.asarray(lo.free_from, np.float64)[b] + tol
-        hi_r = np.asarray(lo.free_to, np.float64)[b] - tol
-        with np.errstate(invalid="ignore"):
-            seen_through = (r >= lo_r) & (r < hi_r)  # NaN: no
-        if lo.whole is not None:  # the band seen whole around the point, tol either way
-            whole = np.asarray(lo.whole, dtype=bool)
-            cells = whole.shape[1]
-            k = int(math.ceil(tol / CELL))
-            at = (r / CELL).astype(np.intp)
-            around = np.ones(len(r), dtype=bool)
-            for j in range(-k, k + 1):
-                cj = at + j
-                inside = (cj >= 0) & (cj < cells)
-                ok = np.zeros(len(r), dtype=bool)
-                ok[inside] = whole[b[inside], cj[inside]]
-                around &= ok
-            seen_through |= around
-        if seen_through.any():
-            self.cleared += int(np.count_nonzero(seen_through))
-            mem.keep(~seen_through)
+        # the band seen whole around the point, tol either way, also clears it
+        whole = _NO_WHOLE if lo.whole is None else np.ascontiguousarray(lo.whole, dtype=bool)
+        kept, cleared = kernels.memory_clear(
+            *mem.arrays(),
+            r,
+            np.arctan2(by, bx),
+            angle_min,
+            inc,
+            np.ascontiguousarray(lo.free_from, dtype=np.float64),
+            np.ascontiguousarray(lo.free_to, dtype=np.float64),
+            tol,
+            whole,
+            int(math.ceil(tol / CELL)),
+            CELL,
+        )
+        if cleared:
+            self.cleared += cleared
+            mem.set(kept)
 
     def _remember(
         self,
@@ -215,15 +219,13 @@ class ObstacleMemory:
         c: float,
         s: float,
         ranges: np.ndarray,
-        bearings: np.ndarray,
+        bearings: tuple[np.ndarray, np.ndarray],
         stamp_ns: int,
     ) -> None:
-        hit = np.isfinite(ranges) & (ranges > 0.0)
-        if not hit.any():
-            return
-        r, t = ranges[hit], bearings[hit]
-        bx, by = r * np.cos(t), r * np.sin(t)
-        self._insert(mem, pose.x + c * bx - s * by, pose.y + s * bx + c * by, stamp_ns)
+        r = np.ascontiguousarray(ranges, dtype=np.float64)
+        x, y = kernels.memory_sightings(r, *bearings, pose.x, pose.y, c, s)
+        if x.size:
+            self._insert(mem, x, y, stamp_ns)
 
     def add(self, name: str, points: np.ndarray, stamp_ns: int) -> None:
         """Remember odometry-frame points (K, 2) of a layer as seen at `stamp_ns` (a map
@@ -231,24 +233,14 @@ class ObstacleMemory:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         pts = pts[np.isfinite(pts).all(axis=1)]
         if len(pts):
-            self._insert(self._layers[name], pts[:, 0], pts[:, 1], stamp_ns)
+            x, y = (np.ascontiguousarray(pts[:, i]) for i in (0, 1))
+            self._insert(self._layers[name], x, y, stamp_ns)
 
     def _insert(self, mem: _Layer, x: np.ndarray, y: np.ndarray, stamp_ns: int) -> None:
-        keys = _cell_keys(x, y, self.params.cell)
-        keys, first = np.unique(keys, return_index=True)
-        x, y = x[first], y[first]
-        at = np.searchsorted(mem.keys, keys)
-        found = at < len(mem.keys)
-        found[found] = mem.keys[at[found]] == keys[found]
-        old = at[found]
-        mem.x[old], mem.y[old], mem.t[old], mem.m[old] = x[found], y[found], stamp_ns, self.odometer
-        new = ~found
-        if new.any():
-            mem.keys = np.insert(mem.keys, at[new], keys[new])
-            mem.x = np.insert(mem.x, at[new], x[new])
-            mem.y = np.insert(mem.y, at[new], y[new])
-            mem.t = np.insert(mem.t, at[new], stamp_ns)
-            mem.m = np.insert(mem.m, at[new], self.odometer)
+        """One point per cell (the first of a cell); a cell already held is moved there
+        and stamped."""
+        args = (int(stamp_ns), self.odometer, self.params.cell)
+        mem.set(kernels.memory_insert(*mem.arrays(), x, y, *args))
 
     def _forget(self, pose: Pose2D, now_ns: int) -> None:
         p = self.params
@@ -257,12 +249,17 @@ class ObstacleMemory:
         for mem in self._layers.values():
             if not len(mem.keys):
                 continue
-            keep = (mem.t >= oldest) & ((mem.x - pose.x) ** 2 + (mem.y - pose.y) ** 2 <= r2)
-            keep &= mem.m >= self.odometer - p.travel
-            if not keep.all():
-                self.expired += int(len(keep) - np.count_nonzero(keep))
-                mem.keep(keep)
-        excess = len(self) - p.cap
+            kept, expired = kernels.memory_forget(
+                *mem.arrays(), oldest, pose.x, pose.y, r2, self.odometer - p.travel
+            )
+            if expired:
+                self.expired += expired
+                mem.set(kept)
+        self._keep_to_cap()
+
+    def _keep_to_cap(self) -> None:
+        """The oldest points forgotten, as many as the cap is exceeded by."""
+        excess = len(self) - self.params.cap
         if excess > 0:
             stamps = np.concatenate([m.t for m in self._layers.values()])
             cut = np.partition(stamps, excess - 1)[excess - 1]  # the excess-th oldest stamp
@@ -298,13 +295,11 @@ class ObstacleMemory:
         each polar bin around f1 at `pose`, float32, NaN where the memory holds none:
         `remembered` of `perception/layers` (`with_remembered`)."""
         out = {}
-        for name, pts in self.points(pose).items():
-            ranges = np.full(bins, np.inf)
-            if len(pts):
-                at = np.floor((np.arctan2(pts[:, 1], pts[:, 0]) - angle_min) / angle_increment)
-                np.minimum.at(ranges, at.astype(np.intp) % bins, np.hypot(pts[:, 0], pts[:, 1]))
-            ranges[np.isinf(ranges)] = np.nan
-            out[name] = ranges.astype(np.float32)
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        for name, mem in self._layers.items():
+            bx, by, r = kernels.memory_body(mem.x, mem.y, pose.x, pose.y, c, s)
+            angle = np.arctan2(by, bx)
+            out[name] = kernels.memory_nearest(r, angle, angle_min, angle_increment, bins)
         return out
 
 
