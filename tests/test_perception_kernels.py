@@ -30,6 +30,7 @@ from services.perception.core import (
     ScanSource,
     _Footprint,
     _to_millimetres,
+    edge_nearer,
 )
 from services.perception.memory import (
     DROP,
@@ -199,6 +200,7 @@ def ref_fuse_depth(p: Perception, depth, cam, bands: RayBands, vis) -> Part:
         tx, ty, zc = (float(v) for v in cam.mount.xyz)
         f = F32(zc) / (F32(zc) - z[k])
         ex, ey = tx + f * (x[k] - tx), ty + f * (y[k] - ty)
+        ex, ey = edge_nearer(ex, ey, (tx, ty, zc), prm.downsample / cam.fy)
         np.fmin.at(drop_range, ref_bins(ex, ey, nb), np.sqrt(ex * ex + ey * ey))
     return Part(nearest, seen_near, seen_far, floor_drop, drop_range)
 

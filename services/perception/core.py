@@ -293,6 +293,22 @@ class SelfFilter:
         return self._table_f, self._table_i, self._edges, self._m2, self._radius32
 
 
+def edge_nearer(
+    ex: np.ndarray, ey: np.ndarray, mount: tuple[float, float, float], pitch: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A drop's edge, the nearest it can be: a ray that reaches the lower floor crosses
+    z = 0 at E beyond the edge, and the sample before it (one `pitch` radian nearer) may
+    have seen floor up to one sample's footprint r pitch / sin(phi) = r^2 pitch / z_c short
+    of E (r the ray's length to E, phi its depression, z_c the camera's height). E pulled
+    back toward the camera by that much: at 160x120 (downsample 2) and 1.5 m, 4 cm."""
+    tx, ty, tz = mount
+    dx, dy = ex - np.float32(tx), ey - np.float32(ty)
+    h = np.sqrt(dx * dx + dy * dy)
+    step = (h * h + np.float32(tz * tz)) * np.float32(pitch / tz)
+    k = np.maximum(h - step, 0.0) / np.maximum(h, np.float32(1e-6))
+    return np.float32(tx) + k * dx, np.float32(ty) + k * dy
+
+
 def chair_outline(solids: Sequence[Obstacle], band: tuple[float, float], bins: int) -> np.ndarray:
     """Per bin, how far from f1 the chair reaches in a height band (m; 0 where it does not).
 
@@ -862,6 +878,7 @@ class Perception:
             *t,
         )
         if ex.size:
+            ex, ey = edge_nearer(ex, ey, tuple(cam.mount.xyz), self.params.downsample / cam.fy)
             angle = np.arctan2(ey, ex)
             drop_range = kernels.drop_edges(ex, ey, angle, self._pi, self._bin_scale, self.bins)
         else:
