@@ -8,7 +8,11 @@ admissible demand passes unchanged.
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -391,3 +395,49 @@ def test_the_arbiter_reads_the_memory_from_the_layers_remembered_ranges() -> Non
     drop = arbitrate(fwd, layers(True), fwd_mv, CHAIR, "predictive", False)
     assert drop.wheels.left < drop.demand.left and drop.wheels.right < drop.demand.right
     assert arbitrate(fwd, layers(False), fwd_mv, CHAIR, "predictive", False).wheels == drop.demand
+
+
+WARM_UP_THEN_STEP = """
+import json
+from services.arbiter import kernels
+from services.arbiter.dlaff import arbitrate
+from services.arbiter.predictive import warm_up
+from shared.config import load_chair
+from shared.types import JoystickDemand, Motion
+from tools.bench_arbiter import corridor_layers
+from tools.bench_predictive import remembered_scene
+
+def compiled():
+    return {n: len(getattr(kernels, n).signatures) for n in kernels.__all__
+            if hasattr(getattr(kernels, n), "signatures")}
+
+chair = load_chair()
+warm_up(chair)
+before = compiled()
+demand, motion = JoystickDemand(0.6, 0.05), Motion(0.7, 0.08)
+for desk in (True, False):
+    layers = corridor_layers(chair) if desk else corridor_layers(chair, desk=None)
+    arbitrate(demand, layers, motion, chair, "predictive", False, remembered_scene(chair))
+    arbitrate(demand, layers, None, chair, "predictive", False)  # the bus's binned memory
+print(json.dumps([before, compiled()]))
+"""
+
+
+def test_warm_up_compiles_what_a_step_runs() -> None:
+    """The arbiter service calls `warm_up` before its loop: in a fresh process, steps of
+    the predictive mode after it (the bench's corridor, clear and blocked, with the
+    memory's points given or binned) compile no kernel again, so that numba's compile
+    (or its cache's load) is paid at start-up, not on the first joystick sample."""
+    run = subprocess.run(
+        [sys.executable, "-c", WARM_UP_THEN_STEP],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    assert run.returncode == 0, run.stderr
+    before, after = json.loads(run.stdout)
+    called = {"hold_ends", "stop_motion", "stop_poses", "field_setup", "rasterise"}
+    called |= {"grid_clearance", "stop_clearance", "split_points"}
+    assert {n for n, k in before.items() if k} >= called, before
+    assert after == before

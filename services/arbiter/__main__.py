@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass
 
 from services.arbiter.dlaff import ArbiterParams, joystick_to_body, speed_turn_actual, step
+from services.arbiter.predictive import warm_up
 from shared import messages
 from shared.bus import Received
 from shared.freshness import SequenceGuard
@@ -33,6 +34,10 @@ class Inputs:
 
 def serve(ctx: ServiceContext) -> None:
     params: ArbiterParams = ctx.params  # type: ignore[assignment]
+    if params.mode == "predictive":  # its compiled kernels: loaded (or built) now, not mid-loop
+        t0 = time.monotonic()
+        warm_up(ctx.chair, params.predict_params())
+        ctx.log.info("predictive kernels ready in %.2f s", time.monotonic() - t0)
     bus = ctx.bus
     bus.subscribe(["joystick", "motor/state"], latest=["perception/layers"])
     cmd_pub = bus.publisher("arbiter/command")

@@ -17,7 +17,9 @@ obstacle instead of stopping it for good in front of it. When nothing leads roun
 (a wall), the admissible demand passes and the chair brakes as late as it safely
 can. docs/assist.md has the equations (P1-P10).
 
-Pure: no I/O, no clock, no bus.
+The inner loops (the trajectories, the points' split, the grids' images, the
+clearances) are compiled kernels (kernels.py); `warm_up` compiles them before a
+service's loop. Pure: no I/O, no clock, no bus.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from services.arbiter import kernels
 from shared.config import ChairProfile, ConfigError, DriveProfile, require
 from shared.geometry import is_convex, points_in_polygon, polygon_area, triangulate
 from shared.types import WheelDemand
@@ -188,41 +191,34 @@ def outlines(chair: ChairProfile, spacing: float) -> tuple[_Outline, ...]:
 # --- stopping trajectories -------------------------------------------------------------
 
 
-def _toward(
-    s0: np.ndarray, g: np.ndarray, tau: np.ndarray, accel: float, decel: float
-) -> np.ndarray:
-    """Wheel speed after `tau` s ramping from s0 toward g: `accel` while the speed grows,
-    `decel` while it falls; a reversal first falls to zero at `decel` (the motor core's
-    `ramp`, in closed form over arrays)."""
-    opposite = s0 * g < 0.0
-    t0 = np.where(opposite, np.abs(s0) / decel, 0.0)
-    falling = s0 - np.sign(s0) * np.minimum(decel * tau, np.abs(s0))
-    rising = np.sign(g) * np.minimum(accel * np.maximum(tau - t0, 0.0), np.abs(g))
-    d = g - s0
-    rate = np.where(np.abs(g) >= np.abs(s0), accel, decel)
-    same = s0 + np.sign(d) * np.minimum(rate * tau, np.abs(d))
-    return np.where(opposite, np.where(tau < t0, falling, rising), same)
-
-
-def _lag(u: np.ndarray, y0: np.ndarray, alpha: float) -> np.ndarray:
-    """The first-order lag over the last axis: y_0 = y0, y_j = (1 - alpha) y_(j-1) +
-    alpha u_j, in closed form, y_(b+k) = beta^k (y_b + alpha sum_(i<=k) beta^-i u_(b+i)),
-    in chunks short enough that beta^-k stays well inside float64."""
+@lru_cache(maxsize=64)
+def _lag_weights(dt: float, lag: float, n: int) -> tuple[int, float, int, np.ndarray, np.ndarray]:
+    """The motors' first-order lag over n steps of dt (eq P3), y_0 = s0, y_j = (1 -
+    alpha) y_(j-1) + alpha u_j, which `kernels.stop_motion` takes in closed form,
+    y_(b+k) = beta^k (y_b + alpha sum_(i<=k) beta^-i u_(b+i)), in chunks short enough
+    that beta^-k stays well inside float64: its mode (0: no lag, 1: a lag that settles
+    within a step, 2: the closed form), alpha, the chunk, and numpy's powers beta^-k
+    and beta^k for each step after the first."""
+    alpha = 1.0 - math.exp(-dt / lag) if lag > 0.0 else 1.0
     beta = 1.0 - alpha
-    n = u.shape[-1]
     chunk = max(1, int(300.0 / max(-math.log(beta), 1e-12))) if beta > 0.0 else 1
-    out = np.empty(np.broadcast_shapes(u.shape, y0.shape))
-    base = np.broadcast_to(y0[..., 0], out.shape[:-1])
-    out[..., 0] = base
-    j = 1
-    while j < n:
-        m = min(chunk, n - j)
-        k = np.arange(1, m + 1)
-        grow = beta ** (-k.astype(np.float64)) if beta > 0.0 else np.zeros(m)
-        acc = np.cumsum(alpha * u[..., j : j + m] * grow, axis=-1)
-        out[..., j : j + m] = (base[..., None] + acc) * beta**k if beta > 0.0 else u[..., j : j + m]
-        base = out[..., j + m - 1]
-        j += m
+    grow, decay = np.zeros(max(n - 1, 0)), np.zeros(max(n - 1, 0))
+    if beta > 0.0:
+        for j in range(1, n, chunk):
+            m = min(chunk, n - j)
+            k = np.arange(1, m + 1)
+            grow[j - 1 : j - 1 + m] = beta ** (-k.astype(np.float64))
+            decay[j - 1 : j - 1 + m] = beta**k
+    for a in (grow, decay):
+        a.setflags(write=False)
+    return (0 if lag <= 0.0 else 2 if beta > 0.0 else 1), alpha, chunk, grow, decay
+
+
+@lru_cache(maxsize=16)
+def _spread(poses: int) -> np.ndarray:
+    """The poses' fractions of how far a trajectory moves, 0 to 1."""
+    out = np.linspace(0.0, 1.0, poses)
+    out.setflags(write=False)
     return out
 
 
@@ -257,51 +253,40 @@ def stopping_trajectories(
     (C, 2) for `hold` s (default `reaction_time`; one for all or one per target), then
     to zero at `decel`, through the motor lag; poses from eqs 1-4, `poses` of them
     evenly spread over how far each trajectory moves until it stops."""
-    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
-    s0 = np.asarray(start, dtype=np.float64).reshape(1, 2, 1)
-    g = targets[:, :, None]
-    dt = params.dt if dt is None else dt
+    # copies in the kernels' types (float64, C order, writable: one compiled version)
+    targets = np.array(targets, dtype=np.float64).reshape(-1, 2)
+    s0 = np.array(start, dtype=np.float64)
+    dt = float(params.dt if dt is None else dt)
     held = params.reaction_time if hold is None else hold
-    tr = np.broadcast_to(np.asarray(held, dtype=np.float64), (len(targets),))[:, None, None]
-    s1 = _toward(s0, g, tr, drive.accel, drive.decel)  # (C, 2, 1) at the end of the hold
-    lag = drive.motor_lag
-    settle = 4.0 * lag
-    t_stop = tr[:, 0, 0] + np.abs(s1).max(axis=(1, 2)) / drive.decel + settle  # (C,)
-    n = int(math.ceil(float(t_stop.max()) / dt)) + 1
-    t = np.arange(n) * dt
-    u = np.where(
-        t <= tr,
-        _toward(s0, g, t, drive.accel, drive.decel),
-        _toward(s1, 0.0, t - tr, drive.accel, drive.decel),
-    )  # (C, 2, n)
-    wheels = _lag(u, s0, 1.0 - math.exp(-dt / lag)) if lag > 0.0 else u
-    v = 0.5 * (wheels[:, 0] + wheels[:, 1])  # eq 1
-    w = (wheels[:, 1] - wheels[:, 0]) / drive.track  # eqs 3-4 solved for w
-    yaw = np.zeros_like(v)
-    np.cumsum(w[:, :-1] * dt, axis=1, out=yaw[:, 1:])
-    mid = yaw[:, :-1] + 0.5 * w[:, :-1] * dt
-    x = np.zeros_like(v)
-    y = np.zeros_like(v)
-    np.cumsum(v[:, :-1] * np.cos(mid) * dt, axis=1, out=x[:, 1:])
-    np.cumsum(v[:, :-1] * np.sin(mid) * dt, axis=1, out=y[:, 1:])
-    path = np.zeros_like(v)
-    turn = np.zeros_like(v)
-    np.cumsum(np.abs(v[:, :-1]) * dt, axis=1, out=path[:, 1:])
-    np.cumsum(np.abs(w[:, :-1]) * dt, axis=1, out=turn[:, 1:])
+    tr = np.array(np.broadcast_to(np.asarray(held, dtype=np.float64), len(targets)))
+    # the wheels at the end of the hold; the stop after it takes |s1| / decel, and the
+    # lag settles in 4 of its time constants
+    lag = float(drive.motor_lag)
+    accel, decel = float(drive.accel), float(drive.decel)
+    s1, t_stop = kernels.hold_ends(s0, targets, tr, accel, decel, 4.0 * lag)
+    n = int(math.ceil(t_stop / dt)) + 1
+    mode, alpha, chunk, grow, decay = _lag_weights(dt, lag, n)
+    v, w, yaw, mid = kernels.stop_motion(
+        s0,
+        targets,
+        tr,
+        s1,
+        n,
+        dt,
+        accel,
+        decel,
+        mode,
+        alpha,
+        chunk,
+        grow,
+        decay,
+        float(drive.track),
+    )
     # the poses evenly spaced in how far the footprint moves (f1's path plus its turn at
     # REF_RADIUS), interpolated between the integration steps: eq P7's gaps even out
-    moved = path + turn * REF_RADIUS  # (C, n), non-decreasing
-    total = moved[:, -1]
-    span = float(total.max()) + 1.0
-    offsets = np.arange(len(targets))[:, None] * span
-    flat = (moved + offsets).ravel()
-    want = np.linspace(0.0, 1.0, params.poses)[None, :] * total[:, None] + offsets
-    j = np.clip(np.searchsorted(flat, want.ravel(), side="left"), 1, flat.size - 1)
-    lo, hi = flat[j - 1], flat[j]
-    f = np.clip((want.ravel() - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
-    every = np.stack([x, y, yaw, path, turn]).reshape(5, -1)
-    at = (every[:, j - 1] + f * (every[:, j] - every[:, j - 1])).reshape(5, *want.shape)
-    at[:, :, 0] = 0.0  # pose 0 is the start, exactly
+    at = kernels.stop_poses(
+        v, w, yaw, np.cos(mid), np.sin(mid), dt, _spread(params.poses), REF_RADIUS
+    )
     return Trajectories(*at)
 
 
@@ -318,21 +303,16 @@ class _Points:
     near_now: np.ndarray
 
 
-def _split(points: np.ndarray, outline: _Outline, near_by: float) -> _Points:
-    """Drop the points inside the chair's own outline now (the chair stands there: its
+def _split(points: np.ndarray, outline: _Outline, near_by: float, reach: float) -> _Points:
+    """Drop the points farther than `reach` from f1 (NaN and inf too: no trajectory gets
+    there) and those inside the chair's own outline now (the chair stands there: its
     own returns, a remembered point that odometry error moved under it), and set apart
     those within `near_by` of it."""
-    lo = outline.samples.min(axis=0) - near_by
-    hi = outline.samples.max(axis=0) + near_by
-    box = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
-    if not len(box):
-        return _Points(points, points[:0], np.zeros(0))
-    d = footprint_distance(points[box], outline)
-    near = d < near_by
-    far = np.ones(len(points), dtype=bool)
-    far[box[near]] = False  # inside (d == 0) goes with the near ones, then out
-    keep = near & (d > 0.0)
-    return _Points(points[far], points[box[keep]], d[keep])
+    pts = np.require(points, np.float64, ["C", "W"]).reshape(-1, 2)
+    far, near, near_now = kernels.split_points(
+        pts, float(reach * reach), outline.samples, outline.planes, outline.pieces, float(near_by)
+    )
+    return _Points(far, near, near_now)
 
 
 @dataclass(frozen=True)
@@ -355,13 +335,12 @@ def distance_grid(
     x0, y0, x1, y1 = bounds
     if not (x1 - x0 <= _GRID_MAX and y1 - y0 <= _GRID_MAX):
         raise ValueError(f"distance grid: bounds {bounds} wider than {_GRID_MAX} m")
-    px, py = points[:, 0], points[:, 1]
-    keep = (px >= x0) & (px < x1) & (py >= y0) & (py < y1)
-    if not keep.any():
-        return None
     nx, ny = int(math.ceil((x1 - x0) / cell)) + 1, int(math.ceil((y1 - y0) / cell)) + 1
-    img = np.ones((ny, nx), dtype=np.uint8)
-    img[((py[keep] - y0) / cell).astype(np.intp), ((px[keep] - x0) / cell).astype(np.intp)] = 0
+    pts = np.require(points, np.float64, ["C", "W"]).reshape(-1, 2)
+    x0, y0, x1, y1, cell = (float(v) for v in (*bounds, cell))
+    img, hit = kernels.rasterise(pts, x0, y0, x1, y1, cell, nx, ny)
+    if not hit:
+        return None
     dist = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_5).ravel()
     dist *= cell * _CHAMFER
     return _Grid(x0, y0, nx, ny, 1.0 / cell, dist)
@@ -370,126 +349,130 @@ def distance_grid(
 NEAR_EPS = 1e-5  # m: a near point may come this much closer (rounding, not motion)
 
 
+@dataclass(frozen=True)
+class _Stack:
+    """Every layer's outline groups stacked, for the kernels: (G, 2) centres, (G, GROUP)
+    sample x and y, (G,) spread and layer index; (L,) each outline's radius."""
+
+    centres: np.ndarray
+    gsx: np.ndarray
+    gsy: np.ndarray
+    spread: np.ndarray
+    layer_of: np.ndarray
+    radius: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def _stack(footprints: tuple, spacing: float) -> _Stack:
+    """The outlines' groups stacked (cached with the outlines)."""
+    ols = _outlines(footprints, spacing)
+    groups = np.concatenate([ol.groups for ol in ols]) if ols else np.zeros((0, GROUP, 2))
+    out = _Stack(
+        np.concatenate([ol.centres for ol in ols]) if ols else np.zeros((0, 2)),
+        np.ascontiguousarray(groups[..., 0]),
+        np.ascontiguousarray(groups[..., 1]),
+        np.concatenate([ol.spread for ol in ols]) if ols else np.zeros(0),
+        np.concatenate([np.full(len(ol.centres), li, np.intp) for li, ol in enumerate(ols)])
+        if ols
+        else np.zeros(0, np.intp),
+        np.array([ol.radius for ol in ols], dtype=np.float64),
+    )
+    for f in dataclasses.fields(out):
+        getattr(out, f.name).setflags(write=False)
+    return out
+
+
 class _Field:
     """Every layer at once over one set of trajectories: rows 0..n-1 are stopping
     trajectories (checked between their poses too), rows n..2n-1 their look aheads.
 
-    The layers' outline groups are stacked, and so are their distance grids (one flat
-    array, each layer's grid at its offset, built over the region its outline sweeps),
-    so that one pass of numpy checks every layer: far points through the grids (eq P6),
-    near points exactly (eq P11)."""
+    The layers' distance grids are stacked (one flat array, each layer's grid at its
+    offset, built over the region its outline sweeps), so that one kernel checks every
+    layer's outline groups: far points through the grids (eq P6); near points exactly
+    (eq P11)."""
 
     def __init__(
         self,
         layers: Sequence[tuple[_Outline, _Points]],
+        stack: _Stack,
         traj: Trajectories,
         n: int,
         p: PredictParams,
     ) -> None:
-        self.traj, self.n, self.p = traj, n, p
+        self.traj, self.n, self.p, self.stack = traj, n, p, stack
         self.names = [ol.name for ol, _ in layers]
-        self.cos, self.sin = np.cos(traj.yaw)[..., None], np.sin(traj.yaw)[..., None]
-        dpath, dturn = np.diff(traj.path, axis=1), np.diff(traj.turn, axis=1)
-        self.delta = np.stack([dpath + dturn * ol.radius for ol, _ in layers], axis=-1)
-        # beyond this from every sample a point cannot decide anything (eq P7; only the
-        # stops are checked between their poses)
-        step = self.delta[:n].max(axis=(0, 1), initial=0.0)  # (L,)
-        self.reach = p.margin + p.loss + 0.5 * step + 2.0 * p.cell
+        self.x, self.y, yaw = (np.ascontiguousarray(a) for a in (traj.x, traj.y, traj.yaw))
+        self.cos, self.sin = np.cos(yaw), np.sin(yaw)
+        # the footprint's steps between poses (eq P7); the reach beyond every sample
+        # from which a point cannot decide anything (only the stops are checked between
+        # their poses); the box the group centres sweep
+        self.delta, self.reach, box = kernels.field_setup(
+            self.x,
+            self.y,
+            self.cos,
+            self.sin,
+            np.ascontiguousarray(traj.path),
+            np.ascontiguousarray(traj.turn),
+            stack.radius,
+            n,
+            stack.centres,
+            stack.layer_of,
+            float(p.margin),
+            float(p.loss),
+            float(p.cell),
+        )
         self.near = [(li, pts) for li, (_, pts) in enumerate(layers) if len(pts.near)]
         self.outlines = [ol for ol, _ in layers]
-        dists, groups, centres, spread, layer_of, g_x0, g_y0, g_nx, g_off = ([] for _ in range(9))
+        nl = len(layers)
+        self.grid_x0, self.grid_y0 = np.zeros(nl), np.zeros(nl)
+        self.grid_nx, self.grid_off = np.zeros(nl, np.intp), np.full(nl, -1, np.intp)
+        dists = []
         offset = 0
+        c = p.cell
         for li, (ol, pts) in enumerate(layers):
-            gx, gy = ol.centres[:, 0], ol.centres[:, 1]
-            cx = traj.x[..., None] + self.cos * gx - self.sin * gy  # (R, P, G)
-            cy = traj.y[..., None] + self.sin * gx + self.cos * gy
-            pad = float(ol.spread.max()) + float(self.reach[li]) + 2.0 * p.cell
-            # on cells aligned to f1 now: any set of trajectories reads the same distances
-            c = p.cell
-            bounds = (
-                math.floor((cx.min() - pad) / c) * c,
-                math.floor((cy.min() - pad) / c) * c,
-                math.ceil((cx.max() + pad) / c) * c,
-                math.ceil((cy.max() + pad) / c) * c,
-            )
-            grid = distance_grid(pts.far, bounds, p.cell) if len(pts.far) else None
-            if grid is None:
+            if not len(pts.far):
                 continue  # nothing far: this layer's grid clearance is +inf
-            g = len(ol.centres)
+            pad = float(ol.spread.max()) + float(self.reach[li]) + 2.0 * c
+            # on cells aligned to f1 now: any set of trajectories reads the same distances
+            bounds = (
+                math.floor((box[li, 0] - pad) / c) * c,
+                math.floor((box[li, 1] - pad) / c) * c,
+                math.ceil((box[li, 2] + pad) / c) * c,
+                math.ceil((box[li, 3] + pad) / c) * c,
+            )
+            grid = distance_grid(pts.far, bounds, c)
+            if grid is None:
+                continue
             dists.append(grid.dist)
-            groups.append(ol.groups)
-            centres.append(ol.centres)
-            spread.append(ol.spread)
-            layer_of.append(np.full(g, li))
-            for lst, v in ((g_x0, grid.x0), (g_y0, grid.y0), (g_nx, grid.nx), (g_off, offset)):
-                lst.append(np.full(g, v))
+            self.grid_x0[li], self.grid_y0[li], self.grid_nx[li] = grid.x0, grid.y0, grid.nx
+            self.grid_off[li] = offset
             offset += len(grid.dist)
-        self.empty = not dists
-        if self.empty:
-            return
-        self.dist = np.concatenate(dists)
-        g2 = np.concatenate(groups)  # (G, GROUP, 2)
-        # sample k of every group in one row: the near groups' samples are gathered as
-        # (GROUP, M) and reduced over the first axis, which numpy does fast
-        self.gsx, self.gsy = np.ascontiguousarray(g2[..., 0].T), np.ascontiguousarray(g2[..., 1].T)
-        self.spread = np.concatenate(spread)
-        self.layer_of = np.concatenate(layer_of)
-        self.g_x0, self.g_y0 = np.concatenate(g_x0), np.concatenate(g_y0)
-        self.g_nx, self.g_off = np.concatenate(g_nx).astype(np.intp), np.concatenate(g_off)
-        self.inv = 1.0 / p.cell
-        c = np.concatenate(centres)
-        self.cos_flat, self.sin_flat = self.cos.ravel(), self.sin.ravel()
-        self.x_flat, self.y_flat = traj.x.ravel(), traj.y.ravel()
-        self.cx = traj.x[..., None] + self.cos * c[:, 0] - self.sin * c[:, 1]  # (R, P, G)
-        self.cy = traj.y[..., None] + self.sin * c[:, 0] + self.cos * c[:, 1]
-        self.g_reach = self.reach[self.layer_of]
-        self.starts = np.flatnonzero(np.r_[True, self.layer_of[1:] != self.layer_of[:-1]])
-        self.layers_in = self.layer_of[self.starts]
-
-    def _lookup(self, x: np.ndarray, y: np.ndarray, g: np.ndarray) -> np.ndarray:
-        """The distance grid of group g's layer at (x, y) (arrays broadcast with g)."""
-        ix = ((x - self.g_x0[g]) * self.inv).astype(np.intp)
-        iy = ((y - self.g_y0[g]) * self.inv).astype(np.intp)
-        return self.dist[self.g_off[g] + iy * self.g_nx[g] + ix]
+        self.dist = np.concatenate(dists) if dists else np.zeros(0, np.float32)
 
     def clearance(self, rows: np.ndarray) -> np.ndarray:
         """Eq P6 per row, pose and layer: (len(rows), P, L), +inf beyond reach."""
-        p = self.p
-        out = np.full((len(rows), self.traj.x.shape[1], len(self.names)), np.inf)
-        if self.empty:
-            return out
-        g_all = np.arange(len(self.spread))
-        # a sample's cell is at most spread + cell*sqrt(2) from its group centre's cell
-        bound = self._lookup(self.cx[rows], self.cy[rows], g_all) - (
-            self.spread + p.cell * _SQRT2 + p.loss
+        st, p = self.stack, self.p
+        return kernels.grid_clearance(
+            np.ascontiguousarray(rows, dtype=np.intp),
+            self.x,
+            self.y,
+            self.cos,
+            self.sin,
+            st.centres,
+            st.gsx,
+            st.gsy,
+            st.spread,
+            st.layer_of,
+            self.grid_x0,
+            self.grid_y0,
+            self.grid_nx,
+            self.grid_off,
+            self.reach,
+            self.dist,
+            float(1.0 / p.cell),
+            float(p.cell * _SQRT2),
+            float(p.loss),
         )
-        near = bound < self.g_reach
-        if not near.any():
-            return out
-        ri, pi, gi = np.nonzero(near)
-        at = rows[ri] * near.shape[1] + pi  # (M,) flat (row, pose)
-        take = np.take
-        c, sn = take(self.cos_flat, at), take(self.sin_flat, at)
-        sx, sy = take(self.gsx, gi, axis=1), take(self.gsy, gi, axis=1)  # (GROUP, M)
-        # the samples' cells: ((pose + R(yaw) s) - grid origin) / cell
-        X = c * sx
-        X -= sn * sy
-        X += take(self.x_flat, at) - take(self.g_x0, gi)
-        X *= self.inv
-        Y = sn * sx
-        Y += c * sy
-        Y += take(self.y_flat, at) - take(self.g_y0, gi)
-        Y *= self.inv
-        cell = Y.astype(np.intp)
-        cell *= take(self.g_nx, gi)
-        cell += X.astype(np.intp)
-        cell += take(self.g_off, gi)
-        per_group = np.full(bound.shape, np.inf)
-        per_group[ri, pi, gi] = take(self.dist, cell).min(axis=0) - p.loss
-        per_layer = np.minimum.reduceat(per_group, self.starts, axis=2)  # (R', P, L')
-        per_layer = np.where(per_layer >= self.g_reach[self.starts], np.inf, per_layer)
-        out[..., self.layers_in] = per_layer
-        return out
 
     def judge(
         self, rows: np.ndarray, ahead: bool = True
@@ -498,11 +481,10 @@ class _Field:
         not blocked ahead (eq P10; all False when `ahead` is off), and the first layer
         that refused row 0 (-1: none). Near points are checked exactly on the stops; the
         look ahead, which guards progress and not contact, sees them on no grid."""
-        p, n = self.p, len(rows)
+        p = self.p
+        rows = np.ascontiguousarray(rows, dtype=np.intp)
         c = self.clearance(np.concatenate([rows, rows + self.n]) if ahead else rows)
-        cs = c[:n]  # (n, P, L)
-        between = 0.5 * (cs[:, :-1] + cs[:, 1:] - self.delta[rows])  # eq P7
-        stop_clear = np.minimum(cs.min(axis=1), between.min(axis=1))  # (n, L)
+        stop_clear, ahead_clear = kernels.stop_clearance(c, self.delta, rows)  # eq P7
         stop_ok = stop_clear >= p.margin  # eq P8, per layer
         for li, pts in self.near:  # eq P11
             e = self._near_distances(rows, pts.near, self.outlines[li])  # (n, P, K)
@@ -515,15 +497,15 @@ class _Field:
         ok = stop_ok.all(axis=1)
         first = int(np.argmin(stop_ok[0])) if rows[0] == 0 and not ok[0] else -1
         if ahead:
-            leads = ok & (c[n:].min(axis=1) >= p.margin).all(axis=1)  # eq P10: poses alone
+            leads = ok & (ahead_clear >= p.margin).all(axis=1)  # eq P10: poses alone
         else:
-            leads = np.zeros(n, dtype=bool)
+            leads = np.zeros(len(rows), dtype=bool)
         return ok, stop_clear.min(axis=1), leads, first
 
     def _near_distances(self, rows: np.ndarray, near: np.ndarray, ol: _Outline) -> np.ndarray:
         """Exact distance (len(rows), P, K) from the footprint at every pose to each near
         point."""
-        cos, sin = self.cos[rows], self.sin[rows]
+        cos, sin = self.cos[rows][..., None], self.sin[rows][..., None]
         dx = near[:, 0] - self.traj.x[rows][..., None]
         dy = near[:, 1] - self.traj.y[rows][..., None]
         body = np.stack([cos * dx + sin * dy, cos * dy - sin * dx], axis=-1)
@@ -534,6 +516,7 @@ def _field(
     targets: np.ndarray,
     start: tuple[float, float],
     layers: Sequence[tuple[_Outline, _Points]],
+    stack: _Stack,
     drive: DriveProfile,
     p: PredictParams,
 ) -> _Field:
@@ -546,11 +529,11 @@ def _field(
         both = np.concatenate([targets, targets])
         holds = np.array([p.reaction_time, float(hold[0])])
         traj = stopping_trajectories(start, both, drive, p, hold=holds)
-        return _Field(layers, traj, n, p)
+        return _Field(layers, stack, traj, n, p)
     coarse = dataclasses.replace(p, poses=p.search_poses)  # eq P7's gaps keep it safe
     stop = stopping_trajectories(start, targets, drive, coarse)
     ahead = stopping_trajectories(start, targets, drive, coarse, hold=hold, dt=p.look_dt)
-    return _Field(layers, Trajectories.concat(stop, ahead), n, p)
+    return _Field(layers, stack, Trajectories.concat(stop, ahead), n, p)
 
 
 def _cost(
@@ -631,19 +614,19 @@ def predict(
     s0 = (float(start.left), float(start.right))
     scales = np.concatenate([[[1.0, 1.0]], _scales(p.scales, d)])  # row 0: the demand
     targets = scales * np.array([d])
-    # every trajectory stays within this of f1: prune the points once (NaN and inf too)
-    reach_all = _reach(targets, s0, drive, p) + max(
-        (ol.radius for ol in outlines(chair, p.spacing)), default=0.0
-    )
+    # every trajectory stays within this of f1: the points are pruned to it once
+    key = tuple((lp.name, lp.footprint) for lp in chair.layers if lp.footprint)
+    ols, stack = _outlines(key, p.spacing), _stack(key, p.spacing)
+    reach_all = _reach(targets, s0, drive, p) + max((ol.radius for ol in ols), default=0.0)
     near_by = p.margin + 2.0 * p.loss + 0.01  # closer than the grid can tell from the margin
     layers = []
-    for ol in outlines(chair, p.spacing):
+    for ol in ols:
         pts = obstacles.get(ol.name)
-        pts = np.zeros((0, 2)) if pts is None else np.asarray(pts, np.float64).reshape(-1, 2)
-        r2 = pts[:, 0] ** 2 + pts[:, 1] ** 2
-        layers.append((ol, _split(pts[r2 <= reach_all * reach_all], ol, near_by)))
+        layers.append(
+            (ol, _split(np.zeros((0, 2)) if pts is None else pts, ol, near_by, reach_all))
+        )
 
-    stage = _field(targets[:1], s0, layers, drive, p)  # the demand alone first
+    stage = _field(targets[:1], s0, layers, stack, drive, p)  # the demand alone first
     ok, clear, open_ahead, first = stage.judge(np.array([0]))
     demand_ok, demand_clear = bool(ok[0]), float(clear[0])
     layer = layers[first][0].name if first >= 0 else ""
@@ -683,7 +666,7 @@ def predict(
         else:
             sub = [0, *(ways if all(r in ways for r in todo) else rows)]
             local = {r: i for i, r in enumerate(sub)}
-            stage = _field(targets[sub], s0, layers, drive, p)
+            stage = _field(targets[sub], s0, layers, stack, drive, p)
             stages.append((stage, local))
         okb, clb, aheadb, _ = stage.judge(np.array([local[r] for r in todo]), ahead)
         for r, o, c, a in zip(todo, okb.tolist(), clb.tolist(), aheadb.tolist(), strict=True):
@@ -716,6 +699,21 @@ def predict(
     sl, sr = (float(v) for v in scales[best])
     wheels = WheelDemand(left=d[0] * sl + 0.0, right=d[1] * sr + 0.0)
     return Prediction(wheels, (sl, sr), False, seen[best][1], layer, True, 1 + len(seen))
+
+
+def warm_up(chair: ChairProfile, params: PredictParams | None = None) -> Prediction:
+    """One step that runs every kernel (a wall across the path ahead on every layer, a
+    point beside the footprint), so that a service compiles them, or loads them from
+    numba's cache, before its loop and not on its first message."""
+    ols = outlines(chair, (params or PredictParams()).spacing)
+    y = np.linspace(-1.5, 1.5, 61)
+    wall = np.stack([np.full_like(y, 0.9), y], axis=1)
+    obstacles = {ol.name: wall for ol in ols}
+    if ols:
+        side = ols[0].samples[np.argmax(ols[0].samples[:, 1])] + (0.0, 0.03)
+        obstacles[ols[0].name] = np.concatenate([wall, side[None, :]])
+    demand = WheelDemand(0.5, 0.6)
+    return predict(demand, demand, obstacles, chair, params)
 
 
 def _reach(
@@ -751,4 +749,5 @@ __all__ = [
     "points_from_ranges",
     "predict",
     "stopping_trajectories",
+    "warm_up",
 ]
