@@ -24,6 +24,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'
+	$(BIN)/python -m tools.warm  # the numba kernels into their caches (about 30 s, once)
 	@touch $(STAMP)
 
 # The optional ROS 2 extra (`forcefield ros2`, docs/ros2.md): about 270 MB of wheels.
