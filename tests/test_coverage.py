@@ -61,7 +61,8 @@ def test_cli_json_and_report(tmp_path) -> None:  # noqa: ANN001
     out = json.loads(r.stdout)
     assert set(out["layers"]) == {"legs", "body", "head"}
     assert set(out["layers"]["legs"]) == set(RADII)
-    assert out["cameras"][0]["pixels_on_chair"] == pytest.approx(0.74, abs=0.02)
+    # the user fills 35 % of the default camera's image on its 1.80 m mount (README)
+    assert out["cameras"][0]["pixels_on_chair"] == pytest.approx(0.35, abs=0.02)
     assert "legs   0.00-0.45" in r.stderr  # the table
     for name in ("legs", "body", "head"):
         png = tmp_path / f"coverage-{name}.png"
