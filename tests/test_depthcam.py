@@ -285,9 +285,10 @@ def test_published_depth_gives_perception_the_wall(
     """Frames recorded as 16-bit PNGs, played, published as sensors/depth + camera_info,
     decoded as perception decodes them: the east wall is 2.0 m ahead of f1 (x = 5 - 3) in
     every layer the camera sees it in. The user's head hides everything below the ray over
-    its front edge (0.22, 1.5) from the camera at (-0.25, 1.65): slope 0.15 / 0.47, which
-    meets the wall (2.25 m from the camera) at z = 1.65 - 2.25 * 0.319 = 0.93. So the body
-    (0.45-1.0) and head layers hold the wall, the legs layer does not see it."""
+    its front edge (0.22, 1.5) from the camera at (-0.25, 1.80): slope 0.30 / 0.47, which
+    meets the wall (2.25 m from the camera) at z = 1.80 - 2.25 * 0.638 = 0.36. So all three
+    layers hold the wall, the legs layer (0-0.45) its top 9 cm; from 1.65 m (the mount
+    before) the same ray met the wall at z = 0.93 and the legs layer did not see it."""
     src = RecordedDepth(save_frames(tmp_path / "rec", frames), rate_hz=1000.0)
     frame = None
     while frame is None:
@@ -308,9 +309,8 @@ def test_published_depth_gives_perception_the_wall(
     )
     out = Perception(chair).process(messages.depth_array(img), cam, None, frame.stamp_ns)
     ahead = int((0.0 - out.angle_min) / out.angle_increment)  # the bin starting at bearing 0
-    for name in ("body", "head"):
+    for name in ("legs", "body", "head"):
         assert out.layer(name).ranges[ahead] == pytest.approx(2.0, abs=0.03), name
-    assert math.isnan(out.layer("legs").ranges[ahead])  # hidden by the user's head
     assert math.isnan(out.layer("legs").ranges[0])  # behind: the camera looks forward only
 
 
