@@ -40,13 +40,12 @@ from typing import Any
 
 import numpy as np
 
+from services.sim import kernels
 from shared.config import ChairProfile, LayerProfile
 from shared.geometry import (
     points_in_polygon,
     polygon_edges,
-    segment_distance,
     segments_intersect,
-    transform_points,
 )
 from shared.scenario import Obstacle, Scenario
 from shared.types import CollisionEvent, Motion, Pose2D
@@ -262,36 +261,62 @@ class _GaugePairs:
             if len(of_vert)
             else np.zeros(0, np.intp)
         )
-        # contiguous coordinates, and where to take the placed ones from (flattened x, y)
+        # contiguous coordinates, and which placed edge or vertex each pair takes
         self._pt_x, self._pt_y = (np.ascontiguousarray(c) for c in pt.T)
-        self._edge_xy = (2 * edge, 2 * edge + 1)
-        self._vert_xy = (2 * vert, 2 * vert + 1)
-        self._ab = tuple(np.ascontiguousarray(c) for c in (*a.T, *b.T))
+        self._edge, self._vert = edge, vert
+        self._ab = np.ascontiguousarray(np.concatenate([a.T, b.T]))  # (4, pairs) ax ay bx by
 
     def nearest(self, placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[float]:
         """Per layer, the least distance over its pairs (inf: none), with the footprints
         `placed` (vertices, edge starts, edge ends) in the world."""
-        best = np.full(self.layers, math.inf)
-        if len(self._radii):
-            starts = np.concatenate([s for _, s, _ in placed]).ravel()
-            ends = np.concatenate([e for _, _, e in placed]).ravel()
-            ix, iy = self._edge_xy
-            dist = segment_distance(
-                self._pt_x,
-                self._pt_y,
-                starts.take(ix),
-                starts.take(iy),
-                ends.take(ix),
-                ends.take(iy),
-            )
-            per_point = np.minimum.reduceat(dist, self._point_rows) - self._radii
-            np.minimum.at(best, self._layer_of_point, per_point)
-        if len(self._vert_rows):
-            p = np.concatenate([v for v, _, _ in placed]).ravel()
-            ix, iy = self._vert_xy
-            dist = segment_distance(p.take(ix), p.take(iy), *self._ab)
-            np.minimum.at(best, self._layer_of_vert, np.minimum.reduceat(dist, self._vert_rows))
-        return best.tolist()
+        empty = np.zeros(0)
+        flat = [
+            np.concatenate([p[i] for p in placed]).ravel() if placed else empty for i in range(3)
+        ]
+        verts, starts, ends = flat
+        return kernels.gauge_nearest(
+            self.layers,
+            self._pt_x,
+            self._pt_y,
+            self._edge,
+            self._point_rows,
+            self._radii,
+            self._layer_of_point,
+            starts,
+            ends,
+            self._vert,
+            self._ab,
+            self._vert_rows,
+            self._layer_of_vert,
+            verts,
+        ).tolist()
+
+
+class _DropRegion:
+    """A drop's outline for one point at a time: `points_in_polygon`'s crossing number in
+    plain floats, operation for operation, behind a bounding box outside which it cannot
+    hold (no edge straddles the point's y there, or every one that does is crossed)."""
+
+    MARGIN = 1e-6  # m, far beyond the rounding of a crossing's x
+
+    def __init__(self, poly: np.ndarray) -> None:
+        a, b = polygon_edges(poly)
+        self._a = a.tolist()
+        self._b = b.tolist()
+        self._x0, self._x1 = float(a[:, 0].min()) - self.MARGIN, float(a[:, 0].max()) + self.MARGIN
+        self._y0, self._y1 = float(a[:, 1].min()), float(a[:, 1].max())
+
+    def contains(self, px: float, py: float) -> bool:
+        if not (self._x0 < px < self._x1 and self._y0 <= py < self._y1):
+            return False
+        inside = False
+        for (a0, a1), (b0, b1) in zip(self._a, self._b, strict=True):
+            if (a1 > py) != (b1 > py):
+                dy = b1 - a1
+                x_cross = a0 + (py - a1) * (b0 - a0) / (1.0 if dy == 0.0 else dy)
+                if px < x_cross:
+                    inside = not inside
+        return inside
 
 
 REST_V = 0.05  # m/s
@@ -322,8 +347,12 @@ class RunMonitor:
         self._layers = {lp.name: lp for lp in chair.layers}
         self._obstacles = {o.name: o for o in scenario.obstacles}
         half = chair.drive.track / 2.0
-        self._wheels = np.array([[0.0, half], [0.0, -half]])  # left, right drive wheel
-        self._drops = [np.asarray(f.polygon) for f in scenario.floor if f.height < -drop_depth]
+        self._wheels = ((0.0, half), (0.0, -half))  # left, right drive wheel
+        self._drops = [
+            _DropRegion(np.asarray(f.polygon, dtype=np.float64))
+            for f in scenario.floor
+            if f.height < -drop_depth
+        ]
         self._touching: dict[str, set[str]] = {}  # obstacle -> layers in contact now
         self._last_end: dict[str, float] = {}  # obstacle -> when its last contact ended
         self._collisions: list[CollisionEvent] = []
@@ -423,17 +452,15 @@ class RunMonitor:
 
     def _check_end(self, t: float, pose: Pose2D, motion: Motion | None) -> RunEvent | None:
         if self._drops:
-            wheels = transform_points(pose, self._wheels)
-            for poly in self._drops:
-                over = points_in_polygon(wheels, poly)
-                if over.any():
-                    i = int(np.argmax(over))
-                    return RunEvent(
-                        t,
-                        "drop",
-                        ("left", "right")[i] + " drive wheel",
-                        (float(wheels[i, 0]), float(wheels[i, 1])),
-                    )
+            # transform_points, in floats: rotate by the yaw, then translate
+            c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+            wheels = [
+                (c * bx - s * by + pose.x, s * bx + c * by + pose.y) for bx, by in self._wheels
+            ]
+            for region in self._drops:
+                for i, (wx, wy) in enumerate(wheels):
+                    if region.contains(wx, wy):
+                        return RunEvent(t, "drop", ("left", "right")[i] + " drive wheel", (wx, wy))
         g = self.scenario.goal
         in_goal = math.hypot(pose.x - g.center[0], pose.y - g.center[1]) <= g.radius
         at_rest = motion is None or (abs(motion.v) < REST_V and abs(motion.w) < REST_W)

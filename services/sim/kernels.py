@@ -653,6 +653,74 @@ def cast(
     return best
 
 
+# ------------------------------------------------------------------------ clearance
+
+
+@_jit
+def _segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """shared.geometry.segment_distance for one pair, operation for operation."""
+    abx = bx - ax
+    aby = by - ay
+    apx = px - ax
+    apy = py - ay
+    len2 = abx * abx + aby * aby
+    t = (apx * abx + aby * apy) / (len2 if len2 > 1e-12 else 1.0)
+    if t < 0.0:
+        t = 0.0
+    elif t > 1.0:
+        t = 1.0
+    dx = apx - t * abx
+    dy = apy - t * aby
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@_jit
+def gauge_nearest(
+    n_layers: int,
+    pt_x: np.ndarray,
+    pt_y: np.ndarray,
+    edge: np.ndarray,
+    point_rows: np.ndarray,
+    radii: np.ndarray,
+    layer_of_point: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    vert: np.ndarray,
+    ab: np.ndarray,
+    vert_rows: np.ndarray,
+    layer_of_vert: np.ndarray,
+    verts: np.ndarray,
+) -> np.ndarray:
+    """The clearance gauge's least distance per layer (services/sim/events._GaugePairs):
+    per obstacle point the nearest footprint edge less its radius, per footprint vertex the
+    nearest obstacle edge, as segment_distance, np.minimum.reduceat and np.minimum.at
+    give them. `starts`, `ends`, `verts`: the placed footprints, flattened (x, y)."""
+    best = np.full(n_layers, np.inf)
+    n = pt_x.shape[0]
+    for k in range(radii.shape[0]):
+        lo = point_rows[k]
+        hi = point_rows[k + 1] if k + 1 < radii.shape[0] else n
+        m = 0.0
+        for j in range(lo, hi):
+            e = 2 * edge[j]
+            d = _segment_distance(pt_x[j], pt_y[j], starts[e], starts[e + 1], ends[e], ends[e + 1])
+            m = d if j == lo else _min_nan(m, d)
+        i = layer_of_point[k]
+        best[i] = _min_nan(best[i], m - radii[k])
+    n = vert.shape[0]
+    for k in range(vert_rows.shape[0]):
+        lo = vert_rows[k]
+        hi = vert_rows[k + 1] if k + 1 < vert_rows.shape[0] else n
+        m = 0.0
+        for j in range(lo, hi):
+            v = 2 * vert[j]
+            d = _segment_distance(verts[v], verts[v + 1], ab[0, j], ab[1, j], ab[2, j], ab[3, j])
+            m = d if j == lo else _min_nan(m, d)
+        i = layer_of_vert[k]
+        best[i] = _min_nan(best[i], m)
+    return best
+
+
 def warm_up() -> None:
     """Load every kernel from the cache (compiling it the first time) with the argument
     types the Raycaster passes, so that no frame waits for the compiler."""
@@ -683,3 +751,6 @@ def warm_up() -> None:
     )
     cast(0.0, 0.0, 0.0, 0.1, np.ones(4), np.zeros(4), np.zeros((0, 2)), np.zeros((0, 2)),
          np.zeros((0, 3)), 10.0)  # fmt: skip
+    ix, xy = np.zeros(1, np.intp), np.zeros(2)
+    gauge_nearest(1, np.zeros(1), np.zeros(1), ix, ix, np.zeros(1), ix, xy, xy, ix,
+                  np.zeros((4, 1)), ix, ix, xy)  # fmt: skip

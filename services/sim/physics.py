@@ -25,7 +25,7 @@ chair sideways. The truth (`pose`, `motion`) stays exact: runs are scored on it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pymunk
@@ -77,11 +77,16 @@ class MotorModel:
     ramp_right: float = 0.0
     left: float = 0.0
     right: float = 0.0
+    _h: float = field(default=-1.0, repr=False, compare=False)  # the substep alpha is for
+    _alpha: float = field(default=1.0, repr=False, compare=False)
 
     def step(self, demand_left: float, demand_right: float, h: float) -> tuple[float, float]:
         self.ramp_left = ramp_toward(self.ramp_left, demand_left, self.accel, self.decel, h)
         self.ramp_right = ramp_toward(self.ramp_right, demand_right, self.accel, self.decel, h)
-        alpha = 1.0 - math.exp(-h / self.lag) if self.lag > 0.0 else 1.0
+        if h != self._h:
+            self._h = h
+            self._alpha = 1.0 - math.exp(-h / self.lag) if self.lag > 0.0 else 1.0
+        alpha = self._alpha
         self.left += (self.ramp_left - self.left) * alpha
         self.right += (self.ramp_right - self.right) * alpha
         return self.left, self.right
@@ -115,9 +120,15 @@ class Encoders:
 
     def read(self, rolling: WheelDemand, motor: WheelDemand, h: float) -> tuple[float, float]:
         """(left, right) encoder speeds (m/s) over a substep of h seconds."""
+        return self.read_speeds(rolling.left, rolling.right, motor.left, motor.right, h)
+
+    def read_speeds(
+        self, roll_left: float, roll_right: float, motor_left: float, motor_right: float, h: float
+    ) -> tuple[float, float]:
+        """`read` on plain floats: the physics calls it every substep."""
         p = self.profile
-        left = rolling.left + p.slip * (motor.left - rolling.left)
-        right = rolling.right + p.slip * (motor.right - rolling.right)
+        left = roll_left + p.slip * (motor_left - roll_left)
+        right = roll_right + p.slip * (motor_right - roll_right)
         if p.noise_sigma > 0.0:
             if h != self._h:
                 self._h = h
@@ -249,6 +260,7 @@ class SimWorld:
         self.max_penetration = 0.0
         self.penetration = 0.0
         self.events: list[Event] = []
+        self._read_state()
         self.monitor.update(0.0, self.pose)
 
     # ----------------------------------------------------------------- construction
@@ -307,27 +319,38 @@ class SimWorld:
         self.events.extend(out)
         return out
 
+    def _read_state(self) -> None:
+        """The body's state, read from pymunk once per substep (nothing else moves it):
+        the velocity and heading the next substep starts from, and `pose` and `motion`."""
+        body = self.body
+        p, vel, hd = body.position, body.velocity, body.rotation_vector
+        vx, vy, w = float(vel.x), float(vel.y), float(body.angular_velocity)
+        self._vel = (vx, vy, w)
+        self._heading = (hd.x, hd.y)
+        self._pose = Pose2D(float(p.x), float(p.y), wrap_angle(float(body.angle)))
+        self._motion = Motion(float(vx * hd.x + vy * hd.y), w)
+
     def _substep(self, h: float, demand: WheelDemand) -> list[Event]:
         body = self.body
         if self._halted:
             self.motor.stop()
             body.velocity = (0.0, 0.0)
             body.angular_velocity = 0.0
+            self._read_state()
         vl, vr = self.motor.step(
             0.0 if self._halted else demand.left, 0.0 if self._halted else demand.right, h
         )
         v = (vr + vl) / 2.0  # eq 1
         w = (vr - vl) / self._track  # eq 2 with eqs 3-4
-        heading = body.rotation_vector
-        self.control.velocity = (heading.x * v, heading.y * v)
+        hx, hy = self._heading
+        self.control.velocity = (hx * v, hy * v)
         self.control.angular_velocity = w
         # odometry: pymunk moves the body this step with the velocity it has now (`motion`,
         # with the heading already at hand)
-        vel = body.velocity
-        m = Motion(float(vel.x * heading.x + vel.y * heading.y), float(body.angular_velocity))
+        m = self._motion
         if self.encoders is not None:
             half = self._track * m.w / 2.0
-            el, er = self.encoders.read(WheelDemand(m.v - half, m.v + half), WheelDemand(vl, vr), h)
+            el, er = self.encoders.read_speeds(m.v - half, m.v + half, vl, vr, h)
             m = Motion((er + el) / 2.0, (er - el) / self._track)  # eqs 1-2
         self._odom_motion = m
         ox, oy, oyaw = self._odom
@@ -336,33 +359,35 @@ class SimWorld:
         self.space.step(h)
         self._t = self._t_next
         self._substeps += 1
+        self._read_state()
         self.penetration = 0.0
         body.each_arbiter(self._arbiter_depth)
         self.max_penetration = max(self.max_penetration, self.penetration)
 
         out: list[Event] = []
-        pose = self.pose
-        # ends first, then starts lowest layer first: a run reads the same whatever order
-        # pymunk reports simultaneous contacts in
-        self._pending.sort(key=lambda e: (e[0] == "begin", self._layer_index[e[1]]))
-        for kind, layer, obstacle, point in self._pending:
-            key = (layer, obstacle)
-            if kind == "begin":
-                self._pair_count[key] = self._pair_count.get(key, 0) + 1
-                if self._pair_count[key] == 1:
-                    ev = self.monitor.contact_begin(self._t, layer, obstacle, point, pose)
-                    if ev is not None:
-                        out.append(ev)
-            else:
-                self._pair_count[key] = max(0, self._pair_count.get(key, 0) - 1)
-                if self._pair_count[key] == 0:
-                    self.monitor.contact_end(self._t, layer, obstacle)
-        self._pending.clear()
+        pose = self._pose
+        if self._pending:
+            # ends first, then starts lowest layer first: a run reads the same whatever
+            # order pymunk reports simultaneous contacts in
+            self._pending.sort(key=lambda e: (e[0] == "begin", self._layer_index[e[1]]))
+            for kind, layer, obstacle, point in self._pending:
+                key = (layer, obstacle)
+                if kind == "begin":
+                    self._pair_count[key] = self._pair_count.get(key, 0) + 1
+                    if self._pair_count[key] == 1:
+                        ev = self.monitor.contact_begin(self._t, layer, obstacle, point, pose)
+                        if ev is not None:
+                            out.append(ev)
+                else:
+                    self._pair_count[key] = max(0, self._pair_count.get(key, 0) - 1)
+                    if self._pair_count[key] == 0:
+                        self.monitor.contact_end(self._t, layer, obstacle)
+            self._pending.clear()
         run_events = self.monitor.update(
             self._t,
             pose,
             measure_clearance=self._substeps % self._clearance_every == 0,
-            motion=self.motion,
+            motion=self._motion,
         )
         for ev in run_events:
             if ev.kind == "drop":
@@ -377,15 +402,12 @@ class SimWorld:
 
     @property
     def pose(self) -> Pose2D:
-        p = self.body.position
-        return Pose2D(float(p.x), float(p.y), wrap_angle(float(self.body.angle)))
+        return self._pose
 
     @property
     def motion(self) -> Motion:
         """Body speed along the heading and turn rate (eqs 1-2), from the chair's actual motion."""
-        vel = self.body.velocity
-        hd = self.body.rotation_vector
-        return Motion(float(vel.x * hd.x + vel.y * hd.y), float(self.body.angular_velocity))
+        return self._motion
 
     @property
     def wheel_speeds(self) -> WheelDemand:
