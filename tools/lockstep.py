@@ -108,7 +108,8 @@ def _run(spec: TrialSpec, on_step: Callable[[float], None] | None) -> TrialResul
     rig = sensor_rig(scn, chair, scale=spec.depth_scale)
     ray = rig[0]
     world = SimWorld(scn, chair, seed=spec.seed, clearance_hz=CLEARANCE_HZ)
-    perception = Perception(chair)
+    memory_on = spec.mode == "predictive" and spec.memory
+    perception = Perception(chair, seen_whole=memory_on)
     cameras = [
         (r, perception.depth_source(CameraModel.from_profile(r.camera), r.camera.name)) for r in rig
     ]
@@ -123,7 +124,7 @@ def _run(spec: TrialSpec, on_step: Callable[[float], None] | None) -> TrialResul
     a_min, a_inc, _ = ray.scan_angles()
     lidar = chair.lidar
     names = [lp.name for lp in chair.layers]
-    memory = ObstacleMemory(names) if spec.mode == "predictive" and spec.memory else None
+    memory = ObstacleMemory(names) if memory_on else None
 
     depth_clocks, scan_clock = [Every(r.camera.rate_hz) for r in rig], Every(lidar.rate_hz)
     joy_clock, motor_clock = Every(JOYSTICK_HZ), Every(MOTOR_HZ)

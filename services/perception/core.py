@@ -592,6 +592,9 @@ class DepthSource:
             return None
         if self._part is None:
             part = self._p._fuse_depth(self._image, self.camera, *self._ray_bands())
+            if not self._p.seen_whole:
+                self._part = part
+                return part
             view, pixels = self._whole_view()
             cam = self.camera
             lo, hi = np.float32(cam.range_min), np.float32(cam.range_max)
@@ -719,10 +722,15 @@ class Perception:
     Holds only what is derived from the profile (the chair's solids, their outline per
     band, the band rows) and, in its sources, each sensor's latest frame and what it gave.
     Rows: one per layer, then the scan slice (the 2D method's, the LIDAR alone).
+    `seen_whole` False leaves the layers' `seen_whole` out (None): only the obstacle
+    memory reads it, and a lockstep trial without the memory saves its time.
     """
 
-    def __init__(self, profile: ChairProfile, self_margin: float = SELF_MARGIN) -> None:
+    def __init__(
+        self, profile: ChairProfile, self_margin: float = SELF_MARGIN, *, seen_whole: bool = True
+    ) -> None:
         self.profile = profile
+        self.seen_whole = seen_whole
         self.params = profile.perception
         self.layers: tuple[LayerProfile, ...] = profile.layers
         self.bins = int(self.params.bins)
