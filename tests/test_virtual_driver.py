@@ -11,8 +11,10 @@ from services.joystick.virtual import (
     PROFILES,
     DriverProfile,
     VirtualDriver,
+    _Route,
     profile_for,
 )
+from shared.scenario import list_scenarios, load_scenario
 from shared.types import JoystickDemand, Pose2D
 
 MAX_SPEED, MAX_TURN = 1.2, 1.6  # the default chair's full-joystick speed and turn rate
@@ -219,3 +221,33 @@ def test_the_gateway_starts_the_run_clock_at_a_fresh_pose() -> None:
     src.take(messages.odometry(now + 10**18, Pose2D(1.0, 0.0, 0.0), Motion(0.0, 0.0)))
     d, why = src.demand(now + 10**18 + 10**7)
     assert (d.speed, d.turn) == (0.0, 0.0) and "past 7200 s" in why
+
+
+def _numpy_project(r: _Route, x: float, y: float, s_min: float, s_max: float) -> tuple:
+    """`_Route.project` of commit a8f7a8e, vectorised, verbatim: the reference (issue 16)."""
+    a = r.pts[:-1]
+    d = r.pts[1:] - a
+    u = ((x - a[:, 0]) * d[:, 0] + (y - a[:, 1]) * d[:, 1]) / r.seg_len**2
+    s = r.s0[:-1] + np.minimum(np.maximum(u, 0.0), 1.0) * r.seg_len
+    s = np.minimum(np.maximum(s, s_min), s_max)
+    seg = np.searchsorted(r.s0, s, side="right") - 1
+    seg = np.minimum(np.maximum(seg, 0), len(r.seg_len) - 1)
+    f = (s - r.s0[seg]) / r.seg_len[seg]
+    p = r.pts[seg] + f[:, None] * (r.pts[seg + 1] - r.pts[seg])
+    dist = np.hypot(p[:, 0] - x, p[:, 1] - y)
+    k = int(np.argmin(dist))
+    return float(s[k]), float(dist[k])
+
+
+@pytest.mark.parametrize("name", list_scenarios())
+def test_route_projection_bit_identical_to_numpy(name: str) -> None:
+    r = _Route(load_scenario(name).route)
+    rng = np.random.default_rng(2)
+    lo, hi = r.pts.min(axis=0) - 2.0, r.pts.max(axis=0) + 2.0
+    for _ in range(500):
+        x, y = (float(v) for v in rng.uniform(lo, hi))
+        s_min = float(rng.uniform(-1.0, r.length))
+        s_max = s_min + float(rng.uniform(0.0, 4.0))
+        assert r.project(x, y, s_min, s_max) == _numpy_project(r, x, y, s_min, s_max)
+    for x, y in r.pts.tolist():  # on the vertices: ties between neighbouring segments
+        assert r.project(x, y, 0.0, r.length) == _numpy_project(r, x, y, 0.0, r.length)

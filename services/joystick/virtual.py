@@ -138,6 +138,12 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _clip(v: float, lo: float, hi: float) -> float:
+    """np.minimum(np.maximum(v, lo), hi) on floats (NaN propagates)."""
+    v = v if (v >= lo or v != v) else lo
+    return v if (v <= hi or v != v) else hi
+
+
 class _Route:
     """A polyline with arc length: projection, point at s, headings ahead."""
 
@@ -166,22 +172,24 @@ class _Route:
         """(arc length, distance) of the nearest route point with arc length in [s_min, s_max]."""
         if len(self.seg_len) == 0:
             return 0.0, math.hypot(x - self.pts[0, 0], y - self.pts[0, 1])
-        a = self.pts[:-1]
-        d = self.pts[1:] - a
-        u = ((x - a[:, 0]) * d[:, 0] + (y - a[:, 1]) * d[:, 1]) / self.seg_len**2
-        s = self.s0[:-1] + np.minimum(np.maximum(u, 0.0), 1.0) * self.seg_len
-        s = np.minimum(np.maximum(s, s_min), s_max)
-        seg = np.searchsorted(self.s0, s, side="right") - 1
-        seg = np.minimum(np.maximum(seg, 0), len(self.seg_len) - 1)
-        px, py = self._at(s, seg)
-        dist = np.hypot(px - x, py - y)
+        # the vectorised projection in Python floats, operation for operation (a few
+        # dozen segments: numpy's calls cost more than the arithmetic); the distances
+        # by np.hypot, whose rounding the nearest is picked by
+        s0, seg_len, pts, last = self._s0, self._seg_len, self._pts, len(self._seg_len) - 1
+        ss, dx, dy = [], [], []
+        for i, (length, (ax, ay), (bx, by)) in enumerate(zip(seg_len, pts, pts[1:], strict=False)):
+            u = ((x - ax) * (bx - ax) + (y - ay) * (by - ay)) / (length * length)
+            si = s0[i] + _clip(u, 0.0, 1.0) * length
+            si = _clip(si, s_min, s_max)
+            seg = min(max(bisect.bisect_right(s0, si) - 1, 0), last)
+            (px, py), (qx, qy) = pts[seg], pts[seg + 1]
+            f = (si - s0[seg]) / seg_len[seg]
+            ss.append(si)
+            dx.append(px + f * (qx - px) - x)
+            dy.append(py + f * (qy - py) - y)
+        dist = np.hypot(dx, dy)
         k = int(np.argmin(dist))
-        return float(s[k]), float(dist[k])
-
-    def _at(self, s: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        f = (s - self.s0[seg]) / self.seg_len[seg]
-        p = self.pts[seg] + f[:, None] * (self.pts[seg + 1] - self.pts[seg])
-        return p[:, 0], p[:, 1]
+        return ss[k], float(dist[k])
 
     def point_at(self, s: float) -> tuple[float, float]:
         if len(self.seg_len) == 0:
@@ -189,7 +197,7 @@ class _Route:
         s = min(max(s, 0.0), self.length)
         seg = min(bisect.bisect_right(self._s0, s) - 1, len(self.seg_len) - 1)
         (ax, ay), (bx, by) = self._pts[seg], self._pts[seg + 1]
-        f = (s - self._s0[seg]) / self._seg_len[seg]  # as _at does, in Python floats
+        f = (s - self._s0[seg]) / self._seg_len[seg]  # as project does
         return ax + f * (bx - ax), ay + f * (by - ay)
 
     def turn_ahead(self, s: float, preview: float) -> float:
