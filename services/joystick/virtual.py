@@ -174,22 +174,39 @@ class _Route:
             return 0.0, math.hypot(x - self.pts[0, 0], y - self.pts[0, 1])
         # the vectorised projection in Python floats, operation for operation (a few
         # dozen segments: numpy's calls cost more than the arithmetic); the distances
-        # by np.hypot, whose rounding the nearest is picked by
-        s0, seg_len, pts, last = self._s0, self._seg_len, self._pts, len(self._seg_len) - 1
+        # by np.hypot, whose rounding the nearest is picked by. A segment wholly before
+        # s_min (after s_max) projects to s_min (s_max) whatever the point: s0 is a
+        # running sum, so a segment's projections lie within its own arc length.
+        s0, seg_len, pts = self._s0, self._seg_len, self._pts
+        window = s_min <= s_max and x == x and y == y
         ss, dx, dy = [], [], []
-        for i, (length, (ax, ay), (bx, by)) in enumerate(zip(seg_len, pts, pts[1:], strict=False)):
-            u = ((x - ax) * (bx - ax) + (y - ay) * (by - ay)) / (length * length)
-            si = s0[i] + _clip(u, 0.0, 1.0) * length
-            si = _clip(si, s_min, s_max)
-            seg = min(max(bisect.bisect_right(s0, si) - 1, 0), last)
-            (px, py), (qx, qy) = pts[seg], pts[seg + 1]
-            f = (si - s0[seg]) / seg_len[seg]
+        ends: dict[float, tuple[float, float]] = {}
+        for i, length in enumerate(seg_len):
+            if window and s0[i + 1] <= s_min:
+                si = s_min
+            elif window and s0[i] >= s_max:
+                si = s_max
+            else:
+                (ax, ay), (bx, by) = pts[i], pts[i + 1]
+                u = ((x - ax) * (bx - ax) + (y - ay) * (by - ay)) / (length * length)
+                si = _clip(s0[i] + _clip(u, 0.0, 1.0) * length, s_min, s_max)
+            if si not in ends:
+                ends[si] = self._offset(si, x, y)
             ss.append(si)
-            dx.append(px + f * (qx - px) - x)
-            dy.append(py + f * (qy - py) - y)
+            ox, oy = ends[si]
+            dx.append(ox)
+            dy.append(oy)
         dist = np.hypot(dx, dy)
         k = int(np.argmin(dist))
         return ss[k], float(dist[k])
+
+    def _offset(self, s: float, x: float, y: float) -> tuple[float, float]:
+        """The route point at arc length s (s in the route's range, or NaN) less (x, y)."""
+        s0 = self._s0
+        seg = min(max(bisect.bisect_right(s0, s) - 1, 0), len(self._seg_len) - 1)
+        (px, py), (qx, qy) = self._pts[seg], self._pts[seg + 1]
+        f = (s - s0[seg]) / self._seg_len[seg]
+        return px + f * (qx - px) - x, py + f * (qy - py) - y
 
     def point_at(self, s: float) -> tuple[float, float]:
         if len(self.seg_len) == 0:
