@@ -180,6 +180,10 @@ def _cylinder_inv(
 class NumpyRaycaster(Raycaster):
     """The Raycaster as it was: numpy for the faces, the circles and the LIDAR cast."""
 
+    def depth_mm(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
+        """`depth`'s OpenCV image to 16UC1 as cv2 converts it (the path of a8f7a8e)."""
+        return cv2.multiply(self.depth(pose, rng), 1000.0, dtype=cv2.CV_16U)
+
     @property
     def _live_lo(self) -> np.ndarray:
         return np.array(self._live[:2])
@@ -645,3 +649,35 @@ def test_kernels_compile_once_and_not_in_a_frame() -> None:
         rc.scan(Pose2D(1.0, 0.0, 0.3))
     for k in (kernels.face_polygons, kernels.fill_faces, kernels.render_circles, kernels.cast):
         assert len(k.signatures) == 1, (k, k.signatures)
+
+
+@pytest.mark.parametrize("rows", [(0, 120), (7, 101)])
+def test_depth_mm_kernel_matches_opencv_on_any_inverse_depth(
+    rows: tuple[int, int], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """kernels.depth_mm against the OpenCV calls on inverse depths of every kind: at and
+    a rounding from range_min, range_max and the millimetre halves, beyond 65.535 m,
+    0, -0, negative, inf and NaN; with and without noise and dropout."""
+    scn = load_scenario("paper-course")
+    new, ref = Raycaster(scn, CHAIR, scale=0.25), NumpyRaycaster(scn, CHAIR, scale=0.25)
+    new._live_rows = ref._live_rows = rows
+    rng = np.random.default_rng(9)
+    cam = new.camera
+    z = rng.uniform(0.0, 6.0, (120, 160)).astype(np.float32)
+    flat = z.reshape(-1)
+    edges = [cam.range_min, cam.range_max, 65.535, 65.5355, 1.2345, 2.0005, 0.0005]
+    for k, e in enumerate(edges):
+        e32 = np.float32(e)
+        near = [np.nextafter(e32, -np.inf), e32, np.nextafter(e32, np.inf)]
+        flat[k * 300 : k * 300 + 300] = np.resize(np.array(near, np.float32), 300)
+    with np.errstate(divide="ignore"):
+        inv = np.float32(1.0) / z
+    special = [0.0, -0.0, -1.0, np.inf, -np.inf, np.nan, 1e-30, 1.0 / 70.0]
+    inv.reshape(-1)[3000:3800] = np.resize(np.array(special, np.float32), 800)
+    rng.shuffle(inv.reshape(-1))
+    monkeypatch.setattr(Raycaster, "inverse_depth", lambda self, pose: inv.copy())
+    pose = Pose2D(*scn.start)
+    for seed in (None, 1, 2):
+        a = None if seed is None else np.random.default_rng(seed)
+        b = None if seed is None else np.random.default_rng(seed)
+        np.testing.assert_array_equal(new.depth_mm(pose, a), ref.depth_mm(pose, b))

@@ -653,6 +653,54 @@ def cast(
     return best
 
 
+# ------------------------------------------------------------------------ depth image
+
+
+@_jit
+def depth_mm(
+    inv: np.ndarray,
+    y0: int,
+    y1: int,
+    range_min: np.float32,
+    range_max: np.float32,
+    noise: np.ndarray,
+    sigma: np.float32,
+    drop: np.ndarray,
+) -> np.ndarray:
+    """`Raycaster.depth` then OpenCV's float32 -> 16UC1 millimetres, in one pass over the
+    live rows [y0, y1), as the cv2 calls computed it: Z = 1 / inv (float32); cv2.threshold
+    TOZERO then TOZERO_INV at the float32 range (a NaN passes both); with `noise` (the
+    live rows' normals, row-major; size 0: none) Z + ((sigma n) Z) Z; `drop` the pixels
+    (flat) that return nothing; Z * 1000 rounded half to even and saturated, NaN 65535."""
+    h, w = inv.shape
+    out = np.zeros((h, w), np.uint16)
+    noisy = noise.size > 0
+    one, zero, thousand = np.float32(1.0), np.float32(0.0), np.float32(1000.0)
+    for v in range(y0, y1):
+        row = (v - y0) * w
+        for u in range(w):
+            z = one / inv[v, u]
+            if z <= range_min:
+                z = zero
+            if z > range_max:
+                z = zero
+            if noisy:
+                n = (sigma * noise[row + u]) * z
+                z = z + n * z
+            if z != z:
+                out[v, u] = 65535
+                continue
+            mm = np.rint(z * thousand)
+            if mm >= 65535.0:
+                out[v, u] = 65535
+            elif mm > 0.0:
+                out[v, u] = np.uint16(mm)
+    flat = out.reshape(-1)
+    for i in range(drop.size):
+        flat[drop[i]] = 0
+    return out
+
+
 # ------------------------------------------------------------------------ clearance
 
 
@@ -751,6 +799,9 @@ def warm_up() -> None:
     )
     cast(0.0, 0.0, 0.0, 0.1, np.ones(4), np.zeros(4), np.zeros((0, 2)), np.zeros((0, 2)),
          np.zeros((0, 3)), 10.0)  # fmt: skip
+    f32 = np.float32(1.0)
+    depth_mm(inv, 0, 4, f32, f32, np.zeros(16, np.float32), f32, np.zeros(1, np.int64))
+    depth_mm(inv, 0, 4, f32, f32, np.zeros(0, np.float32), f32, np.zeros(0, np.int64))
     ix, xy = np.zeros(1, np.intp), np.zeros(2)
     gauge_nearest(1, np.zeros(1), np.zeros(1), ix, ix, np.zeros(1), ix, xy, xy, ix,
                   np.zeros((4, 1)), ix, ix, xy)  # fmt: skip

@@ -42,6 +42,8 @@ from shared.geometry import LINK_FROM_OPTICAL, mount_rotation, rotation_rpy, tri
 from shared.scenario import FloorRegion, Obstacle, Scenario
 from shared.types import Pose2D
 
+_NO_NOISE = np.zeros(0, np.float32)
+_NO_DROP = np.zeros(0, np.int64)
 CIRCLE_HULL = 16  # sides of the polygon circumscribing a circle, only for its bounding box
 LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
 
@@ -391,9 +393,32 @@ class Raycaster:
         return z
 
     def depth_mm(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
-        """The same image as 16UC1 millimetres (0 = no return)."""
-        # OpenCV rounds to nearest and saturates to [0, 65535] on the way to uint16.
-        return cv2.multiply(self.depth(pose, rng), 1000.0, dtype=cv2.CV_16U)
+        """The same image as 16UC1 millimetres (0 = no return), the same noise drawn.
+
+        One kernel pass instead of `depth`'s OpenCV calls and the conversion, which
+        rounded to nearest and saturated to [0, 65535] (tests/test_raycast_kernels.py
+        keeps that path as the reference).
+        """
+        inv = self.inverse_depth(pose)
+        y0, y1 = self._live_rows
+        cam = self.camera
+        noise, drop = _NO_NOISE, _NO_DROP
+        if rng is not None:
+            if cam.noise_sigma_at_1m > 0.0:
+                w = self._w
+                noise = _standard_normal(rng, self._noise, y0 * w, y1 * w)
+            if cam.dropout > 0.0:
+                drop = _dropout_index(rng, inv.size, cam.dropout)
+        return kernels.depth_mm(
+            inv,
+            y0,
+            y1,
+            np.float32(cam.range_min),
+            np.float32(cam.range_max),
+            noise,
+            np.float32(cam.noise_sigma_at_1m),
+            drop,
+        )
 
     def _visible(
         self, center: np.ndarray, radius: np.ndarray, rot: np.ndarray, t: np.ndarray
