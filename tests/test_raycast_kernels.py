@@ -681,3 +681,18 @@ def test_depth_mm_kernel_matches_opencv_on_any_inverse_depth(
         a = None if seed is None else np.random.default_rng(seed)
         b = None if seed is None else np.random.default_rng(seed)
         np.testing.assert_array_equal(new.depth_mm(pose, a), ref.depth_mm(pose, b))
+
+
+@pytest.mark.parametrize("name", ["paper-course", "pillar-hall", "kerb"])
+def test_visible_index_is_the_numpy_mask(name: str) -> None:
+    """kernels.visible_index against `_visible`'s mask (and the faces' side test)."""
+    scn = load_scenario(name)
+    r = Raycaster(scn, CHAIR, scale=0.25)
+    for pose in _poses(scn, 40, seed=4):
+        rot, t = r.camera_pose(pose)
+        g, cs = r._faces, r._circles
+        side = g.normal @ t - g.d
+        want = np.flatnonzero((side > 1e-9) & r._visible(g.center, g.radius, rot, t))
+        np.testing.assert_array_equal(r._visible_index(g.center, g.radius, rot, t, side), want)
+        want = np.flatnonzero(r._visible(cs.center, cs.radius, rot, t))
+        np.testing.assert_array_equal(r._visible_index(cs.center, cs.radius, rot, t), want)

@@ -653,6 +653,35 @@ def cast(
     return best
 
 
+@_jit
+def visible_index(
+    qc: np.ndarray,
+    qf: np.ndarray,
+    radius: np.ndarray,
+    near: float,
+    range_max: float,
+    side: np.ndarray,
+) -> np.ndarray:
+    """The bounding spheres (centres `qc` in the optical frame, `qf` = qc @ frustum.T)
+    that may show in the image within range_max, and whose `side` > 1e-9 if it is given:
+    `Raycaster._visible`'s mask, as indices."""
+    n = qc.shape[0]
+    out = np.empty(n, np.int64)
+    k = 0
+    for i in range(n):
+        r = radius[i]
+        ok = qc[i, 2] + r > near and qc[i, 2] - r < range_max
+        if side.size and not side[i] > 1e-9:
+            ok = False
+        for j in range(qf.shape[1]):
+            if not qf[i, j] > -r:
+                ok = False
+        if ok:
+            out[k] = i
+            k += 1
+    return out[:k]
+
+
 # ------------------------------------------------------------------------ depth image
 
 
@@ -799,6 +828,9 @@ def warm_up() -> None:
     )
     cast(0.0, 0.0, 0.0, 0.1, np.ones(4), np.zeros(4), np.zeros((0, 2)), np.zeros((0, 2)),
          np.zeros((0, 3)), 10.0)  # fmt: skip
+    q = np.zeros((1, 3))
+    visible_index(q, np.zeros((1, 4)), np.ones(1), NEAR, 1.0, np.zeros(0))
+    visible_index(q, np.zeros((1, 4)), np.ones(1), NEAR, 1.0, np.ones(1))
     f32 = np.float32(1.0)
     depth_mm(inv, 0, 4, f32, f32, np.zeros(16, np.float32), f32, np.zeros(1, np.int64))
     depth_mm(inv, 0, 4, f32, f32, np.zeros(0, np.float32), f32, np.zeros(0, np.int64))

@@ -44,6 +44,7 @@ from shared.types import Pose2D
 
 _NO_NOISE = np.zeros(0, np.float32)
 _NO_DROP = np.zeros(0, np.int64)
+_NO_SIDE = np.zeros(0)
 CIRCLE_HULL = 16  # sides of the polygon circumscribing a circle, only for its bounding box
 LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
 
@@ -429,11 +430,25 @@ class Raycaster:
         keep &= ((qc @ self._frustum.T) > -radius[:, None]).all(axis=1)
         return keep
 
+    def _visible_index(
+        self,
+        center: np.ndarray,
+        radius: np.ndarray,
+        rot: np.ndarray,
+        t: np.ndarray,
+        side: np.ndarray = _NO_SIDE,
+    ) -> np.ndarray:
+        """np.flatnonzero of `_visible` (and of side > 1e-9, if given): the products in
+        numpy (BLAS), the tests in a kernel."""
+        qc = (center - t) @ rot  # optical frame
+        return kernels.visible_index(
+            qc, qc @ self._frustum.T, radius, NEAR, float(self.camera.range_max), side
+        )
+
     def _render_faces(self, inv: np.ndarray, g: _Faces, rot: np.ndarray, t: np.ndarray) -> None:
         # Openings face up at z = 0, so this keeps them whenever the camera is above the floor.
         side = g.normal @ t - g.d  # > 0: camera on the side the face is seen from
-        keep = (side > 1e-9) & self._visible(g.center, g.radius, rot, t)
-        idx = np.flatnonzero(keep)
+        idx = self._visible_index(g.center, g.radius, rot, t, side)
         if not len(idx):
             return
         n, face, poly, length, box, sign = kernels.face_polygons(
@@ -450,7 +465,7 @@ class Raycaster:
         self, inv: np.ndarray, cs: _Circles, rot: np.ndarray, t: np.ndarray
     ) -> None:
         """Exact ray / finite vertical cylinder per pixel of each circle's box (kernels)."""
-        idx = np.flatnonzero(self._visible(cs.center, cs.radius, rot, t))
+        idx = self._visible_index(cs.center, cs.radius, rot, t)
         if len(idx):
             kernels.render_circles(
                 inv, cs.circ, cs.hull, self._hull_edges, idx, rot, t, self._cam, self._live,
