@@ -455,3 +455,32 @@ def test_the_predictive_mode_and_its_bounds_are_parameters() -> None:
     with pytest.raises(ConfigError, match=r"margin: -0.01 refused: must be >= 0"):
         p.update({"margin": -0.01})
     assert p.reaction_time == 0.3 and p.margin == 0.05
+
+
+@FAST
+@given(
+    sparse_ranges(),
+    unit,
+    unit,
+    st.floats(-2.0, 2.0, allow_nan=False),
+    st.floats(-3.0, 3.0, allow_nan=False),
+    st.sampled_from(FIELD_MODES),
+    st.sampled_from([(ANGLE_MIN, BINS), (-math.pi / 3, BINS), (ANGLE_MIN, 7)]),
+)
+def test_the_wheels_alone_are_the_detailed_arbitration_exactly(
+    ranges, speed, turn, v, w, mode, geometry
+) -> None:
+    """detail=False takes each quadrant's force over its run of bins; the detailed path
+    multiplies by the quadrant masks: the same forces and wheels, bit for bit, also
+    where a quadrant wraps around the first bin (the masks' path again)."""
+    angle_min, bins = geometry
+    layers = tuple(
+        LayerRanges(n, 0.0, 1.0, np.resize(np.asarray(ranges[n], dtype=np.float32), bins))
+        for n in NAMES
+    )
+    lr = LayeredRanges(0, angle_min, 2.0 * math.pi / bins, layers)
+    demand, motion = JoystickDemand(speed, turn), Motion(v, w)
+    fast = arbitrate(demand, lr, motion, CHAIR, mode, False)
+    full = arbitrate(demand, lr, motion, CHAIR, mode, True)
+    assert np.array_equal(np.array(fast.force), np.array(full.force))
+    assert (fast.wheels.left, fast.wheels.right) == (full.wheels.left, full.wheels.right)

@@ -263,6 +263,10 @@ class _Field:
     r_in: np.ndarray  # (L, N)
     masks: np.ndarray  # (4, N) bool
     masks_f: np.ndarray  # (4, N) float
+    ellipses: tuple[tuple[float, float, float, float], ...]  # per layer a, b, speed, turn coeff
+    # the quadrants as runs of bins (their first bins ascending, and each one's place in
+    # QUADRANTS), when each is one run; None: the masks
+    runs: tuple[np.ndarray, np.ndarray] | None
 
 
 def _layer_key(lp: LayerProfile) -> tuple:
@@ -295,7 +299,19 @@ def _field(layer_keys: tuple, angle_min: float, angle_increment: float, bins: in
     )
     for arr in arrays.values():
         arr.setflags(write=False)
-    return _Field(**arrays)
+    ellipses = tuple(
+        (float(a), float(b), float(sc), float(tc))
+        for a, b, sc, tc in zip(
+            arrays["a"], arrays["b"], arrays["speed_coeff"], arrays["turn_coeff"], strict=True
+        )
+    )
+    bins_of = [np.flatnonzero(m) for m in masks]
+    runs = None
+    if all(len(i) and i[-1] - i[0] + 1 == len(i) for i in bins_of):  # they tile the bins
+        firsts = np.array([i[0] for i in bins_of])
+        order = np.argsort(firsts)
+        runs = (firsts[order].astype(np.intp), np.argsort(order))
+    return _Field(**arrays, ellipses=ellipses, runs=runs)
 
 
 def _profiles(chair: ChairProfile, mode: str) -> tuple[tuple[LayerProfile, ...], tuple[str, ...]]:
@@ -356,16 +372,21 @@ def arbitrate(
         v, w = motion.v, motion.w
     speed_actual, turn_actual = speed_turn_actual(v, w, drive)
 
-    # outer ellipses of every layer at once (eqs 11-14, 7), radii per bin (eq 8)
-    a_out = fld.a + speed_actual * fld.speed_coeff
-    b_out = fld.b + turn_actual * fld.turn_coeff
-    e_out2 = np.maximum(1.0 - (b_out * b_out) / (a_out * a_out), 0.0)
+    # outer ellipses of every layer (eqs 11-14, 7), radii per bin (eq 8)
+    a_out, b_out, e_out2 = _outer(fld, speed_actual, turn_actual)
     e_out = np.sqrt(e_out2)
     r_out = (a_out * (1.0 - e_out2))[:, None] / (1.0 - e_out[:, None] * fld.cos_t)
     d = np.stack([by_name[s].ranges for s in sources]).astype(float, copy=False)
     with np.errstate(invalid="ignore"):
         f = _force(d, fld.r_in, r_out, fld.k_f)  # (L, N), eq 5
 
+    if not detail and fld.runs is not None:
+        # F per quadrant: the largest over its run of bins and the layers (F is in
+        # [0, 1], never NaN, so the masks' zeros elsewhere never won)
+        first, place = fld.runs
+        force_q = np.maximum.reduceat(f, first, axis=1).max(axis=0)[place]
+        force = tuple(force_q.tolist())
+        return ArbiterResult(damp(wheel_demand, force), wheel_demand, force)
     # F per layer and quadrant, and the bin that sets it (ties: the nearest one)
     fq = f[:, None, :] * fld.masks_f  # (L, 4, N)
     fmax = fq.max(axis=2)  # (L, 4)
@@ -412,6 +433,27 @@ def arbitrate(
             )
         )
     return ArbiterResult(wheels, wheel_demand, tuple(force_q.tolist()), tuple(fields))
+
+
+def _outer(
+    fld: _Field, speed_actual: float, turn_actual: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """a_out, b_out and e_out^2 per layer (eqs 11-14, 7): the numpy expressions on a
+    few layers, in floats (a zero a_out, never for a valid layer, takes numpy's path)."""
+    a_l, b_l, e_l = [], [], []
+    for a, b, sc, tc in fld.ellipses:
+        a_o = a + speed_actual * sc
+        b_o = b + turn_actual * tc
+        if a_o == 0.0:
+            a_out = fld.a + speed_actual * fld.speed_coeff
+            b_out = fld.b + turn_actual * fld.turn_coeff
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return a_out, b_out, np.maximum(1.0 - (b_out * b_out) / (a_out * a_out), 0.0)
+        e2 = 1.0 - (b_o * b_o) / (a_o * a_o)
+        a_l.append(a_o)
+        b_l.append(b_o)
+        e_l.append(e2 if (e2 >= 0.0 or e2 != e2) else 0.0)  # np.maximum(e2, 0.0)
+    return np.array(a_l), np.array(b_l), np.array(e_l)
 
 
 def _predictive(
