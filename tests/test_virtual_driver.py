@@ -251,3 +251,19 @@ def test_route_projection_bit_identical_to_numpy(name: str) -> None:
         assert r.project(x, y, s_min, s_max) == _numpy_project(r, x, y, s_min, s_max)
     for x, y in r.pts.tolist():  # on the vertices: ties between neighbouring segments
         assert r.project(x, y, 0.0, r.length) == _numpy_project(r, x, y, 0.0, r.length)
+
+
+@pytest.mark.parametrize("name", list_scenarios())
+def test_turn_ahead_bit_identical_to_numpy(name: str) -> None:
+    r = _Route(load_scenario(name).route)
+    rng = np.random.default_rng(3)
+    for s in [0.0, r.length, *rng.uniform(0.0, r.length, 300)]:
+        preview = float(rng.uniform(0.0, 5.0))
+        if len(r.seg_len) < 2:
+            assert r.turn_ahead(s, preview) == 0.0
+            continue
+        i0 = min(int(np.searchsorted(r.s0, s, side="right")) - 1, len(r.seg_len) - 1)
+        i1 = min(int(np.searchsorted(r.s0, s + preview, side="right")) - 1, len(r.seg_len) - 1)
+        h = r.heading[i0 : i1 + 1]
+        want = float(np.abs((h - h[0] + np.pi) % (2 * np.pi) - np.pi).max())
+        assert r.turn_ahead(float(s), preview) == want

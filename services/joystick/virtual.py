@@ -163,6 +163,7 @@ class _Route:
         self._s0 = self.s0.tolist()
         self._seg_len = self.seg_len.tolist()
         self._pts = self.pts.tolist()
+        self._heading = self.heading.tolist()
 
     @property
     def end(self) -> tuple[float, float]:
@@ -176,27 +177,28 @@ class _Route:
         # dozen segments: numpy's calls cost more than the arithmetic); the distances
         # by np.hypot, whose rounding the nearest is picked by. A segment wholly before
         # s_min (after s_max) projects to s_min (s_max) whatever the point: s0 is a
-        # running sum, so a segment's projections lie within its own arc length.
-        s0, seg_len, pts = self._s0, self._seg_len, self._pts
-        window = s_min <= s_max and x == x and y == y
-        ss, dx, dy = [], [], []
+        # running sum, so a segment's projections lie within its own arc length. Equal
+        # arc lengths are equal points, so each is measured once, in the order they first
+        # come: np.argmin's first nearest is the same.
+        s0, seg_len, pts, n = self._s0, self._seg_len, self._pts, len(self._seg_len)
+        before, after = 0, n
+        if s_min <= s_max and x == x and y == y:
+            before = bisect.bisect_right(s0, s_min, 1) - 1  # s0[i + 1] <= s_min
+            after = max(bisect.bisect_left(s0, s_max, 0, n), before)  # s0[i] >= s_max
         ends: dict[float, tuple[float, float]] = {}
-        for i, length in enumerate(seg_len):
-            if window and s0[i + 1] <= s_min:
-                si = s_min
-            elif window and s0[i] >= s_max:
-                si = s_max
-            else:
-                (ax, ay), (bx, by) = pts[i], pts[i + 1]
-                u = ((x - ax) * (bx - ax) + (y - ay) * (by - ay)) / (length * length)
-                si = _clip(s0[i] + _clip(u, 0.0, 1.0) * length, s_min, s_max)
+        if before:
+            ends[s_min] = self._offset(s_min, x, y)
+        for i in range(before, after):
+            (ax, ay), (bx, by) = pts[i], pts[i + 1]
+            length = seg_len[i]
+            u = ((x - ax) * (bx - ax) + (y - ay) * (by - ay)) / (length * length)
+            si = _clip(s0[i] + _clip(u, 0.0, 1.0) * length, s_min, s_max)
             if si not in ends:
                 ends[si] = self._offset(si, x, y)
-            ss.append(si)
-            ox, oy = ends[si]
-            dx.append(ox)
-            dy.append(oy)
-        dist = np.hypot(dx, dy)
+        if after < n and s_max not in ends:
+            ends[s_max] = self._offset(s_max, x, y)
+        ss = list(ends)
+        dist = np.hypot([o[0] for o in ends.values()], [o[1] for o in ends.values()])
         k = int(np.argmin(dist))
         return ss[k], float(dist[k])
 
@@ -223,9 +225,11 @@ class _Route:
             return 0.0
         i0 = min(bisect.bisect_right(self._s0, s) - 1, len(self.seg_len) - 1)
         i1 = min(bisect.bisect_right(self._s0, s + preview) - 1, len(self.seg_len) - 1)
-        h = self.heading[i0 : i1 + 1]
-        dh = np.abs((h - h[0] + np.pi) % (2 * np.pi) - np.pi)
-        return float(dh.max())
+        h = self._heading[i0 : i1 + 1]
+        if not h:
+            return float(self.heading[i0 : i1 + 1].max())  # numpy's error
+        # numpy's expression in floats (the same remainder); headings are finite
+        return max(abs((hi - h[0] + math.pi) % (2 * math.pi) - math.pi) for hi in h)
 
 
 def _legs(
