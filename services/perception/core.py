@@ -185,6 +185,15 @@ def _depth_grid(
     return x, y, z, valid, d
 
 
+def _bearings(x: np.ndarray, y: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """numpy's arctan2 of the valid points, as the bins always were (kernels), 0 at the
+    others, which the kernels never read: half a frame's points have no return."""
+    out = np.zeros_like(x)
+    idx = np.flatnonzero(valid)
+    out[idx] = np.arctan2(y[idx], x[idx])
+    return out
+
+
 def depth_to_points(
     depth: np.ndarray, cam: CameraModel, despeckle: int = 3, downsample: int = 1
 ) -> np.ndarray:
@@ -870,7 +879,7 @@ class Perception:
             z,
             d,
             valid,
-            np.arctan2(y, x),  # numpy's, as the bins always were (kernels)
+            _bearings(x, y, valid),
             vis,
             *self.self_filter.kernel_args(),
             *bands.kernel_args(),
