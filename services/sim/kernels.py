@@ -686,6 +686,24 @@ def visible_index(
 
 
 @_jit
+def _clip_range(inv: np.float32, range_min: np.float32, range_max: np.float32) -> np.float32:
+    """1 / inv, then cv2.threshold TOZERO at range_min and TOZERO_INV at range_max."""
+    z = np.float32(1.0) / inv
+    z = np.float32(0.0) if z <= range_min else z
+    return np.float32(0.0) if z > range_max else z
+
+
+@_jit
+def _mm(z: np.float32) -> np.uint16:
+    """float32 metres to uint16 millimetres as OpenCV converts: half to even, saturated,
+    NaN 65535."""
+    m = np.rint(z * np.float32(1000.0))
+    m = m if m > np.float32(0.0) else np.float32(0.0)
+    m = m if m < np.float32(65535.0) else np.float32(65535.0)
+    return np.uint16(65535) if z != z else np.uint16(m)
+
+
+@_jit
 def depth_mm(
     inv: np.ndarray,
     y0: int,
@@ -703,27 +721,16 @@ def depth_mm(
     (flat) that return nothing; Z * 1000 rounded half to even and saturated, NaN 65535."""
     h, w = inv.shape
     out = np.zeros((h, w), np.uint16)
-    noisy = noise.size > 0
-    one, zero, thousand = np.float32(1.0), np.float32(0.0), np.float32(1000.0)
     for v in range(y0, y1):
         row = (v - y0) * w
-        for u in range(w):
-            z = one / inv[v, u]
-            if z <= range_min:
-                z = zero
-            if z > range_max:
-                z = zero
-            if noisy:
+        if noise.size:
+            for u in range(w):
+                z = _clip_range(inv[v, u], range_min, range_max)
                 n = (sigma * noise[row + u]) * z
-                z = z + n * z
-            if z != z:
-                out[v, u] = 65535
-                continue
-            mm = np.rint(z * thousand)
-            if mm >= 65535.0:
-                out[v, u] = 65535
-            elif mm > 0.0:
-                out[v, u] = np.uint16(mm)
+                out[v, u] = _mm(z + n * z)
+        else:
+            for u in range(w):
+                out[v, u] = _mm(_clip_range(inv[v, u], range_min, range_max))
     flat = out.reshape(-1)
     for i in range(drop.size):
         flat[drop[i]] = 0
