@@ -63,8 +63,9 @@ def test_clearance_gauge_bit_identical(name: str) -> None:
     rng = np.random.default_rng(3)
     pts = np.array([p for o in scn.obstacles for p in np.asarray(o.polygon)] or [[0.0, 0.0]])
     lo, hi = pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0
-    for _ in range(200):
-        x, y = rng.uniform(lo, hi)
+    near = pts[rng.choice(len(pts), size=min(150, len(pts)), replace=False)]
+    near = near + rng.uniform(-0.6, 0.6, near.shape)  # against walls and corners, inside
+    for x, y in np.concatenate([rng.uniform(lo, hi, (200, 2)), near]):
         pose = Pose2D(float(x), float(y), float(rng.uniform(-math.pi, math.pi)))
         placed = _placed(gauge, pose)
         got = gauge._pairs.nearest(placed)
