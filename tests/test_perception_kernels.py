@@ -591,3 +591,35 @@ def test_memory_kernels_keep_what_the_numpy_kept(chair, scenario_name, params):
     new.add("legs", known, 1)
     ref.add("legs", known, 1)
     assert_same_memory(new, ref, "add")
+
+
+def test_bearings_fall_in_numpy_arctan2s_bins() -> None:
+    """core._bearings (kernels.bearings, numpy's arctan2 near the edges) against numpy's
+    arctan2: the same bin for every valid point, those a hair from a bin's edge, on the
+    axes, at the wrap and at the origin included (issue 16)."""
+    from services.perception.core import _bearings
+
+    rng = np.random.default_rng(8)
+    bins = 180
+    pi, scale = F32(math.pi), F32(bins / (2.0 * math.pi))
+    n = 400_000
+    x = rng.uniform(-4.0, 4.0, n).astype(np.float32)
+    y = rng.uniform(-4.0, 4.0, n).astype(np.float32)
+    edge = rng.integers(0, bins + 1, n // 2) * (2.0 * math.pi / bins) - math.pi
+    edge += rng.normal(0.0, 3e-7, n // 2) * rng.integers(0, 2, n // 2)
+    r = rng.uniform(0.05, 4.0, n // 2)
+    x[: n // 2], y[: n // 2] = (
+        (r * np.cos(edge)).astype(np.float32),
+        (r * np.sin(edge)).astype(np.float32),
+    )
+    x[-300:-100], y[-200:] = 0.0, 0.0
+    x[-50:] = -0.0
+    valid = rng.uniform(0.0, 1.0, n) < 0.9
+
+    def bin_of(a: np.ndarray) -> np.ndarray:
+        b = ((a + pi) * scale).astype(np.intp)
+        return np.where(b >= bins, 0, b)
+
+    got = bin_of(_bearings(x, y, valid, pi, scale, bins))
+    want = bin_of(np.arctan2(y, x))
+    np.testing.assert_array_equal(got[valid], want[valid])

@@ -185,12 +185,18 @@ def _depth_grid(
     return x, y, z, valid, d
 
 
-def _bearings(x: np.ndarray, y: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """numpy's arctan2 of the valid points, as the bins always were (kernels), 0 at the
-    others, which the kernels never read: half a frame's points have no return."""
-    out = np.zeros_like(x)
-    idx = np.flatnonzero(valid)
-    out[idx] = np.arctan2(y[idx], x[idx])
+BEARING_SLACK = 1e-5  # rad: 40 float32 ulps at pi, far past any arctan2's error
+
+
+def _bearings(
+    x: np.ndarray, y: np.ndarray, valid: np.ndarray, pi: np.float32, scale: np.float32, bins: int
+) -> np.ndarray:
+    """The valid points' bearings, each in the bin numpy's arctan2 puts it in, as the bins
+    always were (kernels); 0 at the others, which the kernels never read. numpy's float32
+    arctan2 (libm's atan2f here, some 20 ns a point) only near a bin's edge."""
+    out, ask = kernels.bearings(x, y, valid, pi, scale, bins, BEARING_SLACK)
+    if ask.size:
+        out[ask] = np.arctan2(y[ask], x[ask])
     return out
 
 
@@ -879,7 +885,7 @@ class Perception:
             z,
             d,
             valid,
-            _bearings(x, y, valid),
+            _bearings(x, y, valid, self._pi, self._bin_scale, self.bins),
             vis,
             *self.self_filter.kernel_args(),
             *bands.kernel_args(),

@@ -11,7 +11,9 @@ they did, bit for bit (tests/test_perception_kernels.py holds the numpy referenc
 - every reduction is a min, a max or an or, whose result does not depend on the order;
 - the bearing atan2 stays numpy's: `np.arctan2` on float32 may run SIMD code that
   differs from libm's atan2f in the last bit, and a bin edge is that sharp. The caller
-  computes it between the kernels and hands it in.
+  computes it between the kernels and hands it in; for a depth frame's points only
+  near a bin's edge (`bearings`: elsewhere a float64 series puts the point in the bin
+  numpy's would, with a margin far past either's error).
 
 Compiled with explicit signatures when this module is imported, and cached on disk by
 numba (`__pycache__`): nothing is compiled on a frame. `compile_seconds` says how long
@@ -304,6 +306,60 @@ def depth_frame(
         ex,
         ey,
     )
+
+
+@numba.njit(cache=True)
+def _atan2_series(y, x):
+    """atan2 in float64 within 3e-9 rad (an odd series to z^17 on |z| <= tan(pi/8), after
+    the octant reduction); NaN where numpy's own must decide (both 0, not finite)."""
+    ax, ay = abs(x), abs(y)
+    big, small = max(ax, ay), min(ax, ay)
+    if not (big > 0.0 and big < math.inf):
+        return math.nan
+    t = small / big  # [0, 1]
+    base = 0.0
+    if t > 0.41421356237309503:  # tan(pi/8): atan t = pi/4 + atan((t - 1)/(t + 1))
+        base = math.pi / 4.0
+        t = (t - 1.0) / (t + 1.0)
+    s = t * t
+    p = 1.0 / 15.0 - s * (1.0 / 17.0)
+    p = 1.0 / 13.0 - s * p
+    p = 1.0 / 11.0 - s * p
+    p = 1.0 / 9.0 - s * p
+    p = 1.0 / 7.0 - s * p
+    p = 1.0 / 5.0 - s * p
+    p = 1.0 / 3.0 - s * p
+    a = base + t * (1.0 - s * p)
+    if ay > ax:
+        a = math.pi / 2.0 - a
+    if x < 0.0:
+        a = math.pi - a
+    return -a if y < 0.0 else a
+
+
+@numba.njit((F1, F1, B1, f4, f4, i8, f8), cache=True)
+def bearings(x, y, valid, pi, scale, bins, slack):
+    """Bearings of the valid points (0 elsewhere, never read) that fall in the same bin as
+    numpy's arctan2 (`_bin`), and the points whose numpy's arctan2 must decide: a bearing
+    within `slack` rad of a bin's edge (or of the wrap at pi), or none here. Each kept
+    bearing b has its whole interval [b - slack, b + slack] in one bin, and numpy's float32
+    arctan2 lies within it (its error and this series' are far below slack)."""
+    n = x.size
+    out = np.zeros(n, dtype=np.float32)
+    ask = np.empty(n, dtype=np.intp)
+    k = 0
+    for i in range(n):
+        if not valid[i]:
+            continue
+        a = _atan2_series(np.float64(y[i]), np.float64(x[i]))
+        lo, hi = np.float32(a - slack), np.float32(a + slack)
+        b_lo, b_hi = int((lo + pi) * scale), int((hi + pi) * scale)
+        if a == a and b_lo == b_hi and b_hi < bins:
+            out[i] = np.float32(a)
+        else:
+            ask[k] = i
+            k += 1
+    return out, ask[:k]
 
 
 @numba.njit((F1, F1, F1, f4, f4, i8), cache=True)
