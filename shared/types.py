@@ -69,6 +69,9 @@ class LayerRanges:
     # (bins, cells) bool, in-process only: the band seen whole at that range (cells of
     # services/perception/wholeview.CELL from f1), what may clear the obstacle memory
     seen_whole: np.ndarray | None = None
+    # (bins, cells) bool, in-process only, the lowest layer: the floor seen level in that
+    # cell and nothing deeper, what may forget a remembered drop edge
+    floor_level: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ through them, by age, by distance and to keep the cap; drop edges are remembered
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -475,3 +476,59 @@ def test_what_is_seen_now_is_remembered_in_its_own_bin_at_its_own_range() -> Non
     got = with_remembered(layers, mem, pose).layers[0].remembered
     np.testing.assert_allclose(got[[10, 90, 135]], ranges[[10, 90, 135]], atol=1e-5)
     assert np.isnan(np.delete(got, [10, 90, 135])).all()
+
+
+def _level_frame(t_s: float, pose: Pose2D, level_cells: dict[int, list[int]]) -> Observation:
+    """An observation of nothing but the floor: per bin the CELLs of range seen level."""
+    grid = np.zeros((BINS, 61), dtype=bool)
+    for b, cells in level_cells.items():
+        grid[b, cells] = True
+    return replace(frame(t_s, pose, name="legs"), floor_level=grid)
+
+
+def test_a_drop_edge_is_forgotten_where_the_floor_is_seen_level_around_it() -> None:
+    pose = Pose2D(0.0, 0.0, 0.0)
+    b = BINS // 2  # along(r) lies in this bin
+    r = 2.05  # in cell 20 of CELL = 0.1 m
+    for level, kept in (
+        ([19, 21], 1),  # its own cell not seen level (the edge is there): kept
+        ([19, 20], 1),  # the cell beyond it not level (the drop beyond): kept
+        ([20, 21], 1),  # free_tolerance (0.1 m) short of it not level: kept
+        ([19, 20, 21], 0),  # level floor within 0.1 m either way: an edge that is not there
+    ):
+        mem = ObstacleMemory(["legs"])
+        mem.update(pose, frame(0.0, pose, drops=[along(r)], name="legs"))
+        assert len(mem.points(pose)[DROP]) == 1
+        mem.update(pose, _level_frame(0.1, pose, {b: level}))
+        assert len(mem.points(pose)[DROP]) == kept, level
+        assert mem.cleared == 1 - kept
+
+
+def test_a_drifted_kerb_edge_is_forgotten_and_the_true_one_kept_by_a_rendered_frame() -> None:
+    # the kerb scenario's edge at x = 6, seen from 2.8 m (the floor shows over the head
+    # from 2.5 m straight ahead): perception's own frame says where the floor is level,
+    # and edges remembered 0.15 m short of the kerb (what odometry drift leaves of an
+    # earlier sighting) go; the edge remembered where it is, and the one just seen, stay
+    scn = load_scenario("kerb")
+    ray = Raycaster(scn, CHAIR, scale=0.25)
+    per = Perception(CHAIR)
+    pose = Pose2D(3.2, 0.0, 0.0)
+    a_min, a_inc, _ = ray.scan_angles()
+    lid = CHAIR.lidar
+    scan = ScanInput(ray.scan(pose, None), a_min, a_inc, lid.range_min, lid.range_max, lid.mount)
+    layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
+    level = layers.layers[0].floor_level
+    assert level is not None and level.shape[0] == BINS and level.any()
+    mem = ObstacleMemory(["legs", "body", "head"])
+    drifted = [(5.85, y) for y in (-0.1, 0.0, 0.1)]
+    true = [(5.99, -0.05), (5.99, 0.05)]
+    for i, edge in enumerate(drifted + true):  # one frame each: a frame keeps one per bin
+        mem.update(pose, frame(i * 0.01, pose, drops=[edge], name="legs"))
+    assert len(mem.points(pose)[DROP]) == 5
+    mem.update(pose, observation_from_layers(layers, mem.names))
+    edges = mem.points(pose, frame="odom")[DROP]
+    assert edges[:, 0].min() > 5.9  # the drifted ones are gone (the seen ones: edge_nearer)
+    assert edges[:, 0].max() <= 6.0 + 0.03  # the kerb's own edges, where they are (bins)
+    assert mem.cleared == 3  # the true ones were not (or the frame's own, in their cells)
+    for q in true:
+        assert min(math.dist(e, q) for e in edges) < 0.05

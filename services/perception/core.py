@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from services.perception import kernels
-from services.perception.wholeview import STRIDE, WholeView
+from services.perception.wholeview import CELL, STRIDE, WholeView
 from shared.body import chair_solids, contains, seen_by
 from shared.config import ChairProfile, DepthCameraProfile, LayerProfile, Mount
 from shared.geometry import LINK_FROM_OPTICAL, mount_rotation
@@ -497,6 +497,7 @@ class Part:
     floor_drop: np.ndarray | None = None  # (bins,) float32, NaN = floor not seen
     drop_range: np.ndarray | None = None  # (bins,) float32, NaN = no drop edge seen
     whole: np.ndarray | None = None  # (layers, bins, cells) bool: band seen whole (wholeview)
+    floor_level: np.ndarray | None = None  # (bins, cells) bool: floor seen level, none deep
 
 
 class DepthSource:
@@ -796,6 +797,7 @@ class Perception:
         """
         acc, floor = kernels.fuse_start(len(self.bands), self.bins)
         whole: np.ndarray | None = None
+        level: np.ndarray | None = None
         stamps = []
         for src in sources:
             part = src.part()
@@ -813,6 +815,8 @@ class Perception:
             )
             if part.whole is not None:
                 whole = part.whole.copy() if whole is None else whole | part.whole
+            if part.floor_level is not None:
+                level = part.floor_level if level is None else level | part.floor_level
         if stamp_ns is None:
             stamp_ns = min((s for s in stamps if s is not None), default=0)
         # an obstacle seen was seen: its own range is inside what its sensor saw
@@ -831,6 +835,7 @@ class Perception:
                 seen_to[i],
                 drop_range if i == 0 else None,
                 seen_whole=None if whole is None else whole[i],
+                floor_level=level if i == 0 else None,
             )
             for i, lp in enumerate(self.layers)
         ]
@@ -856,7 +861,7 @@ class Perception:
         and the drop's edge (where the ray to a deep floor point crosses z = 0)."""
         x, y, z, valid, d = _depth_grid(depth, cam, self.params.despeckle, self.params.downsample)
         t = [np.float32(v) for v in cam.mount.xyz]
-        nearest, seen_near, seen_far, floor_drop, ex, ey = kernels.depth_frame(
+        nearest, seen_near, seen_far, floor_drop, ex, ey, level = kernels.depth_frame(
             x,
             y,
             z,
@@ -876,6 +881,7 @@ class Perception:
             self._max_range,
             self._drop_threshold,
             *t,
+            np.float32(CELL),
         )
         if ex.size:
             ex, ey = edge_nearer(ex, ey, tuple(cam.mount.xyz), self.params.downsample / cam.fy)
@@ -883,7 +889,7 @@ class Perception:
             drop_range = kernels.drop_edges(ex, ey, angle, self._pi, self._bin_scale, self.bins)
         else:
             drop_range = np.full(self.bins, np.nan, np.float32)
-        return Part(nearest, seen_near, seen_far, floor_drop, drop_range)
+        return Part(nearest, seen_near, seen_far, floor_drop, drop_range, floor_level=level)
 
     def _fuse_scan(self, scan: ScanInput, fan: _Fan) -> Part:
         """One scan: how far each beam saw, its band crossings that far, and the nearest

@@ -191,7 +191,7 @@ def depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz):
     + (F2, I2, F2, f4, f4)  # solid_f solid_i edges m2 radius
     + (I1, I1, F2)  # pairs: ray key pf
     + (F1, F1, F1)  # layer_lo layer_hi outline (flat)
-    + (f4, f4, f4, f4, f4, f4, f4, f4, f4),  # pi scale floor lift max_range drop tx ty tz
+    + (f4, f4, f4, f4, f4, f4, f4, f4, f4, f4),  # pi scale floor lift max_range drop tx ty tz cell
     cache=True,
 )
 def depth_frame(
@@ -222,10 +222,13 @@ def depth_frame(
     tx,
     ty,
     tz,
+    cell,
 ):
     """One depth frame's part (`core.Perception._fuse_depth`): per layer and bin the
-    nearest obstacle, the band seen near and far, the floor's drop; and the rays' crossing
-    of z = 0 (ex, ey) for each deep floor point, whose bins need numpy's arctan2."""
+    nearest obstacle, the band seen near and far, the floor's drop; the rays' crossing
+    of z = 0 (ex, ey) for each deep floor point, whose bins need numpy's arctan2; and
+    per bin and `cell` of range the floor seen level there with nothing deep beside it
+    (bins, cells), what may forget a remembered drop edge."""
     n = x.size
     nl = layer_lo.size
     nb = outline.size // nl
@@ -267,6 +270,9 @@ def depth_frame(
     floor_seen = np.zeros(nb, dtype=np.bool_)
     deep = np.empty(n, dtype=np.intp)
     nd = 0
+    cells = int(max_range / cell) + 1
+    level = np.zeros((nb, cells), dtype=np.bool_)
+    deep_at = np.zeros((nb, cells), dtype=np.bool_)
     for i in range(n):
         bi = b[i]
         if bi >= nb or not (r[i] <= max_range):
@@ -280,10 +286,17 @@ def depth_frame(
         elif zi < floor:
             floor_seen[bi] = True
             drop = -zi
+            ci = int(r[i] / cell)
             if drop > drop_threshold:
                 fd[bi] = _max(fd[bi], drop)
                 deep[nd] = i
                 nd += 1
+                deep_at[bi, ci] = True
+            else:
+                level[bi, ci] = True
+    for bi in range(nb):
+        for ci in range(cells):
+            level[bi, ci] = level[bi, ci] and not deep_at[bi, ci]
     floor_drop = np.full(nb, _NAN, dtype=np.float32)
     for bi in range(nb):
         if floor_seen[bi]:
@@ -303,6 +316,7 @@ def depth_frame(
         floor_drop,
         ex,
         ey,
+        level,
     )
 
 

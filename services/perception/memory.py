@@ -14,7 +14,12 @@ head swings toward it. A point is forgotten when
 
 Drop edges (floor lower than perception's `drop_threshold`) are remembered in a layer
 of their own, `DROP`, acting at legs level (docs/assist.md). The floor beyond an edge is
-not "free" in any band, so only the horizon, the radius and the cap forget them.
+not "free" in any band; an edge is forgotten where a camera saw the floor level around
+it (`floor_level`: per bin and CELL of range, level floor and nothing deeper, in every
+cell within `free_tolerance`), and by the horizon, the radius and the cap. An edge seen
+from 3 m drifts with the odometry as the chair comes on (a few cm per metre at that
+range), and the same edge seen again nearer lands in another cell: the older sightings
+would stand inside the pavement for `drop_travel`.
 
 The interface per frame is `Observation`: per layer and bin the nearest obstacle and
 the interval seen free, plus the drop edges. `observation_from_layers` builds it from
@@ -96,6 +101,8 @@ class Observation:
     angle_increment: float
     layers: tuple[LayerObservation, ...]
     drops: np.ndarray | None = None  # (N,) nearest drop edge per bin, NaN none
+    # (N, cells) bool: the floor seen level in the cell (CELL of range), nothing deeper
+    floor_level: np.ndarray | None = None
 
     @property
     def bins(self) -> int:
@@ -172,6 +179,8 @@ class ObstacleMemory:
             if len(mem.keys):
                 self._clear_seen_free(mem, pose, c, s, obs.angle_min, inc, lo)
             self._remember(mem, pose, c, s, lo.ranges, bearings, obs.stamp_ns)
+        if obs.floor_level is not None and len(self._layers[DROP].keys):
+            self._clear_level(self._layers[DROP], pose, c, s, obs)
         if obs.drops is not None:
             self._remember(self._layers[DROP], pose, c, s, obs.drops, bearings, obs.stamp_ns)
         self._forget(pose, obs.stamp_ns)
@@ -208,6 +217,31 @@ class ObstacleMemory:
             np.ascontiguousarray(lo.free_to, dtype=np.float64),
             tol,
             whole,
+            int(math.ceil(tol / CELL)),
+            CELL,
+        )
+        if cleared:
+            self.cleared += cleared
+            mem.set(kept)
+
+    def _clear_level(self, mem: _Layer, pose: Pose2D, c: float, s: float, obs: Observation) -> None:
+        """Forget the drop edges where the floor was seen level, `free_tolerance` either
+        way: an edge seen from afar drifts with the odometry, and each sighting nearer
+        adds its own; without this the oldest, furthest drifted, would stand inside the
+        pavement for `drop_travel`."""
+        bx, by, r = kernels.memory_body(mem.x, mem.y, pose.x, pose.y, c, s)
+        tol = self.params.free_tolerance
+        none = np.full(obs.bins, np.nan)
+        kept, cleared = kernels.memory_clear(
+            *mem.arrays(),
+            r,
+            np.arctan2(by, bx),
+            obs.angle_min,
+            obs.angle_increment,
+            none,
+            none,
+            tol,
+            np.ascontiguousarray(obs.floor_level, dtype=bool),
             int(math.ceil(tol / CELL)),
             CELL,
         )
@@ -366,11 +400,13 @@ def observation_from_layers(
     that are the LIDAR's are left to it, so that the LIDAR can forget what it alone saw.
     Drop edges come from the first layer's `drop_range`."""
     out = []
-    drops = None
+    drops = level = None
     scan = next((lr for lr in layers.layers if lr.name == SCAN), None)
     for i, lr in enumerate(layers.layers):
         if i == 0 and lr.drop_range is not None:
             drops = np.asarray(lr.drop_range, dtype=np.float64)
+        if i == 0:
+            level = lr.floor_level
         r = np.asarray(lr.ranges, dtype=np.float64)
         if lr.name == SCAN:
             if lr.seen_from is None or lr.seen_to is None:
@@ -390,7 +426,9 @@ def observation_from_layers(
             r = np.where(lidars, np.inf, r)
         none = np.full(len(r), np.nan)
         out.append(LayerObservation(lr.name, r, none, none, lr.seen_whole))
-    return Observation(layers.stamp_ns, layers.angle_min, layers.angle_increment, tuple(out), drops)
+    return Observation(
+        layers.stamp_ns, layers.angle_min, layers.angle_increment, tuple(out), drops, level
+    )
 
 
 __all__ = [
