@@ -72,6 +72,10 @@ class LayerRanges:
     # (bins, cells) bool, in-process only, the lowest layer: the floor seen level in that
     # cell and nothing deeper, what may forget a remembered drop edge
     floor_level: np.ndarray | None = None
+    # in-process only: the stamp of the newest frame of the sensors that see this row (the
+    # cameras for the chair's layers, the LIDAR for its slice; -1 none): the memory takes
+    # a row once per frame, not again at the pose of a later frame of another sensor
+    source_ns: int | None = None
 
 
 @dataclass(frozen=True)

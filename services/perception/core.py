@@ -799,11 +799,14 @@ class Perception:
         whole: np.ndarray | None = None
         level: np.ndarray | None = None
         stamps = []
+        newest = {"depth": -1, "scan": -1}  # each kind's newest frame (the memory's freshness)
         for src in sources:
             part = src.part()
             if part is None:
                 continue
             stamps.append(src.stamp_ns)
+            kind = "scan" if isinstance(src, ScanSource) else "depth"
+            newest[kind] = max(newest[kind], int(src.stamp_ns or 0))
             kernels.fuse_part(
                 acc,
                 floor,
@@ -836,6 +839,7 @@ class Perception:
                 drop_range if i == 0 else None,
                 seen_whole=None if whole is None else whole[i],
                 floor_level=level if i == 0 else None,
+                source_ns=newest["depth"],
             )
             for i, lp in enumerate(self.layers)
         ]
@@ -848,6 +852,7 @@ class Perception:
                 None,
                 seen_from[nl],
                 seen_to[nl],
+                source_ns=newest["scan"],
             )
         )
         return LayeredRanges(int(stamp_ns), self.angle_min, self.angle_increment, tuple(out))

@@ -90,6 +90,9 @@ class LayerObservation:
     free_from: np.ndarray
     free_to: np.ndarray
     whole: np.ndarray | None = None  # (bins, cells) the band seen whole (wholeview.CELL)
+    # the newest frame of the sensors behind it (None: always new): a frame already taken
+    # is not taken again at a later pose (it was seen from where the chair was then)
+    source_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -152,6 +155,7 @@ class ObstacleMemory:
         self.odometer = 0.0  # m of motion so far: path + TURN_RADIUS x |turn|
         self._last: Pose2D | None = None
         self._trig: tuple[tuple[float, float, int], np.ndarray, np.ndarray] | None = None
+        self._taken: dict[str, int] = {}  # per layer, the source frame last taken
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -172,18 +176,29 @@ class ObstacleMemory:
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         bearings = self._bearings(obs)
         inc = obs.angle_increment
+        fresh = {lo.name: self._fresh(lo) for lo in obs.layers}
         for lo in obs.layers:
             mem = self._layers.get(lo.name)
-            if mem is None:
+            if mem is None or not fresh[lo.name]:
                 continue
             if len(mem.keys):
                 self._clear_seen_free(mem, pose, c, s, obs.angle_min, inc, lo)
             self._remember(mem, pose, c, s, lo.ranges, bearings, obs.stamp_ns)
-        if obs.floor_level is not None and len(self._layers[DROP].keys):
+        cameras = fresh.get(obs.layers[0].name, True) if obs.layers else True
+        if cameras and obs.floor_level is not None and len(self._layers[DROP].keys):
             self._clear_level(self._layers[DROP], pose, c, s, obs)
-        if obs.drops is not None:
+        if cameras and obs.drops is not None:
             self._remember(self._layers[DROP], pose, c, s, obs.drops, bearings, obs.stamp_ns)
         self._forget(pose, obs.stamp_ns)
+
+    def _fresh(self, lo: LayerObservation) -> bool:
+        """Whether the layer's row holds a frame not taken yet (and note it taken)."""
+        if lo.source_ns is None:
+            return True
+        if self._taken.get(lo.name) == lo.source_ns:
+            return False
+        self._taken[lo.name] = lo.source_ns
+        return True
 
     def _bearings(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         """cos and sin of the frame's bin bearings, kept while the bins stay the same."""
@@ -415,7 +430,7 @@ def observation_from_layers(
             hi = np.asarray(lr.seen_to, dtype=np.float64)
             with np.errstate(invalid="ignore"):
                 free_to = np.where(np.isnan(lo), np.nan, np.fmin(r, hi))
-            out.append(LayerObservation(SCAN, r, lo, free_to))
+            out.append(LayerObservation(SCAN, r, lo, free_to, source_ns=lr.source_ns))
             continue
         if names is not None and lr.name not in names:
             continue
@@ -425,7 +440,7 @@ def observation_from_layers(
                 lidars = np.isfinite(s) & ~(r < s - CELL)  # its nearest is the LIDAR's
             r = np.where(lidars, np.inf, r)
         none = np.full(len(r), np.nan)
-        out.append(LayerObservation(lr.name, r, none, none, lr.seen_whole))
+        out.append(LayerObservation(lr.name, r, none, none, lr.seen_whole, lr.source_ns))
     return Observation(
         layers.stamp_ns, layers.angle_min, layers.angle_increment, tuple(out), drops, level
     )
