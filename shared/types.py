@@ -76,6 +76,9 @@ class LayerRanges:
     # cameras for the chair's layers, the LIDAR for its slice; -1 none): the memory takes
     # a row once per frame, not again at the pose of a later frame of another sensor
     source_ns: int | None = None
+    # in-process only, the LIDAR's slice: its obstacle returns (K, 2), body frame, in beam
+    # order, as measured (not at a bin's centre): what the memory aligns itself with
+    returns: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from services.perception.memory import (
 from services.perception.wholeview import CELL, WholeView
 from services.sim.raycast import Raycaster
 from shared.config import DEFAULT_CHAIR, ChairProfile, load_chair
+from shared.geometry import points_in_polygon, points_to_polygon_edges, transform_points
 from shared.scenario import load_scenario
 from shared.types import DROP_LAYER, LayeredRanges, LayerRanges, Pose2D
 from tests.samples import HAND_CAMERA
@@ -532,3 +533,149 @@ def test_a_drifted_kerb_edge_is_forgotten_and_the_true_one_kept_by_a_rendered_fr
     assert mem.cleared == 3  # the true ones were not (or the frame's own, in their cells)
     for q in true:
         assert min(math.dist(e, q) for e in edges) < 0.05
+
+
+# --- the LIDAR's alignment ---------------------------------------------------------------
+
+
+def _scan_frame(t_s: float, true: Pose2D, walls: list[tuple[str, float]]) -> Observation:
+    """The LIDAR slice as seen from the true pose: per bin the range along its centre
+    bearing to the nearest of the walls (("x", c): the line x = c; ("y", c): y = c),
+    within 3.5 m; stamped as a fresh frame."""
+    ranges = np.full(BINS, np.inf)
+    for i, b in enumerate(BEARINGS):
+        dx, dy = math.cos(true.yaw + b), math.sin(true.yaw + b)
+        for axis, c in walls:
+            d, o = (dx, true.x) if axis == "x" else (dy, true.y)
+            if abs(d) > 1e-9 and (t := (c - o) / d) > 0:
+                ranges[i] = min(ranges[i], t)
+    ranges[ranges > 3.5] = np.inf
+    seen = np.where(np.isfinite(ranges), ranges, 3.5)
+    scan = LayerObservation(SCAN, ranges, np.zeros(BINS), seen, source_ns=int(t_s * S))
+    return Observation(int(t_s * S), -math.pi, INC, (scan,))
+
+
+def _drifted(true: Pose2D, dx: float, dy: float, dyaw: float) -> Pose2D:
+    return Pose2D(true.x + dx, true.y + dy, true.yaw + dyaw)
+
+
+CORNER = [("x", 2.0), ("y", 1.5), ("y", -1.2)]  # a wall ahead, one each side
+
+
+def _body(world: tuple[float, float], pose: Pose2D) -> np.ndarray:
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    dx, dy = world[0] - pose.x, world[1] - pose.y
+    return np.array([c * dx + s * dy, c * dy - s * dx])
+
+
+@pytest.mark.parametrize("align", [True, False])
+def test_the_lidar_slice_takes_odometry_drift_out_of_what_is_remembered(align: bool) -> None:
+    # seen at the start, exactly; then, over ten LIDAR frames of motion (5 cm and 0.03
+    # rad each), odometry drifts by 2 mm and 0.002 rad a frame (1.1 degrees and 3 cm in
+    # all; the alignment takes out up to 0.05 per metre of motion): aligned, the kerb
+    # edge beside the chair is where it is (within 5 mm); without it, where drift put it
+    mem = ObstacleMemory(["legs"], MemoryParams(align=align))
+    start = Pose2D(0.0, 0.0, 0.0)
+    kerb = (0.8, -0.9)
+    mem.update(start, _scan_frame(0.0, start, CORNER))
+    mem.add(DROP, np.array([kerb]), 0)
+    for k in range(1, 11):
+        true = Pose2D(0.05 * k, 0.01 * k, 0.03 * k)
+        odo = _drifted(true, 0.002 * k, -0.002 * k, 0.002 * k)
+        mem.update(odo, _scan_frame(0.1 * k, true, CORNER))
+    got = mem.points(odo)[DROP][0]
+    err = float(np.linalg.norm(got - _body(kerb, true)))
+    if align:
+        assert mem.aligned >= 5 and mem.misaligned == 0
+        assert err < 0.005
+    else:
+        assert mem.aligned == 0
+        assert err > 0.02
+
+
+def test_down_a_corridor_the_alignment_leaves_the_motion_along_it_to_odometry() -> None:
+    # two parallel walls: a drift across the corridor is seen and taken out, one along it
+    # is not seen (the walls look the same), and the memory is not moved along it
+    corridor = [("y", 0.8), ("y", -0.8)]
+    mem = ObstacleMemory(["legs"])
+    start = Pose2D(0.0, 0.0, 0.0)
+    mem.update(start, _scan_frame(0.0, start, corridor))
+    mem.add(DROP, np.array([(1.0, -0.5)]), 0)
+    for k in range(1, 6):  # 1 cm along and 6 mm across a frame
+        true = Pose2D(0.1 * k, 0.0, 0.0)
+        odo = _drifted(true, 0.01 * k, 0.006 * k, 0.0)
+        mem.update(odo, _scan_frame(0.1 * k, true, corridor))
+    got = mem.points(odo)[DROP][0]
+    want = _body((1.0, -0.5), true)
+    assert abs(got[1] - want[1]) < 0.005  # across: taken out
+    assert abs(got[0] - (want[0] - 0.05)) < 0.005  # along: as odometry has it (5 cm on)
+
+
+def test_an_alignment_far_beyond_a_frames_drift_is_refused() -> None:
+    # odometry 0.2 rad off in one frame is no drift: another surface matched, or a jump;
+    # the memory stays where it was
+    mem = ObstacleMemory(["legs"])
+    start = Pose2D(0.0, 0.0, 0.0)
+    mem.update(start, _scan_frame(0.0, start, CORNER))
+    mem.add(DROP, np.array([(0.8, -0.9)]), 0)
+    mem.update(_drifted(start, 0.0, 0.0, 0.2), _scan_frame(0.1, start, CORNER))
+    assert mem.misaligned == 1 and mem.aligned == 0
+    assert np.allclose(mem.points(start, frame="odom")[DROP], [(0.8, -0.9)], atol=1e-12)
+
+
+def test_a_frame_already_taken_is_not_taken_again_at_a_later_pose() -> None:
+    # the cameras' rows unchanged while the LIDAR's next frame is fused: the memory does
+    # not place the old frame again at the pose of the new one
+    mem = ObstacleMemory(["body"], MemoryParams(align=False))
+    pose = Pose2D(0.0, 0.0, 0.0)
+    obs = frame(0.0, pose, [along(2.0)])
+    body = replace(obs.layers[0], source_ns=5)
+    mem.update(pose, replace(obs, layers=(body,)))
+    moved = Pose2D(0.3, 0.0, 0.1)
+    mem.update(moved, replace(obs, layers=(body,)))  # the same frame, 0.3 m on
+    assert len(odom_points(mem)) == 1
+    mem.update(moved, replace(obs, layers=(replace(body, source_ns=6),)))  # a new one
+    assert len(odom_points(mem)) == 2
+
+
+def test_perception_hands_the_memory_the_lidars_returns_where_they_were_measured() -> None:
+    # the doorway room's LIDAR scan without noise: every return the slice carries lies on
+    # an obstacle the slice cuts (within 5 mm: the beams' float32), none on the chair,
+    # while its bins' centres are up to half a bin off (what the alignment would not take)
+    scn = load_scenario("doorway")
+    ray = Raycaster(scn, CHAIR, scale=0.25)
+    per = Perception(CHAIR)
+    pose = Pose2D(2.0, 0.1, 0.2)
+    a_min, a_inc, _ = ray.scan_angles()
+    lid = CHAIR.lidar
+    scan = ScanInput(ray.scan(pose, None), a_min, a_inc, lid.range_min, lid.range_max, lid.mount)
+    layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
+    sl = layers.layer(SCAN)
+    assert sl.returns is not None and len(sl.returns) > 50
+    world = transform_points(pose, sl.returns)
+    z = lid.mount.xyz[2]
+    cut = [ob for ob in scn.obstacles if ob.z_min <= z < ob.z_max]
+    gap = np.full(len(world), np.inf)
+    for ob in cut:
+        if ob.kind == "circle":
+            d = np.abs(np.hypot(*(world - ob.center).T) - ob.radius)
+        else:
+            d = points_to_polygon_edges(world, ob.polygon)
+        gap = np.minimum(gap, d)
+    assert gap.max() < 0.005
+    assert not points_in_polygon(sl.returns, CHAIR.layers[0].footprint[0]).any()
+    assert sl.source_ns == 7
+
+
+def test_a_chair_standing_still_is_not_aligned_and_gains_no_noise() -> None:
+    # odometry does not drift while the wheels stand: the LIDAR's noise (here 1 cm and
+    # 0.02 rad off, frame after frame) must not walk the memory away
+    mem = ObstacleMemory(["legs"])
+    pose = Pose2D(0.0, 0.0, 0.0)
+    mem.update(pose, _scan_frame(0.0, pose, CORNER))
+    mem.add(DROP, np.array([(0.8, -0.9)]), 0)
+    for k in range(1, 20):
+        off = Pose2D(0.01 * (-1) ** k, 0.0, 0.02 * (-1) ** k)
+        mem.update(pose, _scan_frame(0.1 * k, off, CORNER))
+    assert mem.aligned == 0
+    assert np.allclose(mem.points(pose, frame="odom")[DROP], [(0.8, -0.9)], atol=1e-12)

@@ -64,6 +64,7 @@ class PerceptionParams(Params):
     memory_free_tolerance: float = bounded(_MEMORY.free_tolerance, ge=0.0, le=1.0)  # m
     memory_travel: float = bounded(_MEMORY.travel, gt=0.0, le=100.0)  # m of motion unseen
     memory_drop_travel: float = bounded(_MEMORY.drop_travel, gt=0.0, le=100.0)  # the same, drops
+    memory_align: bool = _MEMORY.align  # the memory aligned with the LIDAR's scans (drift out)
     # s: older odometry places no memory (the layers go out without it)
     odometry_timeout: float = contract_bounded(contract.PERCEPTION_TIMEOUT_S, "odometry timeout")
 
@@ -88,6 +89,7 @@ class PerceptionParams(Params):
             free_tolerance=self.memory_free_tolerance,
             travel=self.memory_travel,
             drop_travel=self.memory_drop_travel,
+            align=bool(self.memory_align),
         )
 
     def required(self) -> set[str]:

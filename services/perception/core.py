@@ -498,6 +498,7 @@ class Part:
     drop_range: np.ndarray | None = None  # (bins,) float32, NaN = no drop edge seen
     whole: np.ndarray | None = None  # (layers, bins, cells) bool: band seen whole (wholeview)
     floor_level: np.ndarray | None = None  # (bins, cells) bool: floor seen level, none deep
+    returns: np.ndarray | None = None  # (K, 2) a LIDAR's obstacle returns in its slice, beam order
 
 
 class DepthSource:
@@ -798,6 +799,7 @@ class Perception:
         acc, floor = kernels.fuse_start(len(self.bands), self.bins)
         whole: np.ndarray | None = None
         level: np.ndarray | None = None
+        returns: list[np.ndarray] = []
         stamps = []
         newest = {"depth": -1, "scan": -1}  # each kind's newest frame (the memory's freshness)
         for src in sources:
@@ -820,6 +822,8 @@ class Perception:
                 whole = part.whole.copy() if whole is None else whole | part.whole
             if part.floor_level is not None:
                 level = part.floor_level if level is None else level | part.floor_level
+            if part.returns is not None:
+                returns.append(part.returns)
         if stamp_ns is None:
             stamp_ns = min((s for s in stamps if s is not None), default=0)
         # an obstacle seen was seen: its own range is inside what its sensor saw
@@ -853,6 +857,7 @@ class Perception:
                 seen_from[nl],
                 seen_to[nl],
                 source_ns=newest["scan"],
+                returns=returns[0] if len(returns) == 1 else None,
             )
         )
         return LayeredRanges(int(stamp_ns), self.angle_min, self.angle_increment, tuple(out))
@@ -905,7 +910,7 @@ class Perception:
         t_end, idx, rr, x, y, z = kernels.scan_returns(
             r_all, np.float32(scan.range_min), np.float32(scan.range_max), fan.dirs, *o
         )
-        nearest, seen_near, seen_far = kernels.scan_frame(
+        nearest, seen_near, seen_far, in_slice = kernels.scan_frame(
             t_end,
             fan.vis,
             *fan.bands.kernel_args(),
@@ -928,7 +933,8 @@ class Perception:
             self._floor,
             self._max_range,
         )
-        return Part(nearest, seen_near, seen_far)
+        returns = np.stack([x[in_slice], y[in_slice]], axis=1).astype(np.float64)
+        return Part(nearest, seen_near, seen_far, returns=returns)
 
 
 __all__ = [

@@ -397,7 +397,8 @@ def scan_frame(
     max_range,
 ):
     """One scan's part: per band row (the layers, then the scan slice) and bin the nearest
-    return, the band seen near and far (`core.Perception._fuse_scan`)."""
+    return, the band seen near and far (`core.Perception._fuse_scan`); and which returns
+    are obstacles in the scan slice (the memory's alignment takes them as they are)."""
     rows = band_lo.size
     nb = outline.size // rows
     t_ray = np.empty(vis.size, dtype=np.float32)
@@ -418,12 +419,14 @@ def scan_frame(
     if wanted.sum() >= nl:
         wanted_layers[:] = wanted[:nl].any()
     layer_lo, layer_hi = band_lo[:nl], band_hi[:nl]
+    in_slice = np.zeros(z.size, dtype=np.bool_)
     for j in range(z.size):
         zj, i = z[j], idx[j]
         rj = np.sqrt(x[j] * x[j] + y[j] * y[j])
         b = _bin(angle[j], pi, scale, nb)
         # the chair: as far as the chair along its beam, or inside the LIDAR's housing
         ok = rr[j] < chair[i] and rr[j] > housing[i] and zj >= floor and rj <= max_range
+        in_slice[j] = ok and wanted[nl] and zj >= band_lo[nl] and zj < band_hi[nl]
         for k in range(rows):
             if ok and wanted[k] and zj >= band_lo[k] and zj < band_hi[k]:
                 c = k * nb + b
@@ -442,6 +445,7 @@ def scan_frame(
         nearest.reshape(rows, nb),
         seen_near.reshape(rows, nb),
         seen_far.reshape(rows, nb),
+        in_slice,
     )
 
 
@@ -544,6 +548,46 @@ def memory_body(x, y, px, py, c, s):
         by[i] = c * dy - s * dx
         r[i] = math.hypot(bx[i], by[i])
     return bx, by, r
+
+
+@numba.njit((F8, F8, F8, F8, f8), cache=True)
+def nearest_pairs(lx, ly, mx, my, gate):
+    """`ObstacleMemory._align`: for each live point the nearest remembered one within
+    `gate` (index, squared distance; -1 and inf when there is none), the remembered
+    points bucketed on `gate` squares so that each live point looks in its 3 x 3."""
+    idx = np.full(lx.size, -1, dtype=np.int64)
+    d2 = np.full(lx.size, np.inf)
+    n = mx.size
+    if n == 0 or lx.size == 0:
+        return idx, d2
+    x0, y0 = mx.min(), my.min()
+    nx = int((mx.max() - x0) / gate) + 1
+    ny = int((my.max() - y0) / gate) + 1
+    head = np.full(nx * ny, -1, dtype=np.int64)
+    nxt = np.empty(n, dtype=np.int64)
+    for j in range(n):
+        c = int((mx[j] - x0) / gate) * ny + int((my[j] - y0) / gate)
+        nxt[j] = head[c]
+        head[c] = j
+    g2 = gate * gate
+    for i in range(lx.size):
+        cx = int(math.floor((lx[i] - x0) / gate))
+        cy = int(math.floor((ly[i] - y0) / gate))
+        for ax in range(cx - 1, cx + 2):
+            if ax < 0 or ax >= nx:
+                continue
+            for ay in range(cy - 1, cy + 2):
+                if ay < 0 or ay >= ny:
+                    continue
+                j = head[ax * ny + ay]
+                while j >= 0:
+                    dx, dy = mx[j] - lx[i], my[j] - ly[i]
+                    d = dx * dx + dy * dy
+                    if d <= g2 and d < d2[i]:
+                        d2[i] = d
+                        idx[i] = j
+                    j = nxt[j]
+    return idx, d2
 
 
 @numba.njit(cache=True)
@@ -676,6 +720,7 @@ __all__ = [
     "fuse_rows",
     "fuse_start",
     "memory_body",
+    "nearest_pairs",
     "memory_clear",
     "memory_forget",
     "memory_nearest",

@@ -1,7 +1,7 @@
 """Obstacle memory: what left the sensors' view keeps acting (the `predictive` mode).
 
 Per layer, obstacle points are kept in the odometry frame (poses from `motor/state`,
-never the sim's truth), one per `cell` x `cell` square (the newest sighting), so that a
+never the sim's truth; aligned by the LIDAR, below), one per `cell` x `cell` square (the newest sighting), so that a
 shelf that has slid out of the camera's view beside the chair is still there when the
 head swings toward it. A point is forgotten when
 
@@ -20,6 +20,19 @@ cell within `free_tolerance`), and by the horizon, the radius and the cap. An ed
 from 3 m drifts with the odometry as the chair comes on (a few cm per metre at that
 range), and the same edge seen again nearer lands in another cell: the older sightings
 would stand inside the pavement for `drop_travel`.
+
+Odometry drifts (a few hundredths of a radian a second while turning), and what the
+memory holds drifts with it: a kerb seen 2.5 m ahead stood 15-20 cm inside the pavement
+by the time it was beside the chair. So the memory keeps its own frame, the odometry
+frame corrected by the LIDAR (`_align`): each new scan's returns, as measured, are
+matched point to line with what the memory holds of the LIDAR's slice, and the pose at
+which they fit becomes the chair's pose in the memory's frame, for every layer. Only
+what the returns constrain is corrected (down a corridor the motion along it is left to
+odometry), at most `align_step` and `align_turn` a frame, and a frame that asks for more
+than three times that is refused (another surface matched).
+
+Each sensor's frame is taken once (`source_ns`): the cameras' layers are not placed
+again at the pose of the LIDAR's next frame, when the chair has moved on.
 
 The interface per frame is `Observation`: per layer and bin the nearest obstacle and
 the interval seen free, plus the drop edges. `observation_from_layers` builds it from
@@ -44,6 +57,7 @@ import numpy as np
 from services.perception import kernels
 from services.perception.wholeview import CELL
 from shared.config import require
+from shared.geometry import compose, inverse, transform_points
 from shared.types import LayeredRanges, Pose2D
 
 DROP = "drop"  # the memory layer of drop edges; the arbiter checks it with the legs footprint
@@ -66,11 +80,31 @@ class MemoryParams:
     # from 1.4 m ahead, so an edge beside the chair is never seen again; a chair that works
     # its way to and fro beside a kerb must not forget it (a drifted edge stops, never drops)
 
+    align: bool = True  # the LIDAR's slice aligned with what the memory holds of it
+    align_range: float = 3.0  # m, the LIDAR returns the alignment uses
+    align_gate: float = 0.15  # m, a return further than this from the memory is another thing
+    align_pairs: int = 30  # fewer returns near remembered ones: no alignment that frame
+    align_step: float = 0.05  # m the alignment moves the memory per m of the chair's motion
+    align_turn: float = 0.05  # rad it turns it per m of motion (odometry drifts with motion)
+    align_refuse: float = 0.05  # m or rad in one go: another surface matched, not drift
+
     def __post_init__(self) -> None:
-        for key in ("cell", "horizon", "radius", "travel", "drop_travel"):
+        for key in (
+            "cell",
+            "horizon",
+            "radius",
+            "travel",
+            "drop_travel",
+            "align_range",
+            "align_gate",
+            "align_step",
+            "align_turn",
+            "align_refuse",
+        ):
             v = getattr(self, key)
             require(v > 0, key, f"must be > 0, got {v}")
         require(self.cap >= 1, "cap", f"must be >= 1, got {self.cap}")
+        require(self.align_pairs >= 3, "align_pairs", f"must be >= 3, got {self.align_pairs}")
         require(
             self.free_tolerance >= 0, "free_tolerance", f"must be >= 0, got {self.free_tolerance}"
         )
@@ -93,6 +127,8 @@ class LayerObservation:
     # the newest frame of the sensors behind it (None: always new): a frame already taken
     # is not taken again at a later pose (it was seen from where the chair was then)
     source_ns: int | None = None
+    # the LIDAR's slice: its returns as measured (K, 2), beam order; None: the bins only
+    returns: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -156,6 +192,16 @@ class ObstacleMemory:
         self._last: Pose2D | None = None
         self._trig: tuple[tuple[float, float, int], np.ndarray, np.ndarray] | None = None
         self._taken: dict[str, int] = {}  # per layer, the source frame last taken
+        # the memory's own frame against odometry's: the LIDAR's alignments (identity
+        # until one), so that odometry's drift stops moving what the chair remembers
+        self._to_map = Pose2D(0.0, 0.0, 0.0)
+        # what the alignment matches against: the LIDAR's returns at their first sighting
+        # (the slice's layer moves a point to each new sighting, and a scan matched with
+        # the last one would add up each frame's error), forgotten as the others are
+        self._reference = _Layer.empty()
+        self._motion = 0.0  # odometer's reading at the last alignment
+        self.aligned = 0  # frames whose alignment moved the memory
+        self.misaligned = 0  # frames whose alignment was refused (more than 3x a step)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -173,23 +219,135 @@ class ObstacleMemory:
             if math.isfinite(step) and math.isfinite(turn):
                 self.odometer += step + TURN_RADIUS * abs(turn)
         self._last = pose
-        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         bearings = self._bearings(obs)
         inc = obs.angle_increment
         fresh = {lo.name: self._fresh(lo) for lo in obs.layers}
+        scan = next((lo for lo in obs.layers if lo.name == SCAN), None)
+        pose = self.in_map(pose)
+        if self.params.align and scan is not None and fresh[SCAN]:
+            pose = self._align(pose, scan, bearings)
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         for lo in obs.layers:
             mem = self._layers.get(lo.name)
             if mem is None or not fresh[lo.name]:
                 continue
             if len(mem.keys):
                 self._clear_seen_free(mem, pose, c, s, obs.angle_min, inc, lo)
-            self._remember(mem, pose, c, s, lo.ranges, bearings, obs.stamp_ns)
+            if lo.returns is not None:  # where they are, not at their bins' centres
+                pts = transform_points(pose, lo.returns)
+                if len(pts):
+                    x, y = (np.ascontiguousarray(pts[:, i]) for i in (0, 1))
+                    self._insert(mem, x, y, obs.stamp_ns)
+                    self._refer(x, y, obs.stamp_ns)
+                continue
+            x, y = self._remember(mem, pose, c, s, lo.ranges, bearings, obs.stamp_ns)
+            if lo.name == SCAN and x.size:
+                self._refer(x, y, obs.stamp_ns)
         cameras = fresh.get(obs.layers[0].name, True) if obs.layers else True
         if cameras and obs.floor_level is not None and len(self._layers[DROP].keys):
             self._clear_level(self._layers[DROP], pose, c, s, obs)
         if cameras and obs.drops is not None:
             self._remember(self._layers[DROP], pose, c, s, obs.drops, bearings, obs.stamp_ns)
         self._forget(pose, obs.stamp_ns)
+
+    def in_map(self, pose: Pose2D) -> Pose2D:
+        """An odometry pose in the memory's frame."""
+        return compose(self._to_map, pose)
+
+    def _align(
+        self, pose: Pose2D, scan: LayerObservation, bearings: tuple[np.ndarray, np.ndarray]
+    ) -> Pose2D:
+        """The pose, in the memory's frame, at which the LIDAR's returns now lie on what
+        the memory holds of its slice; the memory's frame follows it.
+
+        Point to line (each return's line through its neighbouring bins'), a few Gauss-
+        Newton steps, and only along what the returns constrain: beside one straight
+        wall or down a corridor the motion along it is not seen, and is left to
+        odometry (the information matrix's weak directions are dropped). The matching is
+        against the returns' first sightings (`_reference`), so that frames' errors do not
+        add up; a correction is capped by the motion since the last (`align_step`,
+        `align_turn` per metre: a chair standing still does not drift, and gains only
+        noise), and one of more than `align_refuse` is another surface matched, refused."""
+        p = self.params
+        mem = self._reference
+        moved = min(self.odometer - self._motion, 1.0)  # m (and turn) since the last one
+        if moved < 1e-3 or len(mem.keys) < p.align_pairs:
+            return pose  # a chair standing still does not drift: nothing to take out
+        if scan.returns is not None:  # as measured
+            lx, ly = scan.returns[:, 0], scan.returns[:, 1]
+            ok = np.hypot(lx, ly) <= p.align_range
+        else:  # at the bins' centres
+            r = np.asarray(scan.ranges, dtype=np.float64)
+            cos_b, sin_b = bearings
+            with np.errstate(invalid="ignore"):
+                ok = np.isfinite(r) & (r > 0.0) & (r <= p.align_range)
+            lx, ly = r * cos_b, r * sin_b
+        lx, ly = np.where(ok, lx, np.nan), np.where(ok, ly, np.nan)
+        tx, ty = np.roll(lx, -1) - np.roll(lx, 1), np.roll(ly, -1) - np.roll(ly, 1)
+        span = np.hypot(tx, ty)
+        with np.errstate(invalid="ignore"):
+            use = ok & np.isfinite(span) & (span > 1e-6) & (span < 2.0 * p.align_gate)
+        if np.count_nonzero(use) < p.align_pairs:
+            return pose
+        lx, ly = np.ascontiguousarray(lx[use]), np.ascontiguousarray(ly[use])
+        nx, ny = -ty[use] / span[use], tx[use] / span[use]
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        bx, by, rr = kernels.memory_body(mem.x, mem.y, pose.x, pose.y, c, s)
+        near = rr <= p.align_range + p.align_gate
+        if np.count_nonzero(near) < p.align_pairs:
+            return pose
+        mx, my = bx[near], by[near]
+        th = dx = dy = 0.0  # the memory's points, body frame: u = R(th) m + (dx, dy)
+        for _ in range(4):
+            ct, st = math.cos(th), math.sin(th)
+            ux = np.ascontiguousarray(ct * mx - st * my + dx)
+            uy = np.ascontiguousarray(st * mx + ct * my + dy)
+            idx, d2 = kernels.nearest_pairs(lx, ly, ux, uy, p.align_gate)
+            good = d2 <= p.align_gate * p.align_gate
+            if np.count_nonzero(good) < p.align_pairs:
+                return pose
+            k = idx[good]
+            qx, qy, gx, gy = ux[k], uy[k], nx[good], ny[good]
+            e = (qx - lx[good]) * gx + (qy - ly[good]) * gy
+            jac = np.stack([qx * gy - qy * gx, gx, gy], axis=1)
+            info = jac.T @ jac
+            w, v = np.linalg.eigh(info)
+            strong = w > 0.25 * w[-1]  # directions the returns constrain well
+            step = -(v[:, strong] @ ((v[:, strong].T @ (jac.T @ e)) / w[strong]))
+            cd, sd = math.cos(step[0]), math.sin(step[0])
+            dx, dy = cd * dx - sd * dy + step[1], sd * dx + cd * dy + step[2]
+            th += step[0]
+            if abs(step[0]) < 1e-5 and abs(step[1]) + abs(step[2]) < 1e-4:
+                break
+        shift = math.hypot(dx, dy)
+        if abs(th) > p.align_refuse or shift > p.align_refuse:
+            self.misaligned += 1
+            return pose
+        self._motion = self.odometer
+        step, turn = p.align_step * moved, p.align_turn * moved
+        f = min(1.0, turn / max(abs(th), 1e-12), step / max(shift, 1e-12))
+        if f * (abs(th) + shift) < 1e-7:
+            return pose
+        th, dx, dy = th * f, dx * f, dy * f
+        # u = A m with A = (dx, dy, th); the pose at which m is seen where it is now: pose A^-1
+        corrected = compose(pose, inverse(Pose2D(dx, dy, th)))
+        self._to_map = compose(corrected, inverse(compose(inverse(self._to_map), pose)))
+        self.aligned += 1
+        return corrected
+
+    def _refer(self, x: np.ndarray, y: np.ndarray, stamp_ns: int) -> None:
+        """The returns in cells the reference does not hold yet go into it."""
+        if not self.params.align:
+            return
+        cell = self.params.cell
+        keys = ((np.floor(x / cell).astype(np.int64) + (1 << 31)) << 32) | (
+            np.floor(y / cell).astype(np.int64) + (1 << 31)
+        )
+        new = ~np.isin(keys, self._reference.keys)
+        if new.any():
+            args = (int(stamp_ns), self.odometer, cell)
+            ref = self._reference
+            ref.set(kernels.memory_insert(*ref.arrays(), x[new], y[new], *args))
 
     def _fresh(self, lo: LayerObservation) -> bool:
         """Whether the layer's row holds a frame not taken yet (and note it taken)."""
@@ -273,11 +431,13 @@ class ObstacleMemory:
         ranges: np.ndarray,
         bearings: tuple[np.ndarray, np.ndarray],
         stamp_ns: int,
-    ) -> None:
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Each bin's obstacle remembered; their odometry-frame points."""
         r = np.ascontiguousarray(ranges, dtype=np.float64)
         x, y = kernels.memory_sightings(r, *bearings, pose.x, pose.y, c, s)
         if x.size:
             self._insert(mem, x, y, stamp_ns)
+        return x, y
 
     def add(self, name: str, points: np.ndarray, stamp_ns: int) -> None:
         """Remember odometry-frame points (K, 2) of a layer as seen at `stamp_ns` (a map
@@ -285,7 +445,10 @@ class ObstacleMemory:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         pts = pts[np.isfinite(pts).all(axis=1)]
         if len(pts):
-            x, y = (np.ascontiguousarray(pts[:, i]) for i in (0, 1))
+            m = self._to_map
+            cm, sm = math.cos(m.yaw), math.sin(m.yaw)
+            x = np.ascontiguousarray(m.x + cm * pts[:, 0] - sm * pts[:, 1])
+            y = np.ascontiguousarray(m.y + sm * pts[:, 0] + cm * pts[:, 1])
             self._insert(self._layers[name], x, y, stamp_ns)
 
     def _insert(self, mem: _Layer, x: np.ndarray, y: np.ndarray, stamp_ns: int) -> None:
@@ -312,6 +475,12 @@ class ObstacleMemory:
             if expired:
                 self.expired += expired
                 mem.set(kept)
+        ref = self._reference
+        if len(ref.keys):
+            kept, _ = kernels.memory_forget(
+                *ref.arrays(), oldest, pose.x, pose.y, r2, self.odometer - p.travel
+            )
+            ref.set(kept)
         self._keep_to_cap()
 
     def _keep_to_cap(self) -> None:
@@ -333,13 +502,17 @@ class ObstacleMemory:
                     mem.keep(~drop)
 
     def points(self, pose: Pose2D, frame: str = "body") -> dict[str, np.ndarray]:
-        """Every remembered point per layer (K, 2): in the body frame at `pose`, or in
-        the odometry frame (`frame="odom"`)."""
+        """Every remembered point per layer (K, 2): in the body frame at the odometry
+        pose `pose`, or in the odometry frame (`frame="odom"`)."""
         out = {}
+        back = inverse(self._to_map)
+        pose = self.in_map(pose)
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        cb, sb = math.cos(back.yaw), math.sin(back.yaw)
         for name, mem in self._layers.items():
             if frame == "odom":
-                out[name] = np.stack([mem.x, mem.y], axis=1)
+                ox, oy = back.x + cb * mem.x - sb * mem.y, back.y + sb * mem.x + cb * mem.y
+                out[name] = np.stack([ox, oy], axis=1)
             else:
                 dx, dy = mem.x - pose.x, mem.y - pose.y
                 out[name] = np.stack([c * dx + s * dy, c * dy - s * dx], axis=1)
@@ -352,6 +525,7 @@ class ObstacleMemory:
         each polar bin around f1 at `pose`, float32, NaN where the memory holds none:
         `remembered` of `perception/layers` (`with_remembered`)."""
         out = {}
+        pose = self.in_map(pose)
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         for name, mem in self._layers.items():
             bx, by, r = kernels.memory_body(mem.x, mem.y, pose.x, pose.y, c, s)
@@ -430,7 +604,7 @@ def observation_from_layers(
             hi = np.asarray(lr.seen_to, dtype=np.float64)
             with np.errstate(invalid="ignore"):
                 free_to = np.where(np.isnan(lo), np.nan, np.fmin(r, hi))
-            out.append(LayerObservation(SCAN, r, lo, free_to, source_ns=lr.source_ns))
+            out.append(LayerObservation(SCAN, r, lo, free_to, None, lr.source_ns, lr.returns))
             continue
         if names is not None and lr.name not in names:
             continue
