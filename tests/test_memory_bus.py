@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 
+from services.perception.memory import MemoryParams
 from shared import messages
 from shared.config import load_chair
 from shared.messages import Envelope
@@ -194,12 +195,16 @@ def test_perception_without_or_with_hostile_odometry_publishes_without_memory(
     legs = lr.layer(CHAIR.layers[0].name)
     assert legs.remembered is not None and legs.remembered_drop is not None
     seen = np.isfinite(legs.ranges)
-    # the LIDAR's returns are remembered as its own slice, which acts at the legs
+    # the LIDAR's returns are remembered as its own slice, which acts at the legs, each
+    # return where it was measured, one per memory cell: in every bin seen the nearest
+    # remembered point (the bin's, or a neighbour's whose return holds the cell) is no
+    # further than the wall seen there, give or take a cell's diagonal
     lidar = lr.layer("scan")
     assert lidar.remembered is not None
     rem = np.fmin(legs.remembered, lidar.remembered)
-    assert seen.any() and np.isfinite(rem[seen]).all()
-    assert np.all(rem[seen] <= legs.ranges[seen] + 1e-3)
+    around = np.fmin(np.fmin(rem, np.roll(rem, 1)), np.roll(rem, -1))
+    assert seen.any() and np.isfinite(around[seen]).all()
+    assert np.all(around[seen] <= legs.ranges[seen] + MemoryParams().cell * math.sqrt(2))
     # the odometry jumps 2 m in a sample (a restarted odometry, well within the memory's
     # radius): the memory placed by the old frame is dropped (kept, it would hold two
     # circles of wall), and the wall is remembered again from the new pose

@@ -320,14 +320,15 @@ class RefMemory(ObstacleMemory):
             self.cleared += int(np.count_nonzero(seen_through))
             mem.keep(~seen_through)
 
-    def _remember(self, mem: _Layer, pose, c, s, ranges, bearings, stamp_ns) -> None:  # noqa: ANN001
+    def _remember(self, mem: _Layer, pose, c, s, ranges, bearings, stamp_ns):  # noqa: ANN001, ANN202
         ranges = np.asarray(ranges, np.float64)
         hit = np.isfinite(ranges) & (ranges > 0.0)
-        if not hit.any():
-            return
         r, t = ranges[hit], bearings[hit]
         bx, by = r * np.cos(t), r * np.sin(t)
-        self._insert(mem, pose.x + c * bx - s * by, pose.y + s * bx + c * by, stamp_ns)
+        x, y = pose.x + c * bx - s * by, pose.y + s * bx + c * by
+        if hit.any():
+            self._insert(mem, x, y, stamp_ns)
+        return x, y
 
     def _insert(self, mem: _Layer, x: np.ndarray, y: np.ndarray, stamp_ns: int) -> None:
         cell, off = self.params.cell, 1 << 31

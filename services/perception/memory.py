@@ -233,14 +233,13 @@ class ObstacleMemory:
                 continue
             if len(mem.keys):
                 self._clear_seen_free(mem, pose, c, s, obs.angle_min, inc, lo)
-            if lo.returns is not None:  # where they are, not at their bins' centres
+            if lo.returns is not None:  # the LIDAR's returns as measured, every one
                 pts = transform_points(pose, lo.returns)
-                if len(pts):
-                    x, y = (np.ascontiguousarray(pts[:, i]) for i in (0, 1))
+                x, y = (np.ascontiguousarray(pts[:, i]) for i in (0, 1))
+                if x.size:
                     self._insert(mem, x, y, obs.stamp_ns)
-                    self._refer(x, y, obs.stamp_ns)
-                continue
-            x, y = self._remember(mem, pose, c, s, lo.ranges, bearings, obs.stamp_ns)
+            else:
+                x, y = self._remember(mem, pose, c, s, lo.ranges, bearings, obs.stamp_ns)
             if lo.name == SCAN and x.size:
                 self._refer(x, y, obs.stamp_ns)
         cameras = fresh.get(obs.layers[0].name, True) if obs.layers else True
@@ -249,6 +248,7 @@ class ObstacleMemory:
         if cameras and obs.drops is not None:
             self._remember(self._layers[DROP], pose, c, s, obs.drops, bearings, obs.stamp_ns)
         self._forget(pose, obs.stamp_ns)
+        self._forget_reference(pose, obs.stamp_ns)
 
     def in_map(self, pose: Pose2D) -> Pose2D:
         """An odometry pose in the memory's frame."""
@@ -475,13 +475,18 @@ class ObstacleMemory:
             if expired:
                 self.expired += expired
                 mem.set(kept)
-        ref = self._reference
+        self._keep_to_cap()
+
+    def _forget_reference(self, pose: Pose2D, now_ns: int) -> None:
+        """The alignment's reference forgotten as the obstacles are (horizon, radius,
+        travel): what odometry placed long ago is no reference."""
+        p, ref = self.params, self._reference
         if len(ref.keys):
+            oldest = now_ns - int(p.horizon * 1e9)
             kept, _ = kernels.memory_forget(
-                *ref.arrays(), oldest, pose.x, pose.y, r2, self.odometer - p.travel
+                *ref.arrays(), oldest, pose.x, pose.y, p.radius**2, self.odometer - p.travel
             )
             ref.set(kept)
-        self._keep_to_cap()
 
     def _keep_to_cap(self) -> None:
         """The oldest points forgotten, as many as the cap is exceeded by."""
