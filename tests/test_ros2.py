@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,7 @@ from services.ros2.core import (
     command_twist,
     field_markers,
     from_cdr,
+    layer_scan_names,
     layer_scans,
     to_cdr,
     twist_msg,
@@ -109,6 +111,46 @@ def test_each_layer_is_a_laserscan_with_its_beams_at_the_bin_centres() -> None:
     assert len(scans["body"].intensities) == 0  # no floor drop measured there
     assert np.isnan(scans["body"].ranges).sum() == BINS - 1
     assert (legs.header.stamp.sec, legs.header.frame_id) == (10**9, "base_link")
+
+
+def test_what_the_memory_holds_is_a_laserscan_of_its_own_per_layer() -> None:
+    # the predictive mode's memory, as perception publishes it: legs with remembered
+    # obstacles and drop edges, body with remembered obstacles, head without
+    base = sample_layers()
+    legs_rem = np.full(BINS, np.nan, np.float32)
+    legs_rem[10] = 0.6
+    drop_rem = np.full(BINS, np.nan, np.float32)
+    drop_rem[170] = 1.25
+    body_rem = np.full(BINS, np.nan, np.float32)
+    body_rem[95] = 0.4
+    legs, body, head = base.layers
+    layers = replace(
+        base,
+        layers=(
+            replace(legs, remembered=legs_rem, remembered_drop=drop_rem),
+            replace(body, remembered=body_rem),
+            head,
+        ),
+    )
+    msg = messages.layers_msg(layers)
+    names = layer_scan_names(msg)
+    assert names == [
+        "legs",
+        "legs/remembered",
+        "legs/remembered_drop",
+        "body",
+        "body/remembered",
+        "head",
+    ]
+    scans = dict(layer_scans(msg, CHAIR.perception.max_range))
+    assert list(scans) == names
+    got = from_cdr(to_cdr(scans["legs/remembered_drop"]), "sensor_msgs/msg/LaserScan")
+    assert got.ranges[170] == 1.25 and np.isnan(got.ranges).sum() == BINS - 1
+    assert got.angle_min == pytest.approx(math.radians(-179.0), abs=1e-6)
+    assert len(got.intensities) == 0
+    assert scans["legs/remembered"].ranges[10] == pytest.approx(0.6)
+    assert scans["body/remembered"].ranges[95] == pytest.approx(0.4)
+    assert scans["legs"].ranges[90] == 2.0  # what is seen now, unchanged
 
 
 def test_layer_names_become_ros_name_tokens() -> None:

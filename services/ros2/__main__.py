@@ -40,6 +40,7 @@ from services.ros2.core import (
     SafeCommand,
     command_twist,
     field_markers,
+    layer_scan_names,
     layer_scans,
     ros_token,
     to_cdr,
@@ -145,13 +146,13 @@ class ToRos:
             self._send(t, lambda: r.payload)
         elif t == "perception/layers" and self.show_layers:
             scans = None
-            for lr in r.msg.layers:
-                name = f"layers/{ros_token(lr.name)}"
+            for scan_name in layer_scan_names(r.msg):
+                name = "layers/" + "/".join(ros_token(p) for p in scan_name.split("/"))
                 if name not in self.pubs:
                     self._pub(name, CONVERTED["perception/layers"])
                 if self.pubs[name].get_subscription_count() > 0:
                     scans = scans or dict(layer_scans(r.msg, self.range_max))
-                    self.pubs[name].publish(to_cdr(scans[lr.name]))
+                    self.pubs[name].publish(to_cdr(scans[scan_name]))
                     self.counts[name] += 1
         elif t == "arbiter/field" and "field" in self.pubs:
             self._send("field", lambda: to_cdr(field_markers(r.msg)))

@@ -8,7 +8,9 @@ rclpy, no bus, no clock; the shell (`__main__.py`) passes the time in.
   cross unchanged, as CDR bytes (`PASSTHROUGH`).
 - `perception/layers` -> one `sensor_msgs/LaserScan` per layer: beam i at the centre of
   bin i, NaN (not observed) and +inf (observed and free) kept, the floor drop per bin (m)
-  in `intensities` when perception measured it.
+  in `intensities` when perception measured it; and one per memory field a layer carries
+  (`<layer>/remembered`, `<layer>/remembered_drop`: the nearest remembered obstacle or
+  drop edge per bin, NaN none).
 - `arbiter/field` -> `visualization_msgs/MarkerArray`: per layer the inner and the outer
   ellipse as transparent elliptical cylinders over the layer's z band (the paper's Fig. 7,
   its colours: shared/palette.py), the obstacle acting in each quadrant and the stretch of
@@ -66,35 +68,53 @@ def from_cdr(payload: bytes, typename: str) -> Any:
     return messages.typestore().deserialize_cdr(payload, typename)
 
 
+REMEMBERED = ("remembered", "remembered_drop")  # a layer's memory fields, a scan each
+
+
+def layer_scan_names(layers: Any) -> list[str]:
+    """The scans `layer_scans` makes of perception/layers: each layer's name, and
+    `<name>/remembered` (`<name>/remembered_drop`) where it carries what the memory holds."""
+    out = []
+    for lr in layers.layers:
+        out.append(lr.name)
+        n = len(lr.ranges)
+        out += [f"{lr.name}/{f}" for f in REMEMBERED if len(getattr(lr, f)) == n]
+    return out
+
+
 def layer_scans(layers: Any, range_max: float) -> list[tuple[str, Any]]:
-    """perception/layers -> (layer name, LaserScan) per layer, in the Layers' header.
+    """perception/layers -> (name, LaserScan) per `layer_scan_names`, in the Layers'
+    header: what is seen now, and what the memory holds (the predictive mode's).
 
     Bin i covers [angle_min + i*inc, angle_min + (i+1)*inc): its beam is at the centre."""
     out = []
     inc = float(layers.angle_increment)
-    for lr in layers.layers:
-        ranges = np.asarray(lr.ranges, dtype=np.float32)
-        n = len(ranges)
-        angle_min = float(layers.angle_min) + 0.5 * inc
-        drop = lr.floor_drop if len(lr.floor_drop) == n else np.zeros(0, np.float32)
-        out.append(
-            (
-                lr.name,
-                messages.new(
-                    "sensor_msgs/msg/LaserScan",
-                    header=layers.header,
-                    angle_min=angle_min,
-                    angle_max=angle_min + (n - 1) * inc,
-                    angle_increment=inc,
-                    time_increment=0.0,
-                    scan_time=0.0,
-                    range_min=0.0,
-                    range_max=float(range_max),
-                    ranges=ranges,
-                    intensities=np.asarray(drop, dtype=np.float32),
-                ),
-            )
+    angle_min = float(layers.angle_min) + 0.5 * inc
+
+    def scan(ranges: Any, intensities: Any) -> Any:
+        ranges = np.asarray(ranges, dtype=np.float32)
+        return messages.new(
+            "sensor_msgs/msg/LaserScan",
+            header=layers.header,
+            angle_min=angle_min,
+            angle_max=angle_min + (len(ranges) - 1) * inc,
+            angle_increment=inc,
+            time_increment=0.0,
+            scan_time=0.0,
+            range_min=0.0,
+            range_max=float(range_max),
+            ranges=ranges,
+            intensities=np.asarray(intensities, dtype=np.float32),
         )
+
+    empty = np.zeros(0, np.float32)
+    for lr in layers.layers:
+        n = len(lr.ranges)
+        drop = lr.floor_drop if len(lr.floor_drop) == n else empty
+        out.append((lr.name, scan(lr.ranges, drop)))
+        for f in REMEMBERED:
+            if len(getattr(lr, f)) == n:
+                out.append((f"{lr.name}/{f}", scan(getattr(lr, f), empty)))
     return out
 
 
