@@ -69,6 +69,16 @@ class LayerRanges:
     # (bins, cells) bool, in-process only: the band seen whole at that range (cells of
     # services/perception/wholeview.CELL from f1), what may clear the obstacle memory
     seen_whole: np.ndarray | None = None
+    # (bins, cells) bool, in-process only, the lowest layer: the floor seen level in that
+    # cell and nothing deeper, what may forget a remembered drop edge
+    floor_level: np.ndarray | None = None
+    # in-process only: the stamp of the newest frame of the sensors that see this row (the
+    # cameras for the chair's layers, the LIDAR for its slice; -1 none): the memory takes
+    # a row once per frame, not again at the pose of a later frame of another sensor
+    source_ns: int | None = None
+    # in-process only, the LIDAR's slice: its obstacle returns (K, 2), body frame, in beam
+    # order, as measured (not at a bin's centre): what the memory aligns itself with
+    returns: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from services.perception import kernels
-from services.perception.wholeview import STRIDE, WholeView
+from services.perception.wholeview import CELL, STRIDE, WholeView
 from shared.body import chair_solids, contains, seen_by
 from shared.config import ChairProfile, DepthCameraProfile, LayerProfile, Mount
 from shared.geometry import LINK_FROM_OPTICAL, mount_rotation
@@ -512,6 +512,8 @@ class Part:
     floor_drop: np.ndarray | None = None  # (bins,) float32, NaN = floor not seen
     drop_range: np.ndarray | None = None  # (bins,) float32, NaN = no drop edge seen
     whole: np.ndarray | None = None  # (layers, bins, cells) bool: band seen whole (wholeview)
+    floor_level: np.ndarray | None = None  # (bins, cells) bool: floor seen level, none deep
+    returns: np.ndarray | None = None  # (K, 2) a LIDAR's obstacle returns in its slice, beam order
 
 
 class DepthSource:
@@ -819,12 +821,17 @@ class Perception:
         """
         acc, floor = kernels.fuse_start(len(self.bands), self.bins)
         whole: np.ndarray | None = None
+        level: np.ndarray | None = None
+        returns: list[np.ndarray] = []
         stamps = []
+        newest = {"depth": -1, "scan": -1}  # each kind's newest frame (the memory's freshness)
         for src in sources:
             part = src.part()
             if part is None:
                 continue
             stamps.append(src.stamp_ns)
+            kind = "scan" if isinstance(src, ScanSource) else "depth"
+            newest[kind] = max(newest[kind], int(src.stamp_ns or 0))
             kernels.fuse_part(
                 acc,
                 floor,
@@ -836,6 +843,10 @@ class Perception:
             )
             if part.whole is not None:
                 whole = part.whole.copy() if whole is None else whole | part.whole
+            if part.floor_level is not None:
+                level = part.floor_level if level is None else level | part.floor_level
+            if part.returns is not None:
+                returns.append(part.returns)
         if stamp_ns is None:
             stamp_ns = min((s for s in stamps if s is not None), default=0)
         # an obstacle seen was seen: its own range is inside what its sensor saw
@@ -854,6 +865,8 @@ class Perception:
                 seen_to[i],
                 drop_range if i == 0 else None,
                 seen_whole=None if whole is None else whole[i],
+                floor_level=level if i == 0 else None,
+                source_ns=newest["depth"],
             )
             for i, lp in enumerate(self.layers)
         ]
@@ -866,6 +879,8 @@ class Perception:
                 None,
                 seen_from[nl],
                 seen_to[nl],
+                source_ns=newest["scan"],
+                returns=returns[0] if len(returns) == 1 else None,
             )
         )
         return LayeredRanges(int(stamp_ns), self.angle_min, self.angle_increment, tuple(out))
@@ -879,7 +894,7 @@ class Perception:
         and the drop's edge (where the ray to a deep floor point crosses z = 0)."""
         x, y, z, valid, d = _depth_grid(depth, cam, self.params.despeckle, self.params.downsample)
         t = [np.float32(v) for v in cam.mount.xyz]
-        nearest, seen_near, seen_far, floor_drop, ex, ey = kernels.depth_frame(
+        nearest, seen_near, seen_far, floor_drop, ex, ey, level = kernels.depth_frame(
             x,
             y,
             z,
@@ -899,6 +914,7 @@ class Perception:
             self._max_range,
             self._drop_threshold,
             *t,
+            np.float32(CELL),
         )
         if ex.size:
             ex, ey = edge_nearer(ex, ey, tuple(cam.mount.xyz), self.params.downsample / cam.fy)
@@ -906,7 +922,7 @@ class Perception:
             drop_range = kernels.drop_edges(ex, ey, angle, self._pi, self._bin_scale, self.bins)
         else:
             drop_range = np.full(self.bins, np.nan, np.float32)
-        return Part(nearest, seen_near, seen_far, floor_drop, drop_range)
+        return Part(nearest, seen_near, seen_far, floor_drop, drop_range, floor_level=level)
 
     def _fuse_scan(self, scan: ScanInput, fan: _Fan) -> Part:
         """One scan: how far each beam saw, its band crossings that far, and the nearest
@@ -917,7 +933,7 @@ class Perception:
         t_end, idx, rr, x, y, z = kernels.scan_returns(
             r_all, np.float32(scan.range_min), np.float32(scan.range_max), fan.dirs, *o
         )
-        nearest, seen_near, seen_far = kernels.scan_frame(
+        nearest, seen_near, seen_far, in_slice = kernels.scan_frame(
             t_end,
             fan.vis,
             *fan.bands.kernel_args(),
@@ -940,7 +956,8 @@ class Perception:
             self._floor,
             self._max_range,
         )
-        return Part(nearest, seen_near, seen_far)
+        returns = np.stack([x[in_slice], y[in_slice]], axis=1).astype(np.float64)
+        return Part(nearest, seen_near, seen_far, returns=returns)
 
 
 __all__ = [
