@@ -273,8 +273,7 @@ def depth_frame(
     deep = np.empty(n, dtype=np.intp)
     nd = 0
     cells = int(max_range / cell) + 1
-    level = np.zeros((nb, cells), dtype=np.bool_)
-    deep_at = np.zeros((nb, cells), dtype=np.bool_)
+    floor_at = np.zeros(nb * cells, dtype=np.uint8)  # 1: level floor seen there, 2: deep
     for i in range(n):
         bi = b[i]
         if bi >= nb or not (r[i] <= max_range):
@@ -288,17 +287,15 @@ def depth_frame(
         elif zi < floor:
             floor_seen[bi] = True
             drop = -zi
-            ci = int(r[i] / cell)
+            at = bi * cells + int(r[i] / cell)
             if drop > drop_threshold:
                 fd[bi] = _max(fd[bi], drop)
                 deep[nd] = i
                 nd += 1
-                deep_at[bi, ci] = True
+                floor_at[at] |= 2
             else:
-                level[bi, ci] = True
-    for bi in range(nb):
-        for ci in range(cells):
-            level[bi, ci] = level[bi, ci] and not deep_at[bi, ci]
+                floor_at[at] |= 1
+    level = (floor_at == 1).reshape(nb, cells)
     floor_drop = np.full(nb, _NAN, dtype=np.float32)
     for bi in range(nb):
         if floor_seen[bi]:
