@@ -234,15 +234,18 @@ def test_remembered_points_are_where_they_were_seen_from_any_pose(x, y, yaw, pts
         assert min(math.dist(q, w) - quantisation(math.dist(w, (x, y))) for w in world) <= 1e-9
 
 
-def _doorway_layers(chair: ChairProfile) -> LayeredRanges:
-    scn = load_scenario("doorway")
-    ray = Raycaster(scn, chair, scale=0.25)  # the first camera
+def _rendered_layers(scenario: str, pose: Pose2D, chair: ChairProfile = CHAIR) -> LayeredRanges:
+    """Perception's layers of one frame and scan rendered at `pose` (no noise), stamp 7."""
+    ray = Raycaster(load_scenario(scenario), chair, scale=0.25)  # the first camera
     per = Perception(chair)
-    pose = Pose2D(2.0, 0.0, 0.0)
     a_min, a_inc, _ = ray.scan_angles()
     lid = chair.lidar
     scan = ScanInput(ray.scan(pose, None), a_min, a_inc, lid.range_min, lid.range_max, lid.mount)
     return per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
+
+
+def _doorway_layers(chair: ChairProfile) -> LayeredRanges:
+    return _rendered_layers("doorway", Pose2D(2.0, 0.0, 0.0), chair)
 
 
 def test_a_camera_1_65_m_up_sees_no_band_whole_the_default_1_80_m_sees_them_from_0_9_m() -> None:
@@ -510,14 +513,8 @@ def test_a_drifted_kerb_edge_is_forgotten_and_the_true_one_kept_by_a_rendered_fr
     # from 2.5 m straight ahead): perception's own frame says where the floor is level,
     # and edges remembered 0.15 m short of the kerb (what odometry drift leaves of an
     # earlier sighting) go; the edge remembered where it is, and the one just seen, stay
-    scn = load_scenario("kerb")
-    ray = Raycaster(scn, CHAIR, scale=0.25)
-    per = Perception(CHAIR)
     pose = Pose2D(3.2, 0.0, 0.0)
-    a_min, a_inc, _ = ray.scan_angles()
-    lid = CHAIR.lidar
-    scan = ScanInput(ray.scan(pose, None), a_min, a_inc, lid.range_min, lid.range_max, lid.mount)
-    layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
+    layers = _rendered_layers("kerb", pose)
     level = layers.layers[0].floor_level
     assert level is not None and level.shape[0] == BINS and level.any()
     mem = ObstacleMemory(["legs", "body", "head"])
@@ -643,17 +640,11 @@ def test_perception_hands_the_memory_the_lidars_returns_where_they_were_measured
     # an obstacle the slice cuts (within 5 mm: the beams' float32), none on the chair,
     # while its bins' centres are up to half a bin off (what the alignment would not take)
     scn = load_scenario("doorway")
-    ray = Raycaster(scn, CHAIR, scale=0.25)
-    per = Perception(CHAIR)
     pose = Pose2D(2.0, 0.1, 0.2)
-    a_min, a_inc, _ = ray.scan_angles()
-    lid = CHAIR.lidar
-    scan = ScanInput(ray.scan(pose, None), a_min, a_inc, lid.range_min, lid.range_max, lid.mount)
-    layers = per.process(ray.depth_mm(pose, None), CameraModel.from_profile(ray.camera), scan, 7)
-    sl = layers.layer(SCAN)
+    sl = _rendered_layers("doorway", pose).layer(SCAN)
     assert sl.returns is not None and len(sl.returns) > 50
     world = transform_points(pose, sl.returns)
-    z = lid.mount.xyz[2]
+    z = CHAIR.lidar.mount.xyz[2]
     cut = [ob for ob in scn.obstacles if ob.z_min <= z < ob.z_max]
     gap = np.full(len(world), np.inf)
     for ob in cut:
