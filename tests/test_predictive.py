@@ -25,6 +25,7 @@ from services.arbiter.predictive import (
     outlines,
     points_from_ranges,
     predict,
+    s_bends,
     stopping_trajectories,
 )
 from services.motor.core import MotorCore, MotorParams, ramp
@@ -150,6 +151,7 @@ def closed_loop(
     wheels: tuple[float, float],
     seconds: float,
     start_speed: tuple[float, float] = (0.0, 0.0),
+    params: PredictParams | None = None,
 ) -> list[Pose2D]:
     """A constant wheel demand through predict at 50 Hz, the motor driver's core and the
     sim's motor model (1 ms steps), obstacles fixed in the world."""
@@ -164,7 +166,7 @@ def closed_loop(
         t_ns = k * 1_000_000
         if k % 20 == 0:
             body = {n: inverse_transform_points(pose, p) for n, p in world_points.items()}
-            got = predict(WheelDemand(*wheels), WheelDemand(*measured), body, CHAIR)
+            got = predict(WheelDemand(*wheels), WheelDemand(*measured), body, CHAIR, params)
             seq += 1
             core.command(t_ns, t_ns, seq, got.wheels.left, got.wheels.right)
         if k % 20 == 0:
@@ -220,6 +222,71 @@ def test_a_driver_who_never_steers_is_deflected_round_a_post_on_the_line() -> No
     base = np.asarray(LEGS.footprint[0])
     assert min(gap_to(obstacle, p, base) for p in poses[::10]) > 0.005
     assert poses[-1].x > 2.4  # past it
+
+
+def test_an_s_bend_shifts_the_chair_sideways_and_straightens_it() -> None:
+    # (0.48, 0.36): v = 0.42 m/s, w = -0.12/0.54 = -0.2222 rad/s, k = w/v = -0.5291 /m.
+    # Each arc is look_ahead/2 = 0.5 m (it would turn 0.8 rad only after 1.51 m) and
+    # turns 0.2646 rad; the two shift it 2 (1 - cos 0.2646)/0.5291 = 0.1315 m to the
+    # right and 2 sin(0.2646)/0.5291 = 0.9884 m ahead; nothing is left of the 1 m for
+    # the straight; the stop adds 0.42^2/(2 x 2.0) + 0.42 x 0.08 = 0.0777 m.
+    s = s_bends(np.array([[0.48, 0.36]]), DRIVE, PARAMS, 33)
+    assert s.x[0, -1] == pytest.approx(0.9884 + 0.0777, abs=2e-4)
+    assert s.y[0, -1] == pytest.approx(-0.1315, abs=2e-4)
+    assert s.yaw[0, -1] == pytest.approx(0.0, abs=1e-12)
+    assert -0.2647 <= s.yaw[0].min() <= -0.26  # the most it turns: 0.2646 rad, halfway
+    assert s.path[0, -1] == pytest.approx(1.0 + 0.0777, abs=1e-9)
+    assert s.turn[0, -1] == pytest.approx(2 * 0.2646, abs=4e-4)
+    # a pivot has no path: its S goes nowhere, so it never leads round a block
+    still = s_bends(np.array([[0.3, -0.3]]), DRIVE, PARAMS, 16)
+    assert not np.any(still.x) and not np.any(still.y) and not np.any(still.path)
+
+
+@FAST
+@given(*[st.floats(-DRIVE.max_speed, DRIVE.max_speed, allow_nan=False)] * 2)
+def test_an_s_bend_ends_straight_within_the_look_turn_and_backwards_mirrors_it(dl, dr) -> None:
+    s = s_bends(np.array([[dl, dr], [-dr, -dl]]), DRIVE, PARAMS, 16)
+    v = 0.5 * (dl + dr)
+    if abs(v) <= 1e-9:
+        return
+    stop = v * v / (2.0 * DRIVE.decel) + abs(v) * DRIVE.motor_lag
+    assert s.path[0, -1] == pytest.approx(PARAMS.look_ahead + stop, abs=1e-9)
+    assert abs(s.yaw[0, -1]) <= 1e-9
+    assert np.abs(s.yaw[0]).max() <= PARAMS.look_turn + 1e-9
+    assert np.all(np.diff(s.path[0]) >= -1e-12)
+    # (l, r) -> (-r, -l) is the same turn rate backwards: the same S through the origin
+    np.testing.assert_allclose(s.x[1], -s.x[0], atol=1e-12)
+    np.testing.assert_allclose(s.y[1], -s.y[0], atol=1e-12)
+    np.testing.assert_allclose(s.yaw[1], s.yaw[0], atol=1e-12)
+
+
+def shelf_over_a_counter(start: float) -> dict[str, np.ndarray]:
+    """`overhang` in the body frame of a chair on its route: a head-height shelf from
+    `start` ahead for 1.5 m, its edge 0.16 m inside the head's left side (y 0.05), a
+    counter along the right (y -0.85, legs and body) and a wall on the left (y 1.05)."""
+    along = np.arange(-1.0, 4.0, 0.025)
+    xs = np.arange(start, start + 1.5, 0.025)
+    ys = np.arange(0.05, 1.05, 0.025)
+    edge = np.stack([xs, np.full_like(xs, 0.05)], axis=1)
+    face = np.stack([np.full_like(ys, start), ys], axis=1)
+    left = np.stack([along, np.full_like(along, 1.05)], axis=1)
+    counter = np.stack([along, np.full_like(along, -0.85)], axis=1)
+    low = np.concatenate([counter, left])
+    return {"head": np.concatenate([edge, face, left]), "legs": low, "body": low}
+
+
+def test_a_driver_who_never_steers_is_shifted_past_a_shelfs_end_by_an_s_bend() -> None:
+    # There is room for the head right of the shelf (its left side at most 0.03 m from
+    # the edge line), and the base beside the counter, 0.34 m of it. A held arc that
+    # shifts the chair that far ends turned toward the counter; an S-bend does not.
+    world = shelf_over_a_counter(1.5)
+    head = np.asarray(CHAIR.layer("head").footprint[0])
+    poses = closed_loop(world, (0.48, 0.48), 8.0, (0.48, 0.48))
+    assert min(gap_to(world["head"], p, head) for p in poses[::10]) > 0.005
+    assert min(gap_to(world["legs"], p, BASE) for p in poses[::10]) > 0.005
+    assert poses[-1].x > 3.0  # past the shelf's far end
+    held = closed_loop(world, (0.48, 0.48), 8.0, (0.48, 0.48), PredictParams(s_bend=False))
+    assert held[-1].x < 1.5  # held arcs alone: in front of it for good
 
 
 def test_a_zero_demand_while_moving_at_a_wall_too_near_to_stop_is_a_stop_not_a_crash() -> None:

@@ -12,10 +12,11 @@ body frame of now. The demand is admissible when its stopping trajectory keeps
 Otherwise each wheel demand is scaled by a factor in [0, 1] (never raised, never
 reversed), as DLAFF damps, and the admissible pair of scales closest to the demand
 (a dynamic window over the reachable commands, weighted to keep the driver's
-direction) that leads round the block wins: unequal scales deflect the chair round an
-obstacle instead of stopping it for good in front of it. When nothing leads round
+direction) that leads round the block, held or along an S-bend (deflect, then
+straighten), wins: unequal scales deflect the chair round an obstacle instead of
+stopping it for good in front of it. When nothing leads round
 (a wall), the admissible demand passes and the chair brakes as late as it safely
-can. docs/assist.md has the equations (P1-P10).
+can. docs/assist.md has the equations (P1-P11).
 
 The inner loops (the trajectories, the points' split, the grids' images, the
 clearances) are compiled kernels (kernels.py); `warm_up` compiles them before a
@@ -66,6 +67,7 @@ class PredictParams:
     look_time: float = 2.0  # s, the longest a command is held to look ahead
     dt: float = 0.02  # s, the dynamics' integration step
     look_dt: float = 0.05  # s, the same for the look ahead
+    s_bend: bool = True  # the search also looks ahead along S-bends (eq P10b)
 
     def validate(self) -> None:
         for key in ("reaction_time", "margin"):
@@ -502,6 +504,12 @@ class _Field:
             leads = np.zeros(len(rows), dtype=bool)
         return ok, stop_clear.min(axis=1), leads, first
 
+    def clear_ahead(self, rows: np.ndarray, block: int) -> np.ndarray:
+        """Whether the look aheads of `block` (1 held, 2 the S-bends) of these rows keep
+        the margin at their poses from every layer (eq P10, P10b)."""
+        rows = np.ascontiguousarray(rows, dtype=np.intp)
+        return (self.clearance(rows + block * self.n) >= self.p.margin).all(axis=(1, 2))
+
     def _near_distances(self, rows: np.ndarray, near: np.ndarray, ol: _Outline) -> np.ndarray:
         """Exact distance (len(rows), P, K) from the footprint at every pose to each near
         point."""
@@ -522,7 +530,8 @@ def _field(
 ) -> _Field:
     """The stopping trajectories and the look aheads of `targets`: for the demand alone
     in one integration, for the search's many on a coarser step for the look aheads
-    (they guard progress, not contact)."""
+    (they guard progress, not contact), with their S-bends (eq P10b) as a third block
+    when `p.s_bend`."""
     n = len(targets)
     hold = _look_hold(targets, drive, p)
     if n == 1:
@@ -533,7 +542,10 @@ def _field(
     coarse = dataclasses.replace(p, poses=p.search_poses)  # eq P7's gaps keep it safe
     stop = stopping_trajectories(start, targets, drive, coarse)
     ahead = stopping_trajectories(start, targets, drive, coarse, hold=hold, dt=p.look_dt)
-    return _Field(layers, stack, Trajectories.concat(stop, ahead), n, p)
+    blocks = (
+        [stop, ahead, s_bends(targets, drive, p, p.search_poses)] if p.s_bend else [stop, ahead]
+    )
+    return _Field(layers, stack, Trajectories.concat(*blocks), n, p)
 
 
 def _cost(
@@ -588,6 +600,57 @@ def _look_hold(targets: np.ndarray, drive: DriveProfile, p: PredictParams) -> np
     cap = np.full(len(targets), max(p.look_time, p.reaction_time) / KEEP_MOVING)
     cap[0] = max(p.look_time, p.reaction_time)
     return np.clip(hold, p.reaction_time, cap)
+
+
+def s_bends(targets: np.ndarray, drive: DriveProfile, p: PredictParams, poses: int) -> Trajectories:
+    """Eq P10b: each command's S-bend look ahead, in the body frame of now. The command
+    (v, w) is held until f1 has gone `look_ahead`/2 or turned `look_turn`, its mirror
+    (v, -w) as long (back to the heading of now, shifted sideways), then (v, 0) for the
+    rest of `look_ahead` metres, then a straight stop (v^2 / 2 decel, and v over the
+    motor lag). The path is `look_ahead` long whatever the turn, so that a pivot's S
+    leads nowhere (it has no path: it is never a way round). Kinematic: the ramps to
+    and between the commands are left out (the look ahead guards progress, not
+    contact; the command's own stop is checked with its dynamics). The poses are
+    evenly spread in how far the footprint moves."""
+    t = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    v = 0.5 * (t[:, 0] + t[:, 1])
+    w = (t[:, 1] - t[:, 0]) / drive.track
+    speed = np.abs(v)
+    moving = speed > 1e-9
+    k = np.where(moving, w / np.where(moving, speed, 1.0), 0.0)  # rad per metre of path
+    with np.errstate(divide="ignore"):
+        arc = np.minimum(0.5 * p.look_ahead, p.look_turn / np.abs(k))
+    arc = np.where(moving, arc, 0.0)  # f1's path in each arc (m)
+    rest = np.where(moving, p.look_ahead - 2.0 * arc, 0.0)
+    rest += np.where(moving, speed * speed / (2.0 * drive.decel) + speed * drive.motor_lag, 0.0)
+    bend = arc * (1.0 + REF_RADIUS * np.abs(k))  # footprint motion of each arc
+    total = 2.0 * bend + rest
+    q = _spread(poses)[None, :] * total[:, None]  # (C, P)
+    kk, a, b = k[:, None], arc[:, None], bend[:, None]
+    per = np.where(b > 0.0, a / np.where(b > 0.0, b, 1.0), 0.0)
+    s1 = np.minimum(q, b) * per  # path into the first arc
+    s2 = np.clip(q - b, 0.0, b) * per  # into the mirror arc
+    s3 = np.maximum(q - 2.0 * b, 0.0)  # straight on, then the stop
+
+    def chord(s: np.ndarray, curv: np.ndarray, yaw0: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The displacement along an arc of curvature `curv` from heading yaw0."""
+        flat = np.abs(curv) < 1e-9
+        c = np.where(flat, 1.0, curv)
+        yaw1 = yaw0 + curv * s
+        dx = np.where(flat, s * np.cos(yaw0), (np.sin(yaw1) - np.sin(yaw0)) / c)
+        dy = np.where(flat, s * np.sin(yaw0), (np.cos(yaw0) - np.cos(yaw1)) / c)
+        return dx, dy
+
+    zero = np.zeros_like(q)
+    mid = kk * a + zero  # the heading at the end of the first arc
+    x1, y1 = chord(s1, kk + zero, zero)
+    x2, y2 = chord(s2, -kk + zero, mid)
+    # forward: dx/ds = cos(yaw), dy/ds = sin(yaw); backward both flip, the yaw the same
+    sign = np.where(v < 0.0, -1.0, 1.0)[:, None]
+    x = sign * (x1 + x2 + s3)
+    y = sign * (y1 + y2)
+    yaw = kk * (s1 - s2)
+    return Trajectories(x, y, yaw, s1 + s2 + s3, np.abs(kk) * (s1 + s2))
 
 
 def footprint_distance(points: np.ndarray, outline: _Outline) -> np.ndarray:
@@ -665,52 +728,106 @@ def predict(
         and d[1] != 0.0
     }
     seen: dict[int, tuple[bool, float, bool]] = {}
+    # how far each look ahead that leads round gets in the demand's direction (m)
+    gone: dict[int, float] = {}
+    forward = -1.0 if d[0] + d[1] < 0.0 else 1.0
     ways = [r for r in order if r in moving][:WAYS_ROUND]
     stages: list[tuple[_Field, dict[int, int]]] = []
+
+    def stage_for(todo: list[int]) -> tuple[_Field, dict[int, int]]:
+        """A field that has every row of `todo`: the ways round's (and the demand's) first,
+        every row's when one is not a way round."""
+        found = [(st, loc) for st, loc in stages if all(r in loc for r in todo)]
+        if found:
+            return found[0]
+        sub = [0, *(ways if all(r in ways for r in todo) else rows)]
+        stages.append(
+            (_field(targets[sub], s0, layers, stack, drive, p), {r: i for i, r in enumerate(sub)})
+        )
+        return stages[-1]
 
     def judge(batch: list[int], ahead: bool = True) -> None:
         todo = [r for r in batch if r not in seen]
         if not todo:
             return
-        found = [(st, loc) for st, loc in stages if all(r in loc for r in todo)]
-        if found:
-            stage, local = found[0]
-        else:
-            sub = [0, *(ways if all(r in ways for r in todo) else rows)]
-            local = {r: i for i, r in enumerate(sub)}
-            stage = _field(targets[sub], s0, layers, stack, drive, p)
-            stages.append((stage, local))
-        okb, clb, aheadb, _ = stage.judge(np.array([local[r] for r in todo]), ahead)
+        stage, local = stage_for(todo)
+        at = np.array([local[r] for r in todo])
+        okb, clb, aheadb, _ = stage.judge(at, ahead)
         for r, o, c, a in zip(todo, okb.tolist(), clb.tolist(), aheadb.tolist(), strict=True):
             seen[r] = (o, c, a)
+        if ahead:
+            end_x = (forward * stage.traj.x[at + stage.n, -1]).tolist()
+            gone.update(zip(todo, end_x, strict=True))
+
+    bent: dict[int, bool] = {}
+
+    def bend(batch: list[int]) -> None:
+        """Eq P10b for the admissible ways round whose held look ahead is blocked."""
+        todo = [r for r in batch if r in moving and seen[r][0] and not seen[r][2]]
+        todo = [r for r in todo if r not in bent]
+        if todo and p.s_bend:
+            stage, local = stage_for(todo)
+            at = np.array([local[r] for r in todo])
+            leads = stage.clear_ahead(at, 2).tolist()
+            bent.update(zip(todo, leads, strict=True))
+            end_x = stage.traj.x[at + 2 * stage.n, -1].tolist()
+            gone.update((r, forward * x) for r, x, a in zip(todo, end_x, leads, strict=True) if a)
 
     def leads_round(r: int) -> bool:
-        return r in moving and seen[r][0] and seen[r][2]
+        return r in moving and seen[r][0] and (seen[r][2] or bent.get(r, False))
+
+    def pick(good: list[int]) -> int:
+        """The cheapest; of its ties (a block dead ahead: left or right), the one that
+        gets furthest the demand's way, then the one with the most room."""
+        cheapest = min(cost[r] for r in good)
+        ties = [r for r in good if cost[r] <= cheapest + 1e-9]
+        return max(ties, key=lambda r: (gone[r], seen[r][1], -r))
 
     best = -1
     for k in range(0, len(ways), BATCH):
         batch = ways[k : k + BATCH]
         judge(batch)
+        bend(batch)
         good = [r for r in batch if leads_round(r)]
         if good:
             cheapest = min(cost[r] for r in good)
             ties = [r for r in ways[k + BATCH :] if cost[r] <= cheapest + 1e-9]
             judge(ties)
+            bend(ties)
             good += [r for r in ties if leads_round(r)]
-            best = max(
-                (r for r in good if cost[r] <= cheapest + 1e-9), key=lambda r: (seen[r][1], -r)
-            )
+            best = pick(good)
             break
+    if best < 0:
+        # the dearer moving commands, by their S-bends alone: a held arc this far from
+        # the demand "leads round" by turning away before it meets anything
+        # (their S-bends first, on a field of their own: a wall ahead blocks them all,
+        # and then no stop of theirs is worth judging)
+        rest = [r for r in order if r in moving and r not in ways] if p.s_bend else []
+        if rest:
+            alone = _Field(
+                layers, stack, s_bends(targets[rest], drive, p, p.search_poses), len(rest), p
+            )
+            clear = alone.clear_ahead(np.arange(len(rest)), 0).tolist()
+            ends = alone.traj.x[:, -1].tolist()
+            gone.update((r, forward * x) for r, x, c in zip(rest, ends, clear, strict=True) if c)
+            rest = [r for r, c in zip(rest, clear, strict=True) if c]
+            bent.update((r, True) for r in rest)
+            judge(rest, ahead=False)
+        good = [r for r in rest if seen[r][0] and bent.get(r, False)]
+        if good:
+            best = pick(good)
+    judged = 1 + len(seen) + len(bent)
     if best < 0 and demand_ok:  # nothing leads round (a wall): brake late, not early
-        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", True, 1 + len(seen))
+        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", True, judged)
     if best < 0:
         judge(order, ahead=False)
+        judged = 1 + len(seen) + len(bent)
         ok_rows = [r for r in order if seen[r][0]]
         # the cheapest admissible; if nothing is, the command with the most room
         best = ok_rows[0] if ok_rows else max(order, key=lambda r: (seen[r][1], -cost[r]))
     sl, sr = (float(v) for v in scales[best])
     wheels = WheelDemand(left=d[0] * sl + 0.0, right=d[1] * sr + 0.0)
-    return Prediction(wheels, (sl, sr), False, seen[best][1], layer, True, 1 + len(seen))
+    return Prediction(wheels, (sl, sr), False, seen[best][1], layer, True, judged)
 
 
 def warm_up(chair: ChairProfile, params: PredictParams | None = None) -> Prediction:
@@ -760,6 +877,7 @@ __all__ = [
     "outlines",
     "points_from_ranges",
     "predict",
+    "s_bends",
     "stopping_trajectories",
     "warm_up",
 ]
