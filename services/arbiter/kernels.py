@@ -15,6 +15,8 @@ before a service's loop. Pure: no I/O (numba's cache aside), no clock, no state.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -356,6 +358,62 @@ def grid_clearance(
 
 
 @numba.njit(cache=True)
+def s_bend_poses(
+    targets: np.ndarray,
+    track: float,
+    look_ahead: float,
+    look_turn: float,
+    decel: float,
+    lag: float,
+    spread: np.ndarray,
+    ref_radius: float,
+) -> np.ndarray:
+    """`predictive.s_bends` (eq P10b), pose by pose: (5, C, P) x, y, yaw, path, turn.
+    New with the S-bend (no numpy code before it to match), so libm's sin and cos."""
+    nc, npose = targets.shape[0], spread.shape[0]
+    out = np.zeros((5, nc, npose))
+    for c in range(nc):
+        v = 0.5 * (targets[c, 0] + targets[c, 1])
+        w = (targets[c, 1] - targets[c, 0]) / track
+        speed = abs(v)
+        if not speed > 1e-9:
+            continue  # a pivot's S has no path
+        k = w / speed  # rad per metre of path
+        arc = 0.5 * look_ahead
+        if k != 0.0:
+            arc = min(arc, look_turn / abs(k))
+        rest = look_ahead - 2.0 * arc + speed * speed / (2.0 * decel) + speed * lag
+        bend = arc * (1.0 + ref_radius * abs(k))  # footprint motion of each arc
+        per = arc / bend if bend > 0.0 else 0.0
+        sign = -1.0 if v < 0.0 else 1.0  # backwards: x and y flip, the heading does not
+        flat = abs(k) < 1e-9
+        mid = k * arc
+        cm, sm = math.cos(mid), math.sin(mid)
+        total = 2.0 * bend + rest
+        for q in range(npose):
+            m = spread[q] * total
+            s1 = min(m, bend) * per
+            s2 = min(max(m - bend, 0.0), bend) * per
+            s3 = max(m - 2.0 * bend, 0.0)
+            if flat:
+                x, y = s1 + s2, 0.0
+            else:
+                a1 = k * s1  # the heading in the first arc
+                x = math.sin(a1) / k
+                y = (1.0 - math.cos(a1)) / k
+                if s2 > 0.0:  # the mirror arc from the first's end, heading `mid`
+                    y2 = mid - k * s2
+                    x += (sm - math.sin(y2)) / k
+                    y += (math.cos(y2) - cm) / k
+            out[0, c, q] = sign * (x + s3)
+            out[1, c, q] = sign * y
+            out[2, c, q] = k * (s1 - s2)
+            out[3, c, q] = s1 + s2 + s3
+            out[4, c, q] = abs(k) * (s1 + s2)
+    return out
+
+
+@numba.njit(cache=True)
 def stop_clearance(
     c: np.ndarray, delta: np.ndarray, rows: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -445,6 +503,7 @@ __all__ = [
     "grid_clearance",
     "hold_ends",
     "rasterise",
+    "s_bend_poses",
     "split_points",
     "stop_clearance",
     "stop_motion",

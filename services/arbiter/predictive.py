@@ -504,11 +504,11 @@ class _Field:
             leads = np.zeros(len(rows), dtype=bool)
         return ok, stop_clear.min(axis=1), leads, first
 
-    def clear_ahead(self, rows: np.ndarray, block: int) -> np.ndarray:
-        """Whether the look aheads of `block` (1 held, 2 the S-bends) of these rows keep
-        the margin at their poses from every layer (eq P10, P10b)."""
+    def clear_at(self, rows: np.ndarray) -> np.ndarray:
+        """Whether these trajectories (look aheads: rows >= n) keep the margin at their
+        poses from every layer (eqs P10, P10b)."""
         rows = np.ascontiguousarray(rows, dtype=np.intp)
-        return (self.clearance(rows + block * self.n) >= self.p.margin).all(axis=(1, 2))
+        return (self.clearance(rows) >= self.p.margin).all(axis=(1, 2))
 
     def _near_distances(self, rows: np.ndarray, near: np.ndarray, ol: _Outline) -> np.ndarray:
         """Exact distance (len(rows), P, K) from the footprint at every pose to each near
@@ -527,11 +527,13 @@ def _field(
     stack: _Stack,
     drive: DriveProfile,
     p: PredictParams,
+    bends: np.ndarray | None = None,
 ) -> _Field:
     """The stopping trajectories and the look aheads of `targets`: for the demand alone
     in one integration, for the search's many on a coarser step for the look aheads
     (they guard progress, not contact), with their S-bends (eq P10b) as a third block
-    when `p.s_bend`."""
+    when `p.s_bend`, and after it the S-bends of `bends` (more commands, on the same
+    distance grids)."""
     n = len(targets)
     hold = _look_hold(targets, drive, p)
     if n == 1:
@@ -542,9 +544,10 @@ def _field(
     coarse = dataclasses.replace(p, poses=p.search_poses)  # eq P7's gaps keep it safe
     stop = stopping_trajectories(start, targets, drive, coarse)
     ahead = stopping_trajectories(start, targets, drive, coarse, hold=hold, dt=p.look_dt)
-    blocks = (
-        [stop, ahead, s_bends(targets, drive, p, p.search_poses)] if p.s_bend else [stop, ahead]
-    )
+    blocks = [stop, ahead]
+    if p.s_bend:
+        more = targets if bends is None else np.concatenate([targets, bends])
+        blocks.append(s_bends(more, drive, p, p.search_poses))
     return _Field(layers, stack, Trajectories.concat(*blocks), n, p)
 
 
@@ -612,45 +615,18 @@ def s_bends(targets: np.ndarray, drive: DriveProfile, p: PredictParams, poses: i
     and between the commands are left out (the look ahead guards progress, not
     contact; the command's own stop is checked with its dynamics). The poses are
     evenly spread in how far the footprint moves."""
-    t = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
-    v = 0.5 * (t[:, 0] + t[:, 1])
-    w = (t[:, 1] - t[:, 0]) / drive.track
-    speed = np.abs(v)
-    moving = speed > 1e-9
-    k = np.where(moving, w / np.where(moving, speed, 1.0), 0.0)  # rad per metre of path
-    with np.errstate(divide="ignore"):
-        arc = np.minimum(0.5 * p.look_ahead, p.look_turn / np.abs(k))
-    arc = np.where(moving, arc, 0.0)  # f1's path in each arc (m)
-    rest = np.where(moving, p.look_ahead - 2.0 * arc, 0.0)
-    rest += np.where(moving, speed * speed / (2.0 * drive.decel) + speed * drive.motor_lag, 0.0)
-    bend = arc * (1.0 + REF_RADIUS * np.abs(k))  # footprint motion of each arc
-    total = 2.0 * bend + rest
-    q = _spread(poses)[None, :] * total[:, None]  # (C, P)
-    kk, a, b = k[:, None], arc[:, None], bend[:, None]
-    per = np.where(b > 0.0, a / np.where(b > 0.0, b, 1.0), 0.0)
-    s1 = np.minimum(q, b) * per  # path into the first arc
-    s2 = np.clip(q - b, 0.0, b) * per  # into the mirror arc
-    s3 = np.maximum(q - 2.0 * b, 0.0)  # straight on, then the stop
-
-    def chord(s: np.ndarray, curv: np.ndarray, yaw0: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The displacement along an arc of curvature `curv` from heading yaw0."""
-        flat = np.abs(curv) < 1e-9
-        c = np.where(flat, 1.0, curv)
-        yaw1 = yaw0 + curv * s
-        dx = np.where(flat, s * np.cos(yaw0), (np.sin(yaw1) - np.sin(yaw0)) / c)
-        dy = np.where(flat, s * np.sin(yaw0), (np.cos(yaw0) - np.cos(yaw1)) / c)
-        return dx, dy
-
-    zero = np.zeros_like(q)
-    mid = kk * a + zero  # the heading at the end of the first arc
-    x1, y1 = chord(s1, kk + zero, zero)
-    x2, y2 = chord(s2, -kk + zero, mid)
-    # forward: dx/ds = cos(yaw), dy/ds = sin(yaw); backward both flip, the yaw the same
-    sign = np.where(v < 0.0, -1.0, 1.0)[:, None]
-    x = sign * (x1 + x2 + s3)
-    y = sign * (y1 + y2)
-    yaw = kk * (s1 - s2)
-    return Trajectories(x, y, yaw, s1 + s2 + s3, np.abs(kk) * (s1 + s2))
+    t = np.ascontiguousarray(targets, dtype=np.float64).reshape(-1, 2)
+    at = kernels.s_bend_poses(
+        t,
+        float(drive.track),
+        float(p.look_ahead),
+        float(p.look_turn),
+        float(drive.decel),
+        float(drive.motor_lag),
+        _spread(poses),
+        REF_RADIUS,
+    )
+    return Trajectories(*at)
 
 
 def footprint_distance(points: np.ndarray, outline: _Outline) -> np.ndarray:
@@ -733,6 +709,8 @@ def predict(
     forward = -1.0 if d[0] + d[1] < 0.0 else 1.0
     ways = [r for r in order if r in moving][:WAYS_ROUND]
     stages: list[tuple[_Field, dict[int, int]]] = []
+    # the dearer moving commands, whose S-bends the ways round's field carries too
+    rest = [r for r in order if r in moving and r not in ways] if p.s_bend else []
 
     def stage_for(todo: list[int]) -> tuple[_Field, dict[int, int]]:
         """A field that has every row of `todo`: the ways round's (and the demand's) first,
@@ -740,10 +718,11 @@ def predict(
         found = [(st, loc) for st, loc in stages if all(r in loc for r in todo)]
         if found:
             return found[0]
-        sub = [0, *(ways if all(r in ways for r in todo) else rows)]
-        stages.append(
-            (_field(targets[sub], s0, layers, stack, drive, p), {r: i for i, r in enumerate(sub)})
-        )
+        first = all(r in ways for r in todo)
+        sub = [0, *(ways if first else rows)]
+        extra = targets[rest] if first and rest else None
+        field = _field(targets[sub], s0, layers, stack, drive, p, extra)
+        stages.append((field, {r: i for i, r in enumerate(sub)}))
         return stages[-1]
 
     def judge(batch: list[int], ahead: bool = True) -> None:
@@ -768,7 +747,7 @@ def predict(
         if todo and p.s_bend:
             stage, local = stage_for(todo)
             at = np.array([local[r] for r in todo])
-            leads = stage.clear_ahead(at, 2).tolist()
+            leads = stage.clear_at(at + 2 * stage.n).tolist()
             bent.update(zip(todo, leads, strict=True))
             end_x = stage.traj.x[at + 2 * stage.n, -1].tolist()
             gone.update((r, forward * x) for r, x, a in zip(todo, end_x, leads, strict=True) if a)
@@ -800,15 +779,13 @@ def predict(
     if best < 0:
         # the dearer moving commands, by their S-bends alone: a held arc this far from
         # the demand "leads round" by turning away before it meets anything
-        # (their S-bends first, on a field of their own: a wall ahead blocks them all,
-        # and then no stop of theirs is worth judging)
-        rest = [r for r in order if r in moving and r not in ways] if p.s_bend else []
+        # (their S-bends first: a wall ahead blocks them all, and then no stop of
+        # theirs is worth judging)
         if rest:
-            alone = _Field(
-                layers, stack, s_bends(targets[rest], drive, p, p.search_poses), len(rest), p
-            )
-            clear = alone.clear_ahead(np.arange(len(rest)), 0).tolist()
-            ends = alone.traj.x[:, -1].tolist()
+            stage, _ = stage_for(ways)
+            at = 3 * stage.n + np.arange(len(rest))
+            clear = stage.clear_at(at).tolist()
+            ends = stage.traj.x[at, -1].tolist()
             gone.update((r, forward * x) for r, x, c in zip(rest, ends, clear, strict=True) if c)
             rest = [r for r, c in zip(rest, clear, strict=True) if c]
             bent.update((r, True) for r in rest)
