@@ -484,3 +484,42 @@ def test_the_wheels_alone_are_the_detailed_arbitration_exactly(
     full = arbitrate(demand, lr, motion, CHAIR, mode, True)
     assert np.array_equal(np.array(fast.force), np.array(full.force))
     assert (fast.wheels.left, fast.wheels.right) == (full.wheels.left, full.wheels.right)
+
+
+def _quadrant_force_numpy(d, cos_t, r_in, a_out, e_out2, k_f, first, place):  # noqa: ANN001, ANN202
+    """The numpy expressions `kernels.quadrant_force` replaced (dlaff.arbitrate before it,
+    detail=False), kept as its reference."""
+    from services.arbiter.dlaff import _force
+
+    e_out = np.sqrt(e_out2)
+    r_out = (a_out * (1.0 - e_out2))[:, None] / (1.0 - e_out[:, None] * cos_t)
+    d = d.astype(float, copy=False)
+    with np.errstate(invalid="ignore"):
+        f = _force(d, r_in, r_out, k_f)
+    return tuple(np.maximum.reduceat(f, first, axis=1).max(axis=0)[place].tolist())
+
+
+@pytest.mark.parametrize("mode", FIELD_MODES)
+@pytest.mark.parametrize("seed", range(4))
+def test_quadrant_force_kernel_is_the_numpy_reference_bit_for_bit(mode, seed) -> None:
+    """The field step's kernel against the numpy it replaced, on ranges near the inner and
+    outer radii, at and beyond them, +-inf and NaN, over the chair's speeds and turns."""
+    from services.arbiter import kernels
+    from services.arbiter.dlaff import _field, _layer_key, _outer, _profiles
+
+    rng = np.random.default_rng(seed)
+    profiles, _ = _profiles(CHAIR, mode)
+    fld = _field(tuple(_layer_key(lp) for lp in profiles), ANGLE_MIN, INC, BINS)
+    first, place = fld.runs
+    for _ in range(50):
+        sa, ta = rng.uniform(1.0, 10.0, 2)
+        a_out, _, e_out2 = _outer(fld, sa, ta)
+        scale = rng.uniform(0.0, 1.3 * float(a_out.max()), (len(profiles), BINS))
+        d = np.where(rng.random(scale.shape) < 0.5, scale, np.inf).astype(np.float32)
+        d[rng.random(d.shape) < 0.1] = np.nan
+        d[rng.random(d.shape) < 0.02] = -np.inf
+        near = rng.random(d.shape) < 0.05
+        d[near] = fld.r_in[near]  # the inner radius, to float32
+        got = kernels.quadrant_force(d, fld.cos_t, fld.r_in, a_out, e_out2, fld.k_f, first, place)
+        want = _quadrant_force_numpy(d, fld.cos_t, fld.r_in, a_out, e_out2, fld.k_f, first, place)
+        assert np.array(got).tobytes() == np.array(want).tobytes()

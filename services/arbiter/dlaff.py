@@ -16,6 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from services.arbiter import kernels
 from services.arbiter.predictive import PredictParams, points_from_ranges, predict
 from shared import contract
 from shared.config import (
@@ -374,6 +375,17 @@ def arbitrate(
 
     # outer ellipses of every layer (eqs 11-14, 7), radii per bin (eq 8)
     a_out, b_out, e_out2 = _outer(fld, speed_actual, turn_actual)
+    if not detail and fld.runs is not None:
+        # F per quadrant: the largest over its run of bins and the layers, in one kernel
+        # (the numpy below, bin by bin: tests/test_dlaff.py compares them)
+        ranges = [by_name[s].ranges for s in sources]
+        d32 = np.stack(ranges) if all(r.dtype == np.float32 for r in ranges) else None
+        if d32 is not None:
+            first, place = fld.runs
+            force = kernels.quadrant_force(
+                d32, fld.cos_t, fld.r_in, a_out, e_out2, fld.k_f, first, place
+            )
+            return ArbiterResult(damp(wheel_demand, force), wheel_demand, force)
     e_out = np.sqrt(e_out2)
     r_out = (a_out * (1.0 - e_out2))[:, None] / (1.0 - e_out[:, None] * fld.cos_t)
     d = np.stack([by_name[s].ranges for s in sources]).astype(float, copy=False)

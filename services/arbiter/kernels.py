@@ -10,13 +10,18 @@ SIMD loops may round differently from libm, and so does the distance transform (
 
 Compiled on first use and cached on disk (`cache=True`), so that a process on a machine
 that has compiled them once only loads them; `predictive.warm_up` makes that first use
-before a service's loop. Pure: no I/O (numba's cache aside), no clock, no state.
+before a service's loop. `quadrant_force` (dlaff.py's field step) has an explicit
+signature and compiles, or loads, when this module is imported. Pure: no I/O (numba's
+cache aside), no clock, no state.
 """
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
+from numba import types as nt
 
 
 @numba.njit(cache=True)
@@ -438,12 +443,65 @@ def split_points(
     return far[:a], near[:b], near_now[:b]
 
 
+_F1, _R2, _I1 = (
+    nt.Array(nt.float64, 1, "C"),
+    nt.Array(nt.float32, 2, "C"),
+    nt.Array(nt.intp, 1, "C"),
+)
+# the field's constants (dlaff._field) are read-only arrays
+_C1, _C2 = (nt.Array(nt.float64, n, "C", readonly=True) for n in (1, 2))
+
+
+@numba.njit(nt.UniTuple(nt.float64, 4)(_R2, _C1, _C2, _F1, _F1, _C2, _I1, _I1), cache=True)
+def quadrant_force(
+    d: np.ndarray,
+    cos_t: np.ndarray,
+    r_in: np.ndarray,
+    a_out: np.ndarray,
+    e_out2: np.ndarray,
+    k_f: np.ndarray,
+    first: np.ndarray,
+    place: np.ndarray,
+) -> tuple[float, float, float, float]:
+    """F per quadrant (QUADRANTS order) of the ranges `d` (L, N): eq 8's outer radius and
+    eq 5 per bin, the largest over each quadrant's run of bins (`first`, ascending) and
+    the layers (quadrant j's run is `place[j]`). dlaff.py's numpy expressions (`_quadrant_force_numpy` in
+    tests/test_dlaff.py) bin by bin, in the same order: the same F to the last bit, in
+    one call instead of a dozen numpy calls on a few hundred bins."""
+    n_l, n = d.shape
+    run = np.zeros(first.shape[0])
+    for q in range(first.shape[0]):
+        lo = first[q]
+        hi = first[q + 1] if q + 1 < first.shape[0] else n
+        if hi <= lo:  # np.maximum.reduceat: a run that does not ascend is its first bin
+            hi = lo + 1
+        best = 0.0
+        for layer in range(n_l):
+            e = math.sqrt(e_out2[layer])
+            num = a_out[layer] * (1.0 - e_out2[layer])
+            k = k_f[layer, 0]
+            for i in range(lo, hi):
+                di = np.float64(d[layer, i])
+                r_out = num / (1.0 - e * cos_t[i])
+                if di <= r_in[layer, i]:
+                    f = 1.0
+                elif di < r_out:
+                    f = -math.expm1(-max((r_out - di) / k, 0.0))
+                else:
+                    f = 0.0
+                if f > best:
+                    best = f
+        run[q] = best
+    return run[place[0]], run[place[1]], run[place[2]], run[place[3]]
+
+
 __all__ = [
     "centre_bounds",
     "field_setup",
     "footprint_distance",
     "grid_clearance",
     "hold_ends",
+    "quadrant_force",
     "rasterise",
     "split_points",
     "stop_clearance",
