@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pymunk
+from pymunk._chipmunk import lib as _cp
 
 from services.sim.events import RunEvent, RunMonitor, RunOutcome, bands_overlap
 from shared.config import ChairProfile, OdometryProfile
@@ -239,6 +240,10 @@ class SimWorld:
         gear.max_bias = 0.0
         gear.max_force = traction * d.track / 2.0
         self.control = control
+        # chipmunk's own bodies, for the per-substep reads and writes: pymunk's properties
+        # around the same calls cost more than the step itself (a few us each)
+        self._body_ptr, self._control_ptr = body._body, control._body
+        self._contacts = 0  # chair-obstacle pairs begun and not yet separated
         space.add(body, control, pivot, gear, *shapes)
         space.on_collision(
             CHAIR_TYPE, OBSTACLE_TYPE, begin=self._on_begin, separate=self._on_separate
@@ -286,6 +291,7 @@ class SimWorld:
 
     # ----------------------------------------------------------------- callbacks
     def _on_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        self._contacts += 1
         a, b = arbiter.shapes
         pts = arbiter.contact_point_set.points
         if pts:
@@ -296,6 +302,7 @@ class SimWorld:
         self._pending.append(("begin", self._shape_layer[a], self._shape_obstacle[b], point))
 
     def _on_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        self._contacts -= 1
         a, b = arbiter.shapes
         if a in self._shape_layer and b in self._shape_obstacle:
             self._pending.append(("end", self._shape_layer[a], self._shape_obstacle[b], (0.0, 0.0)))
@@ -322,12 +329,12 @@ class SimWorld:
     def _read_state(self) -> None:
         """The body's state, read from pymunk once per substep (nothing else moves it):
         the velocity and heading the next substep starts from, and `pose` and `motion`."""
-        body = self.body
-        p, vel, hd = body.position, body.velocity, body.rotation_vector
-        vx, vy, w = float(vel.x), float(vel.y), float(body.angular_velocity)
+        b = self._body_ptr  # pymunk's position, velocity, ... properties, without them
+        p, vel, hd = _cp.cpBodyGetPosition(b), _cp.cpBodyGetVelocity(b), _cp.cpBodyGetRotation(b)
+        vx, vy, w = float(vel.x), float(vel.y), float(_cp.cpBodyGetAngularVelocity(b))
         self._vel = (vx, vy, w)
         self._heading = (hd.x, hd.y)
-        self._pose = Pose2D(float(p.x), float(p.y), wrap_angle(float(body.angle)))
+        self._pose = Pose2D(float(p.x), float(p.y), wrap_angle(float(_cp.cpBodyGetAngle(b))))
         self._motion = Motion(float(vx * hd.x + vy * hd.y), w)
 
     def _substep(self, h: float, demand: WheelDemand) -> list[Event]:
@@ -343,8 +350,8 @@ class SimWorld:
         v = (vr + vl) / 2.0  # eq 1
         w = (vr - vl) / self._track  # eq 2 with eqs 3-4
         hx, hy = self._heading
-        self.control.velocity = (hx * v, hy * v)
-        self.control.angular_velocity = w
+        _cp.cpBodySetVelocity(self._control_ptr, (hx * v, hy * v))  # control.velocity
+        _cp.cpBodySetAngularVelocity(self._control_ptr, w)
         # odometry: pymunk moves the body this step with the velocity it has now (`motion`,
         # with the heading already at hand)
         m = self._motion
@@ -361,7 +368,8 @@ class SimWorld:
         self._substeps += 1
         self._read_state()
         self.penetration = 0.0
-        body.each_arbiter(self._arbiter_depth)
+        if self._contacts > 0:  # the body's arbiters are the pairs begun and not separated
+            body.each_arbiter(self._arbiter_depth)
         self.max_penetration = max(self.max_penetration, self.penetration)
 
         out: list[Event] = []
