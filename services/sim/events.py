@@ -164,6 +164,17 @@ class ClearanceGauge:
             d["n_poly_points"] = len(d["o_points"]) - len(circ)
             self._layers.append((lp.name, d))
         self._pairs = _GaugePairs([d for _, d in self._layers])
+        # every layer's vertices, then edge starts, then edge ends, in one array: one
+        # product places them all (row by row what each layer's own product gives) and
+        # each kind's rows of every layer are one contiguous slice, as `nearest` wants them
+        kinds = [[d[k] for _, d in self._layers] for k in ("verts", "starts", "ends")]
+        self._stack = np.concatenate([a for rows in kinds for a in rows] or [np.zeros((0, 2))])
+        at, self._slices = 0, []
+        for rows in kinds:
+            self._slices.append([])
+            for a in rows:
+                self._slices[-1].append(slice(at, at + len(a)))
+                at += len(a)
 
     @property
     def layers(self) -> list[str]:
@@ -180,11 +191,13 @@ class ClearanceGauge:
         rot = np.array([[c, s], [-s, c]])  # row vectors: p @ rot = R p
         off = np.array([pose.x, pose.y])
         skip = set(skip)
-        placed = [
-            (d["verts"] @ rot + off, d["starts"] @ rot + off, d["ends"] @ rot + off)
-            for _, d in self._layers
-        ]
-        nearest = self._pairs.nearest(placed)
+        at = self._stack @ rot + off
+        verts, starts, ends = ([at[sl] for sl in rows] for rows in self._slices)
+        placed = list(zip(verts, starts, ends, strict=True))
+        flat = (
+            [at[rows[0].start : rows[-1].stop].ravel() for rows in self._slices] if placed else None
+        )
+        nearest = self._pairs.nearest(placed, flat)
         out = {}
         for i, (name, d) in enumerate(self._layers):
             if name not in skip:
@@ -266,13 +279,20 @@ class _GaugePairs:
         self._edge, self._vert = edge, vert
         self._ab = np.ascontiguousarray(np.concatenate([a.T, b.T]))  # (4, pairs) ax ay bx by
 
-    def nearest(self, placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[float]:
+    def nearest(
+        self,
+        placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+        flat: list[np.ndarray] | None = None,
+    ) -> list[float]:
         """Per layer, the least distance over its pairs (inf: none), with the footprints
-        `placed` (vertices, edge starts, edge ends) in the world."""
-        empty = np.zeros(0)
-        flat = [
-            np.concatenate([p[i] for p in placed]).ravel() if placed else empty for i in range(3)
-        ]
+        `placed` (vertices, edge starts, edge ends) in the world; `flat`, if given, each
+        kind's rows of every layer already in one array (x, y flattened)."""
+        if flat is None:
+            empty = np.zeros(0)
+            flat = [
+                np.concatenate([p[i] for p in placed]).ravel() if placed else empty
+                for i in range(3)
+            ]
         verts, starts, ends = flat
         return kernels.gauge_nearest(
             self.layers,

@@ -82,8 +82,11 @@ class MotorModel:
     _alpha: float = field(default=1.0, repr=False, compare=False)
 
     def step(self, demand_left: float, demand_right: float, h: float) -> tuple[float, float]:
-        self.ramp_left = ramp_toward(self.ramp_left, demand_left, self.accel, self.decel, h)
-        self.ramp_right = ramp_toward(self.ramp_right, demand_right, self.accel, self.decel, h)
+        # ramp_toward leaves a wheel at its demand where it is: most substeps, not called
+        if demand_left != self.ramp_left:
+            self.ramp_left = ramp_toward(self.ramp_left, demand_left, self.accel, self.decel, h)
+        if demand_right != self.ramp_right:
+            self.ramp_right = ramp_toward(self.ramp_right, demand_right, self.accel, self.decel, h)
         if h != self._h:
             self._h = h
             self._alpha = 1.0 - math.exp(-h / self.lag) if self.lag > 0.0 else 1.0
@@ -256,7 +259,7 @@ class SimWorld:
         self._pair_count: dict[tuple[str, str], int] = {}
         self._halted = False
         self._odom = [float(x0), float(y0), float(yaw0)]
-        self._odom_motion = Motion(0.0, 0.0)
+        self._odom_v_w = (0.0, 0.0)  # `odometry_motion`, made a Motion when asked
         self.encoders = (
             None
             if chair.odometry.exact
@@ -354,14 +357,14 @@ class SimWorld:
         _cp.cpBodySetAngularVelocity(self._control_ptr, w)
         # odometry: pymunk moves the body this step with the velocity it has now (`motion`,
         # with the heading already at hand)
-        m = self._motion
+        mv, mw = self._motion.v, self._motion.w
         if self.encoders is not None:
-            half = self._track * m.w / 2.0
-            el, er = self.encoders.read_speeds(m.v - half, m.v + half, vl, vr, h)
-            m = Motion((er + el) / 2.0, (er - el) / self._track)  # eqs 1-2
-        self._odom_motion = m
+            half = self._track * mw / 2.0
+            el, er = self.encoders.read_speeds(mv - half, mv + half, vl, vr, h)
+            mv, mw = (er + el) / 2.0, (er - el) / self._track  # eqs 1-2
+        self._odom_v_w = (mv, mw)
         ox, oy, oyaw = self._odom
-        self._odom = [ox + m.v * h * math.cos(oyaw), oy + m.v * h * math.sin(oyaw), oyaw + m.w * h]
+        self._odom = [ox + mv * h * math.cos(oyaw), oy + mv * h * math.sin(oyaw), oyaw + mw * h]
         self._t_next = self._t + h
         self.space.step(h)
         self._t = self._t_next
@@ -438,7 +441,7 @@ class SimWorld:
     @property
     def odometry_motion(self) -> Motion:
         """Body speed and turn rate as the encoders read them (what `motor/state` carries)."""
-        return self._odom_motion
+        return Motion(*self._odom_v_w)
 
     @property
     def lateral_speed(self) -> float:
