@@ -152,6 +152,27 @@ class Encoders:
         )
 
 
+def _space_step(space: pymunk.Space, h: float) -> None:
+    """`space.step(h)`: chipmunk's step with the space locked, as pymunk's wrapper does it,
+    without the wrapper's passes over its deferred work when there is none (a sim world
+    adds, removes and posts nothing while it steps): a few us a substep."""
+    if (
+        space.threaded
+        or space._bodies_to_check
+        or space._add_later
+        or space._remove_later
+        or space._post_step_callbacks
+    ):
+        space.step(h)
+        return
+    try:
+        space._locked = True
+        _cp.cpSpaceStep(space._space, h)
+        space._removed_shapes.clear()
+    finally:
+        space._locked = False
+
+
 def _layer_bit(i: int) -> int:
     return 1 << i
 
@@ -366,7 +387,7 @@ class SimWorld:
         ox, oy, oyaw = self._odom
         self._odom = [ox + mv * h * math.cos(oyaw), oy + mv * h * math.sin(oyaw), oyaw + mw * h]
         self._t_next = self._t + h
-        self.space.step(h)
+        _space_step(self.space, h)
         self._t = self._t_next
         self._substeps += 1
         self._read_state()
