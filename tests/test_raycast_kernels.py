@@ -22,7 +22,7 @@ import pytest
 
 from services.sim import kernels
 from services.sim.kernels import GUARD, NEAR, SMALL_BOX
-from services.sim.raycast import Raycaster, _Circles, _Faces, _pad
+from services.sim.raycast import LIDAR_TOO_CLOSE, Raycaster, _Circles, _dropout_index, _Faces, _pad
 from shared.config import ChairProfile, Mount, load_chair
 from shared.scenario import Scenario, load_scenario, parse_scenario
 from shared.types import Pose2D
@@ -183,6 +183,21 @@ class NumpyRaycaster(Raycaster):
     def depth_mm(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
         """`depth`'s OpenCV image to 16UC1 as cv2 converts it (the path of a8f7a8e)."""
         return cv2.multiply(self.depth(pose, rng), 1000.0, dtype=cv2.CV_16U)
+
+    def _finish_scan(self, best: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        """The scan's thresholds, noise and dropout in numpy (before kernels.finish_scan)."""
+        lid = self.lidar
+        ranges = best.astype(np.float32)
+        ranges[ranges > lid.range_max] = np.inf
+        if rng is not None:
+            if lid.noise_sigma > 0.0:
+                finite = np.isfinite(ranges)
+                noise = rng.standard_normal(len(ranges)).astype(np.float32)
+                ranges[finite] += np.float32(lid.noise_sigma) * noise[finite]
+            if lid.dropout > 0.0:
+                ranges[_dropout_index(rng, len(ranges), lid.dropout)] = np.inf
+        ranges[ranges < lid.range_min] = LIDAR_TOO_CLOSE
+        return ranges
 
     @property
     def _live_lo(self) -> np.ndarray:
@@ -696,3 +711,37 @@ def test_visible_index_is_the_numpy_mask(name: str) -> None:
         np.testing.assert_array_equal(r._visible_index(g.center, g.radius, rot, t, side), want)
         want = np.flatnonzero(r._visible(cs.center, cs.radius, rot, t))
         np.testing.assert_array_equal(r._visible_index(cs.center, cs.radius, rot, t), want)
+
+
+@pytest.mark.parametrize("dropout", [0.0, 0.2, 1.0])
+def test_finish_scan_kernel_is_the_numpy_reference(dropout: float) -> None:
+    """kernels.finish_scan against the numpy it replaced, on casts of every kind: at and a
+    float32 rounding from range_min and range_max, 0, negative, +-inf and NaN; without a
+    generator and with one (the same draws: the generators end in the same state)."""
+    chair = load_chair(overrides={"sensors.lidar.noise.dropout": dropout})
+    scn = load_scenario("paper-course")
+    new, ref = Raycaster(scn, chair, scale=0.25), NumpyRaycaster(scn, chair, scale=0.25)
+    lid = new.lidar
+    rng = np.random.default_rng(3)
+    for k in range(20):
+        best = rng.uniform(0.0, 1.2 * lid.range_max, lid.beams)
+        edges = [lid.range_min, lid.range_max]
+        special = [0.0, -0.5, np.inf, -np.inf, np.nan]
+        for e in edges:
+            e32 = np.float32(e)
+            special += [
+                float(np.nextafter(e32, -np.inf)),
+                float(e32),
+                e,
+                float(np.nextafter(e32, np.inf)),
+            ]
+        best[: len(special)] = special
+        rng.shuffle(best)
+        for seed in (None, k):
+            a = None if seed is None else np.random.default_rng(seed)
+            b = None if seed is None else np.random.default_rng(seed)
+            got, want = new._finish_scan(best, a), ref._finish_scan(best, b)
+            assert got.dtype == want.dtype == np.float32
+            assert got.tobytes() == want.tobytes()
+            if seed is not None:
+                assert a.bit_generator.state == b.bit_generator.state

@@ -737,6 +737,37 @@ def depth_mm(
     return out
 
 
+@_jit
+def finish_scan(
+    best: np.ndarray,
+    range_min: np.float32,
+    range_max: np.float32,
+    noise: np.ndarray,
+    sigma: np.float32,
+    drop: np.ndarray,
+) -> np.ndarray:
+    """`Raycaster._finish_scan`'s numpy in one pass, element by element: the ranges to
+    float32, past range_max inf; with `noise` (float64 normals, size 0: none) each finite
+    range plus sigma * float32(n); the `drop` beams inf; below range_min -inf (the
+    thresholds float32, as numpy compares a float32 array with a Python float)."""
+    n = best.size
+    out = np.empty(n, np.float32)
+    for i in range(n):
+        r = np.float32(best[i])
+        out[i] = np.float32(np.inf) if r > range_max else r
+    if noise.size:
+        for i in range(n):
+            r = out[i]
+            if np.isfinite(r):
+                out[i] = r + sigma * np.float32(noise[i])
+    for j in range(drop.size):
+        out[drop[j]] = np.float32(np.inf)
+    for i in range(n):
+        if out[i] < range_min:
+            out[i] = np.float32(-np.inf)
+    return out
+
+
 # ------------------------------------------------------------------------ clearance
 
 
@@ -841,6 +872,7 @@ def warm_up() -> None:
     f32 = np.float32(1.0)
     depth_mm(inv, 0, 4, f32, f32, np.zeros(16, np.float32), f32, np.zeros(1, np.int64))
     depth_mm(inv, 0, 4, f32, f32, np.zeros(0, np.float32), f32, np.zeros(0, np.int64))
+    finish_scan(np.zeros(2), f32, f32, np.zeros(2), f32, np.zeros(1, np.int64))
     ix, xy = np.zeros(1, np.intp), np.zeros(2)
     gauge_nearest(1, np.zeros(1), np.zeros(1), ix, ix, np.zeros(1), ix, xy, xy, ix,
                   np.zeros((4, 1)), ix, ix, xy)  # fmt: skip

@@ -44,6 +44,7 @@ from shared.types import Pose2D
 
 _NO_NOISE = np.zeros(0, np.float32)
 _NO_DROP = np.zeros(0, np.int64)
+_NO_NOISE64 = np.zeros(0, np.float64)
 _NO_SIDE = np.zeros(0)
 CIRCLE_HULL = 16  # sides of the polygon circumscribing a circle, only for its bounding box
 LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
@@ -515,18 +516,24 @@ class Raycaster:
         )
 
     def _finish_scan(self, best: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        """float32 ranges from the cast's: beyond range_max none (inf), the noise and
+        dropout drawn from `rng` (numpy's draws, the arithmetic in `kernels.finish_scan`),
+        nearer than range_min too close (-inf)."""
         lid = self.lidar
-        ranges = best.astype(np.float32)
-        ranges[ranges > lid.range_max] = np.inf
+        noise, drop = _NO_NOISE64, _NO_DROP
         if rng is not None:
             if lid.noise_sigma > 0.0:
-                finite = np.isfinite(ranges)
-                noise = rng.standard_normal(len(ranges)).astype(np.float32)
-                ranges[finite] += np.float32(lid.noise_sigma) * noise[finite]
+                noise = rng.standard_normal(len(best))
             if lid.dropout > 0.0:
-                ranges[_dropout_index(rng, len(ranges), lid.dropout)] = np.inf
-        ranges[ranges < lid.range_min] = LIDAR_TOO_CLOSE
-        return ranges
+                drop = _dropout_index(rng, len(best), lid.dropout)
+        return kernels.finish_scan(
+            np.ascontiguousarray(best, dtype=np.float64),
+            np.float32(lid.range_min),
+            np.float32(lid.range_max),
+            noise,
+            np.float32(lid.noise_sigma),
+            drop,
+        )
 
 
 def sensor_rig(
