@@ -11,6 +11,10 @@ the view-frustum culling, the beam directions) stays in numpy in the caller and 
 in; angles computed here only pick candidate beams, with a beam of margin either side,
 and the exact test decides.
 
+The depth camera's noise is not numpy's: `standard_normal` (and `depth_mm`, in its pass)
+draws N(0, 1) from a counter-based ziggurat on splitmix64, one seed a frame from the
+trial's generator (tests/test_raycast_noise.py checks it is a standard normal).
+
 Compiled once per machine and cached beside this file (`cache=True`); `warm_up` loads
 every kernel (or compiles it) so that a Raycaster pays it at construction, not in its
 first frame.
@@ -22,6 +26,7 @@ import math
 
 import numba
 import numpy as np
+from numba import types as nt
 
 NEAR = 0.02  # m, near clipping plane of the depth camera (far below any range_min)
 GUARD = 1 << 20  # px; projected polygons reaching past this are clipped to the guard band
@@ -703,30 +708,179 @@ def _mm(z: np.float32) -> np.uint16:
     return np.uint16(65535) if z != z else np.uint16(m)
 
 
+# ------------------------------------------------------------------------ depth noise
+
+ZIGGURAT_R = 3.6541528853610088  # where the ziggurat's tail starts (sigmas)
+
+
+def ziggurat_tables(layers: int = 256, bits: int = 23) -> np.ndarray:
+    """(3, layers + 1) float64 for Marsaglia and Tsang's ziggurat of the half normal
+    (2000; 256 layers and R as numpy's), on `bits`-bit magnitudes: per layer i the accept
+    bound x[i + 1] / x[i] as a `bits`-bit integer (in a float), the width x[i] / 2^bits,
+    and f(x[i]), f = exp(-x^2 / 2) (the layer spans f(x[i]) to f(x[i + 1]); the last
+    column: f(x[layers]) = 1).
+
+    Layer 0 is the base strip and the tail beyond R (its width V / f(R), V the area of
+    every layer); x[i + 1] = f^-1(f(x[i]) + V / x[i]) up to x[layers] = 0."""
+    r, v = ZIGGURAT_R, 0.00492867323399
+    x = np.zeros(layers + 1)
+    x[0], x[1] = v / math.exp(-0.5 * r * r), r
+    for i in range(1, layers - 1):
+        x[i + 1] = math.sqrt(-2.0 * math.log(v / x[i] + math.exp(-0.5 * x[i] * x[i])))
+    out = np.zeros((3, layers + 1))
+    out[0, :layers] = np.floor(x[1:] / x[:-1] * 2.0**bits)
+    out[1, :layers] = x[:-1] / 2.0**bits
+    out[2] = np.exp(-0.5 * x * x)
+    out.setflags(write=False)
+    return out
+
+
+ZIGGURAT = ziggurat_tables()
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1, _M2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31 = np.uint64(30), np.uint64(27), np.uint64(31)
+_S8, _S9, _S11 = np.uint64(8), np.uint64(9), np.uint64(11)
+_LOW8, _LOW32 = np.uint64(0xFF), np.uint64(0xFFFFFFFF)
+_ONE_U = np.uint64(1)
+
+
 @_jit
+def _mix(z: np.uint64) -> np.uint64:
+    """splitmix64's output function (Steele, Lea and Flood 2014): a bijection of 64 bits."""
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@_jit
+def _word(seed: np.uint64, i: int) -> np.uint64:
+    """Item i's 32 bits of the stream of `seed`: half i % 2 of splitmix64's word i // 2."""
+    word = _mix(seed + np.uint64((i >> 1) + 1) * _GOLDEN)
+    return (word >> np.uint64(32 * (i & 1))) & _LOW32
+
+
+@_jit
+def _uniform(state: np.uint64) -> tuple[np.uint64, float]:
+    """The next splitmix64 word of `state` as a double in [0, 1) (53 bits)."""
+    state = state + _GOLDEN
+    return state, float(_mix(state) >> _S11) * (1.0 / 9007199254740992.0)
+
+
+@_jit
+def _fill_normals(seed: np.uint64, lo: int, out: np.ndarray, zig: np.ndarray) -> None:
+    """`out` = items [lo, lo + len(out)) of the N(0, 1) stream of `seed`, float32.
+
+    Item i is the 256-layer ziggurat (numpy's float32 one: layer from 8 bits, sign from 1,
+    a 23-bit magnitude) on item i's 32 bits (`_word`); counter-based, each item depends
+    on (seed, i) alone, whichever range asks for it. The fast path, branch-free, marks
+    the items it rejects (about 1 %) NaN; `_normal_rest` finishes those."""
+    n = out.size
+    if n == 0:
+        return
+    head = lo & 1  # an odd first item alone, then whole words (two items each)
+    if head:
+        out[0] = _fast_normal(_word(seed, lo), zig)
+    pairs = (n - head) // 2
+    m0 = (lo + head) >> 1
+    for j in range(pairs):
+        word = _mix(seed + np.uint64(m0 + j + 1) * _GOLDEN)
+        k = head + 2 * j
+        out[k] = _fast_normal(word & _LOW32, zig)
+        out[k + 1] = _fast_normal(word >> np.uint64(32), zig)
+    if head + 2 * pairs < n:
+        out[n - 1] = _fast_normal(_word(seed, lo + n - 1), zig)
+    for k in range(n):
+        if out[k] != out[k]:
+            out[k] = np.float32(_normal_rest(seed, lo + k, zig))
+
+
+@_jit
+def _fast_normal(b: np.uint64, zig: np.ndarray) -> np.float32:
+    """The ziggurat's fast path on 32 bits `b`: the normal, or NaN where it rejects."""
+    idx = np.intp(b & _LOW8)
+    sign = 1.0 - 2.0 * float(np.int64((b >> _S8) & _ONE_U))
+    rabs = float(np.int64(b >> _S9))
+    x = sign * (rabs * zig[1, idx])
+    return np.float32(x) if rabs < zig[0, idx] else np.float32(np.nan)
+
+
+@_jit
+def _normal_rest(seed: np.uint64, i: int, zig: np.ndarray) -> float:
+    """Item i after the fast path rejected its bits: the wedge test, the tail beyond R
+    sampled exactly (Marsaglia's method: nothing is truncated short of what 53-bit
+    uniforms reach, about 13.7 sigma), and each retry, from a splitmix64 stream of its
+    own seeded by (seed, i)."""
+    b = _word(seed, i)
+    state = _mix(seed ^ _mix(np.uint64(i) + _ONE_U))
+    while True:
+        idx = np.intp(b & _LOW8)
+        sign = 1.0 - 2.0 * float(np.int64((b >> _S8) & _ONE_U))
+        rabs = float(np.int64(b >> _S9))
+        x = rabs * zig[1, idx]
+        if rabs < zig[0, idx]:
+            return sign * x
+        if idx == 0:  # the tail beyond R
+            while True:
+                state, u1 = _uniform(state)
+                state, u2 = _uniform(state)
+                xx = -math.log1p(-u1) / ZIGGURAT_R
+                yy = -math.log1p(-u2)
+                if yy + yy > xx * xx:
+                    return sign * (ZIGGURAT_R + xx)
+        state, u = _uniform(state)
+        if zig[2, idx] + u * (zig[2, idx + 1] - zig[2, idx]) < math.exp(-0.5 * x * x):
+            return sign * x
+        state = state + _GOLDEN
+        b = _mix(state) & _LOW32
+
+
+_ZIG = nt.Array(nt.float64, 2, "C", readonly=True)
+
+
+@numba.njit(nt.Array(nt.float32, 1, "C")(nt.uint64, nt.intp, nt.intp, _ZIG), cache=True)
+def standard_normal(seed: np.uint64, lo: int, hi: int, zig: np.ndarray) -> np.ndarray:
+    """Items [lo, hi) of the N(0, 1) stream of `seed` (`_fill_normals`): the noise of
+    `Raycaster.depth`, the same as `depth_mm` draws in its pass."""
+    out = np.empty(hi - lo, np.float32)
+    _fill_normals(seed, lo, out, zig)
+    return out
+
+
+@numba.njit(
+    nt.Array(nt.uint16, 2, "C")(
+        nt.Array(nt.float32, 2, "C"), nt.intp, nt.intp, nt.float32, nt.float32,
+        nt.boolean, nt.uint64, _ZIG, nt.float32, nt.Array(nt.int64, 1, "C"),
+    ),
+    cache=True,
+    error_model="numpy",
+)  # fmt: skip
 def depth_mm(
     inv: np.ndarray,
     y0: int,
     y1: int,
     range_min: np.float32,
     range_max: np.float32,
-    noise: np.ndarray,
+    noisy: bool,
+    seed: np.uint64,
+    zig: np.ndarray,
     sigma: np.float32,
     drop: np.ndarray,
 ) -> np.ndarray:
     """`Raycaster.depth` then OpenCV's float32 -> 16UC1 millimetres, in one pass over the
     live rows [y0, y1), as the cv2 calls computed it: Z = 1 / inv (float32); cv2.threshold
-    TOZERO then TOZERO_INV at the float32 range (a NaN passes both); with `noise` (the
-    live rows' normals, row-major; size 0: none) Z + ((sigma n) Z) Z; `drop` the pixels
-    (flat) that return nothing; Z * 1000 rounded half to even and saturated, NaN 65535."""
+    TOZERO then TOZERO_INV at the float32 range (a NaN passes both); when `noisy`,
+    Z + ((sigma n) Z) Z with n pixel v * W + u's item of the N(0, 1) stream of `seed`
+    (`standard_normal`'s, a row at a time); `drop` the pixels (flat) that return
+    nothing; Z * 1000 rounded half to even and saturated, NaN 65535."""
     h, w = inv.shape
     out = np.zeros((h, w), np.uint16)
+    noise = np.empty(w, np.float32)
     for v in range(y0, y1):
-        row = (v - y0) * w
-        if noise.size:
+        if noisy:
+            _fill_normals(seed, v * w, noise, zig)
             for u in range(w):
                 z = _clip_range(inv[v, u], range_min, range_max)
-                n = (sigma * noise[row + u]) * z
+                n = (sigma * noise[u]) * z
                 out[v, u] = _mm(z + n * z)
         else:
             for u in range(w):
@@ -870,8 +1024,8 @@ def warm_up() -> None:
     visible_index(q, np.zeros((1, 4)), np.ones(1), NEAR, 1.0, np.zeros(0))
     visible_index(q, np.zeros((1, 4)), np.ones(1), NEAR, 1.0, np.ones(1))
     f32 = np.float32(1.0)
-    depth_mm(inv, 0, 4, f32, f32, np.zeros(16, np.float32), f32, np.zeros(1, np.int64))
-    depth_mm(inv, 0, 4, f32, f32, np.zeros(0, np.float32), f32, np.zeros(0, np.int64))
+    depth_mm(inv, 0, 4, f32, f32, True, np.uint64(1), ZIGGURAT, f32, np.zeros(1, np.int64))
+    standard_normal(np.uint64(1), 0, 4, ZIGGURAT)
     finish_scan(np.zeros(2), f32, f32, np.zeros(2), f32, np.zeros(1, np.int64))
     ix, xy = np.zeros(1, np.intp), np.zeros(2)
     gauge_nearest(1, np.zeros(1), np.zeros(1), ix, ix, np.zeros(1), ix, xy, xy, ix,

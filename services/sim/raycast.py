@@ -42,7 +42,6 @@ from shared.geometry import LINK_FROM_OPTICAL, mount_rotation, rotation_rpy, tri
 from shared.scenario import FloorRegion, Obstacle, Scenario
 from shared.types import Pose2D
 
-_NO_NOISE = np.zeros(0, np.float32)
 _NO_DROP = np.zeros(0, np.int64)
 _NO_NOISE64 = np.zeros(0, np.float64)
 _NO_SIDE = np.zeros(0)
@@ -279,7 +278,6 @@ class Raycaster:
 
         # Scratch buffers (reused every frame).
         self._inv = np.empty((h, w), np.float32)
-        self._noise = np.empty(h * w + (h * w) % 2, np.float32)
 
         # LIDAR: the edges and circles whose z band contains the mount height.
         lz = self.lidar.mount.xyz[2]
@@ -386,7 +384,9 @@ class Raycaster:
             if cam.noise_sigma_at_1m > 0.0:
                 # sigma = sigma_at_1m * Z^2 (axial noise of a structured-light camera)
                 w = self._w
-                noise = _standard_normal(rng, self._noise, y0 * w, y1 * w).reshape(zw.shape)
+                seed = _noise_seed(rng)
+                noise = kernels.standard_normal(seed, y0 * w, y1 * w, kernels.ZIGGURAT)
+                noise = noise.reshape(zw.shape)
                 cv2.multiply(noise, zw, dst=noise, scale=cam.noise_sigma_at_1m)
                 cv2.multiply(noise, zw, dst=noise)
                 cv2.add(zw, noise, dst=zw)
@@ -404,11 +404,10 @@ class Raycaster:
         inv = self.inverse_depth(pose)
         y0, y1 = self._live_rows
         cam = self.camera
-        noise, drop = _NO_NOISE, _NO_DROP
+        noisy, seed, drop = False, np.uint64(0), _NO_DROP
         if rng is not None:
             if cam.noise_sigma_at_1m > 0.0:
-                w = self._w
-                noise = _standard_normal(rng, self._noise, y0 * w, y1 * w)
+                noisy, seed = True, _noise_seed(rng)
             if cam.dropout > 0.0:
                 drop = _dropout_index(rng, inv.size, cam.dropout)
         return kernels.depth_mm(
@@ -417,7 +416,9 @@ class Raycaster:
             y1,
             np.float32(cam.range_min),
             np.float32(cam.range_max),
-            noise,
+            noisy,
+            seed,
+            kernels.ZIGGURAT,
             np.float32(cam.noise_sigma_at_1m),
             drop,
         )
@@ -547,41 +548,11 @@ def sensor_rig(
     ]
 
 
-def _standard_normal(
-    rng: np.random.Generator, out: np.ndarray, lo: int = 0, hi: int | None = None
-) -> np.ndarray:
-    """N(0, 1) by Box-Muller for the items [lo, hi) of a stream of len(out) (even) normals.
-
-    Uniforms come from the raw 64-bit stream (two 23-bit mantissas per draw), about 3x
-    faster than rng.standard_normal(dtype=float32) for a full frame. The whole stream is
-    drawn, whatever [lo, hi) is, and item i is the same whichever range asks for it: pair
-    j gives item j (cosine) and item h + j (sine). Returns a view of `out`, hi - lo long.
-    """
-    h = len(out) // 2
-    hi = len(out) if hi is None else hi
-    bits = rng.bit_generator.random_raw(h).view(np.uint32)  # 2h words
-    # the pairs the range needs: [lo, hi) of the cosines, [lo - h, hi - h) of the sines
-    spans = [(a, b) for a, b in ((lo, min(hi, h)), (max(lo, h) - h, hi - h)) if b > a]
-    j0, j1 = min((a for a, _ in spans), default=0), max((b for _, b in spans), default=0)
-    words = bits.reshape(2, h)[:, j0:j1]
-    words >>= 9
-    words |= 0x3F800000  # float32 in [1, 2)
-    f = words.view(np.float32)
-    rad, ang = f[0], f[1]
-    np.subtract(2.0, rad, out=rad)  # 1 - u in (0, 1]
-    np.log(rad, out=rad)
-    rad *= -2.0
-    np.sqrt(rad, out=rad)
-    ang *= np.float32(2.0 * math.pi)  # 2 pi (1 + u): same cos and sin as 2 pi u
-    c0, c1 = max(lo, j0), min(hi, h, j1)  # cosine items
-    if c1 > c0:
-        np.cos(ang[c0 - j0 : c1 - j0], out=out[c0:c1])
-        out[c0:c1] *= rad[c0 - j0 : c1 - j0]
-    s0, s1 = max(lo, h + j0), min(hi, h + j1)  # sine items
-    if s1 > s0:
-        np.sin(ang[s0 - h - j0 : s1 - h - j0], out=out[s0:s1])
-        out[s0:s1] *= rad[s0 - h - j0 : s1 - h - j0]
-    return out[lo:hi]
+def _noise_seed(rng: np.random.Generator) -> np.uint64:
+    """A frame's depth noise: one 64-bit word of `rng`, the seed of the frame's N(0, 1)
+    stream (`kernels.standard_normal`, pixel v * W + u its item), so that `depth` and
+    `depth_mm` draw the same noise and the generator advances one word a frame."""
+    return np.uint64(rng.bit_generator.random_raw())
 
 
 def _dropout_index(rng: np.random.Generator, n: int, p: float) -> np.ndarray:
