@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pymunk
+from pymunk._chipmunk import lib as _cp
 
 from services.sim.events import RunEvent, RunMonitor, RunOutcome, bands_overlap
 from shared.config import ChairProfile, OdometryProfile
@@ -81,8 +82,11 @@ class MotorModel:
     _alpha: float = field(default=1.0, repr=False, compare=False)
 
     def step(self, demand_left: float, demand_right: float, h: float) -> tuple[float, float]:
-        self.ramp_left = ramp_toward(self.ramp_left, demand_left, self.accel, self.decel, h)
-        self.ramp_right = ramp_toward(self.ramp_right, demand_right, self.accel, self.decel, h)
+        # ramp_toward leaves a wheel at its demand where it is: most substeps, not called
+        if demand_left != self.ramp_left:
+            self.ramp_left = ramp_toward(self.ramp_left, demand_left, self.accel, self.decel, h)
+        if demand_right != self.ramp_right:
+            self.ramp_right = ramp_toward(self.ramp_right, demand_right, self.accel, self.decel, h)
         if h != self._h:
             self._h = h
             self._alpha = 1.0 - math.exp(-h / self.lag) if self.lag > 0.0 else 1.0
@@ -146,6 +150,27 @@ class Encoders:
             self.scale_left * left * (1.0 + self.noise_left),
             self.scale_right * right * (1.0 + self.noise_right),
         )
+
+
+def _space_step(space: pymunk.Space, h: float) -> None:
+    """`space.step(h)`: chipmunk's step with the space locked, as pymunk's wrapper does it,
+    without the wrapper's passes over its deferred work when there is none (a sim world
+    adds, removes and posts nothing while it steps): a few us a substep."""
+    if (
+        space.threaded
+        or space._bodies_to_check
+        or space._add_later
+        or space._remove_later
+        or space._post_step_callbacks
+    ):
+        space.step(h)
+        return
+    try:
+        space._locked = True
+        _cp.cpSpaceStep(space._space, h)
+        space._removed_shapes.clear()
+    finally:
+        space._locked = False
 
 
 def _layer_bit(i: int) -> int:
@@ -239,6 +264,10 @@ class SimWorld:
         gear.max_bias = 0.0
         gear.max_force = traction * d.track / 2.0
         self.control = control
+        # chipmunk's own bodies, for the per-substep reads and writes: pymunk's properties
+        # around the same calls cost more than the step itself (a few us each)
+        self._body_ptr, self._control_ptr = body._body, control._body
+        self._contacts = 0  # chair-obstacle pairs begun and not yet separated
         space.add(body, control, pivot, gear, *shapes)
         space.on_collision(
             CHAIR_TYPE, OBSTACLE_TYPE, begin=self._on_begin, separate=self._on_separate
@@ -251,7 +280,7 @@ class SimWorld:
         self._pair_count: dict[tuple[str, str], int] = {}
         self._halted = False
         self._odom = [float(x0), float(y0), float(yaw0)]
-        self._odom_motion = Motion(0.0, 0.0)
+        self._odom_v_w = (0.0, 0.0)  # `odometry_motion`, made a Motion when asked
         self.encoders = (
             None
             if chair.odometry.exact
@@ -286,6 +315,7 @@ class SimWorld:
 
     # ----------------------------------------------------------------- callbacks
     def _on_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        self._contacts += 1
         a, b = arbiter.shapes
         pts = arbiter.contact_point_set.points
         if pts:
@@ -296,6 +326,7 @@ class SimWorld:
         self._pending.append(("begin", self._shape_layer[a], self._shape_obstacle[b], point))
 
     def _on_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        self._contacts -= 1
         a, b = arbiter.shapes
         if a in self._shape_layer and b in self._shape_obstacle:
             self._pending.append(("end", self._shape_layer[a], self._shape_obstacle[b], (0.0, 0.0)))
@@ -322,12 +353,12 @@ class SimWorld:
     def _read_state(self) -> None:
         """The body's state, read from pymunk once per substep (nothing else moves it):
         the velocity and heading the next substep starts from, and `pose` and `motion`."""
-        body = self.body
-        p, vel, hd = body.position, body.velocity, body.rotation_vector
-        vx, vy, w = float(vel.x), float(vel.y), float(body.angular_velocity)
+        b = self._body_ptr  # pymunk's position, velocity, ... properties, without them
+        p, vel, hd = _cp.cpBodyGetPosition(b), _cp.cpBodyGetVelocity(b), _cp.cpBodyGetRotation(b)
+        vx, vy, w = float(vel.x), float(vel.y), float(_cp.cpBodyGetAngularVelocity(b))
         self._vel = (vx, vy, w)
         self._heading = (hd.x, hd.y)
-        self._pose = Pose2D(float(p.x), float(p.y), wrap_angle(float(body.angle)))
+        self._pose = Pose2D(float(p.x), float(p.y), wrap_angle(float(_cp.cpBodyGetAngle(b))))
         self._motion = Motion(float(vx * hd.x + vy * hd.y), w)
 
     def _substep(self, h: float, demand: WheelDemand) -> list[Event]:
@@ -343,25 +374,26 @@ class SimWorld:
         v = (vr + vl) / 2.0  # eq 1
         w = (vr - vl) / self._track  # eq 2 with eqs 3-4
         hx, hy = self._heading
-        self.control.velocity = (hx * v, hy * v)
-        self.control.angular_velocity = w
+        _cp.cpBodySetVelocity(self._control_ptr, (hx * v, hy * v))  # control.velocity
+        _cp.cpBodySetAngularVelocity(self._control_ptr, w)
         # odometry: pymunk moves the body this step with the velocity it has now (`motion`,
         # with the heading already at hand)
-        m = self._motion
+        mv, mw = self._motion.v, self._motion.w
         if self.encoders is not None:
-            half = self._track * m.w / 2.0
-            el, er = self.encoders.read_speeds(m.v - half, m.v + half, vl, vr, h)
-            m = Motion((er + el) / 2.0, (er - el) / self._track)  # eqs 1-2
-        self._odom_motion = m
+            half = self._track * mw / 2.0
+            el, er = self.encoders.read_speeds(mv - half, mv + half, vl, vr, h)
+            mv, mw = (er + el) / 2.0, (er - el) / self._track  # eqs 1-2
+        self._odom_v_w = (mv, mw)
         ox, oy, oyaw = self._odom
-        self._odom = [ox + m.v * h * math.cos(oyaw), oy + m.v * h * math.sin(oyaw), oyaw + m.w * h]
+        self._odom = [ox + mv * h * math.cos(oyaw), oy + mv * h * math.sin(oyaw), oyaw + mw * h]
         self._t_next = self._t + h
-        self.space.step(h)
+        _space_step(self.space, h)
         self._t = self._t_next
         self._substeps += 1
         self._read_state()
         self.penetration = 0.0
-        body.each_arbiter(self._arbiter_depth)
+        if self._contacts > 0:  # the body's arbiters are the pairs begun and not separated
+            body.each_arbiter(self._arbiter_depth)
         self.max_penetration = max(self.max_penetration, self.penetration)
 
         out: list[Event] = []
@@ -430,7 +462,7 @@ class SimWorld:
     @property
     def odometry_motion(self) -> Motion:
         """Body speed and turn rate as the encoders read them (what `motor/state` carries)."""
-        return self._odom_motion
+        return Motion(*self._odom_v_w)
 
     @property
     def lateral_speed(self) -> float:
