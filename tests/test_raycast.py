@@ -15,7 +15,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from services.sim.kernels import NEAR
@@ -603,6 +603,7 @@ def test_reference_scan_in_room() -> None:
 
 @settings(max_examples=25, deadline=None)
 @given(x=st.floats(0.3, 7.7), y=st.floats(-2.3, 2.3), yaw=st.floats(-math.pi, math.pi))
+@example(x=4.0, y=0.0, yaw=0.0)  # two beams tangent to the desk's legs
 def test_random_scans_match_reference(x: float, y: float, yaw: float) -> None:
     rc = ROOM_SCAN_RC
     pose = Pose2D(x, y, yaw)
@@ -615,7 +616,33 @@ def test_random_scans_match_reference(x: float, y: float, yaw: float) -> None:
             for o in ROOM.obstacles
         )
     )
-    np.testing.assert_allclose(rc.scan(pose), reference_scan(rc, ROOM, pose), rtol=1e-5)
+    got, want = rc.scan(pose), reference_scan(rc, ROOM, pose)
+    keep = ~_grazing(rc, ROOM, pose)  # a beam along a tangent or through a corner: either
+    np.testing.assert_allclose(got[keep], want[keep], rtol=1e-5)
+
+
+def _grazing(rc: Raycaster, scn: Scenario, pose: Pose2D, tol: float = 1e-7) -> np.ndarray:
+    """The beams that touch an obstacle in the LIDAR's slice only in a point: tangent to a
+    circle or through a polygon's vertex (hit or miss are both right there; hypothesis
+    found x = 4.0, where the +-90 degree beams are tangent to the desk's legs)."""
+    a_min, a_inc, n = rc.scan_angles()
+    mx = rc.lidar.mount.xyz[0]
+    ox, oy = pose.x + mx * math.cos(pose.yaw), pose.y + mx * math.sin(pose.yaw)
+    t = pose.yaw + a_min + a_inc * np.arange(n)
+    dx, dy = np.cos(t)[:, None], np.sin(t)[:, None]
+    out = np.zeros(n, dtype=bool)
+    for o in scn.obstacles:
+        if not o.z_min <= rc.lidar.mount.xyz[2] <= o.z_max:
+            continue
+        if o.kind == "circle":
+            cx, cy = np.array([[o.center[0] - ox]]), np.array([[o.center[1] - oy]])
+            off = np.abs(dx * cy - dy * cx)
+            out |= ((np.abs(off - o.radius) < tol) & (dx * cx + dy * cy > 0)).any(axis=1)
+        else:
+            v = np.asarray(o.polygon, dtype=float)
+            vx, vy = (v[:, 0] - ox)[None, :], (v[:, 1] - oy)[None, :]
+            out |= ((np.abs(dx * vy - dy * vx) < tol) & (dx * vx + dy * vy > 0)).any(axis=1)
+    return out
 
 
 def test_full_turn_scan_wraps_around() -> None:
