@@ -309,21 +309,29 @@ def grid_clearance(
     inv: float,
     cell_diag: float,
     loss: float,
+    give_up: float,
 ) -> np.ndarray:
     """Eq P6 per row, pose and layer through the distance grids: (len(rows), P, L), +inf
     beyond reach and for a layer without a grid (grid_off < 0). A group whose centre is
     farther than its spread (and a cell's diagonal, and the loss) beyond reach is skipped
     whole; `dist` is float32, and so is the least distance of a group's samples less
-    the loss, as numpy computed it."""
+    the loss, as numpy computed it. A row whose clearance falls below `give_up` at a
+    pose (-inf: never) is left there, its poses taken last to first (a look ahead that
+    only needs to know whether it keeps a margin, and is blocked far more often near
+    its end than near now); the rest of its poses stay +inf."""
     npose = x.shape[1]
     layers = grid_off.shape[0]
     out = np.empty((rows.shape[0], npose, layers))
     out[...] = np.inf
     loss32 = np.float32(loss)
     size = dist.shape[0]
+    early = give_up > -np.inf
     for a in range(rows.shape[0]):
         r = rows[a]
-        for p in range(npose):
+        for q in range(npose):
+            p = npose - 1 - q if early else q
+            if early and q > 0 and out[a, npose - q].min() < give_up:
+                break
             px, py, c, s = x[r, p], y[r, p], cos[r, p], sin[r, p]
             for g in range(centres.shape[0]):
                 li = layer_of[g]

@@ -451,8 +451,9 @@ class _Field:
             offset += len(grid.dist)
         self.dist = np.concatenate(dists) if dists else np.zeros(0, np.float32)
 
-    def clearance(self, rows: np.ndarray) -> np.ndarray:
-        """Eq P6 per row, pose and layer: (len(rows), P, L), +inf beyond reach."""
+    def clearance(self, rows: np.ndarray, give_up: float = -math.inf) -> np.ndarray:
+        """Eq P6 per row, pose and layer: (len(rows), P, L), +inf beyond reach (and past
+        the first pose below `give_up`, last to first, when it is finite)."""
         st, p = self.stack, self.p
         return kernels.grid_clearance(
             np.ascontiguousarray(rows, dtype=np.intp),
@@ -474,6 +475,7 @@ class _Field:
             float(1.0 / p.cell),
             float(p.cell * _SQRT2),
             float(p.loss),
+            float(give_up),
         )
 
     def judge(
@@ -508,7 +510,8 @@ class _Field:
         """Whether these trajectories (look aheads: rows >= n) keep the margin at their
         poses from every layer (eqs P10, P10b)."""
         rows = np.ascontiguousarray(rows, dtype=np.intp)
-        return (self.clearance(rows) >= self.p.margin).all(axis=(1, 2))
+        c = self.clearance(rows, give_up=self.p.margin)
+        return (c >= self.p.margin).all(axis=(1, 2))
 
     def _near_distances(self, rows: np.ndarray, near: np.ndarray, ol: _Outline) -> np.ndarray:
         """Exact distance (len(rows), P, K) from the footprint at every pose to each near
