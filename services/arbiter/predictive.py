@@ -428,21 +428,32 @@ class _Field:
         nl = len(layers)
         self.grid_x0, self.grid_y0 = np.zeros(nl), np.zeros(nl)
         self.grid_nx, self.grid_off = np.zeros(nl, np.intp), np.full(nl, -1, np.intp)
-        dists = []
-        offset = 0
+        self.dist = np.zeros(0, np.float32)
+        # the region each layer's grid must cover: the box its group centres sweep, padded
+        # by the reach and a group's spread, on cells aligned to f1 now (so that any set
+        # of trajectories reads the same distances); None: nothing far on that layer
         c = p.cell
+        self.bounds: list[tuple[float, float, float, float] | None] = []
         for li, (ol, pts) in enumerate(layers):
             if not len(pts.far):
-                continue  # nothing far: this layer's grid clearance is +inf
+                self.bounds.append(None)  # nothing far: this layer's grid clearance is +inf
+                continue
             pad = float(ol.spread.max()) + float(self.reach[li]) + 2.0 * c
-            # on cells aligned to f1 now: any set of trajectories reads the same distances
-            bounds = (
-                math.floor((box[li, 0] - pad) / c) * c,
-                math.floor((box[li, 1] - pad) / c) * c,
-                math.ceil((box[li, 2] + pad) / c) * c,
-                math.ceil((box[li, 3] + pad) / c) * c,
+            self.bounds.append(
+                (
+                    math.floor((box[li, 0] - pad) / c) * c,
+                    math.floor((box[li, 1] - pad) / c) * c,
+                    math.ceil((box[li, 2] + pad) / c) * c,
+                    math.ceil((box[li, 3] + pad) / c) * c,
+                )
             )
-            grid = distance_grid(pts.far, bounds, c)
+
+    def use_grids(self, grids: Sequence[_Grid | None]) -> None:
+        """Read each layer's far points through `grids` (one per layer, each covering the
+        layer's `bounds`; None: no point in them)."""
+        dists = []
+        offset = 0
+        for li, grid in enumerate(grids):
             if grid is None:
                 continue
             dists.append(grid.dist)
@@ -552,6 +563,36 @@ def _field(
         more = targets if bends is None else np.concatenate([targets, bends])
         blocks.append(s_bends(more, drive, p, p.search_poses))
     return _Field(layers, stack, Trajectories.concat(*blocks), n, p)
+
+
+def _give_grids(
+    fields: Sequence[_Field], layers: Sequence[tuple[_Outline, _Points]], p: PredictParams
+) -> None:
+    """Eq P5 once for fields over the same points: per layer, the grid made for the last
+    field serves every field whose bounds lie inside its own (the demand's inside the
+    search's, as a rule), another field gets its own. On cells aligned to f1 now, a grid
+    reads the same distance at a cell whichever region it covers, once the region holds
+    every point within the reach (its pad)."""
+    per_field: list[list[_Grid | None]] = [[None] * len(layers) for _ in fields]
+    for li, (_, pts) in enumerate(layers):
+        made: list[tuple[tuple[float, float, float, float], _Grid | None]] = []
+        for fi in reversed(range(len(fields))):
+            b = fields[fi].bounds[li]
+            if b is None:
+                continue
+            cover = [
+                g
+                for o, g in made
+                if o[0] <= b[0] and o[1] <= b[1] and o[2] >= b[2] and o[3] >= b[3]
+            ]
+            if cover:
+                per_field[fi][li] = cover[0]
+                continue
+            grid = distance_grid(pts.far, b, p.cell)
+            made.append((b, grid))
+            per_field[fi][li] = grid
+    for field, grids in zip(fields, per_field, strict=True):
+        field.use_grids(grids)
 
 
 def _cost(
@@ -678,19 +719,7 @@ def predict(
             (ol, _split(np.zeros((0, 2)) if pts is None else pts, ol, near_by, reach_all))
         )
 
-    stage = _field(targets[:1], s0, layers, stack, drive, p)  # the demand alone first
-    ok, clear, open_ahead, first = stage.judge(np.array([0]))
-    demand_ok, demand_clear = bool(ok[0]), float(clear[0])
-    layer = layers[first][0].name if first >= 0 else ""
-    if demand_ok and open_ahead[0]:
-        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", False, 1)
-    # The search (eq P9), cheapest first, in batches: the first command that is
-    # admissible, keeps moving and leads round the block, with its ties (deflecting left
-    # or right) and the one with the most room among them. Trajectories are made only
-    # for the rows judged (the demand's row first, which sets the look ahead's holds).
     rows = list(range(1, len(targets)))
-    if not rows:  # the demand is a stop (both wheels zero): nothing slows it further
-        return Prediction(WheelDemand(*d), (1.0, 1.0), False, demand_clear, layer, True, 1)
     cost = dict(zip(rows, _cost(targets[1:], d, drive, p.turn_weight).tolist(), strict=True))
     order = sorted(rows, key=cost.__getitem__)
     motion = np.abs(targets.sum(axis=1)) * 0.5 + np.abs(targets[:, 1] - targets[:, 0]) * (
@@ -706,14 +735,35 @@ def predict(
         and d[0] != 0.0
         and d[1] != 0.0
     }
+    ways = [r for r in order if r in moving][:WAYS_ROUND]
+    # the dearer moving commands, whose S-bends the ways round's field carries too
+    rest = [r for r in order if r in moving and r not in ways] if p.s_bend else []
+    stages: list[tuple[_Field, dict[int, int]]] = []
+
+    stage = _field(targets[:1], s0, layers, stack, drive, p)  # the demand alone first
+    if ways:  # and the ways round's, so that one set of grids serves both
+        sub = [0, *ways]
+        extra = targets[rest] if rest else None
+        search = _field(targets[sub], s0, layers, stack, drive, p, extra)
+        stages.append((search, {r: i for i, r in enumerate(sub)}))
+        _give_grids([stage, search], layers, p)
+    else:
+        _give_grids([stage], layers, p)
+    ok, clear, open_ahead, first = stage.judge(np.array([0]))
+    demand_ok, demand_clear = bool(ok[0]), float(clear[0])
+    layer = layers[first][0].name if first >= 0 else ""
+    if demand_ok and open_ahead[0]:
+        return Prediction(WheelDemand(*d), (1.0, 1.0), True, demand_clear, "", False, 1)
+    # The search (eq P9), cheapest first, in batches: the first command that is
+    # admissible, keeps moving and leads round the block, with its ties (deflecting left
+    # or right) and the one with the most room among them. The other rows' trajectories
+    # are made only when the ways round lead nowhere.
+    if not rows:  # the demand is a stop (both wheels zero): nothing slows it further
+        return Prediction(WheelDemand(*d), (1.0, 1.0), False, demand_clear, layer, True, 1)
     seen: dict[int, tuple[bool, float, bool]] = {}
     # how far each look ahead that leads round gets in the demand's direction (m)
     gone: dict[int, float] = {}
     forward = -1.0 if d[0] + d[1] < 0.0 else 1.0
-    ways = [r for r in order if r in moving][:WAYS_ROUND]
-    stages: list[tuple[_Field, dict[int, int]]] = []
-    # the dearer moving commands, whose S-bends the ways round's field carries too
-    rest = [r for r in order if r in moving and r not in ways] if p.s_bend else []
 
     def stage_for(todo: list[int]) -> tuple[_Field, dict[int, int]]:
         """A field that has every row of `todo`: the ways round's (and the demand's) first,
@@ -725,6 +775,7 @@ def predict(
         sub = [0, *(ways if first else rows)]
         extra = targets[rest] if first and rest else None
         field = _field(targets[sub], s0, layers, stack, drive, p, extra)
+        _give_grids([field], layers, p)
         stages.append((field, {r: i for i, r in enumerate(sub)}))
         return stages[-1]
 
