@@ -348,6 +348,47 @@ def test_the_scale_never_raises_a_wheel_demand_nor_flips_its_sign(dl, dr, sl, sr
         assert got.wheels == d and got.scale == (1.0, 1.0)
 
 
+near_coord = st.floats(-1.2, 1.2, allow_nan=False)
+near_cloud = st.lists(st.tuples(near_coord, near_coord), max_size=60).map(
+    lambda pts: np.asarray(pts, dtype=float).reshape(-1, 2)
+)
+
+
+@FAST
+@given(wheel, wheel, wheel, wheel, near_cloud, cloud, near_cloud)
+def test_the_demands_check_decides_the_same_on_the_ways_rounds_grid(
+    dl, dr, sl, sr, a, b, c
+) -> None:
+    # eq P5's grids shared between the demand's check and the search (the demand's
+    # region inside the search's) against every field on a grid of its own region
+    import services.arbiter.predictive as pr
+
+    obs = {"legs": a, "body": b, "head": c}
+    shared = predict(WheelDemand(dl, dr), WheelDemand(sl, sr), obs, CHAIR)
+    own = pr._give_grids
+
+    def apart(fields, layers, p):  # noqa: ANN001, ANN202
+        for f in fields:
+            own([f], layers, p)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(pr, "_give_grids", apart)
+        alone = predict(WheelDemand(dl, dr), WheelDemand(sl, sr), obs, CHAIR)
+    assert (shared.wheels, shared.scale, shared.admissible) == (
+        alone.wheels,
+        alone.scale,
+        alone.admissible,
+    )
+    assert (shared.blocked, shared.layer, shared.candidates) == (
+        alone.blocked,
+        alone.layer,
+        alone.candidates,
+    )
+    # the cells are f1's lattice's in every grid: a point on a cell's edge (hypothesis
+    # finds them) falls in the same cell whichever region the grid covers
+    assert shared.clearance == alone.clearance
+
+
 @FAST
 @given(wheel, wheel, cloud)
 def test_an_admissible_demand_passes_unchanged(dl, dr, pts) -> None:

@@ -271,20 +271,22 @@ def field_setup(
 
 @numba.njit(cache=True)
 def rasterise(
-    points: np.ndarray, x0: float, y0: float, x1: float, y1: float, cell: float, nx: int, ny: int
+    points: np.ndarray, kx0: int, ky0: int, nx: int, ny: int, inv: float
 ) -> tuple[np.ndarray, bool]:
-    """Eq P5's image: 0 on the cells of the points inside [x0, x1) x [y0, y1), 1 elsewhere;
-    and whether any point was inside."""
+    """Eq P5's image: 0 on the cells of the points in the grid, 1 elsewhere; and whether
+    any point was in it. A point's cell is floor(x / cell) on the lattice of f1 now, less
+    the grid's first cell (kx0, ky0): the same cell whatever region a grid covers."""
     img = np.ones((ny, nx), dtype=np.uint8)
     hit = False
     for k in range(points.shape[0]):
         px, py = points[k, 0], points[k, 1]
-        if px >= x0 and px < x1 and py >= y0 and py < y1:
-            iy, ix = int((py - y0) / cell), int((px - x0) / cell)
-            if iy >= ny or ix >= nx:
-                raise IndexError("distance grid: a point's cell outside the grid")
-            img[iy, ix] = 0
-            hit = True
+        if not (px == px and py == py):
+            continue
+        fx, fy = math.floor(px * inv), math.floor(py * inv)
+        if fx < kx0 or fy < ky0 or fx >= kx0 + nx or fy >= ky0 + ny:
+            continue
+        img[int(fy) - ky0, int(fx) - kx0] = 0
+        hit = True
     return img, hit
 
 
@@ -300,8 +302,8 @@ def grid_clearance(
     gsy: np.ndarray,
     spread: np.ndarray,
     layer_of: np.ndarray,
-    grid_x0: np.ndarray,
-    grid_y0: np.ndarray,
+    grid_kx: np.ndarray,
+    grid_ky: np.ndarray,
     grid_nx: np.ndarray,
     grid_off: np.ndarray,
     reach: np.ndarray,
@@ -312,7 +314,8 @@ def grid_clearance(
     give_up: float,
 ) -> np.ndarray:
     """Eq P6 per row, pose and layer through the distance grids: (len(rows), P, L), +inf
-    beyond reach and for a layer without a grid (grid_off < 0). A group whose centre is
+    beyond reach and for a layer without a grid (grid_off < 0); a position's cell is
+    floor(x / cell) on f1's lattice less the grid's first cell. A group whose centre is
     farther than its spread (and a cell's diagonal, and the loss) beyond reach is skipped
     whole; `dist` is float32, and so is the least distance of a group's samples less
     the loss, as numpy computed it. A row whose clearance falls below `give_up` at a
@@ -338,23 +341,22 @@ def grid_clearance(
                 off = grid_off[li]
                 if off < 0:
                     continue
-                x0, y0, nx = grid_x0[li], grid_y0[li], grid_nx[li]
+                kx, ky, nx = grid_kx[li], grid_ky[li], grid_nx[li]
                 gx, gy = centres[g, 0], centres[g, 1]
                 cx = px + c * gx - s * gy
                 cy = py + s * gx + c * gy
-                at = off + int((cy - y0) * inv) * nx + int((cx - x0) * inv)
+                at = off + (int(math.floor(cy * inv)) - ky) * nx + int(math.floor(cx * inv)) - kx
                 if at < 0 or at >= size:
                     raise IndexError("grid clearance: a group centre outside its grid")
                 bound = np.float64(dist[at]) - (spread[g] + cell_diag + loss)
                 if not bound < reach[li]:
                     continue
-                tx, ty = px - x0, py - y0
                 least = np.float32(np.inf)
                 for k in range(gsx.shape[1]):
                     sx, sy = gsx[g, k], gsy[g, k]
-                    sxw = (c * sx - s * sy + tx) * inv
-                    syw = (s * sx + c * sy + ty) * inv
-                    at = int(syw) * nx + int(sxw) + off
+                    sxw = math.floor((c * sx - s * sy + px) * inv)
+                    syw = math.floor((s * sx + c * sy + py) * inv)
+                    at = off + (int(syw) - ky) * nx + int(sxw) - kx
                     if at < 0 or at >= size:
                         raise IndexError("grid clearance: a sample outside its grid")
                     least = min(least, dist[at])

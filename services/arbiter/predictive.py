@@ -319,33 +319,34 @@ def _split(points: np.ndarray, outline: _Outline, near_by: float, reach: float) 
 
 @dataclass(frozen=True)
 class _Grid:
-    """The distance transform of a layer's points over the region the chair may sweep."""
+    """The distance transform of a layer's points over the region the chair may sweep,
+    on the lattice of cells of f1 now (cell (i, j) spans [i, i + 1) x [j, j + 1) cells)."""
 
-    x0: float
-    y0: float
+    kx: int  # the grid's first cell, x / cell
+    ky: int
     nx: int
     ny: int
-    inv: float  # 1 / cell
     dist: np.ndarray  # (ny * nx,) metres from each cell's centre to the nearest point's cell
 
 
 def distance_grid(
     points: np.ndarray, bounds: tuple[float, float, float, float], cell: float
 ) -> _Grid | None:
-    """Eq P5: rasterise the points inside `bounds` (x0, y0, x1, y1) on `cell` squares and
-    take the distance transform; None when no point lies inside."""
+    """Eq P5: rasterise the points inside `bounds` (x0, y0, x1, y1), widened to whole
+    cells of the lattice, and take the distance transform; None when no point lies
+    inside. A point's cell is the same in any grid that holds it."""
     x0, y0, x1, y1 = bounds
     if not (x1 - x0 <= _GRID_MAX and y1 - y0 <= _GRID_MAX):
         raise ValueError(f"distance grid: bounds {bounds} wider than {_GRID_MAX} m")
-    nx, ny = int(math.ceil((x1 - x0) / cell)) + 1, int(math.ceil((y1 - y0) / cell)) + 1
+    kx, ky = math.floor(x0 / cell), math.floor(y0 / cell)
+    nx, ny = math.ceil(x1 / cell) - kx + 1, math.ceil(y1 / cell) - ky + 1
     pts = np.require(points, np.float64, ["C", "W"]).reshape(-1, 2)
-    x0, y0, x1, y1, cell = (float(v) for v in (*bounds, cell))
-    img, hit = kernels.rasterise(pts, x0, y0, x1, y1, cell, nx, ny)
+    img, hit = kernels.rasterise(pts, kx, ky, nx, ny, 1.0 / float(cell))
     if not hit:
         return None
     dist = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_5).ravel()
     dist *= cell * _CHAMFER
-    return _Grid(x0, y0, nx, ny, 1.0 / cell, dist)
+    return _Grid(kx, ky, nx, ny, dist)
 
 
 NEAR_EPS = 1e-5  # m: a near point may come this much closer (rounding, not motion)
@@ -426,7 +427,7 @@ class _Field:
         self.near = [(li, pts) for li, (_, pts) in enumerate(layers) if len(pts.near)]
         self.outlines = [ol for ol, _ in layers]
         nl = len(layers)
-        self.grid_x0, self.grid_y0 = np.zeros(nl), np.zeros(nl)
+        self.grid_kx, self.grid_ky = np.zeros(nl, np.intp), np.zeros(nl, np.intp)
         self.grid_nx, self.grid_off = np.zeros(nl, np.intp), np.full(nl, -1, np.intp)
         self.dist = np.zeros(0, np.float32)
         # the region each layer's grid must cover: the box its group centres sweep, padded
@@ -457,7 +458,7 @@ class _Field:
             if grid is None:
                 continue
             dists.append(grid.dist)
-            self.grid_x0[li], self.grid_y0[li], self.grid_nx[li] = grid.x0, grid.y0, grid.nx
+            self.grid_kx[li], self.grid_ky[li], self.grid_nx[li] = grid.kx, grid.ky, grid.nx
             self.grid_off[li] = offset
             offset += len(grid.dist)
         self.dist = np.concatenate(dists) if dists else np.zeros(0, np.float32)
@@ -477,8 +478,8 @@ class _Field:
             st.gsy,
             st.spread,
             st.layer_of,
-            self.grid_x0,
-            self.grid_y0,
+            self.grid_kx,
+            self.grid_ky,
             self.grid_nx,
             self.grid_off,
             self.reach,
