@@ -12,6 +12,7 @@ every published array (and the memory's state) must be equal byte for byte.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -120,7 +121,7 @@ def ref_self_mask(solids: Sequence[Obstacle], margin: float, x, y, z, r) -> np.n
 
 
 def ref_observe(bands: RayBands, t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    ray, key, pf = bands.kernel_args()
+    ray, key, pf = bands.pairs_of()
     near = np.full(bands.bands * bands.bins, np.inf, np.float32)
     far = np.full(bands.bands * bands.bins, -np.inf, np.float32)
     if bands.pairs:
@@ -512,6 +513,20 @@ def test_observe_and_whole_view_kernels_on_any_reach():
         assert same(view.seen(tw), ref_whole_seen(view, tw))
     with pytest.raises(ValueError, match="rays"):
         bands.observe(np.zeros(bands.rays + 1, np.float32))
+    # a NaN near or far (none from finite geometry) wins its cell once its pair fires, as
+    # np.minimum / np.maximum let it, though the kernel's own reduction is a plain min / max
+    odd = copy.copy(bands)
+    odd._pf = bands._pf.copy()
+    for row in (2, 3):
+        odd._pf[row, rng.choice(odd.pairs, 40, replace=False)] = np.nan
+    odd._set_kernel_args()
+    assert odd._nan_pairs.shape[1] > 40
+    for _ in range(5):
+        t = rng.uniform(-1.0, 6.0, odd.rays).astype(np.float32)
+        t[rng.random(t.size) < 0.1] = np.nan
+        for got, want in zip(odd.observe(t), ref_observe(odd, t), strict=True):
+            assert same(got, want)
+            assert np.isnan(want).any()
 
 
 def test_no_kernel_compiles_on_a_frame():
@@ -529,7 +544,12 @@ def test_no_kernel_compiles_on_a_frame():
     assert {n: list(getattr(kernels, n).signatures) for n in names} == before
     with pytest.raises(TypeError, match="No matching definition"):
         kernels.observe(
-            np.zeros(3), np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((4, 0), F32), 1
+            np.zeros(3),
+            np.zeros(0, np.uint32),
+            np.zeros(2, np.uint32),
+            np.zeros((4, 0), F32),
+            np.zeros((2, 0), np.intp),
+            1,
         )
 
 

@@ -449,10 +449,11 @@ class RayBands:
             cols["t0"].append(t0)
             cols["t1"].append(t1)
         # per pair (sorted by key): its ray, its (band, bin) key, and float32 (t_need, t1,
-        # near, far); `kernels.observe` takes them
+        # near, far); `kernels.observe` takes them with each cell's first pair (`_start`)
         self.pairs = 0
         self._ray = self._key = np.zeros(0, np.intp)
         self._pf = np.zeros((4, 0), np.float32)
+        self._set_kernel_args()
         if not cols["ray"]:
             return
         ray = np.concatenate(cols["ray"])
@@ -487,10 +488,25 @@ class RayBands:
         self._key = key[sel].astype(np.intp)
         self._pf = np.stack([t_need[sel], t1[sel], near[sel], far[sel]]).astype(np.float32)
         self.pairs = len(sel)
+        self._set_kernel_args()
 
-    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The pairs as the kernels take them: ray, key, (t_need, t1, near, far)."""
+    def _set_kernel_args(self) -> None:
+        cells = self.bands * self.bins
+        # the kernels' indices unsigned (no wraparound test per read), the pairs of cell
+        # k start[k]:start[k + 1]; the pairs with a NaN near or far (pair, cell)
+        self._ray32 = self._ray.astype(np.uint32)
+        self._start = np.searchsorted(self._key, np.arange(cells + 1)).astype(np.uint32)
+        nan = np.flatnonzero(np.isnan(self._pf[2]) | np.isnan(self._pf[3]))
+        self._nan_pairs = np.ascontiguousarray(np.stack([nan, self._key[nan]]), dtype=np.intp)
+
+    def pairs_of(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pairs (sorted by key): ray, (band, bin) key, (t_need, t1, near, far)."""
         return self._ray, self._key, self._pf
+
+    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The pairs as the kernels take them: ray (uint32), each cell's first pair
+        (cells + 1, uint32), (t_need, t1, near, far), the NaN pairs (2, m: pair, cell)."""
+        return self._ray32, self._start, self._pf, self._nan_pairs
 
     def observe(self, t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(nearest, farthest) range seen per band and bin, (bands, bins) float32; inf and

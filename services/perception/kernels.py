@@ -37,6 +37,7 @@ I1, I2 = nt.Array(i8, 1, "C"), nt.Array(i8, 2, "C")
 B1 = nt.Array(b1, 1, "C")
 U1, U2 = nt.Array(u2, 1, "C"), nt.Array(u2, 2, "C")
 F8 = nt.Array(nt.float64, 1, "C")
+U4 = nt.Array(nt.uint32, 1, "C")  # pair indices: unsigned, so no wraparound test per read
 i64, f8 = nt.int64, nt.float64
 L1, B2 = nt.Array(i64, 1, "C"), nt.Array(b1, 2, "C")
 # what comes off the bus is read-only (a buffer): the kernels that read frames take both
@@ -135,29 +136,40 @@ def chair_mask(x, y, z, r, solid_f, solid_i, edges, m2, radius):
 
 
 @numba.njit(cache=True)
-def _observe(t_ray, ray, key, pf, cells):
-    """`core.RayBands.observe` on flat (band, bin) cells: per pair (ray, key), seen near
-    when its ray went as far as t_need (pf[0]), whole when as far as t1 (pf[1])."""
-    near = np.full(cells, _INF, dtype=np.float32)
-    far = np.full(cells, -_INF, dtype=np.float32)
+def _observe(t_ray, ray, start, pf, nan_pairs, cells):
+    """`core.RayBands.observe` on flat (band, bin) cells: per pair, seen near when its ray
+    went as far as t_need (pf[0]), whole when as far as t1 (pf[1]). Cell k's pairs are
+    start[k]:start[k + 1] (sorted by cell), reduced in registers with a plain min and
+    max, which LLVM keeps branch-free (the pairs fire at random: branches mispredict),
+    in the same order as the NaN-aware np.minimum / np.maximum of one pair at a time.
+    That differs only when a pair's near or far is NaN: such a pair (`nan_pairs`: pair,
+    cell; none from finite geometry) that fires makes its cell NaN, as np.minimum did."""
+    near = np.empty(cells, dtype=np.float32)
+    far = np.empty(cells, dtype=np.float32)
     t_need, t1, p_near, p_far = pf[0], pf[1], pf[2], pf[3]
-    for p in range(ray.size):
+    ninf = -_INF
+    for k in range(cells):
+        a, c = _INF, ninf
+        for p in range(start[k], start[k + 1]):
+            te = t_ray[ray[p]]
+            v = p_near[p] if te >= t_need[p] else _INF
+            w = p_far[p] if te >= t1[p] else ninf
+            a = v if v < a else a
+            c = w if w > c else c
+        near[k], far[k] = a, c
+    for j in range(nan_pairs.shape[1]):
+        p, k = nan_pairs[0, j], nan_pairs[1, j]
         te = t_ray[ray[p]]
-        k = key[p]
-        if te >= t_need[p]:
-            v = p_near[p]
-            if v < near[k] or v != v:
-                near[k] = v
-        if te >= t1[p]:
-            v = p_far[p]
-            if v > far[k] or v != v:
-                far[k] = v
+        if te >= t_need[p] and p_near[p] != p_near[p]:
+            near[k] = p_near[p]
+        if te >= t1[p] and p_far[p] != p_far[p]:
+            far[k] = p_far[p]
     return near, far
 
 
-@numba.njit((F1, I1, I1, F2, i8), cache=True)
-def observe(t_ray, ray, key, pf, cells):
-    return _observe(t_ray, ray, key, pf, cells)
+@numba.njit((F1, U4, U4, F2, I2, i8), cache=True)
+def observe(t_ray, ray, start, pf, nan_pairs, cells):
+    return _observe(t_ray, ray, start, pf, nan_pairs, cells)
 
 
 @numba.njit([(mm, i8, i8, i8, F1, F1, F1, f4, f4, f4) for mm in (U2, U2r)], cache=True)
@@ -191,7 +203,7 @@ def depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz):
 @numba.njit(
     (F1, F1, F1, F1, B1, F1, I1)  # x y z d valid angle vis
     + (F2, I2, F2, f4, f4)  # solid_f solid_i edges m2 radius
-    + (I1, I1, F2)  # pairs: ray key pf
+    + (U4, U4, F2, I2)  # pairs: ray start pf nan_pairs
     + (F1, F1, F1)  # layer_lo layer_hi outline (flat)
     + (f4, f4, f4, f4, f4, f4, f4, f4, f4, f4),  # pi scale floor lift max_range drop tx ty tz cell
     cache=True,
@@ -210,8 +222,9 @@ def depth_frame(
     m2,
     radius,
     ray,
-    key,
+    start,
     pf,
+    nan_pairs,
     layer_lo,
     layer_hi,
     outline,
@@ -252,7 +265,7 @@ def depth_frame(
     t_ray = np.empty(vis.size, dtype=np.float32)
     for j in range(vis.size):
         t_ray[j] = d[vis[j]] if valid[vis[j]] else _NEG1
-    near, far = _observe(t_ray, ray, key, pf, nl * nb)
+    near, far = _observe(t_ray, ray, start, pf, nan_pairs, nl * nb)
     seen_near = np.full((nl + 1) * nb, _INF, dtype=np.float32)
     seen_far = np.full((nl + 1) * nb, -_INF, dtype=np.float32)
     seen_near[: nl * nb] = near
@@ -418,7 +431,7 @@ def scan_returns(ranges, range_min, range_max, dirs, ox, oy, oz):
 
 
 @numba.njit(
-    (F1, I1, I1, I1, F2)  # t_end vis ray key pf
+    (F1, I1, U4, U4, F2, I2)  # t_end vis ray start pf nan_pairs
     + (I1, F1, F1, F1, F1, F1, F1, F1)  # idx rr x y z angle chair housing
     + (F1, F1, F8, F8, F1)  # band_lo band_hi band_lo64 band_hi64 outline
     + (i8, f4, f4, f4, f4),  # layers pi scale floor max_range
@@ -428,8 +441,9 @@ def scan_frame(
     t_end,
     vis,
     ray,
-    key,
+    start,
     pf,
+    nan_pairs,
     idx,
     rr,
     x,
@@ -457,7 +471,7 @@ def scan_frame(
     t_ray = np.empty(vis.size, dtype=np.float32)
     for j in range(vis.size):
         t_ray[j] = t_end[vis[j]]
-    seen_near, seen_far = _observe(t_ray, ray, key, pf, rows * nb)
+    seen_near, seen_far = _observe(t_ray, ray, start, pf, nan_pairs, rows * nb)
     nearest = np.full(rows * nb, _INF, dtype=np.float32)
     # the band rows the returns reach at all (float64, as `_rows_of` takes them)
     zlo, zhi = math.inf, -math.inf
