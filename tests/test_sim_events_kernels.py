@@ -71,6 +71,9 @@ def test_clearance_gauge_bit_identical(name: str) -> None:
         got = gauge._pairs.nearest(placed)
         want = numpy_nearest(gauge._pairs, placed)
         assert np.array_equal(np.array(got), np.array(want)), (name, pose)
+        # the pairs too far to matter skipped (f1 at the pose): the same numbers
+        culled = gauge._pairs.nearest(placed, center=(pose.x, pose.y))
+        assert np.array_equal(np.array(culled), np.array(want)), (name, pose)
 
 
 def _polygons() -> list[np.ndarray]:

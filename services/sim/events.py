@@ -175,6 +175,8 @@ class ClearanceGauge:
             for a in rows:
                 self._slices[-1].append(slice(at, at + len(a)))
                 at += len(a)
+        # each kind's rows of every layer, one slice: `_GaugePairs.nearest`'s `flat`
+        self._kind_slices = [slice(r[0].start, r[-1].stop) for r in self._slices if r]
 
     @property
     def layers(self) -> list[str]:
@@ -192,16 +194,14 @@ class ClearanceGauge:
         off = np.array([pose.x, pose.y])
         skip = set(skip)
         at = self._stack @ rot + off
-        verts, starts, ends = ([at[sl] for sl in rows] for rows in self._slices)
-        placed = list(zip(verts, starts, ends, strict=True))
-        flat = (
-            [at[rows[0].start : rows[-1].stop].ravel() for rows in self._slices] if placed else None
-        )
-        nearest = self._pairs.nearest(placed, flat)
+        flat = [at[sl].ravel() for sl in self._kind_slices] if self._layers else None
+        nearest = self._pairs.nearest([], flat, (float(pose.x), float(pose.y)))
         out = {}
         for i, (name, d) in enumerate(self._layers):
             if name not in skip:
-                out[name] = self._layer(d, *placed[i], nearest[i], overlap_test)
+                # the placed footprint only when the overlap test reads it
+                v, a, b = (at[rows[i]] for rows in self._slices) if overlap_test else (at, at, at)
+                out[name] = self._layer(d, v, a, b, nearest[i], overlap_test)
         return out
 
     @staticmethod
@@ -260,6 +260,9 @@ class _GaugePairs:
                 v_b.append(d["o_ends"])
                 of_vert.append(i)
         self.layers = len(layers)
+        # how far each layer's footprint reaches from f1: what bounds a pair from below
+        self._reach = np.array([float(np.hypot(*d["verts"].T).max()) for d in layers])
+        self._no_reach = np.full(len(layers), math.inf)
         self._layer_of_point = np.asarray(of_point, dtype=np.intp)
         self._layer_of_vert = np.asarray(of_vert, dtype=np.intp)
         pt = np.concatenate(p_pt) if p_pt else np.zeros((0, 2))
@@ -283,10 +286,12 @@ class _GaugePairs:
         self,
         placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
         flat: list[np.ndarray] | None = None,
+        center: tuple[float, float] | None = None,
     ) -> list[float]:
         """Per layer, the least distance over its pairs (inf: none), with the footprints
         `placed` (vertices, edge starts, edge ends) in the world; `flat`, if given, each
-        kind's rows of every layer already in one array (x, y flattened)."""
+        kind's rows of every layer already in one array (x, y flattened); `center`, if
+        given, where f1 is placed: the kernel then skips the pairs too far to matter."""
         if flat is None:
             empty = np.zeros(0)
             flat = [
@@ -309,6 +314,8 @@ class _GaugePairs:
             self._vert_rows,
             self._layer_of_vert,
             verts,
+            *((0.0, 0.0) if center is None else center),
+            self._no_reach if center is None else self._reach,
         ).tolist()
 
 

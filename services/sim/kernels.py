@@ -943,6 +943,9 @@ def _segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by:
     return math.sqrt(dx * dx + dy * dy)
 
 
+GAUGE_SLACK = 1e-9  # m: a culled pair's bound exceeds the best by this, far past rounding
+
+
 @_jit
 def gauge_nearest(
     n_layers: int,
@@ -959,33 +962,56 @@ def gauge_nearest(
     vert_rows: np.ndarray,
     layer_of_vert: np.ndarray,
     verts: np.ndarray,
+    cx: float,
+    cy: float,
+    reach: np.ndarray,
 ) -> np.ndarray:
     """The clearance gauge's least distance per layer (services/sim/events._GaugePairs):
     per obstacle point the nearest footprint edge less its radius, per footprint vertex the
     nearest obstacle edge, as segment_distance, np.minimum.reduceat and np.minimum.at
-    give them. `starts`, `ends`, `verts`: the placed footprints, flattened (x, y)."""
+    give them. `starts`, `ends`, `verts`: the placed footprints, flattened (x, y).
+
+    Layer i's footprint lies within reach[i] of (cx, cy) (f1; inf: no bound), so a point
+    is at least its distance from f1 less reach[i] from it, and a vertex at least an
+    obstacle edge's distance from f1 less reach[i] from that edge (the triangle
+    inequality): a pair whose bound exceeds the layer's best so far (by GAUGE_SLACK)
+    cannot lower it and is not measured. The minimum of the rest is the same number."""
     best = np.full(n_layers, np.inf)
     n = pt_x.shape[0]
     for k in range(radii.shape[0]):
         lo = point_rows[k]
         hi = point_rows[k + 1] if k + 1 < radii.shape[0] else n
+        i = layer_of_point[k]
+        if lo < hi:
+            dx, dy = pt_x[lo] - cx, pt_y[lo] - cy
+            if math.sqrt(dx * dx + dy * dy) - reach[i] - radii[k] > best[i] + GAUGE_SLACK:
+                continue
         m = 0.0
         for j in range(lo, hi):
             e = 2 * edge[j]
             d = _segment_distance(pt_x[j], pt_y[j], starts[e], starts[e + 1], ends[e], ends[e + 1])
             m = d if j == lo else _min_nan(m, d)
-        i = layer_of_point[k]
         best[i] = _min_nan(best[i], m - radii[k])
     n = vert.shape[0]
+    bound = np.empty(0)
+    last = -1
     for k in range(vert_rows.shape[0]):
         lo = vert_rows[k]
         hi = vert_rows[k + 1] if k + 1 < vert_rows.shape[0] else n
-        m = 0.0
+        i = layer_of_vert[k]
+        if i != last or bound.size != hi - lo:  # a layer's vertices all take its edges
+            last = i
+            bound = np.empty(hi - lo)
+            for j in range(lo, hi):
+                d = _segment_distance(cx, cy, ab[0, j], ab[1, j], ab[2, j], ab[3, j])
+                bound[j - lo] = d - reach[i]
+        m = np.inf
         for j in range(lo, hi):
+            if bound[j - lo] > best[i] + GAUGE_SLACK:
+                continue
             v = 2 * vert[j]
             d = _segment_distance(verts[v], verts[v + 1], ab[0, j], ab[1, j], ab[2, j], ab[3, j])
-            m = d if j == lo else _min_nan(m, d)
-        i = layer_of_vert[k]
+            m = _min_nan(m, d)
         best[i] = _min_nan(best[i], m)
     return best
 
@@ -1029,4 +1055,4 @@ def warm_up() -> None:
     finish_scan(np.zeros(2), f32, f32, np.zeros(2), f32, np.zeros(1, np.int64))
     ix, xy = np.zeros(1, np.intp), np.zeros(2)
     gauge_nearest(1, np.zeros(1), np.zeros(1), ix, ix, np.zeros(1), ix, xy, xy, ix,
-                  np.zeros((4, 1)), ix, ix, xy)  # fmt: skip
+                  np.zeros((4, 1)), ix, ix, xy, 0.0, 0.0, np.zeros(1))  # fmt: skip
