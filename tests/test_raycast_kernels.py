@@ -672,7 +672,8 @@ def test_depth_mm_kernel_matches_opencv_on_any_inverse_depth(
 ) -> None:
     """kernels.depth_mm against the OpenCV calls on inverse depths of every kind: at and
     a rounding from range_min, range_max and the millimetre halves, beyond 65.535 m,
-    0, -0, negative, inf and NaN; with and without noise and dropout."""
+    0, -0, negative, inf and NaN, the chair's own image taken by cv2.max or in the kernel;
+    with and without noise and dropout."""
     scn = load_scenario("paper-course")
     new, ref = Raycaster(scn, CHAIR, scale=0.25), NumpyRaycaster(scn, CHAIR, scale=0.25)
     new._live_rows = ref._live_rows = rows
@@ -690,12 +691,16 @@ def test_depth_mm_kernel_matches_opencv_on_any_inverse_depth(
     special = [0.0, -0.0, -1.0, np.inf, -np.inf, np.nan, 1e-30, 1.0 / 70.0]
     inv.reshape(-1)[3000:3800] = np.resize(np.array(special, np.float32), 800)
     rng.shuffle(inv.reshape(-1))
-    monkeypatch.setattr(Raycaster, "inverse_depth", lambda self, pose: inv.copy())
+    monkeypatch.setattr(Raycaster, "_world_inverse_depth", lambda self, pose: inv.copy())
     pose = Pose2D(*scn.start)
-    for seed in (None, 1, 2):
-        a = None if seed is None else np.random.default_rng(seed)
-        b = None if seed is None else np.random.default_rng(seed)
-        np.testing.assert_array_equal(new.depth_mm(pose, a), ref.depth_mm(pose, b))
+    assert new.self_inverse_depth is not None
+    for chair in (True, False):
+        if not chair:
+            new.self_inverse_depth = ref.self_inverse_depth = None
+        for seed in (None, 1, 2):
+            a = None if seed is None else np.random.default_rng(seed)
+            b = None if seed is None else np.random.default_rng(seed)
+            np.testing.assert_array_equal(new.depth_mm(pose, a), ref.depth_mm(pose, b))
 
 
 @pytest.mark.parametrize("name", ["paper-course", "pillar-hall", "kerb"])

@@ -7,9 +7,10 @@ the vectorised numpy renderer they replace (tests/test_raycast_kernels.py keeps 
 reference): float32 where numpy computed in float32 (and in the same association), the
 same NaN rules for maxima and minima, numpy's pairwise summation where a sum decides a
 sign. What goes through BLAS or SIMD transcendental functions (the faces' optical normals,
-the view-frustum culling, the beam directions) stays in numpy in the caller and is passed
-in; angles computed here only pick candidate beams, with a beam of margin either side,
-and the exact test decides.
+the beam directions) stays in numpy in the caller and is passed in; the view-frustum
+culling's products are loops here (they only cull, with a pixel of margin); angles
+computed here only pick candidate beams, with a beam of margin either side, and the
+exact test decides.
 
 The depth camera's noise is not numpy's: `standard_normal` (and `depth_mm`, in its pass)
 draws N(0, 1) from a counter-based ziggurat on splitmix64, one seed a frame from the
@@ -660,27 +661,39 @@ def cast(
 
 @_jit
 def visible_index(
-    qc: np.ndarray,
-    qf: np.ndarray,
+    center: np.ndarray,
     radius: np.ndarray,
+    rot: np.ndarray,
+    t: np.ndarray,
+    frustum: np.ndarray,
     near: float,
     range_max: float,
     side: np.ndarray,
 ) -> np.ndarray:
-    """The bounding spheres (centres `qc` in the optical frame, `qf` = qc @ frustum.T)
-    that may show in the image within range_max, and whose `side` > 1e-9 if it is given:
-    `Raycaster._visible`'s mask, as indices."""
-    n = qc.shape[0]
+    """The bounding spheres (world centres, radii) that may show in the image within
+    range_max, and whose `side` > 1e-9 if it is given: `Raycaster._visible`'s mask, as
+    indices. Its products (the centres in the optical frame, their distances to the side
+    planes) are loops here, not BLAS: they may round differently in the last bit, which
+    only culls, and the frustum's pixel of margin leaves nothing seen at stake."""
+    n = center.shape[0]
     out = np.empty(n, np.int64)
+    q = np.empty(3)
     k = 0
     for i in range(n):
-        r = radius[i]
-        ok = qc[i, 2] + r > near and qc[i, 2] - r < range_max
         if side.size and not side[i] > 1e-9:
-            ok = False
-        for j in range(qf.shape[1]):
-            if not qf[i, j] > -r:
+            continue
+        r = radius[i]
+        d0, d1, d2 = center[i, 0] - t[0], center[i, 1] - t[1], center[i, 2] - t[2]
+        for c in range(3):
+            q[c] = d0 * rot[0, c] + d1 * rot[1, c] + d2 * rot[2, c]
+        if not (q[2] + r > near and q[2] - r < range_max):
+            continue
+        ok = True
+        for j in range(frustum.shape[0]):
+            f = q[0] * frustum[j, 0] + q[1] * frustum[j, 1] + q[2] * frustum[j, 2]
+            if not f > -r:
                 ok = False
+                break
         if ok:
             out[k] = i
             k += 1
@@ -848,14 +861,16 @@ def standard_normal(seed: np.uint64, lo: int, hi: int, zig: np.ndarray) -> np.nd
 
 @numba.njit(
     nt.Array(nt.uint16, 2, "C")(
-        nt.Array(nt.float32, 2, "C"), nt.intp, nt.intp, nt.float32, nt.float32,
-        nt.boolean, nt.uint64, _ZIG, nt.float32, nt.Array(nt.int64, 1, "C"),
+        nt.Array(nt.float32, 2, "C"), nt.Array(nt.float32, 2, "C"), nt.intp, nt.intp,
+        nt.float32, nt.float32, nt.boolean, nt.uint64, _ZIG, nt.float32,
+        nt.Array(nt.int64, 1, "C"),
     ),
     cache=True,
     error_model="numpy",
 )  # fmt: skip
 def depth_mm(
     inv: np.ndarray,
+    self_inv: np.ndarray,
     y0: int,
     y1: int,
     range_min: np.float32,
@@ -871,10 +886,18 @@ def depth_mm(
     TOZERO then TOZERO_INV at the float32 range (a NaN passes both); when `noisy`,
     Z + ((sigma n) Z) Z with n pixel v * W + u's item of the N(0, 1) stream of `seed`
     (`standard_normal`'s, a row at a time); `drop` the pixels (flat) that return
-    nothing; Z * 1000 rounded half to even and saturated, NaN 65535."""
+    nothing; Z * 1000 rounded half to even and saturated, NaN 65535. `self_inv` (h, w),
+    or (0, 0) for none: the chair's own inverse depth, taken first as cv2.max(inv,
+    self_inv) took it (SIMD maxps: inv where inv > self_inv, else self_inv), in place
+    over the live rows, so the frame needs no pass of its own for it."""
     h, w = inv.shape
     out = np.zeros((h, w), np.uint16)
     noise = np.empty(w, np.float32)
+    if self_inv.size:
+        for v in range(y0, y1):
+            for u in range(w):
+                a, b = inv[v, u], self_inv[v, u]
+                inv[v, u] = a if a > b else b
     for v in range(y0, y1):
         if noisy:
             _fill_normals(seed, v * w, noise, zig)
@@ -1047,10 +1070,10 @@ def warm_up() -> None:
     cast(0.0, 0.0, 0.0, 0.1, np.ones(4), np.zeros(4), np.zeros((0, 2)), np.zeros((0, 2)),
          np.zeros((0, 3)), 10.0)  # fmt: skip
     q = np.zeros((1, 3))
-    visible_index(q, np.zeros((1, 4)), np.ones(1), NEAR, 1.0, np.zeros(0))
-    visible_index(q, np.zeros((1, 4)), np.ones(1), NEAR, 1.0, np.ones(1))
+    visible_index(q, np.ones(1), rot, t, frustum, NEAR, 1.0, np.zeros(0))
+    visible_index(q, np.ones(1), rot, t, frustum, NEAR, 1.0, np.ones(1))
     f32 = np.float32(1.0)
-    depth_mm(inv, 0, 4, f32, f32, True, np.uint64(1), ZIGGURAT, f32, np.zeros(1, np.int64))
+    depth_mm(inv, inv, 0, 4, f32, f32, True, np.uint64(1), ZIGGURAT, f32, np.zeros(1, np.int64))
     standard_normal(np.uint64(1), 0, 4, ZIGGURAT)
     finish_scan(np.zeros(2), f32, f32, np.zeros(2), f32, np.zeros(1, np.int64))
     ix, xy = np.zeros(1, np.intp), np.zeros(2)

@@ -45,6 +45,7 @@ from shared.types import Pose2D
 _NO_DROP = np.zeros(0, np.int64)
 _NO_NOISE64 = np.zeros(0, np.float64)
 _NO_SIDE = np.zeros(0)
+_NO_SELF = np.zeros((0, 0), np.float32)
 CIRCLE_HULL = 16  # sides of the polygon circumscribing a circle, only for its bounding box
 LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
 
@@ -262,6 +263,7 @@ class Raycaster:
         fx, fy, cx, cy = self.camera.fx, self.camera.fy, self.camera.cx, self.camera.cy
         self._k = (fx, fy, cx, cy)
         self._cam = (float(fx), float(fy), float(cx), float(cy))  # as the kernels take it
+        self._range_max = float(self.camera.range_max)
         kernels.warm_up()  # loaded (or compiled) now, not in the first frame
         self._r_mount = mount_rotation(self.camera.mount)
         # Normalised image coordinates of the pixel centres: ray r(u, v) = (uc[u], vc[v], 1).
@@ -349,6 +351,14 @@ class Raycaster:
         the world is not rendered there), so `depth` reads 0 there either way. The returned
         array is a scratch buffer, overwritten by the next call.
         """
+        inv = self._world_inverse_depth(pose)
+        if self.self_inverse_depth is not None:
+            cv2.max(inv, self.self_inverse_depth, dst=inv)
+        return inv
+
+    def _world_inverse_depth(self, pose: Pose2D) -> np.ndarray:
+        """`inverse_depth` without the chair (the scratch buffer): `depth_mm` takes the
+        chair in its kernel's pass."""
         rot, t = self.camera_pose(pose)
         inv = self._inv
         # Floor z = 0: Z = -t_z / dz with dz the world z of R r(u, v), so 1/Z = -dz / t_z.
@@ -362,8 +372,6 @@ class Raycaster:
             self._render_faces(inv, self._faces, rot, t)
         if len(self._circles.circ):
             self._render_circles(inv, self._circles, rot, t)
-        if self.self_inverse_depth is not None:
-            cv2.max(inv, self.self_inverse_depth, dst=inv)
         return inv
 
     def depth(self, pose: Pose2D, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -401,7 +409,7 @@ class Raycaster:
         rounded to nearest and saturated to [0, 65535] (tests/test_raycast_kernels.py
         keeps that path as the reference).
         """
-        inv = self.inverse_depth(pose)
+        inv = self._world_inverse_depth(pose)
         y0, y1 = self._live_rows
         cam = self.camera
         noisy, seed, drop = False, np.uint64(0), _NO_DROP
@@ -412,6 +420,7 @@ class Raycaster:
                 drop = _dropout_index(rng, inv.size, cam.dropout)
         return kernels.depth_mm(
             inv,
+            _NO_SELF if self.self_inverse_depth is None else self.self_inverse_depth,
             y0,
             y1,
             np.float32(cam.range_min),
@@ -440,11 +449,9 @@ class Raycaster:
         t: np.ndarray,
         side: np.ndarray = _NO_SIDE,
     ) -> np.ndarray:
-        """np.flatnonzero of `_visible` (and of side > 1e-9, if given): the products in
-        numpy (BLAS), the tests in a kernel."""
-        qc = (center - t) @ rot  # optical frame
+        """np.flatnonzero of `_visible` (and of side > 1e-9, if given), in one kernel."""
         return kernels.visible_index(
-            qc, qc @ self._frustum.T, radius, NEAR, float(self.camera.range_max), side
+            center, radius, rot, t, self._frustum, NEAR, self._range_max, side
         )
 
     def _render_faces(self, inv: np.ndarray, g: _Faces, rot: np.ndarray, t: np.ndarray) -> None:
@@ -559,8 +566,11 @@ def _dropout_index(rng: np.random.Generator, n: int, p: float) -> np.ndarray:
     """Indices of a Bernoulli(p) process over n items, drawn as geometric gaps (cheap, small p)."""
     if p >= 1.0:
         return np.arange(n)
-    chunks, last = [], -1
     k = int(n * p + 6.0 * math.sqrt(n * p) + 16)
+    idx = -1 + np.cumsum(rng.geometric(p, size=k))
+    if idx[-1] >= n - 1:  # nearly always: one draw of k gaps covers the n items
+        return idx[idx < n]
+    chunks, last = [idx], int(idx[-1])
     while last < n - 1:
         idx = last + np.cumsum(rng.geometric(p, size=k))
         chunks.append(idx)
