@@ -255,7 +255,10 @@ def ref_fuse_scan(p: Perception, scan: ScanInput, src: ScanSource) -> Part:
         hit = np.flatnonzero(ok & (z >= z0) & (z < z1))
         np.minimum.at(nearest[row], b[hit], r[hit])
     ref_returns_seen(p, seen_far, rows, b, r, z)
-    return Part(nearest, seen_near, seen_far)
+    z0, z1 = p.bands[nl]
+    sl = ok & (z >= z0) & (z < z1) & (nl in rows)
+    returns = np.stack([x[sl], y[sl]], axis=1).astype(np.float64)
+    return Part(nearest, seen_near, seen_far, returns=returns)
 
 
 def ref_fuse(p: Perception, parts: Sequence[Part]):
@@ -398,6 +401,9 @@ def assert_same_layers(p: Perception, out: LayeredRanges, parts: Sequence[Part],
             "drop_range": drop_range if first else None,
             "seen_whole": whole[i] if (whole is not None and chair_layer) else None,
         }
+        if not chair_layer:  # the LIDAR's slice: its returns, when one scan gave them
+            given = [q.returns for q in parts if q.returns is not None]
+            expected["returns"] = given[0] if len(given) == 1 else None
         for name, want in expected.items():
             assert same(getattr(lr, name), want), f"{where}: {lr.name}.{name} differs"
 

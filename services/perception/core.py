@@ -949,7 +949,7 @@ class Perception:
         t_end, idx, rr, x, y, z = kernels.scan_returns(
             r_all, np.float32(scan.range_min), np.float32(scan.range_max), fan.dirs, *o
         )
-        nearest, seen_near, seen_far, in_slice = kernels.scan_frame(
+        nearest, seen_near, seen_far, returns = kernels.scan_frame(
             t_end,
             fan.vis,
             *fan.bands.kernel_args(),
@@ -972,7 +972,6 @@ class Perception:
             self._floor,
             self._max_range,
         )
-        returns = np.stack([x[in_slice], y[in_slice]], axis=1).astype(np.float64)
         return Part(nearest, seen_near, seen_far, returns=returns)
 
 

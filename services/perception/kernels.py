@@ -464,8 +464,9 @@ def scan_frame(
     max_range,
 ):
     """One scan's part: per band row (the layers, then the scan slice) and bin the nearest
-    return, the band seen near and far (`core.Perception._fuse_scan`); and which returns
-    are obstacles in the scan slice (the memory's alignment takes them as they are)."""
+    return, the band seen near and far (`core.Perception._fuse_scan`); and the returns
+    that are obstacles in the scan slice, (K, 2) float64 body-frame x, y in beam order
+    (the memory's alignment takes them as they are)."""
     rows = band_lo.size
     nb = outline.size // rows
     t_ray = np.empty(vis.size, dtype=np.float32)
@@ -487,6 +488,7 @@ def scan_frame(
         wanted_layers[:] = wanted[:nl].any()
     layer_lo, layer_hi = band_lo[:nl], band_hi[:nl]
     in_slice = np.zeros(z.size, dtype=np.bool_)
+    ns = 0
     for j in range(z.size):
         zj, i = z[j], idx[j]
         rj = np.sqrt(x[j] * x[j] + y[j] * y[j])
@@ -494,6 +496,7 @@ def scan_frame(
         # the chair: as far as the chair along its beam, or inside the LIDAR's housing
         ok = rr[j] < chair[i] and rr[j] > housing[i] and zj >= floor and rj <= max_range
         in_slice[j] = ok and wanted[nl] and zj >= band_lo[nl] and zj < band_hi[nl]
+        ns += in_slice[j]
         for k in range(rows):
             if ok and wanted[k] and zj >= band_lo[k] and zj < band_hi[k]:
                 c = k * nb + b
@@ -508,11 +511,17 @@ def scan_frame(
             c = nl * nb + b
             if rj >= outline[c]:
                 seen_far[c] = _max(seen_far[c], _min(rj, max_range))
+    returns = np.empty((ns, 2), dtype=np.float64)
+    m = 0
+    for j in range(z.size):
+        if in_slice[j]:
+            returns[m, 0], returns[m, 1] = x[j], y[j]
+            m += 1
     return (
         nearest.reshape(rows, nb),
         seen_near.reshape(rows, nb),
         seen_far.reshape(rows, nb),
-        in_slice,
+        returns,
     )
 
 
