@@ -373,15 +373,19 @@ def fill_faces(
     length: np.ndarray,
     box: np.ndarray,
     sign: np.ndarray,
-    coef: np.ndarray,
-    clear: np.ndarray,
+    face: np.ndarray,
+    m_opt: np.ndarray,
+    face_side: np.ndarray,
+    opening: np.ndarray,
     uc: np.ndarray,
     vc: np.ndarray,
 ) -> None:
-    """Maximum of each plane's inverse depth 1/Z = A*uc + B*vc + C (coef (n, 3)) into `inv`
-    over the pixels whose centre lies inside its polygon (from `face_polygons`).
+    """Maximum of each plane's inverse depth 1/Z = A*uc + B*vc + C into `inv` over the
+    pixels whose centre lies inside its polygon (from `face_polygons`, `face` their index
+    into the face set). (A, B, C) = m / -face_side[face] with m (n, 3) the optical normals
+    (BLAS, the caller's) and face_side (F,) n . t - d, divided here as numpy's broadcast did.
 
-    Faces flagged `clear` (the openings of lower floor regions) first set their pixels to 0,
+    Faces flagged in `opening` (F,) (the openings of lower floor regions) first set their pixels to 0,
     before any plane is drawn: there the nominal floor is absent and the region's own floor
     and inner step walls, all below z = 0, win. In row v each non-horizontal edge bounds u
     from one side at its line's x(v), evaluated from its lower end, so two faces sharing an
@@ -394,7 +398,7 @@ def fill_faces(
     side = np.empty(kmax)
     for clearing in (True, False):
         for j in range(n):
-            if clear[j] != clearing:
+            if opening[face[j]] != clearing:
                 continue
             m = length[j]
             s = sign[j]
@@ -412,7 +416,8 @@ def fill_faces(
                 side[e] = s * dy  # > 0: bounds u from the right
             x0, y0, x1, y1 = box[j, 0], box[j, 1], box[j, 2], box[j, 3]
             small = (x1 - x0) * (y1 - y0) < SMALL_BOX
-            a, b, c = coef[j, 0], coef[j, 1], coef[j, 2]
+            den = -face_side[face[j]]
+            a, b, c = m_opt[j, 0] / den, m_opt[j, 1] / den, m_opt[j, 2] / den
             a32 = np.float32(a)
             for v in range(y0, y1):
                 xl = -np.inf
@@ -1051,7 +1056,9 @@ def warm_up() -> None:
     n, _, poly, length, box, sign = face_polygons(
         rings, np.zeros(1, np.int64), rot, t, frustum, cam, live
     )
-    fill_faces(inv, n, poly, length, box, sign, np.zeros((1, 3)), np.zeros(1, bool), uc, vc)
+    one = np.ones(1)
+    fill_faces(inv, n, poly, length, box, sign, np.zeros(1, np.int64), np.zeros((1, 3)), one,
+               np.zeros(1, bool), uc, vc)  # fmt: skip
     circ = np.array([[0.0, 0.0, 0.5, 0.0, 1.0]])
     hull = np.zeros((1, 4, 3))
     render_circles(

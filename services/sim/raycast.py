@@ -466,9 +466,10 @@ class Raycaster:
         if not n:
             return
         # 1/Z = (m . r) / D with m = R^T n (optical normal) and D = d - n . t.
-        i = face[:n]
-        coef = (g.normal[i] @ rot) / (-side[i])[:, None]
-        kernels.fill_faces(inv, n, poly, length, box, sign, coef, g.opening[i], self._uc, self._vc)
+        m = g.normal[face[:n]] @ rot
+        kernels.fill_faces(
+            inv, n, poly, length, box, sign, face, m, side, g.opening, self._uc, self._vc
+        )
 
     def _render_circles(
         self, inv: np.ndarray, cs: _Circles, rot: np.ndarray, t: np.ndarray
