@@ -463,3 +463,22 @@ def test_what_perception_sees_matches_the_coverage_oracle() -> None:
             seen = int(np.sum((lr.seen_from <= r) & (lr.seen_to >= r))) * 360 // BINS
             print(f"  {lr.name:5s} at {r:g} m: {seen:3d} / {oracle[lr.name][f'{r:.1f}']:.0f}")
             assert abs(seen - oracle[lr.name][f"{r:.1f}"]) <= 6, (lr.name, r)
+
+
+def test_layer_ranges_fast_path_is_the_constructor() -> None:
+    """`core._layer_ranges` builds what LayerRanges(...) builds: every field, nothing
+    skipped (no __post_init__), equal and with the same repr and hash behaviour."""
+    from services.perception.core import _layer_ranges
+    from shared.types import LayerRanges
+
+    assert not hasattr(LayerRanges, "__post_init__")
+    r, a = np.arange(4, dtype=np.float32), np.ones(4, np.float32)
+    args = ("legs", 0.1, 0.5, r, a, a, a, a, None, None, 7, np.zeros((2, 2)))
+    fast = _layer_ranges(*args)
+    names = [f.name for f in dataclasses.fields(LayerRanges)]
+    want = LayerRanges(*args[:8], seen_whole=None, floor_level=None, source_ns=7, returns=args[11])
+    assert list(vars(fast)) == names == list(vars(want))
+    assert all(getattr(fast, k) is getattr(want, k) for k in names)
+    assert repr(fast) == repr(want)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.name = "x"  # type: ignore[misc]

@@ -240,6 +240,49 @@ def scan_to_points(
     return np.ascontiguousarray(body.T), free[idx]
 
 
+def _layer_ranges(
+    name: str,
+    z_min: float,
+    z_max: float,
+    ranges: np.ndarray,
+    floor_drop: np.ndarray | None,
+    seen_from: np.ndarray,
+    seen_to: np.ndarray,
+    drop_range: np.ndarray | None,
+    seen_whole: np.ndarray | None,
+    floor_level: np.ndarray | None,
+    source_ns: int,
+    returns: np.ndarray | None,
+) -> LayerRanges:
+    """A LayerRanges of `fuse`'s (remembered, remembered_drop None), its fields set as
+    one dict: the frozen dataclass's __init__ sets them one object.__setattr__ at a
+    time, 3 us a row and five rows a fuse; this is a quarter of that. The same object
+    (tests/test_perception.py checks it against the constructor: LayerRanges has no
+    __post_init__ to skip)."""
+    lr = object.__new__(LayerRanges)
+    object.__setattr__(
+        lr,
+        "__dict__",
+        {
+            "name": name,
+            "z_min": z_min,
+            "z_max": z_max,
+            "ranges": ranges,
+            "floor_drop": floor_drop,
+            "seen_from": seen_from,
+            "seen_to": seen_to,
+            "drop_range": drop_range,
+            "remembered": None,
+            "remembered_drop": None,
+            "seen_whole": seen_whole,
+            "floor_level": floor_level,
+            "source_ns": source_ns,
+            "returns": returns,
+        },
+    )
+    return lr
+
+
 class _Footprint:
     """One polygon of the chair, grown by a margin: points inside or near it are the chair
     (inside by its crossing number, or within `margin` of its outline: `kernels`)."""
@@ -871,7 +914,7 @@ class Perception:
         floor_drop, drop_range = floor[0], floor[1]
         nl = len(self.layers)
         out = [
-            LayerRanges(
+            _layer_ranges(
                 lp.name,
                 lp.z_min,
                 lp.z_max,
@@ -880,14 +923,15 @@ class Perception:
                 seen_from[i],
                 seen_to[i],
                 drop_range if i == 0 else None,
-                seen_whole=None if whole is None else whole[i],
-                floor_level=level if i == 0 else None,
-                source_ns=newest["depth"],
+                None if whole is None else whole[i],
+                level if i == 0 else None,
+                newest["depth"],
+                None,
             )
             for i, lp in enumerate(self.layers)
         ]
         out.append(
-            LayerRanges(
+            _layer_ranges(
                 SCAN_LAYER,
                 self.scan_band[0],
                 self.scan_band[1],
@@ -895,8 +939,11 @@ class Perception:
                 None,
                 seen_from[nl],
                 seen_to[nl],
-                source_ns=newest["scan"],
-                returns=returns[0] if len(returns) == 1 else None,
+                None,
+                None,
+                None,
+                newest["scan"],
+                returns[0] if len(returns) == 1 else None,
             )
         )
         return LayeredRanges(int(stamp_ns), self.angle_min, self.angle_increment, tuple(out))
