@@ -650,3 +650,23 @@ def test_bearings_fall_in_numpy_arctan2s_bins() -> None:
     got = bin_of(_bearings(x, y, valid, pi, scale, bins))
     want = bin_of(np.arctan2(y, x))
     np.testing.assert_array_equal(got[valid], want[valid])
+
+
+def test_depth_points_bearings_is_depth_points_then_bearings() -> None:
+    """kernels.depth_points_bearings (a depth frame's one call) against depth_points and
+    then bearings: the same arrays, bit for bit, on rendered frames and on noise."""
+    from services.perception.core import BEARING_SLACK, _grid_args
+
+    p = Perception(CHAIR)
+    r = sensor_rig(load_scenario("clutter"), CHAIR, scale=0.25)[0]
+    cam = CameraModel.from_profile(r.camera)
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 6000, (cam.height, cam.width)).astype(np.uint16)]
+    frames += [r.depth_mm(pose, rng) for pose in poses_along("clutter", 6, rng)]
+    for image in frames:
+        args = _grid_args(image, cam, p.params.despeckle, p.params.downsample)
+        x, y, z, d, valid = kernels.depth_points(*args)
+        angle, ask = kernels.bearings(x, y, valid, p._pi, p._bin_scale, p.bins, BEARING_SLACK)
+        got = kernels.depth_points_bearings(*args, p._pi, p._bin_scale, p.bins, BEARING_SLACK)
+        for a, b in zip(got, (x, y, z, d, valid, angle, ask), strict=True):
+            assert same(a, b)

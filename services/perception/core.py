@@ -158,6 +158,13 @@ def _depth_grid(
     Invalid pixels stay in the arrays (at the camera) so that the hot path never has to
     compress them out; callers mask them. One pass over the kept pixels (`kernels`).
     """
+    x, y, z, d, valid = kernels.depth_points(*_grid_args(depth, cam, despeckle, downsample))
+    return x, y, z, valid, d
+
+
+def _grid_args(depth: np.ndarray, cam: CameraModel, despeckle: int, downsample: int) -> tuple:
+    """`kernels.depth_points`' arguments for a frame: its 16UC1 millimetres (checked,
+    despeckled), the step, the valid range in mm, the rays and the camera's position."""
     if depth.ndim != 2 or depth.shape != (cam.height, cam.width):
         raise ValueError(
             f"depth image: shape {depth.shape} does not match the camera model"
@@ -181,8 +188,7 @@ def _depth_grid(
     hi = math.floor(cam.range_max * 1000.0 + 1e-6)
     dx, dy, dz = cam.rays(n)
     tx, ty, tz = (np.float32(c) for c in cam.mount.xyz)
-    x, y, z, d, valid = kernels.depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz)
-    return x, y, z, valid, d
+    return mm, step, lo, hi, dx, dy, dz, tx, ty, tz
 
 
 BEARING_SLACK = 1e-5  # rad: 40 float32 ulps at pi, far past any arctan2's error
@@ -955,15 +961,20 @@ class Perception:
         return is floor, whoever's it is), each visibility ray's band crossings up to its
         return, the nearest obstacle per layer and bin above the floor, the floor's drop
         and the drop's edge (where the ray to a deep floor point crosses z = 0)."""
-        x, y, z, valid, d = _depth_grid(depth, cam, self.params.despeckle, self.params.downsample)
-        t = [np.float32(v) for v in cam.mount.xyz]
+        grid = _grid_args(depth, cam, self.params.despeckle, self.params.downsample)
+        x, y, z, d, valid, angle, ask = kernels.depth_points_bearings(
+            *grid, self._pi, self._bin_scale, self.bins, BEARING_SLACK
+        )
+        if ask.size:  # as `_bearings`: numpy's arctan2 near a bin's edge
+            angle[ask] = np.arctan2(y[ask], x[ask])
+        t = grid[-3:]
         nearest, seen_near, seen_far, floor_drop, ex, ey, level = kernels.depth_frame(
             x,
             y,
             z,
             d,
             valid,
-            _bearings(x, y, valid, self._pi, self._bin_scale, self.bins),
+            angle,
             vis,
             *self.self_filter.kernel_args(),
             *bands.kernel_args(),

@@ -172,10 +172,9 @@ def observe(t_ray, ray, start, pf, nan_pairs, cells):
     return _observe(t_ray, ray, start, pf, nan_pairs, cells)
 
 
-@numba.njit([(mm, i8, i8, i8, F1, F1, F1, f4, f4, f4) for mm in (U2, U2r)], cache=True)
-def depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz):
-    """Every `step`-th pixel of a 16UC1 image (mm) as body-frame x, y, z, its depth d (m),
-    and whether it is valid (lo <= mm <= hi): `core._depth_grid`."""
+@numba.njit(cache=True)
+def _depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz):
+    """`depth_points`' loop (shared with `depth_points_bearings`)."""
     h, w = mm.shape
     hk, wk = (h + step - 1) // step, (w + step - 1) // step
     n = hk * wk
@@ -361,8 +360,8 @@ def _atan2_series(y, x):
     return -a if y < 0.0 else a
 
 
-@numba.njit((F1, F1, B1, f4, f4, i8, f8), cache=True)
-def bearings(x, y, valid, pi, scale, bins, slack):
+@numba.njit(cache=True)
+def _bearings(x, y, valid, pi, scale, bins, slack):
     """Bearings of the valid points (0 elsewhere, never read) that fall in the same bin as
     numpy's arctan2 (`_bin`), and the points whose numpy's arctan2 must decide: a bearing
     within `slack` rad of a bin's edge (or of the wrap at pi), or none here. Each kept
@@ -384,6 +383,31 @@ def bearings(x, y, valid, pi, scale, bins, slack):
             ask[k] = i
             k += 1
     return out, ask[:k]
+
+
+@numba.njit((F1, F1, B1, f4, f4, i8, f8), cache=True)
+def bearings(x, y, valid, pi, scale, bins, slack):
+    """`_bearings` (core._bearings)."""
+    return _bearings(x, y, valid, pi, scale, bins, slack)
+
+
+@numba.njit([(mm, i8, i8, i8, F1, F1, F1, f4, f4, f4) for mm in (U2, U2r)], cache=True)
+def depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz):
+    """Every `step`-th pixel of a 16UC1 image (mm) as body-frame x, y, z, its depth d (m),
+    and whether it is valid (lo <= mm <= hi): `core._depth_grid`."""
+    return _depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz)
+
+
+@numba.njit(
+    [(mm, i8, i8, i8, F1, F1, F1, f4, f4, f4, f4, f4, i8, f8) for mm in (U2, U2r)], cache=True
+)
+def depth_points_bearings(mm, step, lo, hi, dx, dy, dz, tx, ty, tz, pi, scale, bins, slack):
+    """`depth_points` then `bearings` of its points, in one call (a depth frame's, in
+    `core.Perception._fuse_depth`): x, y, z, d, valid, the bearings and the points whose
+    numpy's arctan2 must decide."""
+    x, y, z, d, valid = _depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz)
+    angle, ask = _bearings(x, y, valid, pi, scale, bins, slack)
+    return x, y, z, d, valid, angle, ask
 
 
 @numba.njit((F1, F1, F1, f4, f4, i8), cache=True)
@@ -791,6 +815,7 @@ __all__ = [
     "compile_seconds",
     "depth_frame",
     "depth_points",
+    "depth_points_bearings",
     "drop_edges",
     "fuse_part",
     "fuse_rows",
