@@ -719,3 +719,15 @@ def test_round_table_top_seen_from_inside_its_footprint() -> None:
     on = np.hypot(hx - 1.55, hy) < 0.97
     assert on.sum() > 1000
     np.testing.assert_allclose(z[on], z_top[on], rtol=1e-4)
+
+
+@given(st.floats(-1e4, 1e4, allow_nan=False) | st.sampled_from([0.0, -0.0, math.pi, -math.pi]))
+@example(math.pi / 2)
+@example(-math.pi / 2)
+@settings(max_examples=400, deadline=None)
+def test_yaw_rotation_is_rotation_rpy(yaw: float) -> None:
+    """raycast._yaw_rotation is rotation_rpy(0, 0, yaw) byte for byte (signs of zero too)."""
+    from services.sim.raycast import _yaw_rotation
+    from shared.geometry import rotation_rpy
+
+    assert _yaw_rotation(yaw).tobytes() == rotation_rpy(0.0, 0.0, yaw).tobytes()

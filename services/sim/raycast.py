@@ -50,12 +50,21 @@ CIRCLE_HULL = 16  # sides of the polygon circumscribing a circle, only for its b
 LIDAR_TOO_CLOSE = -np.inf  # REP 117: a return nearer than range_min
 
 
+def _yaw_rotation(yaw: float) -> np.ndarray:
+    """rotation_rpy(0, 0, yaw), bit for bit, without its two products: with no roll and
+    no pitch they multiply Rz by identities, exact but for the sign of a zero (each
+    entry is Rz's plus exact zeros, and every row has a +0 among them: -0 becomes +0,
+    as + 0.0 does). tests/test_raycast.py holds it to rotation_rpy."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) + 0.0
+
+
 def mount_in_world(
     pose: Pose2D, mount: Mount, r_mount: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(R_world_link, t_world) of a sensor mount with the body at `pose` (body z = world z);
     `r_mount`: its `mount_rotation`, if the caller keeps it."""
-    r_body = rotation_rpy(0.0, 0.0, pose.yaw)
+    r_body = _yaw_rotation(pose.yaw)
     r_mount = mount_rotation(mount) if r_mount is None else r_mount
     t = np.array([pose.x, pose.y, 0.0]) + r_body @ np.asarray(mount.xyz, dtype=float)
     return r_body @ r_mount, t
