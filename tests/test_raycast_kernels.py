@@ -19,6 +19,8 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.sim import kernels
 from services.sim.kernels import GUARD, NEAR, SMALL_BOX
@@ -750,3 +752,28 @@ def test_finish_scan_kernel_is_the_numpy_reference(dropout: float) -> None:
             assert got.tobytes() == want.tobytes()
             if seed is not None:
                 assert a.bit_generator.state == b.bit_generator.state
+
+
+_COEF = st.floats(-10.0, 10.0, allow_nan=False) | st.sampled_from([0.0, -0.0, 1e-300, -1e-40])
+
+
+@given(_COEF, _COEF, _COEF)
+@settings(max_examples=300, deadline=None)
+def test_floor_fill_is_the_numpy_floor(a: float, b: float, c: float) -> None:
+    """kernels.floor_fill against the numpy floor it replaced in `inverse_depth` (Python
+    floats times float32 rays, float32 results), with and without roll."""
+    r = _floor_rig()
+    uc, vc = r._uc, r._vc
+    want = np.empty((vc.size, uc.size), np.float32)
+    if a == 0.0:
+        want[...] = (b * vc + c)[:, None]
+    else:
+        np.add(b * vc[:, None] + c, a * uc[None, :], out=want)
+    got = np.full_like(want, np.nan)
+    kernels.floor_fill(got, a != 0.0, np.float32(a), np.float32(b), np.float32(c), uc, vc)
+    assert got.tobytes() == want.tobytes()
+
+
+@functools.cache
+def _floor_rig() -> Raycaster:
+    return Raycaster(load_scenario("kerb"), CHAIR, scale=0.25)

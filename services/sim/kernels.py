@@ -452,6 +452,30 @@ def fill_faces(
                                 inv[v, u] = _max_nan(inv[v, u], val)
 
 
+@_jit
+def floor_fill(
+    inv: np.ndarray,
+    roll: bool,
+    a: np.float32,
+    b: np.float32,
+    c: np.float32,
+    uc: np.ndarray,
+    vc: np.ndarray,
+) -> None:
+    """The floor's inverse depth into every pixel, as raycast's numpy did it in float32
+    (a Python float times a float32 array is float32, NEP 50): b * vc[v] + c, plus
+    a * uc[u] when `roll` (else constant along a row)."""
+    h, w = inv.shape
+    for v in range(h):
+        row = b * vc[v] + c
+        if roll:
+            for u in range(w):
+                inv[v, u] = row + a * uc[u]
+        else:
+            for u in range(w):
+                inv[v, u] = row
+
+
 # ---------------------------------------------------------------------------- circles
 
 
@@ -1059,6 +1083,8 @@ def warm_up() -> None:
     one = np.ones(1)
     fill_faces(inv, n, poly, length, box, sign, np.zeros(1, np.int64), np.zeros((1, 3)), one,
                np.zeros(1, bool), uc, vc)  # fmt: skip
+    f1 = np.float32(1.0)
+    floor_fill(inv, True, f1, f1, f1, uc, vc)
     circ = np.array([[0.0, 0.0, 0.5, 0.0, 1.0]])
     hull = np.zeros((1, 4, 3))
     render_circles(

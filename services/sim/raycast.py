@@ -372,11 +372,11 @@ class Raycaster:
         inv = self._inv
         # Floor z = 0: Z = -t_z / dz with dz the world z of R r(u, v), so 1/Z = -dz / t_z.
         s = -1.0 / float(t[2]) if t[2] > 1e-9 else 0.0
-        r2 = [float(x) * s for x in rot[2]]
-        if r2[0] == 0.0:  # no roll: the floor's inverse depth is constant along each row
-            inv[...] = (r2[1] * self._vc + r2[2])[:, None]
-        else:
-            np.add(r2[1] * self._vc[:, None] + r2[2], r2[0] * self._uc[None, :], out=inv)
+        a, b, c = (float(x) * s for x in rot[2])
+        # no roll (a == 0): the floor's inverse depth is constant along each row
+        kernels.floor_fill(
+            inv, a != 0.0, np.float32(a), np.float32(b), np.float32(c), self._uc, self._vc
+        )
         if self._faces is not None:
             self._render_faces(inv, self._faces, rot, t)
         if len(self._circles.circ):
