@@ -255,7 +255,10 @@ def ref_fuse_scan(p: Perception, scan: ScanInput, src: ScanSource) -> Part:
         hit = np.flatnonzero(ok & (z >= z0) & (z < z1))
         np.minimum.at(nearest[row], b[hit], r[hit])
     ref_returns_seen(p, seen_far, rows, b, r, z)
-    return Part(nearest, seen_near, seen_far)
+    z0, z1 = p.bands[nl]
+    sl = ok & (z >= z0) & (z < z1) & (nl in rows)
+    returns = np.stack([x[sl], y[sl]], axis=1).astype(np.float64)
+    return Part(nearest, seen_near, seen_far, returns=returns)
 
 
 def ref_fuse(p: Perception, parts: Sequence[Part]):
@@ -398,6 +401,9 @@ def assert_same_layers(p: Perception, out: LayeredRanges, parts: Sequence[Part],
             "drop_range": drop_range if first else None,
             "seen_whole": whole[i] if (whole is not None and chair_layer) else None,
         }
+        if not chair_layer:  # the LIDAR's slice: its returns, when one scan gave them
+            given = [q.returns for q in parts if q.returns is not None]
+            expected["returns"] = given[0] if len(given) == 1 else None
         for name, want in expected.items():
             assert same(getattr(lr, name), want), f"{where}: {lr.name}.{name} differs"
 
@@ -644,3 +650,23 @@ def test_bearings_fall_in_numpy_arctan2s_bins() -> None:
     got = bin_of(_bearings(x, y, valid, pi, scale, bins))
     want = bin_of(np.arctan2(y, x))
     np.testing.assert_array_equal(got[valid], want[valid])
+
+
+def test_depth_points_bearings_is_depth_points_then_bearings() -> None:
+    """kernels.depth_points_bearings (a depth frame's one call) against depth_points and
+    then bearings: the same arrays, bit for bit, on rendered frames and on noise."""
+    from services.perception.core import BEARING_SLACK, _grid_args
+
+    p = Perception(CHAIR)
+    r = sensor_rig(load_scenario("clutter"), CHAIR, scale=0.25)[0]
+    cam = CameraModel.from_profile(r.camera)
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 6000, (cam.height, cam.width)).astype(np.uint16)]
+    frames += [r.depth_mm(pose, rng) for pose in poses_along("clutter", 6, rng)]
+    for image in frames:
+        args = _grid_args(image, cam, p.params.despeckle, p.params.downsample)
+        x, y, z, d, valid = kernels.depth_points(*args)
+        angle, ask = kernels.bearings(x, y, valid, p._pi, p._bin_scale, p.bins, BEARING_SLACK)
+        got = kernels.depth_points_bearings(*args, p._pi, p._bin_scale, p.bins, BEARING_SLACK)
+        for a, b in zip(got, (x, y, z, d, valid, angle, ask), strict=True):
+            assert same(a, b)

@@ -19,6 +19,8 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.sim import kernels
 from services.sim.kernels import GUARD, NEAR, SMALL_BOX
@@ -672,7 +674,8 @@ def test_depth_mm_kernel_matches_opencv_on_any_inverse_depth(
 ) -> None:
     """kernels.depth_mm against the OpenCV calls on inverse depths of every kind: at and
     a rounding from range_min, range_max and the millimetre halves, beyond 65.535 m,
-    0, -0, negative, inf and NaN; with and without noise and dropout."""
+    0, -0, negative, inf and NaN, the chair's own image taken by cv2.max or in the kernel;
+    with and without noise and dropout."""
     scn = load_scenario("paper-course")
     new, ref = Raycaster(scn, CHAIR, scale=0.25), NumpyRaycaster(scn, CHAIR, scale=0.25)
     new._live_rows = ref._live_rows = rows
@@ -690,12 +693,16 @@ def test_depth_mm_kernel_matches_opencv_on_any_inverse_depth(
     special = [0.0, -0.0, -1.0, np.inf, -np.inf, np.nan, 1e-30, 1.0 / 70.0]
     inv.reshape(-1)[3000:3800] = np.resize(np.array(special, np.float32), 800)
     rng.shuffle(inv.reshape(-1))
-    monkeypatch.setattr(Raycaster, "inverse_depth", lambda self, pose: inv.copy())
+    monkeypatch.setattr(Raycaster, "_world_inverse_depth", lambda self, pose: inv.copy())
     pose = Pose2D(*scn.start)
-    for seed in (None, 1, 2):
-        a = None if seed is None else np.random.default_rng(seed)
-        b = None if seed is None else np.random.default_rng(seed)
-        np.testing.assert_array_equal(new.depth_mm(pose, a), ref.depth_mm(pose, b))
+    assert new.self_inverse_depth is not None
+    for chair in (True, False):
+        if not chair:
+            new.self_inverse_depth = ref.self_inverse_depth = None
+        for seed in (None, 1, 2):
+            a = None if seed is None else np.random.default_rng(seed)
+            b = None if seed is None else np.random.default_rng(seed)
+            np.testing.assert_array_equal(new.depth_mm(pose, a), ref.depth_mm(pose, b))
 
 
 @pytest.mark.parametrize("name", ["paper-course", "pillar-hall", "kerb"])
@@ -745,3 +752,28 @@ def test_finish_scan_kernel_is_the_numpy_reference(dropout: float) -> None:
             assert got.tobytes() == want.tobytes()
             if seed is not None:
                 assert a.bit_generator.state == b.bit_generator.state
+
+
+_COEF = st.floats(-10.0, 10.0, allow_nan=False) | st.sampled_from([0.0, -0.0, 1e-300, -1e-40])
+
+
+@given(_COEF, _COEF, _COEF)
+@settings(max_examples=300, deadline=None)
+def test_floor_fill_is_the_numpy_floor(a: float, b: float, c: float) -> None:
+    """kernels.floor_fill against the numpy floor it replaced in `inverse_depth` (Python
+    floats times float32 rays, float32 results), with and without roll."""
+    r = _floor_rig()
+    uc, vc = r._uc, r._vc
+    want = np.empty((vc.size, uc.size), np.float32)
+    if a == 0.0:
+        want[...] = (b * vc + c)[:, None]
+    else:
+        np.add(b * vc[:, None] + c, a * uc[None, :], out=want)
+    got = np.full_like(want, np.nan)
+    kernels.floor_fill(got, a != 0.0, np.float32(a), np.float32(b), np.float32(c), uc, vc)
+    assert got.tobytes() == want.tobytes()
+
+
+@functools.cache
+def _floor_rig() -> Raycaster:
+    return Raycaster(load_scenario("kerb"), CHAIR, scale=0.25)

@@ -158,6 +158,13 @@ def _depth_grid(
     Invalid pixels stay in the arrays (at the camera) so that the hot path never has to
     compress them out; callers mask them. One pass over the kept pixels (`kernels`).
     """
+    x, y, z, d, valid = kernels.depth_points(*_grid_args(depth, cam, despeckle, downsample))
+    return x, y, z, valid, d
+
+
+def _grid_args(depth: np.ndarray, cam: CameraModel, despeckle: int, downsample: int) -> tuple:
+    """`kernels.depth_points`' arguments for a frame: its 16UC1 millimetres (checked,
+    despeckled), the step, the valid range in mm, the rays and the camera's position."""
     if depth.ndim != 2 or depth.shape != (cam.height, cam.width):
         raise ValueError(
             f"depth image: shape {depth.shape} does not match the camera model"
@@ -181,8 +188,7 @@ def _depth_grid(
     hi = math.floor(cam.range_max * 1000.0 + 1e-6)
     dx, dy, dz = cam.rays(n)
     tx, ty, tz = (np.float32(c) for c in cam.mount.xyz)
-    x, y, z, d, valid = kernels.depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz)
-    return x, y, z, valid, d
+    return mm, step, lo, hi, dx, dy, dz, tx, ty, tz
 
 
 BEARING_SLACK = 1e-5  # rad: 40 float32 ulps at pi, far past any arctan2's error
@@ -238,6 +244,49 @@ def scan_to_points(
     body = mount_rotation(mount).astype(np.float32) @ sensor
     body += np.asarray(mount.xyz, dtype=np.float32)[:, None]
     return np.ascontiguousarray(body.T), free[idx]
+
+
+def _layer_ranges(
+    name: str,
+    z_min: float,
+    z_max: float,
+    ranges: np.ndarray,
+    floor_drop: np.ndarray | None,
+    seen_from: np.ndarray,
+    seen_to: np.ndarray,
+    drop_range: np.ndarray | None,
+    seen_whole: np.ndarray | None,
+    floor_level: np.ndarray | None,
+    source_ns: int,
+    returns: np.ndarray | None,
+) -> LayerRanges:
+    """A LayerRanges of `fuse`'s (remembered, remembered_drop None), its fields set as
+    one dict: the frozen dataclass's __init__ sets them one object.__setattr__ at a
+    time, 3 us a row and five rows a fuse; this is a quarter of that. The same object
+    (tests/test_perception.py checks it against the constructor: LayerRanges has no
+    __post_init__ to skip)."""
+    lr = object.__new__(LayerRanges)
+    object.__setattr__(
+        lr,
+        "__dict__",
+        {
+            "name": name,
+            "z_min": z_min,
+            "z_max": z_max,
+            "ranges": ranges,
+            "floor_drop": floor_drop,
+            "seen_from": seen_from,
+            "seen_to": seen_to,
+            "drop_range": drop_range,
+            "remembered": None,
+            "remembered_drop": None,
+            "seen_whole": seen_whole,
+            "floor_level": floor_level,
+            "source_ns": source_ns,
+            "returns": returns,
+        },
+    )
+    return lr
 
 
 class _Footprint:
@@ -871,7 +920,7 @@ class Perception:
         floor_drop, drop_range = floor[0], floor[1]
         nl = len(self.layers)
         out = [
-            LayerRanges(
+            _layer_ranges(
                 lp.name,
                 lp.z_min,
                 lp.z_max,
@@ -880,14 +929,15 @@ class Perception:
                 seen_from[i],
                 seen_to[i],
                 drop_range if i == 0 else None,
-                seen_whole=None if whole is None else whole[i],
-                floor_level=level if i == 0 else None,
-                source_ns=newest["depth"],
+                None if whole is None else whole[i],
+                level if i == 0 else None,
+                newest["depth"],
+                None,
             )
             for i, lp in enumerate(self.layers)
         ]
         out.append(
-            LayerRanges(
+            _layer_ranges(
                 SCAN_LAYER,
                 self.scan_band[0],
                 self.scan_band[1],
@@ -895,8 +945,11 @@ class Perception:
                 None,
                 seen_from[nl],
                 seen_to[nl],
-                source_ns=newest["scan"],
-                returns=returns[0] if len(returns) == 1 else None,
+                None,
+                None,
+                None,
+                newest["scan"],
+                returns[0] if len(returns) == 1 else None,
             )
         )
         return LayeredRanges(int(stamp_ns), self.angle_min, self.angle_increment, tuple(out))
@@ -908,15 +961,20 @@ class Perception:
         return is floor, whoever's it is), each visibility ray's band crossings up to its
         return, the nearest obstacle per layer and bin above the floor, the floor's drop
         and the drop's edge (where the ray to a deep floor point crosses z = 0)."""
-        x, y, z, valid, d = _depth_grid(depth, cam, self.params.despeckle, self.params.downsample)
-        t = [np.float32(v) for v in cam.mount.xyz]
+        grid = _grid_args(depth, cam, self.params.despeckle, self.params.downsample)
+        x, y, z, d, valid, angle, ask = kernels.depth_points_bearings(
+            *grid, self._pi, self._bin_scale, self.bins, BEARING_SLACK
+        )
+        if ask.size:  # as `_bearings`: numpy's arctan2 near a bin's edge
+            angle[ask] = np.arctan2(y[ask], x[ask])
+        t = grid[-3:]
         nearest, seen_near, seen_far, floor_drop, ex, ey, level = kernels.depth_frame(
             x,
             y,
             z,
             d,
             valid,
-            _bearings(x, y, valid, self._pi, self._bin_scale, self.bins),
+            angle,
             vis,
             *self.self_filter.kernel_args(),
             *bands.kernel_args(),
@@ -949,7 +1007,7 @@ class Perception:
         t_end, idx, rr, x, y, z = kernels.scan_returns(
             r_all, np.float32(scan.range_min), np.float32(scan.range_max), fan.dirs, *o
         )
-        nearest, seen_near, seen_far, in_slice = kernels.scan_frame(
+        nearest, seen_near, seen_far, returns = kernels.scan_frame(
             t_end,
             fan.vis,
             *fan.bands.kernel_args(),
@@ -972,7 +1030,6 @@ class Perception:
             self._floor,
             self._max_range,
         )
-        returns = np.stack([x[in_slice], y[in_slice]], axis=1).astype(np.float64)
         return Part(nearest, seen_near, seen_far, returns=returns)
 
 

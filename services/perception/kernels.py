@@ -172,10 +172,9 @@ def observe(t_ray, ray, start, pf, nan_pairs, cells):
     return _observe(t_ray, ray, start, pf, nan_pairs, cells)
 
 
-@numba.njit([(mm, i8, i8, i8, F1, F1, F1, f4, f4, f4) for mm in (U2, U2r)], cache=True)
-def depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz):
-    """Every `step`-th pixel of a 16UC1 image (mm) as body-frame x, y, z, its depth d (m),
-    and whether it is valid (lo <= mm <= hi): `core._depth_grid`."""
+@numba.njit(cache=True)
+def _depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz):
+    """`depth_points`' loop (shared with `depth_points_bearings`)."""
     h, w = mm.shape
     hk, wk = (h + step - 1) // step, (w + step - 1) // step
     n = hk * wk
@@ -361,8 +360,8 @@ def _atan2_series(y, x):
     return -a if y < 0.0 else a
 
 
-@numba.njit((F1, F1, B1, f4, f4, i8, f8), cache=True)
-def bearings(x, y, valid, pi, scale, bins, slack):
+@numba.njit(cache=True)
+def _bearings(x, y, valid, pi, scale, bins, slack):
     """Bearings of the valid points (0 elsewhere, never read) that fall in the same bin as
     numpy's arctan2 (`_bin`), and the points whose numpy's arctan2 must decide: a bearing
     within `slack` rad of a bin's edge (or of the wrap at pi), or none here. Each kept
@@ -384,6 +383,31 @@ def bearings(x, y, valid, pi, scale, bins, slack):
             ask[k] = i
             k += 1
     return out, ask[:k]
+
+
+@numba.njit((F1, F1, B1, f4, f4, i8, f8), cache=True)
+def bearings(x, y, valid, pi, scale, bins, slack):
+    """`_bearings` (core._bearings)."""
+    return _bearings(x, y, valid, pi, scale, bins, slack)
+
+
+@numba.njit([(mm, i8, i8, i8, F1, F1, F1, f4, f4, f4) for mm in (U2, U2r)], cache=True)
+def depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz):
+    """Every `step`-th pixel of a 16UC1 image (mm) as body-frame x, y, z, its depth d (m),
+    and whether it is valid (lo <= mm <= hi): `core._depth_grid`."""
+    return _depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz)
+
+
+@numba.njit(
+    [(mm, i8, i8, i8, F1, F1, F1, f4, f4, f4, f4, f4, i8, f8) for mm in (U2, U2r)], cache=True
+)
+def depth_points_bearings(mm, step, lo, hi, dx, dy, dz, tx, ty, tz, pi, scale, bins, slack):
+    """`depth_points` then `bearings` of its points, in one call (a depth frame's, in
+    `core.Perception._fuse_depth`): x, y, z, d, valid, the bearings and the points whose
+    numpy's arctan2 must decide."""
+    x, y, z, d, valid = _depth_points(mm, step, lo, hi, dx, dy, dz, tx, ty, tz)
+    angle, ask = _bearings(x, y, valid, pi, scale, bins, slack)
+    return x, y, z, d, valid, angle, ask
 
 
 @numba.njit((F1, F1, F1, f4, f4, i8), cache=True)
@@ -464,8 +488,9 @@ def scan_frame(
     max_range,
 ):
     """One scan's part: per band row (the layers, then the scan slice) and bin the nearest
-    return, the band seen near and far (`core.Perception._fuse_scan`); and which returns
-    are obstacles in the scan slice (the memory's alignment takes them as they are)."""
+    return, the band seen near and far (`core.Perception._fuse_scan`); and the returns
+    that are obstacles in the scan slice, (K, 2) float64 body-frame x, y in beam order
+    (the memory's alignment takes them as they are)."""
     rows = band_lo.size
     nb = outline.size // rows
     t_ray = np.empty(vis.size, dtype=np.float32)
@@ -487,6 +512,7 @@ def scan_frame(
         wanted_layers[:] = wanted[:nl].any()
     layer_lo, layer_hi = band_lo[:nl], band_hi[:nl]
     in_slice = np.zeros(z.size, dtype=np.bool_)
+    ns = 0
     for j in range(z.size):
         zj, i = z[j], idx[j]
         rj = np.sqrt(x[j] * x[j] + y[j] * y[j])
@@ -494,6 +520,7 @@ def scan_frame(
         # the chair: as far as the chair along its beam, or inside the LIDAR's housing
         ok = rr[j] < chair[i] and rr[j] > housing[i] and zj >= floor and rj <= max_range
         in_slice[j] = ok and wanted[nl] and zj >= band_lo[nl] and zj < band_hi[nl]
+        ns += in_slice[j]
         for k in range(rows):
             if ok and wanted[k] and zj >= band_lo[k] and zj < band_hi[k]:
                 c = k * nb + b
@@ -508,11 +535,17 @@ def scan_frame(
             c = nl * nb + b
             if rj >= outline[c]:
                 seen_far[c] = _max(seen_far[c], _min(rj, max_range))
+    returns = np.empty((ns, 2), dtype=np.float64)
+    m = 0
+    for j in range(z.size):
+        if in_slice[j]:
+            returns[m, 0], returns[m, 1] = x[j], y[j]
+            m += 1
     return (
         nearest.reshape(rows, nb),
         seen_near.reshape(rows, nb),
         seen_far.reshape(rows, nb),
-        in_slice,
+        returns,
     )
 
 
@@ -782,6 +815,7 @@ __all__ = [
     "compile_seconds",
     "depth_frame",
     "depth_points",
+    "depth_points_bearings",
     "drop_edges",
     "fuse_part",
     "fuse_rows",

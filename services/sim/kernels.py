@@ -7,9 +7,10 @@ the vectorised numpy renderer they replace (tests/test_raycast_kernels.py keeps 
 reference): float32 where numpy computed in float32 (and in the same association), the
 same NaN rules for maxima and minima, numpy's pairwise summation where a sum decides a
 sign. What goes through BLAS or SIMD transcendental functions (the faces' optical normals,
-the view-frustum culling, the beam directions) stays in numpy in the caller and is passed
-in; angles computed here only pick candidate beams, with a beam of margin either side,
-and the exact test decides.
+the beam directions) stays in numpy in the caller and is passed in; the view-frustum
+culling's products are loops here (they only cull, with a pixel of margin); angles
+computed here only pick candidate beams, with a beam of margin either side, and the
+exact test decides.
 
 The depth camera's noise is not numpy's: `standard_normal` (and `depth_mm`, in its pass)
 draws N(0, 1) from a counter-based ziggurat on splitmix64, one seed a frame from the
@@ -372,15 +373,19 @@ def fill_faces(
     length: np.ndarray,
     box: np.ndarray,
     sign: np.ndarray,
-    coef: np.ndarray,
-    clear: np.ndarray,
+    face: np.ndarray,
+    m_opt: np.ndarray,
+    face_side: np.ndarray,
+    opening: np.ndarray,
     uc: np.ndarray,
     vc: np.ndarray,
 ) -> None:
-    """Maximum of each plane's inverse depth 1/Z = A*uc + B*vc + C (coef (n, 3)) into `inv`
-    over the pixels whose centre lies inside its polygon (from `face_polygons`).
+    """Maximum of each plane's inverse depth 1/Z = A*uc + B*vc + C into `inv` over the
+    pixels whose centre lies inside its polygon (from `face_polygons`, `face` their index
+    into the face set). (A, B, C) = m / -face_side[face] with m (n, 3) the optical normals
+    (BLAS, the caller's) and face_side (F,) n . t - d, divided here as numpy's broadcast did.
 
-    Faces flagged `clear` (the openings of lower floor regions) first set their pixels to 0,
+    Faces flagged in `opening` (F,) (the openings of lower floor regions) first set their pixels to 0,
     before any plane is drawn: there the nominal floor is absent and the region's own floor
     and inner step walls, all below z = 0, win. In row v each non-horizontal edge bounds u
     from one side at its line's x(v), evaluated from its lower end, so two faces sharing an
@@ -393,7 +398,7 @@ def fill_faces(
     side = np.empty(kmax)
     for clearing in (True, False):
         for j in range(n):
-            if clear[j] != clearing:
+            if opening[face[j]] != clearing:
                 continue
             m = length[j]
             s = sign[j]
@@ -411,7 +416,8 @@ def fill_faces(
                 side[e] = s * dy  # > 0: bounds u from the right
             x0, y0, x1, y1 = box[j, 0], box[j, 1], box[j, 2], box[j, 3]
             small = (x1 - x0) * (y1 - y0) < SMALL_BOX
-            a, b, c = coef[j, 0], coef[j, 1], coef[j, 2]
+            den = -face_side[face[j]]
+            a, b, c = m_opt[j, 0] / den, m_opt[j, 1] / den, m_opt[j, 2] / den
             a32 = np.float32(a)
             for v in range(y0, y1):
                 xl = -np.inf
@@ -444,6 +450,30 @@ def fill_faces(
                             else:
                                 val = row + a32 * uc[u]
                                 inv[v, u] = _max_nan(inv[v, u], val)
+
+
+@_jit
+def floor_fill(
+    inv: np.ndarray,
+    roll: bool,
+    a: np.float32,
+    b: np.float32,
+    c: np.float32,
+    uc: np.ndarray,
+    vc: np.ndarray,
+) -> None:
+    """The floor's inverse depth into every pixel, as raycast's numpy did it in float32
+    (a Python float times a float32 array is float32, NEP 50): b * vc[v] + c, plus
+    a * uc[u] when `roll` (else constant along a row)."""
+    h, w = inv.shape
+    for v in range(h):
+        row = b * vc[v] + c
+        if roll:
+            for u in range(w):
+                inv[v, u] = row + a * uc[u]
+        else:
+            for u in range(w):
+                inv[v, u] = row
 
 
 # ---------------------------------------------------------------------------- circles
@@ -660,27 +690,39 @@ def cast(
 
 @_jit
 def visible_index(
-    qc: np.ndarray,
-    qf: np.ndarray,
+    center: np.ndarray,
     radius: np.ndarray,
+    rot: np.ndarray,
+    t: np.ndarray,
+    frustum: np.ndarray,
     near: float,
     range_max: float,
     side: np.ndarray,
 ) -> np.ndarray:
-    """The bounding spheres (centres `qc` in the optical frame, `qf` = qc @ frustum.T)
-    that may show in the image within range_max, and whose `side` > 1e-9 if it is given:
-    `Raycaster._visible`'s mask, as indices."""
-    n = qc.shape[0]
+    """The bounding spheres (world centres, radii) that may show in the image within
+    range_max, and whose `side` > 1e-9 if it is given: `Raycaster._visible`'s mask, as
+    indices. Its products (the centres in the optical frame, their distances to the side
+    planes) are loops here, not BLAS: they may round differently in the last bit, which
+    only culls, and the frustum's pixel of margin leaves nothing seen at stake."""
+    n = center.shape[0]
     out = np.empty(n, np.int64)
+    q = np.empty(3)
     k = 0
     for i in range(n):
-        r = radius[i]
-        ok = qc[i, 2] + r > near and qc[i, 2] - r < range_max
         if side.size and not side[i] > 1e-9:
-            ok = False
-        for j in range(qf.shape[1]):
-            if not qf[i, j] > -r:
+            continue
+        r = radius[i]
+        d0, d1, d2 = center[i, 0] - t[0], center[i, 1] - t[1], center[i, 2] - t[2]
+        for c in range(3):
+            q[c] = d0 * rot[0, c] + d1 * rot[1, c] + d2 * rot[2, c]
+        if not (q[2] + r > near and q[2] - r < range_max):
+            continue
+        ok = True
+        for j in range(frustum.shape[0]):
+            f = q[0] * frustum[j, 0] + q[1] * frustum[j, 1] + q[2] * frustum[j, 2]
+            if not f > -r:
                 ok = False
+                break
         if ok:
             out[k] = i
             k += 1
@@ -848,14 +890,16 @@ def standard_normal(seed: np.uint64, lo: int, hi: int, zig: np.ndarray) -> np.nd
 
 @numba.njit(
     nt.Array(nt.uint16, 2, "C")(
-        nt.Array(nt.float32, 2, "C"), nt.intp, nt.intp, nt.float32, nt.float32,
-        nt.boolean, nt.uint64, _ZIG, nt.float32, nt.Array(nt.int64, 1, "C"),
+        nt.Array(nt.float32, 2, "C"), nt.Array(nt.float32, 2, "C"), nt.intp, nt.intp,
+        nt.float32, nt.float32, nt.boolean, nt.uint64, _ZIG, nt.float32,
+        nt.Array(nt.int64, 1, "C"),
     ),
     cache=True,
     error_model="numpy",
 )  # fmt: skip
 def depth_mm(
     inv: np.ndarray,
+    self_inv: np.ndarray,
     y0: int,
     y1: int,
     range_min: np.float32,
@@ -871,10 +915,18 @@ def depth_mm(
     TOZERO then TOZERO_INV at the float32 range (a NaN passes both); when `noisy`,
     Z + ((sigma n) Z) Z with n pixel v * W + u's item of the N(0, 1) stream of `seed`
     (`standard_normal`'s, a row at a time); `drop` the pixels (flat) that return
-    nothing; Z * 1000 rounded half to even and saturated, NaN 65535."""
+    nothing; Z * 1000 rounded half to even and saturated, NaN 65535. `self_inv` (h, w),
+    or (0, 0) for none: the chair's own inverse depth, taken first as cv2.max(inv,
+    self_inv) took it (SIMD maxps: inv where inv > self_inv, else self_inv), in place
+    over the live rows, so the frame needs no pass of its own for it."""
     h, w = inv.shape
     out = np.zeros((h, w), np.uint16)
     noise = np.empty(w, np.float32)
+    if self_inv.size:
+        for v in range(y0, y1):
+            for u in range(w):
+                a, b = inv[v, u], self_inv[v, u]
+                inv[v, u] = a if a > b else b
     for v in range(y0, y1):
         if noisy:
             _fill_normals(seed, v * w, noise, zig)
@@ -1028,7 +1080,11 @@ def warm_up() -> None:
     n, _, poly, length, box, sign = face_polygons(
         rings, np.zeros(1, np.int64), rot, t, frustum, cam, live
     )
-    fill_faces(inv, n, poly, length, box, sign, np.zeros((1, 3)), np.zeros(1, bool), uc, vc)
+    one = np.ones(1)
+    fill_faces(inv, n, poly, length, box, sign, np.zeros(1, np.int64), np.zeros((1, 3)), one,
+               np.zeros(1, bool), uc, vc)  # fmt: skip
+    f1 = np.float32(1.0)
+    floor_fill(inv, True, f1, f1, f1, uc, vc)
     circ = np.array([[0.0, 0.0, 0.5, 0.0, 1.0]])
     hull = np.zeros((1, 4, 3))
     render_circles(
@@ -1047,10 +1103,10 @@ def warm_up() -> None:
     cast(0.0, 0.0, 0.0, 0.1, np.ones(4), np.zeros(4), np.zeros((0, 2)), np.zeros((0, 2)),
          np.zeros((0, 3)), 10.0)  # fmt: skip
     q = np.zeros((1, 3))
-    visible_index(q, np.zeros((1, 4)), np.ones(1), NEAR, 1.0, np.zeros(0))
-    visible_index(q, np.zeros((1, 4)), np.ones(1), NEAR, 1.0, np.ones(1))
+    visible_index(q, np.ones(1), rot, t, frustum, NEAR, 1.0, np.zeros(0))
+    visible_index(q, np.ones(1), rot, t, frustum, NEAR, 1.0, np.ones(1))
     f32 = np.float32(1.0)
-    depth_mm(inv, 0, 4, f32, f32, True, np.uint64(1), ZIGGURAT, f32, np.zeros(1, np.int64))
+    depth_mm(inv, inv, 0, 4, f32, f32, True, np.uint64(1), ZIGGURAT, f32, np.zeros(1, np.int64))
     standard_normal(np.uint64(1), 0, 4, ZIGGURAT)
     finish_scan(np.zeros(2), f32, f32, np.zeros(2), f32, np.zeros(1, np.int64))
     ix, xy = np.zeros(1, np.intp), np.zeros(2)
